@@ -12,8 +12,10 @@ eye-in-hand ``T_cam_target = inv(T_base_ee_k @ T_ee_cam) @ T_base_target``, eye-
 detected corners of view k and the target points projected with that predicted pose: a prediction of data no method
 saw, so no method is judged by its own residuals.
 
-Methods: handeyecal's default (RANSAC + closed form + maximum-likelihood reprojection refinement, refitted from
-scratch on every fold) and OpenCV's five ``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the
+Methods: handeyecal's default (``handeyecal.pipeline.refine_views``: RANSAC + closed form + maximum-likelihood
+reprojection refinement, with the target's size estimated when the scale check finds the configured one wrong by
+more than 3 %; refitted from scratch on every fold, so the scale decision too; ``--target-scale fixed`` keeps the
+configured size) and OpenCV's five ``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the
 same PnP poses; Y for the AX=XB methods averaged over the fold's views). The ratio printed is handeyecal's median
 over OpenCV's best median (below 1: handeyecal predicts held-out views better).
 """
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -31,9 +34,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from handeyecal.diagnose import loo_validation
 from handeyecal.io.config import load_config, load_pose_tables
-from handeyecal.pipeline import _image_views, _observations
-from handeyecal.problem import VIEW_TEST_ALPHA, absolute_form, chordal_mean
-from handeyecal.refine import refine_reprojection
+from handeyecal.pipeline import _image_views, refine_views
+from handeyecal.problem import absolute_form, chordal_mean
 from handeyecal.se3 import invert, make_transform
 from realdata import DATASETS, DATASETS_DIR, dataset_config
 
@@ -68,13 +70,14 @@ def opencv_axyb(E: np.ndarray, C: np.ndarray, setup: str, flag: int) -> tuple[np
     return invert(make_transform(R_cg, t_cg.ravel())), invert(make_transform(R_wb, t_wb.ravel()))
 
 
-def run(name: str) -> dict[str, float] | None:
+def run(name: str, target_scale: str = "auto") -> dict[str, float] | None:
     folder = DATASETS[name][0]
     if not (DATASETS_DIR / folder).is_dir():
         print(f"{name}: dataset not found under {DATASETS_DIR}, skipped")
         return None
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config(dataset_config(name, Path(tmp)))
+        cfg = replace(cfg, refine={**cfg.refine, "target_scale": target_scale})
         robot, _ = load_pose_tables(cfg)
         camera, _, _, dets, poses = _image_views(cfg, robot.T, None, False, 1)
     idx = [i for i, p in enumerate(poses) if p.ok]
@@ -85,9 +88,7 @@ def run(name: str) -> dict[str, float] | None:
     corners = [(obj[d.point_ids], d.uv) for d in kept_dets]
 
     def ours(keep: np.ndarray):
-        obs = _observations(cfg, [d for d, k in zip(kept_dets, keep, strict=True) if k])
-        return refine_reprojection(obs, E[keep], camera, cfg.setup, T_cam_target=C[keep], ransac=True,
-                                   alpha=VIEW_TEST_ALPHA)
+        return refine_views(cfg, E[keep], C[keep], camera, [d for d, k in zip(kept_dets, keep, strict=True) if k])
 
     fits = {"handeyecal": ours}
     for m, flag in AXXB.items():
@@ -105,12 +106,14 @@ def run(name: str) -> dict[str, float] | None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", nargs="*", default=sorted(DATASETS))
+    ap.add_argument("--target-scale", choices=["auto", "fixed", "estimate"], default="auto",
+                    help="refine.target_scale for handeyecal (default: auto, as the pipeline)")
     args = ap.parse_args()
     cols = ["handeyecal", *(f"cv_{m}" for m in (*AXXB, *AXYB))]
     print("median leave-one-view-out prediction error of the held-out view's corners [px]; ratio = ours / best OpenCV")
     print(f"{'dataset':24s}" + "".join(f"{c:>12s}" for c in cols) + f"{'ratio':>8s}")
     for name in args.datasets:
-        res = run(name)
+        res = run(name, args.target_scale)
         if res is None:
             continue
         best_cv = min(v for k, v in res.items() if k != "handeyecal" and np.isfinite(v))

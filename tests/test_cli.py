@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from handeyecal.cli import main
+from handeyecal.refine import tangent_error
 from handeyecal.se3 import rotation_distance, translation_distance
 from handeyecal.simulate.dataset import ensure_demo_dataset, read_ground_truth
 
@@ -177,3 +178,48 @@ def test_timestamps_row_count_is_checked(demo_copy, tmp_path, capsys):
     cfg.write_text(cfg.read_text() + "timestamps: {file: times.csv}\n")
     code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o")], capsys)
     assert code == 3 and "times.csv: 2 timestamp rows but 14 views" in _error_line(err)
+
+
+def test_a_wrong_square_size_is_measured_from_the_robot_motion(demo_copy, tmp_path, capsys):
+    # the board is printed at 25 mm but configured as 22.5 mm (a printer's "fit to page" does this): the robot's
+    # metric translations measure the true size, and the default refine.target_scale: auto uses it
+    cfg = demo_copy / "config.yaml"
+    cfg.write_text(cfg.read_text().replace("square: 0.025", "square: 0.0225"))
+    truth = read_ground_truth(demo_copy)
+    out = tmp_path / "auto"
+    code, stdout, err = _run(["calibrate", str(cfg), "--out", str(out), "--quiet", "--no-report"], capsys)
+    assert code == 0, err
+    data = json.loads((out / "result.json").read_text())
+    target = data["refinement"]["target"]
+    assert target["estimated"] and target["configured_size_mm"] == pytest.approx(22.5)
+    assert abs(target["measured_size_mm"] - 25.0) < 4 * target["measured_size_sigma_mm"]
+    assert target["measured_size_sigma_mm"] < 0.25
+    finding = next(f for f in data["checks"]["findings"] if f["code"] == "scale_mismatch")
+    assert finding["severity"] == "warning" and "the result uses the measured size" in finding["message"]
+    # X lies within its reported uncertainty of the truth (tangent error, the uncertainty's own parametrisation)
+    X = np.array(data["hand_eye"]["matrix"])
+    sigma_mm = np.array(data["uncertainty"]["T_ee_cam"]["sigma_translation_mm"])
+    err_mm = np.abs(tangent_error(X, truth.X)[3:]) * 1e3
+    assert np.all(err_mm < 4.5 * sigma_mm), (err_mm, sigma_mm)
+    assert data["validation"]["loo"]["summary"]["median_center_mm"] < 1.0
+    # the report's robot-predicted corners use the measured size too: they land on the detected ones
+    from handeyecal.report import detections_from_cache, view_corners
+
+    pred = [c.rms_pred_px for c in view_corners(data, detections_from_cache(out, data)).values() if c.n_points]
+    assert len(pred) == 13 and max(pred) < 2.0, pred
+    # held at the configured size: the scale finding is an error, the verdict "do not use", and X is off
+    fixed = tmp_path / "fixed"
+    cfg.write_text(cfg.read_text() + "refine: {target_scale: fixed}\n")
+    code, _, _ = _run(["calibrate", str(cfg), "--out", str(fixed), "--quiet", "--no-report"], capsys)
+    data = json.loads((fixed / "result.json").read_text())
+    assert code == 3 and data["verdict"]["level"] == "do_not_use"
+    assert not data["refinement"]["target"]["estimated"]
+    assert next(f for f in data["checks"]["findings"] if f["code"] == "scale_mismatch")["severity"] == "error"
+    assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 > 3.0
+
+
+def test_target_scale_mode_is_checked(demo_copy, tmp_path, capsys):
+    cfg = demo_copy / "config.yaml"
+    cfg.write_text(cfg.read_text() + "refine: {target_scale: yes}\n")
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "refine.target_scale: expected one of auto, estimate, fixed, got True" in _error_line(err)

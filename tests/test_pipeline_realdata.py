@@ -66,6 +66,10 @@ def test_closed_forms_agree_with_published_reference(name, tmp_path):
 @pytest.mark.parametrize(
     ("name", "max_deg", "max_mm"),
     [
+        # ViSP 2025's reference was computed with the configured 23.6 mm squares, which the motions say are ~26.8 mm
+        # (test below): compared with it at its own square size (refine.target_scale: fixed). With the size
+        # estimated, the default moves X by ~45 mm along the optical axis (depth x 13 %) and predicts held-out
+        # views twice as well.
         ("visp_eye_in_hand", 0.5, 3.0),
         ("franka_charuco", 0.5, 3.0),
         # ViSP 2023: the maximum-likelihood result sits 0.48 deg / 4.3 mm from ViSP's, whatever view is left out
@@ -76,7 +80,8 @@ def test_closed_forms_agree_with_published_reference(name, tmp_path):
     ],
 )
 def test_maximum_likelihood_result_agrees_with_published_reference(name, max_deg, max_mm, tmp_path):
-    data, _ = _calibrate(name, tmp_path)
+    top = {"refine": {"target_scale": "fixed"}} if name == "visp_eye_in_hand" else None
+    data, _ = _calibrate(name, tmp_path, _top=top)
     assert data["method"] == "ml_reprojection"
     rot, trans = _distance_to_reference(name, data)
     assert rot < max_deg and trans < max_mm, f"{name}: {rot:.3f} deg, {trans:.2f} mm from the published reference"
@@ -92,14 +97,21 @@ def test_maximum_likelihood_result_agrees_with_published_reference(name, max_deg
     ],
 )
 def test_scale_check_catches_the_wrong_square_size_of_public_datasets(name, configured_m, printed_m, tmp_path):
-    data, _ = _calibrate(name, tmp_path)
+    data, _ = _calibrate(name, tmp_path, _top={"refine": {"target_scale": "fixed"}})
     scale = [f for f in data["checks"]["findings"] if f["code"] == "scale_mismatch"]
     assert scale, data["checks"]["findings"]
-    assert scale[0]["value"] == pytest.approx(printed_m / configured_m, rel=0.1) or scale[0]["value"] == pytest.approx(
-        configured_m / printed_m, rel=0.1
-    )
+    assert scale[0]["severity"] == "error"
+    assert scale[0]["value"] == pytest.approx(configured_m / printed_m, rel=0.1)
     loo_given = data["validation"]["loo"]["summary"]["median_center_mm"]
     # with the square size the motions point to, the held-out views are predicted several times better
     fixed, _ = _calibrate(name, tmp_path / "fixed", square=printed_m)
     assert not [f for f in fixed["checks"]["findings"] if f["code"] == "scale_mismatch"]
     assert fixed["validation"]["loo"]["summary"]["median_center_mm"] < loo_given / 2
+    # by default (refine.target_scale: auto) the refinement measures the size itself, says so, and predicts as well
+    auto, _ = _calibrate(name, tmp_path / "auto")
+    target = auto["refinement"]["target"]
+    assert target["estimated"] and target["measured_size_mm"] == pytest.approx(printed_m * 1e3, rel=0.03)
+    assert target["measured_size_sigma_mm"] < 0.01 * target["measured_size_mm"]
+    finding = next(f for f in auto["checks"]["findings"] if f["code"] == "scale_mismatch")
+    assert finding["severity"] == "warning" and "the result uses the measured size" in finding["message"]
+    assert auto["validation"]["loo"]["summary"]["median_center_mm"] < loo_given / 2

@@ -104,19 +104,21 @@ def test_projection_and_its_jacobians(name):
 
 @pytest.mark.parametrize("setup", SETUPS)
 @pytest.mark.parametrize("name", sorted(CAMERAS))
-def test_model_jacobian_matches_finite_differences(setup, name):
+@pytest.mark.parametrize("scale_free", [False, True])
+def test_model_jacobian_matches_finite_differences(setup, name, scale_free):
     cam = CAMERAS[name]
     scene, obs, E = simulate(setup, n_views=4, seed=2, camera=cam)
     intr = _Intrinsics.from_camera(cam)
     free = np.arange(intr.theta.size)
-    model = _ReprojectionModel(setup, obs.xyz_target, obs.uv, obs.view, E, intr, free, scene.X, scene.Y, True)
+    model = _ReprojectionModel(setup, obs.xyz_target, obs.uv, obs.view, E, intr, free, scene.X, scene.Y, True,
+                               scale_free, 1.07)
     rng = np.random.default_rng(3)
     x = rng.normal(size=model.n_params) * 1e-2  # away from the reference: exercises the exp chain rule
-    x[12 : model.ng] = 0.0
+    x[12 : 12 + free.size] = 0.0
     J = dense_jacobian(model, x)
     J_fd = np.empty_like(J)
     for j in range(model.n_params):
-        h = 1e-6 if not 12 <= j < model.ng else 1e-4 * max(1.0, abs(intr.theta[free[j - 12]]))
+        h = 1e-6 if not 12 <= j < 12 + free.size else 1e-4 * max(1.0, abs(intr.theta[free[j - 12]]))
         e = np.zeros(model.n_params)
         e[j] = h
         J_fd[:, j] = (model.evaluate(x + e)[0] - model.evaluate(x - e)[0]) / (2 * h)
@@ -129,7 +131,7 @@ def test_recentred_jacobian_is_the_derivative_after_recentring(setup):
     scene, obs, E = simulate(setup, n_views=3, seed=4)
     intr = _Intrinsics.from_camera(CAM)
     model = _ReprojectionModel(setup, obs.xyz_target, obs.uv, obs.view, E, intr, np.zeros(0, np.intp),
-                               scene.X, scene.Y, True)
+                               scene.X, scene.Y, True, True, 0.95)
     x = np.random.default_rng(5).normal(size=model.n_params) * 1e-2
     _, Jg_rec, _ = model.evaluate(x, recentred=True)
     x0 = model.recentre(x)
@@ -241,6 +243,39 @@ def test_intrinsics_are_refined_jointly(setup):
     # wrong intrinsics held fixed: a clearly worse fit
     fixed = refine_reprojection(obs, E, wrong, setup, X0, Y0, reject_views=False)
     assert fixed.reprojection_rms_px > 1.5 * res.reprojection_rms_px
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_target_scale_is_estimated_when_the_configured_size_is_wrong(setup):
+    # the printed board is 12 % larger than configured (the ViSP 2025 data's case): the configured points are the
+    # true ones / 1.12, and the PnP poses made with them have their translations / 1.12
+    scene, obs, E = simulate(setup, n_views=15, sigma_px=0.3, seed=31)
+    s_true = 1.12
+    wrong = CornerObservations(obs.view, obs.xyz_target / s_true, obs.uv)
+    C_wrong = scene.T_cam_target.copy()
+    C_wrong[:, :3, 3] /= s_true
+    res = refine_reprojection(wrong, E, CAM, setup, T_cam_target=C_wrong, estimate_target_scale=True)
+    assert abs(res.target_scale - s_true) < 4.0 * res.target_scale_sigma
+    assert res.target_scale_sigma < 0.005 * s_true
+    e = tangent_error(res.X, scene.X)
+    assert np.all(np.abs(e) < 4.5 * np.sqrt(np.diag(res.uncertainty.cov_X)))
+    assert res.views.used.all()
+    # held at the configured size the same data give a translation error many times the reported sigma
+    fixed = refine_reprojection(wrong, E, CAM, setup, T_cam_target=C_wrong, reject_views=False)
+    sig_t = np.sqrt(np.diag(fixed.uncertainty.cov_X)[3:])
+    assert np.max(np.abs(tangent_error(fixed.X, scene.X)[3:]) / sig_t) > 10.0
+    # given as a known factor (a measured board), it is held and the answer matches the estimated one's truth
+    given = refine_reprojection(wrong, E, CAM, setup, T_cam_target=C_wrong, target_scale=s_true)
+    assert given.target_scale == s_true and given.target_scale_sigma is None
+    assert np.all(np.abs(tangent_error(given.X, scene.X)) < 4.5 * np.sqrt(np.diag(given.uncertainty.cov_X)))
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_target_scale_of_a_right_board_is_one_within_its_sigma(setup):
+    scene, obs, E = simulate(setup, n_views=15, sigma_px=0.3, seed=32)
+    res = refine_reprojection(obs, E, CAM, setup, T_cam_target=scene.T_cam_target, estimate_target_scale=True)
+    assert abs(res.target_scale - 1.0) < 4.0 * res.target_scale_sigma
+    assert "target.log_scale" not in res.uncertainty.intrinsics_names
 
 
 # ------------------------------------------------------------------------------------------------------------

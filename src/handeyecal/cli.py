@@ -131,6 +131,11 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         xyz = " ".join(f"{v:g}" for v in pt["point_m"])
         con.print(f"  point error       ({xyz}) m in {pt['given_frame']}: {pt['sigma_radial_mm']:.2f} mm RMS, "
                   f"{pt['radius95_mm']:.2f} mm at 95% (in {pt['error_frame']})")
+    size = (data.get("refinement") or {}).get("target") or {}
+    if size.get("estimated") and size.get("measured_size_mm") is not None:
+        con.print(f"  target size       measured {size['measured_size_mm']:.3f} +- "
+                  f"{size['measured_size_sigma_mm']:.3f} mm (configured {size['configured_size_mm']:.3f} mm; "
+                  f"refine.target_scale: {size['mode']})")
     intr = data.get("intrinsics")
     if intr:
         rms = f", RMS {intr['rms_px']:.3f} px" if intr.get("rms_px") is not None else ""

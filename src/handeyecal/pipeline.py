@@ -29,7 +29,7 @@ from .problem import HandEyeResult, calibrate_poses
 
 Array = NDArray[np.float64]
 
-__all__ = ["CalibrationRun", "ViewRecord", "inputs_digest", "run_calibration", "write_outputs"]
+__all__ = ["CalibrationRun", "ViewRecord", "inputs_digest", "refine_views", "run_calibration", "write_outputs"]
 
 @dataclass(frozen=True)
 class ViewRecord:
@@ -254,37 +254,104 @@ def _solve(
     inliers (:func:`handeyecal.refine.refine_reprojection`). Without images (``target_poses``): the same at the
     pose level. A solver name: that closed form alone.
     """
-    from .problem import VIEW_TEST_ALPHA, absolute_form, refinement_summary, view_residuals
+    from .problem import absolute_form, refinement_summary, view_residuals
 
     if config.method != "auto" or detections is None or camera is None:
         return calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method=config.method)
-    from .refine import refine_reprojection
-
     closed = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method="closed_form")
-    obs = _observations(config, detections)
+    opts = config.refine
     try:
-        opts = config.refine
-        sigma_robot = None
-        if "sigma_robot_rotation_deg" in opts:
-            sigma_robot = (
-                float(np.deg2rad(opts["sigma_robot_rotation_deg"])),
-                opts["sigma_robot_translation_mm"] * 1e-3,
-            )
-        ref = refine_reprojection(obs, T_base_ee, camera, config.setup, T_cam_target=T_cam_target, ransac=True,
-                                  alpha=VIEW_TEST_ALPHA, refine_intrinsics=opts.get("intrinsics", False),
-                                  sigma_px=opts.get("sigma_px"), sigma_robot=sigma_robot)
+        ref = refine_views(config, T_base_ee, T_cam_target, camera, detections)
     except DegenerateDataError as exc:
         # The views do not fit one rigid model (a wrong square size, swapped inputs): keep the closed form, say
         # why the refinement could not run; the checks and the verdict then tell the user what to fix.
         return replace(closed, refinement={"start": closed.method, "error": str(exc)})
-    A, B = absolute_form(config.setup, T_base_ee, T_cam_target)
+    estimate_scale = ref.target_scale_sigma is not None
+    C = T_cam_target.copy()
+    C[:, :3, 3] *= ref.target_scale  # the PnP poses of a target of the size the refinement used
+    A, B = absolute_form(config.setup, T_base_ee, C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
     summary = refinement_summary(ref, closed.method)
+    square = config.target.square or config.target.marker if config.target is not None else None
+    summary["target"] = {
+        "mode": opts.get("target_scale", "auto"),
+        "estimated": estimate_scale,
+        "scale": float(ref.target_scale),
+        "scale_sigma": ref.target_scale_sigma,
+        "configured_size_mm": None if not square else 1e3 * square,
+        "measured_size_mm": None if not (square and estimate_scale) else 1e3 * square * ref.target_scale,
+        "measured_size_sigma_mm": None if not (square and estimate_scale) else 1e3 * square * ref.target_scale_sigma,
+    }
     if config.refine.get("intrinsics"):
         summary["camera"] = ref.camera.to_dict()
         summary["camera_sigma"] = ref.uncertainty.to_dict().get("intrinsics", {})
     return HandEyeResult(config.setup, ref.X, ref.Y, "ml_reprojection", r, t * 1e3, closed.candidates,
                          ref.uncertainty, summary)
+
+
+def refine_views(
+    config: CalibrationConfig,
+    T_base_ee: Array,
+    T_cam_target: Array,
+    camera: CameraModel,
+    detections: Sequence[Any],
+) -> Any:
+    """The pipeline's maximum-likelihood estimator on a set of posed views (``method: auto`` with images).
+
+    RANSAC over views and the best closed form on its inliers, then the joint reprojection adjustment
+    (:func:`handeyecal.refine.refine_reprojection`) with the robot poses as nuisance parameters, the noise scales
+    estimated unless the config's ``refine:`` block fixes them, the per-view test at ``VIEW_TEST_ALPHA``, and the
+    target's size estimated when ``refine.target_scale`` says so (:func:`_target_scale_start`).
+
+    Parameters
+    ----------
+    config : CalibrationConfig
+    T_base_ee, T_cam_target : ndarray, shape (N, 4, 4)
+        Flange poses and the views' PnP target poses (nominal target size), metres.
+    camera : CameraModel
+    detections : sequence of Detection
+        The N views' detections, in the same order.
+
+    Returns
+    -------
+    handeyecal.refine.RefinementResult
+    """
+    from .problem import VIEW_TEST_ALPHA
+    from .refine import refine_reprojection
+
+    opts = config.refine
+    sigma_robot = None
+    if "sigma_robot_rotation_deg" in opts:
+        sigma_robot = (float(np.deg2rad(opts["sigma_robot_rotation_deg"])), opts["sigma_robot_translation_mm"] * 1e-3)
+    s0, estimate_scale = _target_scale_start(config, T_base_ee, T_cam_target)
+    return refine_reprojection(_observations(config, list(detections)), T_base_ee, camera, config.setup,
+                               T_cam_target=T_cam_target, ransac=True, alpha=VIEW_TEST_ALPHA,
+                               refine_intrinsics=opts.get("intrinsics", False), sigma_px=opts.get("sigma_px"),
+                               sigma_robot=sigma_robot, target_scale=s0, estimate_target_scale=estimate_scale)
+
+
+def _target_scale_start(config: CalibrationConfig, T_base_ee: Array, T_cam_target: Array) -> tuple[float, bool]:
+    """Start value of the target's length scale and whether the refinement estimates it (``refine.target_scale``).
+
+    ``auto``: estimated when the scale check (:func:`handeyecal.diagnose.check_scale`) finds the configured size
+    wrong by more than its error threshold (3 %) and the ratio is no unit factor (a unit mix-up is a config error
+    to fix, not a size to measure); it then starts from the check's ratio. Smaller deviations are left alone: on
+    real data they are as often other model errors (intrinsics) as a wrong size, and estimating the scale costs
+    translation precision.
+    """
+    mode = config.refine.get("target_scale", "auto")
+    if mode == "fixed":
+        return 1.0, False
+    from .diagnose.checks import check_scale
+
+    rep = check_scale(T_base_ee, T_cam_target, config.setup)
+    ratio = rep.figures.get("ratio")
+    if mode == "estimate":
+        return (1.0 / ratio if ratio else 1.0), True
+    wrong = any(f.code == "scale_mismatch" and f.severity == "error" for f in rep.findings)
+    if wrong and ratio and rep.figures.get("unit_factor") is None:
+        return 1.0 / ratio, True
+    return 1.0, False
 
 
 def _diagnose(
@@ -315,9 +382,11 @@ def _diagnose(
     fold_fit = None
     if result.method == "ml_reprojection" and detections is not None and camera is not None:
         fold_fit = _reprojection_fold_fit(config, T_base_ee, camera, detections, result)
+    scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
         target_center_m=center, view_names=[images[i] for i in idx], square_m=square, fold_fit=fold_fit,
+        measured_scale=(scale["scale"], scale["scale_sigma"]) if scale.get("estimated") else None,
         uncertainty=None if result.uncertainty is None else result.uncertainty.cov_X,
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
@@ -330,10 +399,12 @@ def _reprojection_fold_fit(
 ) -> Any:
     """Leave-one-out folds of the reprojection refinement: the same estimator as the result, on the kept views'
     corners, started from the full solution with the noise scales of the full run (so a fold costs one adjustment,
-    not a RANSAC and a variance-component estimation)."""
+    not a RANSAC and a variance-component estimation); the target's scale estimated again when the run estimated
+    it."""
     from .refine import refine_reprojection
 
     noise = result.refinement["noise"]
+    scale = result.refinement.get("target", {})
     sigma_robot = (
         float(np.deg2rad(noise["sigma_robot_rotation_deg"] or 0.0)),
         (noise["sigma_robot_translation_mm"] or 0.0) * 1e-3,
@@ -343,7 +414,9 @@ def _reprojection_fold_fit(
         obs = _observations(config, [d for d, k in zip(detections, keep, strict=True) if k])
         return refine_reprojection(obs, T_base_ee[keep], camera, config.setup, result.X, result.Y, ransac=False,
                                    sigma_px=noise["sigma_px"], sigma_robot=sigma_robot, reject_views=False,
-                                   refine_intrinsics=config.refine.get("intrinsics", False))
+                                   refine_intrinsics=config.refine.get("intrinsics", False),
+                                   target_scale=scale.get("scale", 1.0),
+                                   estimate_target_scale=bool(scale.get("estimated")))
 
     return reprojection_refinement
 

@@ -798,6 +798,7 @@ def check_scale(
     square_m: float | None = None,
     tolerance: float = SCALE_TOLERANCE,
     k_sigma: float = 4.0,
+    measured_scale: tuple[float, float | None] | None = None,
 ) -> CheckReport:
     """Ratio of camera-measured to robot-measured motion lengths: a wrong square size or a unit mix-up.
 
@@ -819,13 +820,18 @@ def check_scale(
         Relative deviation from 1 that is never reported.
     k_sigma : float
         Required significance, in standard errors of the ratio.
+    measured_scale : (float, float or None), optional
+        The target's length scale (true size / configured) and its one-sigma, as the refinement estimated it
+        (``refine.target_scale``). A size mismatch (no unit factor) is then a warning that gives the measured
+        size: the result does not carry the wrong size.
 
     Returns
     -------
     CheckReport
-        Finding ``"scale_mismatch"`` (error above 3 % or for a unit factor, warning below). Figures:
-        ``ratio`` (the one used), ``pitch_ratio`` with ``pitch_ratio_se`` and ``n_pairs``, ``andreff_ratio``,
-        ``implied_square_mm``.
+        Finding ``"scale_mismatch"`` (error above 3 % or for a unit factor, warning below or when compensated by
+        ``measured_scale``). Figures: ``ratio`` (the one used), ``pitch_ratio`` with ``pitch_ratio_se`` and
+        ``n_pairs``, ``andreff_ratio``, ``implied_square_mm``, ``unit_factor`` (the unit factor the ratio matches,
+        or None).
     """
     E, C = _inputs(T_base_ee, T_cam_target, setup)
     N = E.shape[0]
@@ -864,10 +870,11 @@ def check_scale(
         "andreff_ratio": float(r_a) if math.isfinite(r_a) else None,
         "implied_square_mm": float(square_m / ratio * 1e3) if square_m else None,
     }
+    factor = _match_factor(ratio)
+    figures["unit_factor"] = None if factor is None else factor[0]
     dev = abs(ratio - 1.0)
     if dev <= tolerance or dev <= k_sigma * se:
         return CheckReport((), figures)
-    factor = _match_factor(ratio)
     head = f"camera motions are {_fmt(ratio, 3)}x the robot's ({source} estimate, +-{_fmt(se, 2)})"
     if factor is not None:
         why = factor[1]
@@ -894,6 +901,16 @@ def check_scale(
                 f"{_fmt(ratio, 3)}); printers often scale a pattern to fit the page"
             )
         severity = "error" if dev > SCALE_ERROR else "warning"
+        if measured_scale is not None:
+            m, m_se = measured_scale
+            size = (f"{_fmt(square_m * m * 1e3, 4)} mm" + (f" +- {_fmt(square_m * m_se * 1e3, 2)}" if m_se else "")
+                    if square_m else f"{_fmt(m, 4)} x the configured size")
+            conf = f" rather than the {_fmt(square_m * 1e3, 3)} mm configured" if square_m else ""
+            message = (f"{head}: the target measures {size}{conf}, from the robot's motion; the result uses the "
+                       "measured size")
+            advice = ("measure the printed target and set target.square (refine.target_scale: fixed keeps the "
+                      "configured size); printers often scale a pattern to fit the page")
+            severity = "warning"
     return CheckReport((Finding("scale_mismatch", severity, message, advice, value=ratio, unit="ratio"),), figures)
 
 
@@ -1146,6 +1163,7 @@ def run_checks(
     timestamps_camera: ArrayLike | None = None,
     view_names: Sequence[str] | None = None,
     square_m: float | None = None,
+    measured_scale: tuple[float, float | None] | None = None,
 ) -> CheckReport:
     """Every check of the data before solving.
 
@@ -1169,6 +1187,8 @@ def run_checks(
         Names of the views (image file names) for the messages; ``views`` in the findings are indices.
     square_m : float, optional
         Configured square size of the target, metres (for the scale message).
+    measured_scale : (float, float or None), optional
+        The target scale the refinement estimated, and its sigma (:func:`check_scale`).
 
     Returns
     -------
@@ -1207,7 +1227,7 @@ def run_checks(
     figures["inversion"] = inversion.figures
     E2, C2, setup2 = _apply_correction(E, C, setup, inversion.figures["corrected"])
 
-    scale = check_scale(E2, C2, setup2, square_m=square_m)
+    scale = check_scale(E2, C2, setup2, square_m=square_m, measured_scale=measured_scale)
     findings += scale.findings
     figures["scale"] = scale.figures
     camera_scale = float(scale.figures["ratio"]) if scale.findings else 1.0

@@ -276,7 +276,10 @@ def loo_validation(
     fold_fit : callable, optional
         ``fold_fit(keep)`` -> a result with ``X`` and ``Y`` fitted on the views where the boolean mask ``keep``
         (N,) is true; replaces ``fit`` when the estimator needs more than the poses (for example the corners of
-        the kept views, as the pipeline's reprojection refinement does).
+        the kept views, as the pipeline's reprojection refinement does). A result with a ``target_scale``
+        attribute (the refinement's estimate of the target's true size over the configured one) is judged with
+        the target at that size: the corners' points and the measured poses' translations are scaled by it; one
+        with a ``camera`` attribute (refined intrinsics) projects the corners with that camera.
     camera : CameraModel, optional
         Intrinsics, for the pixel error (with ``corners``).
     corners : sequence, optional
@@ -328,18 +331,23 @@ def loo_validation(
     for k in range(N):
         keep = np.arange(N) != k
         try:
-            X, Y = _as_xy(fold_fit(keep) if fold_fit is not None else fit_fn(E[keep], C[keep], setup))
+            res = fold_fit(keep) if fold_fit is not None else fit_fn(E[keep], C[keep], setup)
+            X, Y = _as_xy(res)
         except DataError as exc:
             failed[k] = str(exc)
             continue
+        s = float(getattr(res, "target_scale", 1.0))
+        C_k = C[k].copy()
+        C_k[:3, 3] *= s  # the measured pose of a target of the fitted size (PnP lengths scale with the target)
         C_pred = C_pred_all[k] = predict_target_poses(E[k], X, Y, setup)[0]
-        trans[k] = 1e3 * float(np.linalg.norm(C_pred[:3, 3] - C[k, :3, 3]))
-        d_center = transform_points(C_pred, center[None]) - transform_points(C[k], center[None])
+        trans[k] = 1e3 * float(np.linalg.norm(C_pred[:3, 3] - C_k[:3, 3]))
+        d_center = transform_points(C_pred, s * center[None]) - transform_points(C_k, s * center[None])
         cen[k] = 1e3 * float(np.linalg.norm(d_center))
-        rot[k] = float(np.rad2deg(rotation_distance(C_pred, C[k])))
+        rot[k] = float(np.rad2deg(rotation_distance(C_pred, C_k)))
         if px is not None and corner_list is not None and corner_list[k] is not None:
             p, uv = corner_list[k]
-            uv_pred = camera.project(transform_points(C_pred, p))  # type: ignore[union-attr]
+            cam = getattr(res, "camera", None) or camera  # a fold that refined the intrinsics projects with its own
+            uv_pred = cam.project(transform_points(C_pred, s * p))  # type: ignore[union-attr]
             d2 = np.sum((uv_pred - uv) ** 2, axis=1)
             px[k] = float(np.sqrt(np.mean(d2))) if np.isfinite(d2).all() else math.inf
 
@@ -804,6 +812,7 @@ def diagnose(
     timestamps_camera: ArrayLike | None = None,
     view_names: Sequence[str] | None = None,
     square_m: float | None = None,
+    measured_scale: tuple[float, float | None] | None = None,
     uncertainty: ArrayLike | None = None,
     tolerance_mm: float = GOOD_MM,
     tolerance_deg: float = GOOD_DEG,
@@ -821,7 +830,7 @@ def diagnose(
         The calibration's hand-eye transform, for the consistency figures; default: ``fit`` on all views.
     fit, fold_fit, camera, corners, target_center_m
         As for :func:`loo_validation`.
-    timestamps_robot, timestamps_camera, view_names, square_m
+    timestamps_robot, timestamps_camera, view_names, square_m, measured_scale
         As for :func:`run_checks`.
     uncertainty : array_like, shape (6,) or (6, 6), optional
         Per-axis sigmas or covariance of X, for the solver agreement and the verdict.
@@ -834,9 +843,13 @@ def diagnose(
     """
     checks = run_checks(
         T_base_ee, T_cam_target, setup, timestamps_robot=timestamps_robot, timestamps_camera=timestamps_camera,
-        view_names=view_names, square_m=square_m,
+        view_names=view_names, square_m=square_m, measured_scale=measured_scale,
     )
     E, C = _inputs(T_base_ee, T_cam_target, setup)
+    C_s = C  # the poses of a target of the measured size, for the figures that compare them with X
+    if measured_scale is not None:
+        C_s = C.copy()
+        C_s[:, :3, 3] *= measured_scale[0]
     loo = cons = agree = None
     try:
         loo = loo_validation(
@@ -846,11 +859,14 @@ def diagnose(
     except DataError:
         loo = None
     try:
-        X_full = as_transforms(X, "X", single=True) if X is not None else _as_xy((fit or _default_fit)(E, C, setup))[0]
-        cons = transform_consistency(E, C, setup, X_full)
+        if X is not None:
+            X_full = as_transforms(X, "X", single=True)
+        else:
+            X_full = _as_xy((fit or _default_fit)(E, C_s, setup))[0]
+        cons = transform_consistency(E, C_s, setup, X_full)
     except DataError:
         cons = None
-    agree = solver_agreement(E, C, setup, uncertainty=uncertainty)
+    agree = solver_agreement(E, C_s, setup, uncertainty=uncertainty)
     v = verdict(
         checks, loo, cons, agree, uncertainty=uncertainty, tolerance_mm=tolerance_mm, tolerance_deg=tolerance_deg,
         usable_mm=usable_mm, usable_deg=usable_deg,

@@ -51,7 +51,10 @@ CONFIG_KEYS = (
     "description",
 )
 #: Keys of the ``refine:`` block (the maximum-likelihood refinement of ``method: auto``).
-REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm")
+REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale")
+#: Values of ``refine.target_scale``: estimate the target's true size when the scale check finds the configured
+#: one wrong (``auto``), always, or never.
+TARGET_SCALE_MODES = ("auto", "estimate", "fixed")
 #: Frame names written into the exports (ROS frame ids / URDF links), with their defaults.
 DEFAULT_FRAMES = {"base": "base_link", "ee": "tool0", "camera": "camera_optical_frame", "target": "calib_target"}
 TARGET_KEYS = (
@@ -232,7 +235,14 @@ def parse_config(
         check_keys(block, REFINE_KEYS, "refine")
         if "intrinsics" in block:
             refine["intrinsics"] = _bool_value(block["intrinsics"], "refine.intrinsics")
-        for key in REFINE_KEYS[1:]:
+        if "target_scale" in block:
+            mode = block["target_scale"]
+            if mode not in TARGET_SCALE_MODES:
+                raise ConfigError(
+                    f"refine.target_scale: expected one of {', '.join(TARGET_SCALE_MODES)}, got {mode!r}"
+                )
+            refine["target_scale"] = mode
+        for key in REFINE_KEYS[1:4]:
             if key in block:
                 v = to_float(block[key], f"refine.{key}")
                 if not v >= 0:

@@ -388,8 +388,9 @@ def _chain_jacobians(setup: str, c: _ChainPoints, Jp: Array) -> tuple[Array, Arr
 class _ReprojectionModel:
     """Residuals and Jacobians of the joint reprojection adjustment over a subset of views.
 
-    Parameter vector ``x = (a (6), b (6), dtheta (k), d_0 (6), ..., d_{n-1} (6))``: X = exp(a) X_ref,
-    Y = exp(b) Y_ref, theta = theta_ref + dtheta on the free intrinsics, flange poses E_i = E_rep_i exp(d_i).
+    Parameter vector ``x = (a (6), b (6), dtheta (k), [l (1)], d_0 (6), ..., d_{n-1} (6))``: X = exp(a) X_ref,
+    Y = exp(b) Y_ref, theta = theta_ref + dtheta on the free intrinsics, with ``scale_free`` the target's length
+    scale s = s_ref exp(l) (target points ``s xyz``), flange poses E_i = E_rep_i exp(d_i).
     Rows: 2 per corner (u, v in pixels), then 6 per view (the prior components d_i). Residuals are returned in
     their natural units; the engine divides each group by its sigma. Groups: 0 corners, 1 robot rotation,
     2 robot translation.
@@ -407,6 +408,8 @@ class _ReprojectionModel:
         X_ref: Array,
         Y_ref: Array,
         robot_free: bool,
+        scale_free: bool = False,
+        s_ref: float = 1.0,
     ) -> None:
         self.setup = setup
         order = np.argsort(view, kind="stable")
@@ -416,10 +419,11 @@ class _ReprojectionModel:
         self.free = free
         self.X_ref, self.Y_ref = X_ref, Y_ref
         self.robot_free = robot_free
+        self.scale_free, self.s_ref = scale_free, float(s_ref)
         self.M = self.xyz.shape[0]
         self.n = E_rep.shape[0]
         self.nv = self.n if robot_free else 0
-        self.ng = 12 + free.size
+        self.ng = 12 + free.size + int(scale_free)
         m_c = 2 * self.M
         self.m = m_c + 6 * self.nv
         self.group = np.concatenate([np.zeros(m_c, np.intp), np.tile([1, 1, 1, 2, 2, 2], self.nv)])
@@ -435,12 +439,16 @@ class _ReprojectionModel:
     def unpack(self, x: Array) -> tuple[Array, Array, _Intrinsics, Array, Array]:
         a, b = x[:6], x[6:12]
         theta = self.intr.theta.copy()
-        theta[self.free] += x[12 : self.ng]
+        theta[self.free] += x[12 : 12 + self.free.size]
         d = x[self.ng :].reshape(-1, 6) if self.nv else np.zeros((self.n, 6))
         E = self.E_rep @ se3_exp(d) if self.nv else self.E_rep
         X = se3_exp(a) @ self.X_ref if np.any(a) else self.X_ref
         Y = se3_exp(b) @ self.Y_ref if np.any(b) else self.Y_ref
         return X, Y, self.intr.with_theta(theta), d, E
+
+    def scale(self, x: Array) -> float:
+        """The target's length scale at x (1: the configured size)."""
+        return self.s_ref * float(np.exp(x[self.ng - 1])) if self.scale_free else self.s_ref
 
     def evaluate(self, x: Array, recentred: bool = False) -> tuple[Array, Array, Array | None]:
         """Residuals (m,) and Jacobians ``Jg`` (m, ng), ``Jl`` (m, 6) (None without flange nuisance) at x.
@@ -449,19 +457,22 @@ class _ReprojectionModel:
         point x describes (what they become after :meth:`recentre`), not with respect to x itself.
         """
         X, Y, intr, d, E = self.unpack(x)
-        c = _chain(self.setup, X, Y, E, self.xyz, self.view)
+        s = self.scale(x)
+        c = _chain(self.setup, X, Y, E, s * self.xyz if s != 1.0 else self.xyz, self.view)
         uv, Jp, Jt = intr.project(c.p_cam, want_theta=self.free.size > 0)
         Ja, Jb, Jd = _chain_jacobians(self.setup, c, Jp)
         m_c = 2 * self.M
         Jg = np.empty((m_c, self.ng))
         Jg[:, :6] = Ja.reshape(-1, 6)
         Jg[:, 6:12] = Jb.reshape(-1, 6)
+        if self.scale_free:  # d p / d l = s xyz: in Y's parent frame R_Y s xyz, a move like Y's translation
+            Jg[:, -1] = np.einsum("mkj,mj->mk", Jb[:, :, 3:], c.q_y - Y[:3, 3]).ravel()
         if np.any(x[:6]) and not recentred:  # off the reference: chain rule through exp
             Jg[:, :6] = Jg[:, :6] @ se3_left_jacobian(x[:6])
         if np.any(x[6:12]) and not recentred:
             Jg[:, 6:12] = Jg[:, 6:12] @ se3_left_jacobian(x[6:12])
         if self.free.size:
-            Jg[:, 12:] = Jt[:, :, self.free].reshape(-1, self.free.size)
+            Jg[:, 12 : 12 + self.free.size] = Jt[:, :, self.free].reshape(-1, self.free.size)
         r_c = (uv - self.uv_obs).ravel()
         if not self.nv:
             return r_c, Jg, None
@@ -475,6 +486,7 @@ class _ReprojectionModel:
     def recentre(self, x: Array) -> Array:
         """Absorb the global increments into the references; return x with them zeroed."""
         X, Y, intr, _, _ = self.unpack(x)
+        self.s_ref = self.scale(x)
         self.X_ref, self.Y_ref, self.intr = X, Y, intr
         x = x.copy()
         x[: self.ng] = 0.0
@@ -969,6 +981,11 @@ class RefinementResult:
         Detections (rows of the ``CornerObservations``) used in the final adjustment: False for gross corner
         outliers (radial residual beyond the chi-square 2-dof ``1 - corner_alpha`` quantile) and for the corners
         of excluded views. None for pose-level input.
+    target_scale : float
+        Length scale of the target (true points = ``target_scale`` x configured ones): estimated with
+        ``estimate_target_scale``, else the value given (1).
+    target_scale_sigma : float or None
+        Its one-sigma uncertainty when estimated.
     """
 
     setup: str
@@ -992,6 +1009,8 @@ class RefinementResult:
     ransac: RansacResult | None = None
     extra: dict = field(default_factory=dict)
     corner_inliers: NDArray[np.bool_] | None = None
+    target_scale: float = 1.0
+    target_scale_sigma: float | None = None
 
     @property
     def X_name(self) -> str:
@@ -1087,6 +1106,8 @@ def refine_reprojection(
     *,
     T_cam_target: ArrayLike | None = None,
     refine_intrinsics: bool | Sequence[str] = False,
+    target_scale: float = 1.0,
+    estimate_target_scale: bool = False,
     robust_loss: str | RobustLoss | None = "huber",
     robust_threshold: float = 2.5,
     sigma_px: float | None = None,
@@ -1119,6 +1140,15 @@ def refine_reprojection(
     refine_intrinsics : bool or sequence of str
         ``True``: refine fx, fy, cx, cy and the distortion coefficients (pinhole: those present, 5 when there
         are none; fisheye: k1..k4). Or a list of names from ``fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6``.
+    target_scale : float
+        Length scale of the target: the true target points are ``target_scale * obs.xyz_target`` (a board
+        printed at 98 % of its nominal size has 0.98). The start value with ``estimate_target_scale``, else held.
+        ``T_cam_target`` is taken to be estimated with the nominal size (its translations are scaled with it).
+    estimate_target_scale : bool
+        Estimate the scale in the adjustment. The robot's translations are metric, so the data determine the
+        target's true size (from motions with rotation about differing axes): for a board whose printed size
+        is unknown or wrong. Costs some translation precision when the size is right; reported as
+        ``target_scale`` with its one-sigma ``target_scale_sigma``.
     robust_loss : {"huber", "cauchy"} or RobustLoss or None
         Loss on the corner residuals and the robot prior components (in sigmas).
     robust_threshold : float
@@ -1183,6 +1213,11 @@ def refine_reprojection(
             raise InvalidInputError(f"T_cam_target has {C_pnp.shape[0]} poses but T_base_ee has {n}")
     loss = _loss(robust_loss, robust_threshold)
     s_rob = _robot_sigma(sigma_robot)
+    if not (np.isfinite(target_scale) and target_scale > 0):
+        raise InvalidInputError(f"target_scale: expected a positive number, got {target_scale!r}")
+    if C_pnp is not None and target_scale != 1.0:  # PnP with the nominal size: lengths scale with the target
+        C_pnp = C_pnp.copy()
+        C_pnp[:, :3, 3] *= target_scale
     if sigma_px is not None and not (np.isfinite(sigma_px) and sigma_px > 0):
         raise InvalidInputError(f"sigma_px: expected a positive number of pixels, got {sigma_px}")
     if not estimate_noise and (sigma_px is None or s_rob is None):
@@ -1229,7 +1264,8 @@ def refine_reprojection(
     free, n_dist_out = _intrinsics_mask(camera, refine_intrinsics)
     intr = _Intrinsics.from_camera(camera, n_dist_out)
     names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
-             *(intr.names[i] for i in free))
+             *(intr.names[i] for i in free), *(("target.log_scale",) if estimate_target_scale else ()))
+    s_target = float(target_scale)
 
     # noise scales: corners, robot rotation, robot translation
     scales = np.array([
@@ -1264,7 +1300,7 @@ def refine_reprojection(
         local[idx] = np.arange(idx.size)
         sel = active[obs.view] & corner_ok
         model = _ReprojectionModel(setup, obs.xyz_target[sel], obs.uv[sel], local[obs.view[sel]], E_rep[idx],
-                                   intr, free, X, Y, robot_free)
+                                   intr, free, X, Y, robot_free, estimate_target_scale, s_target)
         robust_rows = model.corner_rows | (loss is not None)  # the prior rows are robust too
         x0 = np.zeros(model.n_params)
         if robot_free:
@@ -1275,13 +1311,18 @@ def refine_reprojection(
         converged = state.converged
         X, Y, intr_fit, d, _ = model.unpack(state.x)
         intr = intr_fit
+        s_prev, s_target = s_target, model.scale(state.x)
         if robot_free:
             d_all[idx] = d
         scales = state.scales
         if not reject_views:
             break
         cand = np.flatnonzero(usable)
-        tests = _view_tests(setup, obs, E_rep, cand, X, Y, intr, float(scales[0]),
+        obs_s = obs if s_target == 1.0 else CornerObservations(obs.view, s_target * obs.xyz_target, obs.uv)
+        if C_pnp is not None and s_target != s_prev:
+            C_pnp = C_pnp.copy()
+            C_pnp[:, :3, 3] *= s_target / s_prev
+        tests = _view_tests(setup, obs_s, E_rep, cand, X, Y, intr, float(scales[0]),
                             (float(scales[1]), float(scales[2])) if robot_free else None,
                             loss, C_pnp, alpha, corner_scale_limit, cov_xy=state.cov.gg[:12, :12],
                             in_fit=active[cand])
@@ -1342,7 +1383,8 @@ def refine_reprojection(
     shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
     unc = Uncertainty(
         setup=setup, X=X, Y=Y, cov=Cg[:12, :12],
-        intrinsics_names=tuple(intr.names[i] for i in free), cov_intrinsics=Cg[12:, 12:],
+        intrinsics_names=tuple(intr.names[i] for i in free),
+        cov_intrinsics=Cg[12 : 12 + free.size, 12 : 12 + free.size],
         sigma_px=float(scales[0]),
         sigma_robot_rotation_rad=float(scales[1]) if robot_free else 0.0,
         sigma_robot_translation_m=float(scales[2]) if robot_free else 0.0,
@@ -1365,6 +1407,8 @@ def refine_reprojection(
         redundancy=red, reprojection_rms_px=rms, converged=converged, n_rounds=rounds,
         n_vce_iterations=total_vce, n_evaluations=total_eval, elapsed_s=time.perf_counter() - t_start,
         ransac=ransac_res, corner_inliers=corner_ok & active[obs.view],
+        target_scale=s_target,
+        target_scale_sigma=s_target * float(np.sqrt(Cg[-1, -1])) if estimate_target_scale else None,
     )
 
 

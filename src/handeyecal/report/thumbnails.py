@@ -86,6 +86,11 @@ def target_from_result(result: Mapping[str, Any]) -> TargetSpec | None:
     return TargetSpec(**spec)
 
 
+def target_scale_from_result(result: Mapping[str, Any]) -> float:
+    """The target's length scale the refinement used (true size / configured; 1 unless it was estimated)."""
+    return float(((result.get("refinement") or {}).get("target") or {}).get("scale", 1.0))
+
+
 def _matrix(d: Mapping[str, Any], key: str, where: str) -> Array:
     try:
         T = np.asarray(d[key], dtype=np.float64)
@@ -244,6 +249,7 @@ def view_corners(
             raise InvalidInputError(f"detections: expected one per view ({len(views)}), got {len(detections)}")
         detections = {int(v["index"]): d for v, d in zip(views, detections, strict=True)}
     obj = target.object_points()
+    target_scale = target_scale_from_result(result)
     T_pred = predicted_T_cam_target(result)
     out: dict[int, ViewCorners] = {}
     for v in result.get("views", []):
@@ -263,7 +269,9 @@ def view_corners(
         uv_pnp = None
         if v.get("T_cam_target") is not None:
             uv_pnp = camera.project(transform_points(_matrix(v, "T_cam_target", f"views[{i}]"), obj[ids]))
-        uv_pred = camera.project(transform_points(T_pred[i], obj))
+        # the PnP pose is the nominal-size target's (pixels do not depend on the size); the prediction is in
+        # metres through the robot, so its target has the size the refinement measured
+        uv_pred = camera.project(transform_points(T_pred[i], target_scale * obj))
         out[i] = ViewCorners(i, ids, uv, uv_pnp, uv_pred, size)
     return out
 
