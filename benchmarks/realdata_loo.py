@@ -15,7 +15,9 @@ saw, so no method is judged by its own residuals.
 Methods: handeyecal's default (``handeyecal.pipeline.refine_views``: RANSAC + closed form + maximum-likelihood
 reprojection refinement, with the target's size estimated when the scale check finds the configured one wrong by
 more than 3 %; refitted from scratch on every fold, so the scale decision too; ``--target-scale fixed`` keeps the
-configured size) and OpenCV's five ``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the
+configured size; where the dataset records joint angles (the Franka set) the arm's joint offsets are estimated
+too, and the held-out view is predicted from its recorded pose corrected by the fold's offsets; ``--no-joint-offsets``
+leaves them out) and OpenCV's five ``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the
 same PnP poses; Y for the AX=XB methods averaged over the fold's views). The ratio printed is handeyecal's median
 over OpenCV's best median (below 1: handeyecal predicts held-out views better).
 """
@@ -33,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from handeyecal.diagnose import loo_validation
-from handeyecal.io.config import load_config, load_pose_tables
+from handeyecal.io.config import load_config, load_joint_table, load_pose_tables
 from handeyecal.pipeline import _image_views, refine_views
 from handeyecal.problem import absolute_form, chordal_mean
 from handeyecal.se3 import invert, make_transform
@@ -70,25 +72,29 @@ def opencv_axyb(E: np.ndarray, C: np.ndarray, setup: str, flag: int) -> tuple[np
     return invert(make_transform(R_cg, t_cg.ravel())), invert(make_transform(R_wb, t_wb.ravel()))
 
 
-def run(name: str, target_scale: str = "auto") -> dict[str, float] | None:
+def run(name: str, target_scale: str = "auto", joint_offsets: bool = True) -> dict[str, np.ndarray] | None:
+    """Per-view leave-one-out pixel errors (N,) of every method on one dataset (None when it is absent)."""
     folder = DATASETS[name][0]
     if not (DATASETS_DIR / folder).is_dir():
         print(f"{name}: dataset not found under {DATASETS_DIR}, skipped")
         return None
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config(dataset_config(name, Path(tmp)))
-        cfg = replace(cfg, refine={**cfg.refine, "target_scale": target_scale})
+        cfg = replace(cfg, refine={**cfg.refine, "target_scale": target_scale, "joint_offsets": joint_offsets})
         robot, _ = load_pose_tables(cfg)
+        joint_table = load_joint_table(cfg, len(robot))
         camera, _, _, dets, poses = _image_views(cfg, robot.T, None, False, 1)
     idx = [i for i, p in enumerate(poses) if p.ok]
     E = robot.T[idx]
+    Q = None if joint_table is None else joint_table.q[idx]
     C = np.stack([poses[i].T_cam_target for i in idx])
     kept_dets = [dets[i] for i in idx]
     obj = cfg.target.object_points()
     corners = [(obj[d.point_ids], d.uv) for d in kept_dets]
 
     def ours(keep: np.ndarray):
-        return refine_views(cfg, E[keep], C[keep], camera, [d for d, k in zip(kept_dets, keep, strict=True) if k])
+        return refine_views(cfg, E[keep], C[keep], camera, [d for d, k in zip(kept_dets, keep, strict=True) if k],
+                            None if Q is None else Q[keep])
 
     fits = {"handeyecal": ours}
     for m, flag in AXXB.items():
@@ -97,9 +103,8 @@ def run(name: str, target_scale: str = "auto") -> dict[str, float] | None:
         fits[f"cv_{m}"] = lambda keep, flag=flag: opencv_axyb(E[keep], C[keep], cfg.setup, flag)
     out = {}
     for label, fit in fits.items():
-        rep = loo_validation(E, C, cfg.setup, fold_fit=fit, camera=camera, corners=corners)
-        px = rep.reprojection_rms_px
-        out[label] = float(np.nanmedian(px)) if np.isfinite(px).any() else float("nan")
+        rep = loo_validation(E, C, cfg.setup, fold_fit=fit, camera=camera, corners=corners, joints=Q)
+        out[label] = rep.reprojection_rms_px
     return out
 
 
@@ -108,18 +113,23 @@ def main() -> int:
     ap.add_argument("--datasets", nargs="*", default=sorted(DATASETS))
     ap.add_argument("--target-scale", choices=["auto", "fixed", "estimate"], default="auto",
                     help="refine.target_scale for handeyecal (default: auto, as the pipeline)")
+    ap.add_argument("--no-joint-offsets", action="store_true", help="refine.joint_offsets: false for handeyecal")
     args = ap.parse_args()
     cols = ["handeyecal", *(f"cv_{m}" for m in (*AXXB, *AXYB))]
-    print("median leave-one-view-out prediction error of the held-out view's corners [px]; ratio = ours / best OpenCV")
-    print(f"{'dataset':24s}" + "".join(f"{c:>12s}" for c in cols) + f"{'ratio':>8s}")
+    print("leave-one-view-out prediction error of the held-out view's corners [px], median (mean) over views;")
+    print("ratio = ours / best OpenCV (by median); 'better' = views where ours beats that method")
+    print(f"{'dataset':24s}" + "".join(f"{c:>16s}" for c in cols) + f"{'ratio':>8s}  better")
     for name in args.datasets:
-        res = run(name, args.target_scale)
+        res = run(name, args.target_scale, not args.no_joint_offsets)
         if res is None:
             continue
-        best_cv = min(v for k, v in res.items() if k != "handeyecal" and np.isfinite(v))
-        ratio = res["handeyecal"] / best_cv
-        print(f"{name:24s}" + "".join(f"{res[c]:12.3f}" for c in cols) + f"{ratio:8.3f}"
-              + ("  PASS" if ratio < 1 else "  FAIL"))
+        med = {k: float(np.nanmedian(v)) if np.isfinite(v).any() else float("nan") for k, v in res.items()}
+        mean = {k: float(np.mean(v[np.isfinite(v)])) if np.isfinite(v).any() else float("nan") for k, v in res.items()}
+        best = min((k for k in med if k != "handeyecal" and np.isfinite(med[k])), key=med.get)
+        ratio = med["handeyecal"] / med[best]
+        wins = int(np.sum(res["handeyecal"] < res[best]))
+        print(f"{name:24s}" + "".join(f"{med[c]:8.3f} ({mean[c]:5.2f})" for c in cols) + f"{ratio:8.3f}"
+              + ("  PASS" if ratio < 1 else "  FAIL") + f"  {wins}/{len(res[best])} vs {best}")
     return 0
 
 

@@ -99,6 +99,8 @@ DATASETS: dict[str, tuple[str, dict, np.ndarray | None, int]] = {
                        "dictionary": "DICT_6X6_250"},
             "camera": {"intrinsics": "data/captured-data/pose_00/data.json"},
             "robot_poses": {"files": "data/captured-data/pose_*/data.json", "format": "matrix", "json_key": "O_T_EE"},
+            # the controller recorded the joint angles with each pose: the refinement estimates the arm's offsets
+            "joints": {"model": "panda", "files": "data/captured-data/pose_*/data.json", "json_key": "joint_pose"},
         },
         _franka_reference(),
         12,
@@ -147,10 +149,11 @@ def dataset_config(name: str, tmp_path: Path, top: dict | None = None, **target_
     cfg["images"] = str(root / cfg["images"])
     if "camera" in cfg:
         cfg["camera"]["intrinsics"] = str(root / cfg["camera"]["intrinsics"])
-    rp = cfg["robot_poses"]
-    for key in ("file", "files"):
-        if key in rp:
-            rp[key] = str(root / rp[key])
+    for block in ("robot_poses", "joints"):
+        rp = cfg.get(block) or {}
+        for key in ("file", "files"):
+            if key in rp:
+                rp[key] = str(root / rp[key])
     tmp_path.mkdir(parents=True, exist_ok=True)
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))

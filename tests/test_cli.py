@@ -187,7 +187,7 @@ def test_a_wrong_square_size_is_measured_from_the_robot_motion(demo_copy, tmp_pa
     cfg.write_text(cfg.read_text().replace("square: 0.025", "square: 0.0225"))
     truth = read_ground_truth(demo_copy)
     out = tmp_path / "auto"
-    code, stdout, err = _run(["calibrate", str(cfg), "--out", str(out), "--quiet", "--no-report"], capsys)
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(out), "--quiet", "--no-report"], capsys)
     assert code == 0, err
     data = json.loads((out / "result.json").read_text())
     target = data["refinement"]["target"]

@@ -69,7 +69,8 @@ def test_closed_forms_agree_with_published_reference(name, tmp_path):
         # ViSP 2025's reference was computed with the configured 23.6 mm squares, which the motions say are ~26.8 mm
         # (test below): compared with it at its own square size (refine.target_scale: fixed). With the size
         # estimated, the default moves X by ~45 mm along the optical axis (depth x 13 %) and predicts held-out
-        # views twice as well.
+        # views twice as well. The Franka reference takes the recorded poses as they are: compared without the joint
+        # offsets that the default estimates from the recorded joint angles (test below).
         ("visp_eye_in_hand", 0.5, 3.0),
         ("franka_charuco", 0.5, 3.0),
         # ViSP 2023: the maximum-likelihood result sits 0.48 deg / 4.3 mm from ViSP's, whatever view is left out
@@ -80,8 +81,8 @@ def test_closed_forms_agree_with_published_reference(name, tmp_path):
     ],
 )
 def test_maximum_likelihood_result_agrees_with_published_reference(name, max_deg, max_mm, tmp_path):
-    top = {"refine": {"target_scale": "fixed"}} if name == "visp_eye_in_hand" else None
-    data, _ = _calibrate(name, tmp_path, _top=top)
+    # under the references' own assumptions: the configured square size, the recorded poses without joint offsets
+    data, _ = _calibrate(name, tmp_path, _top={"refine": {"target_scale": "fixed", "joint_offsets": False}})
     assert data["method"] == "ml_reprojection"
     rot, trans = _distance_to_reference(name, data)
     assert rot < max_deg and trans < max_mm, f"{name}: {rot:.3f} deg, {trans:.2f} mm from the published reference"
@@ -115,3 +116,24 @@ def test_scale_check_catches_the_wrong_square_size_of_public_datasets(name, conf
     finding = next(f for f in auto["checks"]["findings"] if f["code"] == "scale_mismatch")
     assert finding["severity"] == "warning" and "the result uses the measured size" in finding["message"]
     assert auto["validation"]["loo"]["summary"]["median_center_mm"] < loo_given / 2
+
+
+def test_joint_offsets_of_the_franka_arm_explain_its_pose_errors(tmp_path):
+    """The Franka set records joint angles with every pose: the refinement estimates the arm's joint offsets, and the
+    held-out views are predicted far better than from the recorded poses as they are."""
+    data, _ = _calibrate("franka_charuco", tmp_path)
+    kin = data["refinement"]["kinematics"]
+    assert kin["model"] == "panda" and kin["joints_estimated"] == [2, 3, 4, 5, 6]
+    sig = np.array([s for s in kin["joint_offsets_sigma_deg"] if s is not None])
+    off = np.array(kin["joint_offsets_deg"])[1:6]
+    assert np.all(sig < 0.3)
+    assert np.max(np.abs(off) / sig) > 4.0  # offsets the data determine, not noise
+    # the used flange poses are the recorded ones moved by the offsets, and the report draws with them
+    v = data["views"][0]
+    moved = np.array(v["T_base_ee_model"])[:3, 3] - np.array(v["T_base_ee"])[:3, 3]
+    assert 0.1e-3 < np.linalg.norm(moved) < 20e-3
+    plain, _ = _calibrate("franka_charuco", tmp_path / "plain", _top={"refine": {"joint_offsets": False}})
+    assert "kinematics" not in plain["refinement"]
+    loo, loo_plain = (d["validation"]["loo"]["summary"] for d in (data, plain))
+    assert loo["median_reprojection_rms_px"] < 0.6 * loo_plain["median_reprojection_rms_px"]
+    assert loo["median_center_mm"] < 0.6 * loo_plain["median_center_mm"]

@@ -136,6 +136,11 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         con.print(f"  target size       measured {size['measured_size_mm']:.3f} +- "
                   f"{size['measured_size_sigma_mm']:.3f} mm (configured {size['configured_size_mm']:.3f} mm; "
                   f"refine.target_scale: {size['mode']})")
+    kin = (data.get("refinement") or {}).get("kinematics")
+    if kin:
+        parts = [f"j{j} {kin['joint_offsets_deg'][j - 1]:+.3f}+-{kin['joint_offsets_sigma_deg'][j - 1]:.3f}"
+                 for j in kin["joints_estimated"]]
+        con.print(f"  joint offsets     {', '.join(parts)} deg ({kin['model']}; estimated from the joint angles)")
     intr = data.get("intrinsics")
     if intr:
         rms = f", RMS {intr['rms_px']:.3f} px" if intr.get("rms_px") is not None else ""

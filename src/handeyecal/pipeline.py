@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from ._version import __version__
 from .camera import CameraModel
 from .errors import DataError, DegenerateDataError
-from .io.config import CalibrationConfig, load_pose_tables, load_timestamps
+from .io.config import CalibrationConfig, load_joint_table, load_pose_tables, load_timestamps
 from .problem import HandEyeResult, calibrate_poses
 
 Array = NDArray[np.float64]
@@ -57,6 +57,9 @@ class ViewRecord:
         Where the robot pose came from (``file:line``).
     residual_rotation_deg, residual_translation_mm : float or None
         Discrepancy of the camera pose through the robot and through the target, for used views.
+    T_base_ee_model : ndarray, shape (4, 4) or None
+        The flange pose the calibration uses for the view when it corrected the recorded one (estimated joint
+        offsets applied to the recorded pose; ``joints`` config block), metres.
     """
 
     index: int
@@ -70,6 +73,7 @@ class ViewRecord:
     pose_source: str
     residual_rotation_deg: float | None = None
     residual_translation_mm: float | None = None
+    T_base_ee_model: Array | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary."""
@@ -82,6 +86,7 @@ class ViewRecord:
             "reprojection_rms_px": self.reprojection_rms_px,
             "pose_source": self.pose_source,
             "T_base_ee": self.T_base_ee.tolist(),
+            "T_base_ee_model": None if self.T_base_ee_model is None else self.T_base_ee_model.tolist(),
             "T_cam_target": None if self.T_cam_target is None else self.T_cam_target.tolist(),
             "residual_rotation_deg": self.residual_rotation_deg,
             "residual_translation_mm": self.residual_translation_mm,
@@ -171,6 +176,8 @@ def run_calibration(
     base = _config_dir(config)
     n = len(robot)
     timestamps = load_timestamps(config, n)
+    joint_table = load_joint_table(config, n)
+    joints = None if joint_table is None else joint_table.q
 
     if tracker is not None:  # an external tracker gave T_cam_target per view: no images
         T_cam_target = [tracker.T[i] for i in range(n)]
@@ -195,7 +202,8 @@ def run_calibration(
     E_used = robot.T[idx]
     C_used = np.stack([T_cam_target[i] for i in idx])
     try:
-        result = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None)
+        result = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None,
+                        None if joints is None else joints[idx])
     except DegenerateDataError as exc:
         raise DegenerateDataError(f"{len(idx)} usable views: {exc}", quantity=exc.quantity, value=exc.value) from exc
     for k in result.refinement.get("excluded_views", []):  # views the refinement found not to fit
@@ -207,7 +215,12 @@ def run_calibration(
 
     diagnosis = _diagnose(config, E_used, list(C_used), result, idx, images, camera,
                           [detections[i] for i in idx] if detections else None,
-                          None if timestamps is None else (timestamps[0][idx], timestamps[1][idx]))
+                          None if timestamps is None else (timestamps[0][idx], timestamps[1][idx]),
+                          None if joints is None else joints[idx])
+    kin = result.refinement.get("kinematics")
+    E_model = None
+    if kin is not None and joints is not None:
+        E_model = _kinematic_poses(kin, robot.T, joints)
 
     res_r = dict(zip(idx, result.residual_rotation_deg.tolist(), strict=True))
     res_t = dict(zip(idx, result.residual_translation_mm.tolist(), strict=True))
@@ -224,6 +237,7 @@ def run_calibration(
             pose_source=robot.sources[i],
             residual_rotation_deg=res_r.get(i),
             residual_translation_mm=res_t.get(i),
+            T_base_ee_model=None if E_model is None else E_model[i],
         )
         for i in range(n)
     )
@@ -245,6 +259,7 @@ def _solve(
     T_cam_target: Array,
     camera: CameraModel | None,
     detections: list[Any] | None,
+    joints: Array | None = None,
 ) -> HandEyeResult:
     """The calibration of the usable views.
 
@@ -261,7 +276,7 @@ def _solve(
     closed = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method="closed_form")
     opts = config.refine
     try:
-        ref = refine_views(config, T_base_ee, T_cam_target, camera, detections)
+        ref = refine_views(config, T_base_ee, T_cam_target, camera, detections, joints)
     except DegenerateDataError as exc:
         # The views do not fit one rigid model (a wrong square size, swapped inputs): keep the closed form, say
         # why the refinement could not run; the checks and the verdict then tell the user what to fix.
@@ -269,7 +284,8 @@ def _solve(
     estimate_scale = ref.target_scale_sigma is not None
     C = T_cam_target.copy()
     C[:, :3, 3] *= ref.target_scale  # the PnP poses of a target of the size the refinement used
-    A, B = absolute_form(config.setup, T_base_ee, C)
+    E = T_base_ee if joints is None else ref.kinematic_flange_poses(T_base_ee, joints)
+    A, B = absolute_form(config.setup, E, C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
     summary = refinement_summary(ref, closed.method)
     square = config.target.square or config.target.marker if config.target is not None else None
@@ -282,6 +298,17 @@ def _solve(
         "measured_size_mm": None if not (square and estimate_scale) else 1e3 * square * ref.target_scale,
         "measured_size_sigma_mm": None if not (square and estimate_scale) else 1e3 * square * ref.target_scale_sigma,
     }
+    if ref.joint_offsets is not None:
+        est = np.isfinite(ref.joint_offsets_sigma)
+        summary["kinematics"] = {
+            "model": config.joints.model,
+            "robot": ref.robot.name,
+            "joints_estimated": [int(j) + 1 for j in np.flatnonzero(est)],
+            "joint_offsets_deg": np.rad2deg(ref.joint_offsets).tolist(),
+            "joint_offsets_sigma_deg": [float(np.rad2deg(v)) if np.isfinite(v) else None
+                                        for v in ref.joint_offsets_sigma],
+            "tool": ref.tool.tolist(),
+        }
     if config.refine.get("intrinsics"):
         summary["camera"] = ref.camera.to_dict()
         summary["camera_sigma"] = ref.uncertainty.to_dict().get("intrinsics", {})
@@ -295,13 +322,15 @@ def refine_views(
     T_cam_target: Array,
     camera: CameraModel,
     detections: Sequence[Any],
+    joints: Array | None = None,
 ) -> Any:
     """The pipeline's maximum-likelihood estimator on a set of posed views (``method: auto`` with images).
 
     RANSAC over views and the best closed form on its inliers, then the joint reprojection adjustment
     (:func:`handeyecal.refine.refine_reprojection`) with the robot poses as nuisance parameters, the noise scales
     estimated unless the config's ``refine:`` block fixes them, the per-view test at ``VIEW_TEST_ALPHA``, and the
-    target's size estimated when ``refine.target_scale`` says so (:func:`_target_scale_start`).
+    target's size estimated when ``refine.target_scale`` says so (:func:`_target_scale_start`), and, given the
+    views' joint angles (``joints`` block) and unless ``refine.joint_offsets: false``, the arm's joint offsets.
 
     Parameters
     ----------
@@ -311,6 +340,8 @@ def refine_views(
     camera : CameraModel
     detections : sequence of Detection
         The N views' detections, in the same order.
+    joints : ndarray, shape (N, J), optional
+        The views' joint angles, radians (``config.joints`` names the arm).
 
     Returns
     -------
@@ -327,7 +358,26 @@ def refine_views(
     return refine_reprojection(_observations(config, list(detections)), T_base_ee, camera, config.setup,
                                T_cam_target=T_cam_target, ransac=True, alpha=VIEW_TEST_ALPHA,
                                refine_intrinsics=opts.get("intrinsics", False), sigma_px=opts.get("sigma_px"),
-                               sigma_robot=sigma_robot, target_scale=s0, estimate_target_scale=estimate_scale)
+                               sigma_robot=sigma_robot, target_scale=s0, estimate_target_scale=estimate_scale,
+                               **_kinematics_args(config, joints))
+
+
+def _kinematics_args(config: CalibrationConfig, joints: Array | None) -> dict[str, Any]:
+    """``refine_reprojection``'s joint-offset arguments for the config (none without joints, or when disabled)."""
+    if joints is None or config.joints is None or not config.refine.get("joint_offsets", True):
+        return {}
+    return {"joints": joints, "robot": config.joints.model}
+
+
+def _kinematic_poses(kin: dict[str, Any], T_base_ee: Array, joints: Array) -> Array:
+    """Recorded flange poses corrected by the offsets of ``result.refinement["kinematics"]`` (every view)."""
+    from .kinematics import get_robot
+    from .se3 import invert
+
+    arm = get_robot(kin["model"])
+    dq = np.deg2rad(np.asarray(kin["joint_offsets_deg"], dtype=np.float64))
+    tool = np.asarray(kin["tool"], dtype=np.float64)
+    return T_base_ee @ invert(tool) @ invert(arm.fk(joints)) @ arm.fk(joints + dq) @ tool
 
 
 def _target_scale_start(config: CalibrationConfig, T_base_ee: Array, T_cam_target: Array) -> tuple[float, bool]:
@@ -364,6 +414,7 @@ def _diagnose(
     camera: CameraModel | None,
     detections: list[Any] | None,
     timestamps: tuple[Array, Array] | None = None,
+    joints: Array | None = None,
 ) -> dict[str, Any]:
     """Checks, leave-one-out validation and verdict over the used views, with view indices of the dataset."""
     from .diagnose import diagnose
@@ -381,12 +432,13 @@ def _diagnose(
             corners = [(obj[d.point_ids], d.uv) for d in detections]
     fold_fit = None
     if result.method == "ml_reprojection" and detections is not None and camera is not None:
-        fold_fit = _reprojection_fold_fit(config, T_base_ee, camera, detections, result)
+        fold_fit = _reprojection_fold_fit(config, T_base_ee, camera, detections, result, joints)
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
         target_center_m=center, view_names=[images[i] for i in idx], square_m=square, fold_fit=fold_fit,
         measured_scale=(scale["scale"], scale["scale_sigma"]) if scale.get("estimated") else None,
+        joints=joints if "kinematics" in result.refinement else None,
         uncertainty=None if result.uncertainty is None else result.uncertainty.cov_X,
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
@@ -395,7 +447,8 @@ def _diagnose(
 
 
 def _reprojection_fold_fit(
-    config: CalibrationConfig, T_base_ee: Array, camera: CameraModel, detections: list[Any], result: HandEyeResult
+    config: CalibrationConfig, T_base_ee: Array, camera: CameraModel, detections: list[Any], result: HandEyeResult,
+    joints: Array | None = None,
 ) -> Any:
     """Leave-one-out folds of the reprojection refinement: the same estimator as the result, on the kept views'
     corners, started from the full solution with the noise scales of the full run (so a fold costs one adjustment,
@@ -416,7 +469,8 @@ def _reprojection_fold_fit(
                                    sigma_px=noise["sigma_px"], sigma_robot=sigma_robot, reject_views=False,
                                    refine_intrinsics=config.refine.get("intrinsics", False),
                                    target_scale=scale.get("scale", 1.0),
-                                   estimate_target_scale=bool(scale.get("estimated")))
+                                   estimate_target_scale=bool(scale.get("estimated")),
+                                   **_kinematics_args(config, None if joints is None else joints[keep]))
 
     return reprojection_refinement
 

@@ -254,6 +254,7 @@ def loo_validation(
     corners: Corners | None = None,
     target_center_m: ArrayLike | None = None,
     view_names: Sequence[str] | None = None,
+    joints: ArrayLike | None = None,
 ) -> LooReport:
     """Leave-one-view-out prediction error of a calibration.
 
@@ -290,6 +291,10 @@ def loo_validation(
         centre of all corner object points given, else the target origin.
     view_names : sequence of str, optional
         Names of the views for the messages.
+    joints : array_like, shape (N, J), optional
+        Joint angles of the views. A fold result with ``kinematic_flange_poses`` (a refinement that estimated the
+        arm's joint offsets) predicts the held-out view from its recorded pose corrected by the fold's offsets
+        (its joint angles are known; the offsets come from the other views).
 
     Returns
     -------
@@ -339,7 +344,10 @@ def loo_validation(
         s = float(getattr(res, "target_scale", 1.0))
         C_k = C[k].copy()
         C_k[:3, 3] *= s  # the measured pose of a target of the fitted size (PnP lengths scale with the target)
-        C_pred = C_pred_all[k] = predict_target_poses(E[k], X, Y, setup)[0]
+        E_k = E[k]
+        if joints is not None and getattr(res, "joint_offsets", None) is not None:
+            E_k = res.kinematic_flange_poses(E[k][None], np.asarray(joints, dtype=np.float64)[k][None])[0]
+        C_pred = C_pred_all[k] = predict_target_poses(E_k, X, Y, setup)[0]
         trans[k] = 1e3 * float(np.linalg.norm(C_pred[:3, 3] - C_k[:3, 3]))
         d_center = transform_points(C_pred, s * center[None]) - transform_points(C_k, s * center[None])
         cen[k] = 1e3 * float(np.linalg.norm(d_center))
@@ -813,6 +821,7 @@ def diagnose(
     view_names: Sequence[str] | None = None,
     square_m: float | None = None,
     measured_scale: tuple[float, float | None] | None = None,
+    joints: ArrayLike | None = None,
     uncertainty: ArrayLike | None = None,
     tolerance_mm: float = GOOD_MM,
     tolerance_deg: float = GOOD_DEG,
@@ -832,6 +841,8 @@ def diagnose(
         As for :func:`loo_validation`.
     timestamps_robot, timestamps_camera, view_names, square_m, measured_scale
         As for :func:`run_checks`.
+    joints : array_like, shape (N, J), optional
+        Joint angles of the views, for folds that estimate joint offsets (:func:`loo_validation`).
     uncertainty : array_like, shape (6,) or (6, 6), optional
         Per-axis sigmas or covariance of X, for the solver agreement and the verdict.
     tolerance_mm, tolerance_deg, usable_mm, usable_deg : float
@@ -854,7 +865,7 @@ def diagnose(
     try:
         loo = loo_validation(
             E, C, setup, fit=fit, fold_fit=fold_fit, camera=camera, corners=corners, target_center_m=target_center_m,
-            view_names=view_names,
+            view_names=view_names, joints=joints,
         )
     except DataError:
         loo = None

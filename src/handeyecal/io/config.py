@@ -24,6 +24,7 @@ from ..problem import SETUPS
 from ..targets import TARGET_TYPES, TargetSpec
 from . import expand_paths, parse_yaml, read_text, to_float
 from .intrinsics import load_intrinsics
+from .joints import JointSpec, JointTable, load_joints
 from .poses import LENGTH_UNITS, PoseSpec, PoseTable, check_keys, load_poses
 
 __all__ = [
@@ -48,10 +49,12 @@ CONFIG_KEYS = (
     "uncertainty_points",
     "refine",
     "timestamps",
+    "joints",
     "description",
 )
 #: Keys of the ``refine:`` block (the maximum-likelihood refinement of ``method: auto``).
-REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale")
+REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale",
+               "joint_offsets")
 #: Values of ``refine.target_scale``: estimate the target's true size when the scale check finds the configured
 #: one wrong (``auto``), always, or never.
 TARGET_SCALE_MODES = ("auto", "estimate", "fixed")
@@ -108,6 +111,10 @@ class CalibrationConfig:
         The config file (``None`` for a config built from a mapping).
     raw : dict
         The config as read (a copy), for provenance.
+    timestamps_path : Path or None
+        Per-view robot and camera timestamps (``timestamps.file``).
+    joints : JointSpec or None
+        Per-view joint angles and the arm's model (``joints`` block), for the joint-offset refinement.
     """
 
     setup: str
@@ -122,6 +129,7 @@ class CalibrationConfig:
     uncertainty_points: tuple[tuple[str, tuple[float, float, float]], ...] = ()
     refine: dict[str, Any] = field(default_factory=dict)
     timestamps_path: Path | None = None
+    joints: JointSpec | None = None
     config_path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -235,6 +243,8 @@ def parse_config(
         check_keys(block, REFINE_KEYS, "refine")
         if "intrinsics" in block:
             refine["intrinsics"] = _bool_value(block["intrinsics"], "refine.intrinsics")
+        if "joint_offsets" in block:
+            refine["joint_offsets"] = _bool_value(block["joint_offsets"], "refine.joint_offsets")
         if "target_scale" in block:
             mode = block["target_scale"]
             if mode not in TARGET_SCALE_MODES:
@@ -261,6 +271,8 @@ def parse_config(
         if not timestamps_path.is_file():
             raise ConfigError(f"timestamps.file: {timestamps_path} not found")
 
+    joints = JointSpec.from_config(raw["joints"], base) if raw.get("joints") is not None else None
+
     return CalibrationConfig(
         setup=setup,
         image_paths=image_paths,
@@ -274,6 +286,7 @@ def parse_config(
         uncertainty_points=tuple(points),
         refine=refine,
         timestamps_path=timestamps_path,
+        joints=joints,
         config_path=Path(config_path) if config_path is not None else None,
         raw=copy.deepcopy(dict(raw)),
     )
@@ -315,6 +328,13 @@ def load_timestamps(config: CalibrationConfig, n_views: int) -> tuple[Any, Any] 
         raise DataError(f"{path.name}: {len(rows)} timestamp rows but {n_views} views")
     t = np.asarray(rows, dtype=float)
     return t[:, 0], t[:, 1]
+
+
+def load_joint_table(config: CalibrationConfig, n_views: int) -> JointTable | None:
+    """The joint angles of every view (``joints`` block; :func:`handeyecal.io.joints.load_joints`), or None."""
+    if config.joints is None:
+        return None
+    return load_joints(config.joints, n_views)
 
 
 def load_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable | None]:

@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -385,15 +386,51 @@ def _chain_jacobians(setup: str, c: _ChainPoints, Jp: Array) -> tuple[Array, Arr
 # ----------------------------------------------------------------------------------------------------------------
 # the adjustment model
 # ----------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Kinematics:
+    """Joint angles of the views and the nominal arm, for the joint zero-offset parameters.
+
+    The recorded pose is the controller's ``fk(q) @ T_flange_ee`` (its tool frame, e.g. the Franka Hand's TCP).
+    With offsets dq it becomes ``E_rep @ inv(tool) @ inv(fk(q)) @ fk(q + dq) @ tool``: the recorded pose moved by
+    the change the offsets make in the nominal kinematics, so the controller's own (possibly calibrated) model need
+    not equal the nominal one. ``tool`` is measured from the data (the mean of ``inv(fk(q_i)) @ E_rep_i``).
+    ``free`` are the joints whose offsets are estimated, ``prior_sigma`` (radians) the zero-mean prior that keeps
+    weakly determined combinations bounded.
+    """
+
+    robot: Any  # handeyecal.kinematics.DHRobot
+    q: Array  # (n, J)
+    F0_inv: Array  # (n, 4, 4) inv(fk(q))
+    tool: Array  # (4, 4) T_flange_ee of the controller
+    free: NDArray[np.intp]
+    prior_sigma: float
+
+    def subset(self, idx: NDArray[np.intp]) -> _Kinematics:
+        return replace(self, q=self.q[idx], F0_inv=self.F0_inv[idx])
+
+    def poses(self, E_rep: Array, dq_free: Array, want_twists: bool = False) -> tuple[Array, Array | None]:
+        """Corrected flange poses (n, 4, 4) and, optionally, their twists in the recorded (tool) frame
+        (n, 6, n_free): ``E(dq + h e_j) = E(dq) @ exp(h K[:, :, j])``."""
+        dq = np.zeros(self.q.shape[1])
+        dq[self.free] = dq_free
+        tool_inv = invert(self.tool)
+        if want_twists:
+            F, K = self.robot.joint_twists(self.q + dq)
+            return E_rep @ tool_inv @ self.F0_inv @ F @ self.tool, _adjoint(tool_inv) @ K[:, :, self.free]
+        return E_rep @ tool_inv @ self.F0_inv @ self.robot.fk(self.q + dq) @ self.tool, None
+
+
 class _ReprojectionModel:
     """Residuals and Jacobians of the joint reprojection adjustment over a subset of views.
 
-    Parameter vector ``x = (a (6), b (6), dtheta (k), [l (1)], d_0 (6), ..., d_{n-1} (6))``: X = exp(a) X_ref,
-    Y = exp(b) Y_ref, theta = theta_ref + dtheta on the free intrinsics, with ``scale_free`` the target's length
-    scale s = s_ref exp(l) (target points ``s xyz``), flange poses E_i = E_rep_i exp(d_i).
-    Rows: 2 per corner (u, v in pixels), then 6 per view (the prior components d_i). Residuals are returned in
-    their natural units; the engine divides each group by its sigma. Groups: 0 corners, 1 robot rotation,
-    2 robot translation.
+    Parameter vector ``x = (a (6), b (6), dtheta (k), [dq (j)], [l (1)], d_0 (6), ..., d_{n-1} (6))``:
+    X = exp(a) X_ref, Y = exp(b) Y_ref, theta = theta_ref + dtheta on the free intrinsics, with ``kin`` the joint
+    zero offsets dq_ref + dq (:class:`_Kinematics`), with ``scale_free`` the target's length scale
+    s = s_ref exp(l) (target points ``s xyz``), flange poses E_i = E_kin_i exp(d_i) (E_kin_i = E_rep_i without
+    ``kin``). Rows: 2 per corner (u, v in pixels), 6 per view (the prior components d_i), then j joint-offset
+    prior rows (radians). Residuals are returned in their natural units; the engine divides each group by its
+    sigma. Groups: 0 corners, 1 robot rotation, 2 robot translation (without robot nuisance: none), then the
+    joint-offset prior.
     """
 
     def __init__(
@@ -410,6 +447,8 @@ class _ReprojectionModel:
         robot_free: bool,
         scale_free: bool = False,
         s_ref: float = 1.0,
+        kin: _Kinematics | None = None,
+        dq_ref: Array | None = None,
     ) -> None:
         self.setup = setup
         order = np.argsort(view, kind="stable")
@@ -420,14 +459,21 @@ class _ReprojectionModel:
         self.X_ref, self.Y_ref = X_ref, Y_ref
         self.robot_free = robot_free
         self.scale_free, self.s_ref = scale_free, float(s_ref)
+        self.kin = kin
+        self.nq = 0 if kin is None else kin.free.size
+        self.dq_ref = np.zeros(self.nq) if dq_ref is None else np.asarray(dq_ref, dtype=np.float64).copy()
         self.M = self.xyz.shape[0]
         self.n = E_rep.shape[0]
         self.nv = self.n if robot_free else 0
-        self.ng = 12 + free.size + int(scale_free)
+        self.iq = 12 + free.size  # first joint-offset column
+        self.ng = self.iq + self.nq + int(scale_free)
         m_c = 2 * self.M
-        self.m = m_c + 6 * self.nv
-        self.group = np.concatenate([np.zeros(m_c, np.intp), np.tile([1, 1, 1, 2, 2, 2], self.nv)])
-        self.row_view = np.concatenate([np.repeat(self.view, 2), np.repeat(np.arange(self.nv), 6)]).astype(np.intp)
+        self.m = m_c + 6 * self.nv + self.nq
+        prior_group = 3 if robot_free else 1
+        self.group = np.concatenate([np.zeros(m_c, np.intp), np.tile([1, 1, 1, 2, 2, 2], self.nv),
+                                     np.full(self.nq, prior_group, np.intp)])
+        self.row_view = np.concatenate([np.repeat(self.view, 2), np.repeat(np.arange(self.nv), 6),
+                                        np.zeros(self.nq if self.nv else 0, np.intp)]).astype(np.intp)
         self.corner_rows = np.zeros(self.m, bool)
         self.corner_rows[:m_c] = True
         self._prior_J = np.tile(np.eye(6), (self.nv, 1))
@@ -436,12 +482,24 @@ class _ReprojectionModel:
     def n_params(self) -> int:
         return self.ng + 6 * self.nv
 
-    def unpack(self, x: Array) -> tuple[Array, Array, _Intrinsics, Array, Array]:
+    def joint_offsets(self, x: Array) -> Array:
+        """The estimated joint offsets (free joints, radians) at x."""
+        return self.dq_ref + x[self.iq : self.iq + self.nq]
+
+    def kinematic_poses(self, x: Array, want_twists: bool = False) -> tuple[Array, Array | None]:
+        """Flange poses before the per-view corrections (n, 4, 4), and their joint twists (n, 6, j)."""
+        if self.kin is None:
+            return self.E_rep, None
+        return self.kin.poses(self.E_rep, self.joint_offsets(x), want_twists)
+
+    def unpack(self, x: Array, E_kin: Array | None = None) -> tuple[Array, Array, _Intrinsics, Array, Array]:
         a, b = x[:6], x[6:12]
         theta = self.intr.theta.copy()
         theta[self.free] += x[12 : 12 + self.free.size]
         d = x[self.ng :].reshape(-1, 6) if self.nv else np.zeros((self.n, 6))
-        E = self.E_rep @ se3_exp(d) if self.nv else self.E_rep
+        if E_kin is None:
+            E_kin = self.kinematic_poses(x)[0]
+        E = E_kin @ se3_exp(d) if self.nv else E_kin
         X = se3_exp(a) @ self.X_ref if np.any(a) else self.X_ref
         Y = se3_exp(b) @ self.Y_ref if np.any(b) else self.Y_ref
         return X, Y, self.intr.with_theta(theta), d, E
@@ -456,7 +514,8 @@ class _ReprojectionModel:
         With ``recentred`` the global columns are derivatives with respect to a fresh left perturbation at the
         point x describes (what they become after :meth:`recentre`), not with respect to x itself.
         """
-        X, Y, intr, d, E = self.unpack(x)
+        E_kin, K = self.kinematic_poses(x, want_twists=self.nq > 0)
+        X, Y, intr, d, E = self.unpack(x, E_kin)
         s = self.scale(x)
         c = _chain(self.setup, X, Y, E, s * self.xyz if s != 1.0 else self.xyz, self.view)
         uv, Jp, Jt = intr.project(c.p_cam, want_theta=self.free.size > 0)
@@ -467,26 +526,36 @@ class _ReprojectionModel:
         Jg[:, 6:12] = Jb.reshape(-1, 6)
         if self.scale_free:  # d p / d l = s xyz: in Y's parent frame R_Y s xyz, a move like Y's translation
             Jg[:, -1] = np.einsum("mkj,mj->mk", Jb[:, :, 3:], c.q_y - Y[:3, 3]).ravel()
+        if self.nq:
+            # E_kin exp(h K) exp(d) = E exp(h Ad(exp(-d)) K): the joint twist seen at the corrected pose
+            Kd = _adjoint(se3_exp(-d)) @ K if self.nv else K
+            Jg[:, self.iq : self.iq + self.nq] = np.einsum("mki,mij->mkj", Jd, Kd[self.view]).reshape(-1, self.nq)
         if np.any(x[:6]) and not recentred:  # off the reference: chain rule through exp
             Jg[:, :6] = Jg[:, :6] @ se3_left_jacobian(x[:6])
         if np.any(x[6:12]) and not recentred:
             Jg[:, 6:12] = Jg[:, 6:12] @ se3_left_jacobian(x[6:12])
         if self.free.size:
             Jg[:, 12 : 12 + self.free.size] = Jt[:, :, self.free].reshape(-1, self.free.size)
-        r_c = (uv - self.uv_obs).ravel()
-        if not self.nv:
-            return r_c, Jg, None
-        Jr = se3_left_jacobian(-d)  # right Jacobian of each view's correction
-        Jl_c = np.einsum("mki,mij->mkj", Jd, Jr[self.view]).reshape(-1, 6)
-        r = np.concatenate([r_c, d.ravel()])
-        Jg_all = np.concatenate([Jg, np.zeros((6 * self.nv, self.ng))])
-        Jl_all = np.concatenate([Jl_c, self._prior_J])
-        return r, Jg_all, Jl_all
+        rows_r, rows_g, rows_l = [(uv - self.uv_obs).ravel()], [Jg], []
+        if self.nv:
+            Jr = se3_left_jacobian(-d)  # right Jacobian of each view's correction
+            rows_l += [np.einsum("mki,mij->mkj", Jd, Jr[self.view]).reshape(-1, 6), self._prior_J]
+            rows_r.append(d.ravel())
+            rows_g.append(np.zeros((6 * self.nv, self.ng)))
+        if self.nq:  # the zero-mean prior on the joint offsets
+            Jq = np.zeros((self.nq, self.ng))
+            Jq[:, self.iq : self.iq + self.nq] = np.eye(self.nq)
+            rows_r.append(self.joint_offsets(x))
+            rows_g.append(Jq)
+            if self.nv:
+                rows_l.append(np.zeros((self.nq, 6)))
+        return np.concatenate(rows_r), np.concatenate(rows_g), (np.concatenate(rows_l) if self.nv else None)
 
     def recentre(self, x: Array) -> Array:
         """Absorb the global increments into the references; return x with them zeroed."""
         X, Y, intr, _, _ = self.unpack(x)
         self.s_ref = self.scale(x)
+        self.dq_ref = self.joint_offsets(x)
         self.X_ref, self.Y_ref, self.intr = X, Y, intr
         x = x.copy()
         x[: self.ng] = 0.0
@@ -986,6 +1055,13 @@ class RefinementResult:
         ``estimate_target_scale``, else the value given (1).
     target_scale_sigma : float or None
         Its one-sigma uncertainty when estimated.
+    joint_offsets, joint_offsets_sigma : ndarray, shape (J,) or None
+        Estimated joint zero-offset errors and their one-sigma (radians; 0 and NaN for joints not estimated);
+        None without ``joints``.
+    robot : DHRobot or None
+        The kinematic model the offsets refer to.
+    tool : ndarray, shape (4, 4) or None
+        The controller's flange-to-recorded-frame transform ``mean(inv(fk(q_i)) @ T_base_ee_i)``, metres.
     """
 
     setup: str
@@ -1011,6 +1087,20 @@ class RefinementResult:
     corner_inliers: NDArray[np.bool_] | None = None
     target_scale: float = 1.0
     target_scale_sigma: float | None = None
+    joint_offsets: Array | None = None
+    joint_offsets_sigma: Array | None = None
+    robot: Any = None
+    tool: Array | None = None
+
+    def kinematic_flange_poses(self, T_base_ee: ArrayLike, joints: ArrayLike) -> Array:
+        """Recorded flange poses (N, 4, 4) corrected by the estimated joint offsets:
+        ``T @ inv(tool) @ inv(fk(q)) @ fk(q + dq) @ tool`` (unchanged without them). For predicting views the fit
+        did not see from their recorded poses and joint angles."""
+        E = as_transforms(T_base_ee, "T_base_ee")
+        if self.joint_offsets is None or self.robot is None or self.tool is None:
+            return E
+        q = np.atleast_2d(np.asarray(joints, dtype=np.float64))
+        return E @ invert(self.tool) @ invert(self.robot.fk(q)) @ self.robot.fk(q + self.joint_offsets) @ self.tool
 
     @property
     def X_name(self) -> str:
@@ -1049,6 +1139,59 @@ class RefinementResult:
 # ----------------------------------------------------------------------------------------------------------------
 # input handling shared with the pose-level refinement
 # ----------------------------------------------------------------------------------------------------------------
+#: Recorded flange poses whose implied tool transform ``inv(fk(q)) @ T_base_ee`` spreads by more than this
+#: (metres, radians) do not belong to the joint angles under the given model (wrong robot, joint order or unit).
+TOOL_SPREAD_LIMIT = (0.02, np.deg2rad(5.0))
+
+
+def _kinematics(joints: ArrayLike | None, robot: Any, which: bool | Sequence[int], prior_deg: float,
+                E_rep: Array) -> _Kinematics | None:
+    """Validate the joint-offset inputs of :func:`refine_reprojection`; measure the controller's tool frame."""
+    n = E_rep.shape[0]
+    if joints is None:
+        if robot is not None:
+            raise InvalidInputError("robot: given without joints (the joint angles of every view)")
+        return None
+    from ..kinematics import get_robot
+
+    if robot is None:
+        raise InvalidInputError("joints: given without robot (the arm's kinematic model, e.g. 'panda' or 'ur5e')")
+    arm = get_robot(robot)
+    q = np.asarray(joints, dtype=np.float64)
+    J = arm.n_joints
+    if q.shape != (n, J):
+        raise InvalidInputError(f"joints: expected shape ({n}, {J}) for {n} views of the {arm.name}, got {q.shape}")
+    bad = ~np.isfinite(q).all(axis=1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InvalidInputError(f"joints[{k}]: contains NaN or infinity", index=k)
+    if which is True:
+        free = np.arange(1, J - 1)
+    elif which is False:
+        free = np.zeros(0, np.intp)
+    else:
+        free = np.unique(np.asarray(list(which), dtype=np.intp))
+        if free.size and (free.min() < 0 or free.max() >= J):
+            raise InvalidInputError(f"joint_offsets: joint indices must be 0..{J - 1}, got {list(which)}")
+    if not (np.isfinite(prior_deg) and prior_deg > 0):
+        raise InvalidInputError(f"joint_offset_prior_deg: expected a positive number, got {prior_deg!r}")
+    from ..problem import chordal_mean
+
+    F0_inv = invert(arm.fk(q))
+    tools = F0_inv @ E_rep
+    tool = chordal_mean(tools)
+    dev = invert(tool)[None] @ tools
+    dt = np.linalg.norm(dev[:, :3, 3], axis=1)
+    dr = np.linalg.norm(se3_log(dev)[:, :3], axis=1)
+    k = int(np.argmax(dt / TOOL_SPREAD_LIMIT[0] + dr / TOOL_SPREAD_LIMIT[1]))
+    if dt[k] > TOOL_SPREAD_LIMIT[0] or dr[k] > TOOL_SPREAD_LIMIT[1]:
+        raise InvalidInputError(
+            f"joints[{k}]: the recorded flange pose is {1e3 * dt[k]:.1f} mm / {np.rad2deg(dr[k]):.2f} deg from the "
+            f"{arm.name} model's fk(joints) @ tool (the other views' mean tool frame); expected the same tool frame "
+            "in every view: is it the right robot, are the joints in order and in radians?", index=k)
+    return _Kinematics(arm, q, F0_inv, tool, free.astype(np.intp), float(np.deg2rad(prior_deg)))
+
+
 def _check_setup(setup: str) -> None:
     if setup not in SETUPS:
         raise InvalidInputError(f"setup: expected 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
@@ -1108,6 +1251,10 @@ def refine_reprojection(
     refine_intrinsics: bool | Sequence[str] = False,
     target_scale: float = 1.0,
     estimate_target_scale: bool = False,
+    joints: ArrayLike | None = None,
+    robot: Any = None,
+    joint_offsets: bool | Sequence[int] = True,
+    joint_offset_prior_deg: float = 2.0,
     robust_loss: str | RobustLoss | None = "huber",
     robust_threshold: float = 2.5,
     sigma_px: float | None = None,
@@ -1149,6 +1296,20 @@ def refine_reprojection(
         target's true size (from motions with rotation about differing axes): for a board whose printed size
         is unknown or wrong. Costs some translation precision when the size is right; reported as
         ``target_scale`` with its one-sigma ``target_scale_sigma``.
+    joints : array_like, shape (N, J), optional
+        The joint angles (radians) the controller recorded with each flange pose. With ``robot``, the joints'
+        zero-offset errors are estimated in the adjustment: a view's flange pose becomes
+        ``T_base_ee @ inv(fk(q)) @ fk(q + dq)``. Real arms' recorded poses carry such configuration-dependent
+        errors (joint zero offsets, joint elasticity under load), which per-view noise cannot model.
+    robot : DHRobot or str, optional
+        The arm's nominal kinematics (:func:`handeyecal.kinematics.get_robot`: ``"ur5e"``, ``"ur10e"``,
+        ``"panda"``, ``"fr3"``), needed with ``joints``.
+    joint_offsets : bool or sequence of int
+        Which joints' offsets to estimate (0-based). ``True``: all but the first and the last, whose offsets are
+        rotations about the base's and the flange's axis and so are absorbed by X and Y; ``False``: none.
+    joint_offset_prior_deg : float
+        One-sigma zero-mean prior on each estimated offset, degrees: keeps combinations the views do not
+        determine bounded (a calibrated arm's offsets are a fraction of a degree).
     robust_loss : {"huber", "cauchy"} or RobustLoss or None
         Loss on the corner residuals and the robot prior components (in sigmas).
     robust_threshold : float
@@ -1213,6 +1374,7 @@ def refine_reprojection(
             raise InvalidInputError(f"T_cam_target has {C_pnp.shape[0]} poses but T_base_ee has {n}")
     loss = _loss(robust_loss, robust_threshold)
     s_rob = _robot_sigma(sigma_robot)
+    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep)
     if not (np.isfinite(target_scale) and target_scale > 0):
         raise InvalidInputError(f"target_scale: expected a positive number, got {target_scale!r}")
     if C_pnp is not None and target_scale != 1.0:  # PnP with the nominal size: lengths scale with the target
@@ -1264,8 +1426,11 @@ def refine_reprojection(
     free, n_dist_out = _intrinsics_mask(camera, refine_intrinsics)
     intr = _Intrinsics.from_camera(camera, n_dist_out)
     names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
-             *(intr.names[i] for i in free), *(("target.log_scale",) if estimate_target_scale else ()))
+             *(intr.names[i] for i in free),
+             *((f"joint{j + 1}.offset" for j in kin.free) if kin is not None else ()),
+             *(("target.log_scale",) if estimate_target_scale else ()))
     s_target = float(target_scale)
+    dq_est = np.zeros(0 if kin is None else kin.free.size)
 
     # noise scales: corners, robot rotation, robot translation
     scales = np.array([
@@ -1277,6 +1442,8 @@ def refine_reprojection(
     floors = np.array([SIGMA_FLOORS["px"], SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]])
     if not robot_free:
         scales, estimate, floors = scales[:1], estimate[:1], floors[:1]
+    if kin is not None and kin.free.size:  # the joint-offset prior: a group of its own, with its sigma given
+        scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
 
     d_all = np.zeros((n, 6))
     corner_ok = np.ones(obs.n_points, bool)
@@ -1300,7 +1467,8 @@ def refine_reprojection(
         local[idx] = np.arange(idx.size)
         sel = active[obs.view] & corner_ok
         model = _ReprojectionModel(setup, obs.xyz_target[sel], obs.uv[sel], local[obs.view[sel]], E_rep[idx],
-                                   intr, free, X, Y, robot_free, estimate_target_scale, s_target)
+                                   intr, free, X, Y, robot_free, estimate_target_scale, s_target,
+                                   kin.subset(idx) if kin is not None else None, dq_est)
         robust_rows = model.corner_rows | (loss is not None)  # the prior rows are robust too
         x0 = np.zeros(model.n_params)
         if robot_free:
@@ -1312,6 +1480,8 @@ def refine_reprojection(
         X, Y, intr_fit, d, _ = model.unpack(state.x)
         intr = intr_fit
         s_prev, s_target = s_target, model.scale(state.x)
+        dq_est = model.joint_offsets(state.x)
+        E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
         if robot_free:
             d_all[idx] = d
         scales = state.scales
@@ -1322,7 +1492,7 @@ def refine_reprojection(
         if C_pnp is not None and s_target != s_prev:
             C_pnp = C_pnp.copy()
             C_pnp[:, :3, 3] *= s_target / s_prev
-        tests = _view_tests(setup, obs_s, E_rep, cand, X, Y, intr, float(scales[0]),
+        tests = _view_tests(setup, obs_s, E_kin, cand, X, Y, intr, float(scales[0]),
                             (float(scales[1]), float(scales[2])) if robot_free else None,
                             loss, C_pnp, alpha, corner_scale_limit, cov_xy=state.cov.gg[:12, :12],
                             in_fit=active[cand])
@@ -1390,9 +1560,15 @@ def refine_reprojection(
         sigma_robot_translation_m=float(scales[2]) if robot_free else 0.0,
         cov_shares=shares, log_scale_cov=log_scale_cov,
     )
-    E_est = E_rep.copy()
+    E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
+    E_est = E_kin.copy()
     if robot_free:
-        E_est[active] = E_rep[active] @ se3_exp(d_all[active])
+        E_est[active] = E_kin[active] @ se3_exp(d_all[active])
+    offsets = offsets_sigma = None
+    if kin is not None:
+        offsets, offsets_sigma = np.zeros(kin.q.shape[1]), np.full(kin.q.shape[1], np.nan)
+        offsets[kin.free] = dq_est
+        offsets_sigma[kin.free] = np.sqrt(np.diag(Cg)[model.iq : model.iq + model.nq])
     r_px = state.residuals[: 2 * model.M] * scales[0]
     rms = float(np.sqrt(np.sum(r_px**2) / max(model.M, 1)))
     red = {"corners": float(state.redundancy[0])}
@@ -1409,6 +1585,8 @@ def refine_reprojection(
         ransac=ransac_res, corner_inliers=corner_ok & active[obs.view],
         target_scale=s_target,
         target_scale_sigma=s_target * float(np.sqrt(Cg[-1, -1])) if estimate_target_scale else None,
+        joint_offsets=offsets, joint_offsets_sigma=offsets_sigma, robot=None if kin is None else kin.robot,
+        tool=None if kin is None else kin.tool,
     )
 
 

@@ -108,7 +108,8 @@ def predicted_T_cam_target(result: Mapping[str, Any]) -> dict[int, Array]:
     ----------
     result : mapping
         ``result.json`` content: ``setup``, ``hand_eye.matrix`` (``T_ee_cam`` or ``T_base_cam``), ``other.matrix``
-        (``T_base_target`` or ``T_ee_target``) and ``views[i].T_base_ee`` (metres).
+        (``T_base_target`` or ``T_ee_target``) and ``views[i].T_base_ee`` (metres), or ``views[i].T_base_ee_model``
+        when the calibration corrected the recorded poses (estimated joint offsets).
 
     Returns
     -------
@@ -122,7 +123,8 @@ def predicted_T_cam_target(result: Mapping[str, Any]) -> dict[int, Array]:
     Y = _matrix(result.get("other") or {}, "matrix", "other")
     out: dict[int, Array] = {}
     for v in result.get("views", []):
-        T_base_ee = _matrix(v, "T_base_ee", f"views[{v.get('index')}]")
+        key = "T_base_ee_model" if v.get("T_base_ee_model") is not None else "T_base_ee"
+        T_base_ee = _matrix(v, key, f"views[{v.get('index')}]")
         if setup == "eye_in_hand":
             out[int(v["index"])] = invert(T_base_ee @ X) @ Y
         elif setup == "eye_to_hand":

@@ -1,0 +1,196 @@
+"""Read the robot's joint angles per view (the ``joints`` config block), for the joint-offset refinement.
+
+One row of J numbers per view, in view order, from one text/CSV file (``file:``; whitespace, commas or semicolons,
+``#`` comments, an optional header line) or one JSON/YAML file per view (``files:`` with ``json_key``, e.g.
+Franka's ``joint_pose``). Angles in radians unless ``angle_unit: deg``. ``model`` names the arm's nominal
+kinematics (:data:`handeyecal.kinematics.ROBOTS`). A row that cannot be read is a
+:class:`~handeyecal.errors.DataError` naming its file and line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ConfigError, DataError
+from . import expand_paths, parse_yaml, read_text
+from .poses import check_keys
+
+__all__ = ["JOINT_KEYS", "JointSpec", "JointTable", "load_joints"]
+
+#: Keys of the ``joints`` config block.
+JOINT_KEYS = ("model", "file", "files", "json_key", "angle_unit")
+
+
+@dataclass(frozen=True)
+class JointSpec:
+    """Where the joint angles are (the ``joints`` config block).
+
+    Parameters
+    ----------
+    model : str
+        Built-in arm (``ur5e``, ``ur10e``, ``panda``, ``fr3``): the nominal kinematics the offsets refer to.
+    paths : tuple of Path
+        One file with a row per view (``one_per_file=False``) or one file per view, in view order.
+    one_per_file : bool
+    json_key : str or None
+        Key of the joint angles in each JSON/YAML file.
+    angle_unit : {"rad", "deg"}
+    """
+
+    model: str
+    paths: tuple[Path, ...]
+    one_per_file: bool = False
+    json_key: str | None = None
+    angle_unit: str = "rad"
+
+    @classmethod
+    def from_config(cls, block: Any, base_dir: str | os.PathLike[str]) -> JointSpec:
+        """Check a ``joints`` block; paths relative to ``base_dir``.
+
+        Raises
+        ------
+        ConfigError
+            Unknown key, unknown model, both or neither of ``file``/``files``, a glob matching nothing.
+        """
+        from ..kinematics import ROBOTS
+
+        if not isinstance(block, Mapping):
+            raise ConfigError(f"joints: expected a mapping with 'model' and 'file' or 'files', got {block!r}")
+        check_keys(block, JOINT_KEYS, "joints")
+        model = str(block.get("model", "")).strip().lower()
+        if model not in ROBOTS:
+            raise ConfigError(
+                f"joints.model: expected one of {', '.join(sorted(ROBOTS))} (the arm's kinematics), "
+                f"got {block.get('model')!r}"
+            )
+        if ("file" in block) == ("files" in block):
+            raise ConfigError("joints: give exactly one of 'file' (one row per view) or 'files' (one file per view)")
+        one = "files" in block
+        paths = expand_paths(block["files"] if one else block["file"], base_dir, "joints.files" if one else
+                             "joints.file")
+        if not one and len(paths) != 1:
+            raise ConfigError(f"joints.file: expected one file, the pattern matches {len(paths)}; use 'files'")
+        key = block.get("json_key")
+        if key is not None and not isinstance(key, str):
+            raise ConfigError(f"joints.json_key: expected a key name, got {key!r}")
+        unit = block.get("angle_unit", "rad")
+        if unit not in ("rad", "deg"):
+            raise ConfigError(f"joints.angle_unit: expected rad or deg, got {unit!r}")
+        return cls(model, paths, one, key, unit)
+
+
+@dataclass(frozen=True)
+class JointTable:
+    """Joint angles per view.
+
+    Attributes
+    ----------
+    q : ndarray, shape (N, J)
+        Radians.
+    sources : tuple of str
+        ``file:line`` (or file name) of each row.
+    """
+
+    q: NDArray[np.float64]
+    sources: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+
+def _numbers(text: str) -> list[str]:
+    return [p for p in re.split(r"[,;\s]+", text.strip()) if p]
+
+
+def _row(values: Any, where: str, n_joints: int) -> list[float]:
+    if isinstance(values, Mapping) and "data" in values:
+        values = values["data"]
+    try:
+        row = [float(v) for v in np.asarray(values, dtype=object).ravel()]
+    except (TypeError, ValueError):
+        raise DataError(f"{where}: expected {n_joints} joint angles, found {values!r}") from None
+    if len(row) != n_joints:
+        raise DataError(f"{where}: expected {n_joints} joint angles, found {len(row)}")
+    if not np.all(np.isfinite(row)):
+        raise DataError(f"{where}: joint angles contain NaN or infinity")
+    return row
+
+
+def load_joints(spec: JointSpec, n_views: int) -> JointTable:
+    """Read the joint angles of every view.
+
+    Parameters
+    ----------
+    spec : JointSpec
+    n_views : int
+        Number of views (one row each).
+
+    Returns
+    -------
+    JointTable
+
+    Raises
+    ------
+    DataError
+        A row that is not J numbers (file and line named), a missing key, a row count other than ``n_views``.
+    """
+    from ..kinematics import get_robot
+
+    J = get_robot(spec.model).n_joints
+    rows: list[list[float]] = []
+    sources: list[str] = []
+    if not spec.one_per_file:
+        path = spec.paths[0]
+        for k, line in enumerate(read_text(path, "joints").splitlines(), start=1):
+            text = line.split("#", 1)[0].strip()
+            if not text:
+                continue
+            parts = _numbers(text)
+            try:
+                [float(p) for p in parts]
+            except ValueError:
+                if not rows:  # a header line
+                    continue
+                raise DataError(f"{path.name} line {k}: expected {J} joint angles, found {text!r}") from None
+            rows.append(_row(parts, f"{path.name} line {k}", J))
+            sources.append(f"{path.name}:{k}")
+    else:
+        for path in spec.paths:
+            text = read_text(path, "joints")
+            if path.suffix.lower() == ".json":
+                try:
+                    doc = json.loads(text)
+                except json.JSONDecodeError as exc:
+                    raise DataError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+            elif path.suffix.lower() in (".yaml", ".yml"):
+                doc = parse_yaml(text, str(path))
+            else:
+                doc = _numbers(text.split("#", 1)[0])
+            if spec.json_key is not None:
+                if not isinstance(doc, Mapping) or spec.json_key not in doc:
+                    raise DataError(f"{path}: no key {spec.json_key!r} (joints.json_key)")
+                doc = doc[spec.json_key]
+            rows.append(_row(doc, str(path.name), J))
+            sources.append(str(path))
+    if len(rows) != n_views:
+        where = spec.paths[0].name if not spec.one_per_file else f"{len(spec.paths)} joints files"
+        raise DataError(f"{where}: {len(rows)} joint rows but {n_views} views")
+    q = np.asarray(rows, dtype=np.float64)
+    if spec.angle_unit == "deg":
+        q = np.deg2rad(q)
+    elif np.abs(q).max() > 2 * np.pi + 1e-6:
+        k = int(np.argmax(np.abs(q).max(axis=1)))
+        raise DataError(
+            f"{sources[k]}: joint angle {np.abs(q[k]).max():.4g} is beyond 2 pi; are the angles in degrees? "
+            "(set joints.angle_unit: deg)"
+        )
+    return JointTable(q, tuple(sources))

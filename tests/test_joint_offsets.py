@@ -1,0 +1,158 @@
+"""Joint zero-offset errors of the arm, estimated in the reprojection adjustment from the recorded joint angles.
+
+Ground truth: the simulator's arm (UR5e DH) with systematic joint offsets (``KinematicErrors.delta_theta_deg``):
+the images come from the true arm, the controller reports the nominal model's pose of its joint readings. The
+estimated offsets must match the simulator's within their reported uncertainty, and X must be recovered as if the
+robot had no systematic error. The kinematics' derivatives are checked against finite differences, and the Panda
+model against the Franka dataset's recorded poses.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from handeyecal.cli import main
+from handeyecal.errors import InvalidInputError
+from handeyecal.kinematics import PANDA, UR5E, UR10E
+from handeyecal.refine import CornerObservations, refine_reprojection, tangent_error
+from handeyecal.refine.reprojection import _Intrinsics, _Kinematics, _ReprojectionModel
+from handeyecal.se3 import invert, se3_exp, se3_log
+from handeyecal.simulate import KinematicErrors, NoiseModel
+from handeyecal.simulate.dataset import read_ground_truth, render_dataset, simulate_dataset
+from realdata import DATASETS_DIR
+
+OFFSETS_DEG = (0.0, 0.25, -0.2, 0.3, -0.15, 0.0)  # joints 2-5 off; 1 and 6 are absorbed by X and Y
+
+
+@pytest.mark.parametrize("robot", [UR5E, UR10E, PANDA], ids=lambda r: r.name)
+def test_joint_twists_match_finite_differences(robot):
+    q = np.random.default_rng(0).uniform(-2, 2, size=(5, robot.n_joints))
+    T, K = robot.joint_twists(q)
+    np.testing.assert_allclose(T, robot.fk(q), atol=1e-15)
+    h = 1e-6
+    for j in range(robot.n_joints):
+        e = np.zeros(robot.n_joints)
+        e[j] = h
+        col = se3_log(invert(robot.fk(q - e)) @ robot.fk(q + e)) / (2 * h)
+        np.testing.assert_allclose(K[:, :, j], col, atol=1e-8)
+
+
+def test_panda_model_reproduces_the_franka_controllers_poses():
+    root = DATASETS_DIR / "franka-charuco-kvasios" / "data" / "captured-data"
+    if not root.is_dir():
+        pytest.skip(f"public dataset not available at {root}")
+    docs = [json.loads(p.read_text()) for p in sorted(root.glob("pose_*/data.json"))]
+    q = np.array([d["joint_pose"] for d in docs])
+    E = np.array([np.array(d["O_T_EE"]).reshape(4, 4) for d in docs])
+    tool = invert(PANDA.fk(q)) @ E  # O_T_EE = fk(q) @ Franka Hand TCP: the same constant in every view
+    assert np.abs(tool - tool[0]).max() < 1e-9
+    np.testing.assert_allclose(tool[0][:3, 3], [0.0, 0.0, 0.1034], atol=1e-6)
+
+
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+@pytest.mark.parametrize("robot_free", [True, False])
+def test_model_jacobian_with_joint_offsets_matches_finite_differences(setup, robot_free):
+    from test_refine_reprojection import CAM, dense_jacobian, simulate
+
+    scene, obs, E = simulate(setup, n_views=4, seed=2)
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(4, 6))
+    tool = se3_exp(np.array([0.3, -0.2, 0.5, 0.01, 0.02, 0.1]))  # a TCP frame that is not the flange
+    kin = _Kinematics(UR5E, q, invert(UR5E.fk(q)), tool, np.arange(1, 5), np.deg2rad(2.0))
+    model = _ReprojectionModel(setup, obs.xyz_target, obs.uv, obs.view, E, _Intrinsics.from_camera(CAM),
+                               np.zeros(0, np.intp), scene.X, scene.Y, robot_free, True, 1.03, kin, np.full(4, 0.01))
+    x = rng.normal(size=model.n_params) * 1e-2
+    J = dense_jacobian(model, x) if robot_free else model.evaluate(x)[1]
+    J_fd = np.empty_like(J)
+    h = 1e-6
+    for j in range(model.n_params):
+        e = np.zeros(model.n_params)
+        e[j] = h
+        J_fd[:, j] = (model.evaluate(x + e)[0] - model.evaluate(x - e)[0]) / (2 * h)
+    scale = np.abs(J_fd).max(axis=0) + 1e-12
+    assert np.max(np.abs(J - J_fd).max(axis=0) / scale) < 5e-6
+
+
+def _arm_views(setup, seed, n_views=16, sigma_px=0.2):
+    """A UR5e whose joints 2-5 are off by OFFSETS_DEG; corners projected exactly plus pixel noise."""
+    data = render_dataset(setup=setup, n_views=n_views, seed=seed, robot="ur5e",
+                          kinematics=KinematicErrors(delta_theta_deg=OFFSETS_DEG),
+                          noise=NoiseModel(robot_rot_deg=0.005, robot_trans_mm=0.02))
+    rng = np.random.default_rng(seed)
+    obj = data.target.object_points()
+    uv = [u + rng.normal(scale=sigma_px, size=u.shape) for u in data.point_uv]
+    obs = CornerObservations.from_views(data.point_ids, uv, obj)
+    return data, obs
+
+
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+def test_joint_offsets_are_recovered_and_x_with_them(setup):
+    data, obs = _arm_views(setup, seed=3)
+    E, q = data.T_base_ee_reported, data.q_reported
+    res = refine_reprojection(obs, E, data.camera, setup, T_cam_target=data.scene.T_cam_target, joints=q,
+                              robot="ur5e")
+    est, sig = np.rad2deg(res.joint_offsets), np.rad2deg(res.joint_offsets_sigma)
+    assert np.isnan(sig[[0, 5]]).all() and est[0] == est[5] == 0.0
+    truth = np.array(OFFSETS_DEG)
+    assert np.all(np.abs(est[1:5] - truth[1:5]) < 4.0 * sig[1:5]), (est, sig)
+    assert np.all(sig[1:5] < 0.05)
+    cov = res.uncertainty.cov_X
+    assert np.all(np.abs(tangent_error(res.X, data.scene.X)) < 4.5 * np.sqrt(np.diag(cov)))
+    # the same data without the joint angles: the systematic error lands in X and in the robot noise
+    plain = refine_reprojection(obs, E, data.camera, setup, T_cam_target=data.scene.T_cam_target)
+    assert plain.sigma_robot_rotation_deg > 3 * res.sigma_robot_rotation_deg
+    e_plain = np.linalg.norm(tangent_error(plain.X, data.scene.X)[3:])
+    e_kin = np.linalg.norm(tangent_error(res.X, data.scene.X)[3:])
+    assert e_kin < e_plain
+
+
+def test_joint_inputs_are_checked():
+    data, obs = _arm_views("eye_in_hand", seed=4, n_views=6)
+    E, q = data.T_base_ee_reported, data.q_reported
+    args = (obs, E, data.camera, "eye_in_hand")
+    with pytest.raises(InvalidInputError, match="joints: given without robot"):
+        refine_reprojection(*args, T_cam_target=data.scene.T_cam_target, joints=q)
+    with pytest.raises(InvalidInputError, match=r"joints: expected shape \(6, 7\)"):
+        refine_reprojection(*args, T_cam_target=data.scene.T_cam_target, joints=q, robot="panda")
+    swapped = q[:, ::-1]  # joints in the wrong order: the poses no longer belong to them
+    with pytest.raises(InvalidInputError, match="is it the right robot, are the joints in order and in radians"):
+        refine_reprojection(*args, T_cam_target=data.scene.T_cam_target, joints=swapped, robot="ur5e")
+
+
+def test_joints_config_block_end_to_end(tmp_path, capsys):
+    out = tmp_path / "data"
+    simulate_dataset(out, setup="eye_in_hand", n_views=14, seed=5, robot="ur5e",
+                     kinematics=KinematicErrors(delta_theta_deg=OFFSETS_DEG),
+                     noise=NoiseModel(robot_rot_deg=0.005, robot_trans_mm=0.02))
+    cfg = out / "config.yaml"
+    base = cfg.read_text()
+    cfg.write_text(base + "joints: {model: ur5e, file: robot_joints.csv}\n")
+    assert main(["calibrate", str(cfg), "--out", str(tmp_path / "o"), "--quiet", "--no-report"]) == 0
+    data = json.loads((tmp_path / "o" / "result.json").read_text())
+    kin = data["refinement"]["kinematics"]
+    truth = read_ground_truth(out)
+    est = np.array(kin["joint_offsets_deg"])
+    sig = np.array([np.nan if s is None else s for s in kin["joint_offsets_sigma_deg"]])
+    assert np.all(np.abs(est[1:5] - np.array(OFFSETS_DEG)[1:5]) < 4.0 * sig[1:5]), (est, sig)
+    X = np.array(data["hand_eye"]["matrix"])
+    sigma_mm = np.array(data["uncertainty"]["T_ee_cam"]["sigma_translation_mm"])
+    assert np.all(np.abs(tangent_error(X, truth.X)[3:]) * 1e3 < 4.5 * sigma_mm)
+    # config errors: one line, exit 2 or 3, no traceback
+    capsys.readouterr()
+    cfg.write_text(base + "joints: {model: ur3, file: robot_joints.csv}\n")
+    assert main(["calibrate", str(cfg), "--out", str(tmp_path / "e1"), "--quiet"]) == 2
+    assert "joints.model: expected one of fr3, panda, ur10e, ur5e" in capsys.readouterr().err
+    lines = (out / "robot_joints.csv").read_text().splitlines()
+    shutil.copy(out / "robot_joints.csv", out / "short.csv")
+    (out / "short.csv").write_text("\n".join(lines[:-1]) + "\n")
+    cfg.write_text(base + "joints: {model: ur5e, file: short.csv}\n")
+    assert main(["calibrate", str(cfg), "--out", str(tmp_path / "e2"), "--quiet"]) == 3
+    assert "short.csv: 13 joint rows but 14 views" in capsys.readouterr().err
+    (out / "bad.csv").write_text("\n".join([*lines[:3], "0.1, 0.2, oops, 0.4, 0.5, 0.6", *lines[4:]]) + "\n")
+    cfg.write_text(base + "joints: {model: ur5e, file: bad.csv}\n")
+    assert main(["calibrate", str(cfg), "--out", str(tmp_path / "e3"), "--quiet"]) == 3
+    assert "bad.csv line 4: expected 6 joint angles" in capsys.readouterr().err
