@@ -223,3 +223,31 @@ def test_target_scale_mode_is_checked(demo_copy, tmp_path, capsys):
     cfg.write_text(cfg.read_text() + "refine: {target_scale: yes}\n")
     code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and "refine.target_scale: expected one of auto, estimate, fixed, got True" in _error_line(err)
+
+
+def test_inverted_robot_poses_are_named_and_the_advised_key_fixes_them(demo_copy, tmp_path, capsys):
+    # the controller exported the base in the flange frame (T_ee_base): the checks say so and name the fix,
+    # robot_poses: {invert: true}, which gives the ground truth back
+    from handeyecal.io.poses import load_poses
+    from handeyecal.se3 import invert
+
+    cfg = demo_copy / "config.yaml"
+    poses = load_poses({"file": str(demo_copy / "robot_poses.csv"), "format": "xyz_quat", "quaternion_order": "wxyz"})
+    Ti = invert(poses.T)
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(Ti[:, :3, :3]).as_quat(scalar_first=True)
+    rows = ["x,y,z,qw,qx,qy,qz"] + [",".join(f"{v:.12g}" for v in (*t, *qq)) for t, qq in zip(Ti[:, :3, 3], q)]
+    (demo_copy / "robot_poses.csv").write_text("\n".join(rows) + "\n")
+    code, _, _ = _run(["calibrate", str(cfg), "--out", str(tmp_path / "bad"), "--quiet", "--no-report"], capsys)
+    data = json.loads((tmp_path / "bad" / "result.json").read_text())
+    assert code == 3
+    finding = next(f for f in data["checks"]["findings"] if f["code"] == "inverted_robot_poses")
+    assert "robot_poses: {invert: true}" in finding["advice"]
+    cfg.write_text(cfg.read_text().replace("angle_unit: rad}", "angle_unit: rad, invert: true}"))
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "good"), "--quiet", "--no-report"], capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "good" / "result.json").read_text())
+    assert not [f for f in data["checks"]["findings"] if f["code"] == "inverted_robot_poses"]
+    truth = read_ground_truth(demo_copy)
+    assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0

@@ -94,6 +94,7 @@ SPEC_KEYS = (
     "json_key",
     "matrix_order",
     "columns",
+    "invert",
 )
 
 
@@ -150,6 +151,9 @@ class PoseSpec:
         (``x, y, z``, ``qw..qz``, ``rx, ry, rz``, ``roll, pitch, yaw``).
     preset : {"ur", "kuka", "abb", "fanuc"}, optional
         The vendor preset the fields came from (informational; :meth:`from_config` applies it).
+    invert : bool
+        The file holds the inverse of the expected pose (the base in the flange frame, ``T_ee_base``, or the
+        camera in the target frame): every pose is inverted after reading.
     what : str
         Name used in messages (``"robot_poses"``).
     """
@@ -166,6 +170,7 @@ class PoseSpec:
     columns: tuple[str, ...] | None = None
     preset: str | None = None
     what: str = "poses"
+    invert: bool = False
     max_translation_m: float = field(default=MAX_TRANSLATION_M, repr=False)
 
     def __post_init__(self) -> None:
@@ -277,6 +282,10 @@ class PoseSpec:
         if block.get("json_key") is not None:
             jk = block["json_key"]
             fields["json_key"] = jk if isinstance(jk, str) else tuple(jk) if isinstance(jk, Sequence) else jk
+        if "invert" in block:
+            if not isinstance(block["invert"], bool):
+                raise ConfigError(f"{what}.invert: expected true or false, got {block['invert']!r}")
+            fields["invert"] = block["invert"]
         if block.get("columns") is not None:
             cols = block["columns"]
             if isinstance(cols, str) or not isinstance(cols, Sequence):
@@ -364,6 +373,10 @@ def load_poses(
         raise DataError(f"{spec.what}: no pose found in {', '.join(display[p] for p in spec.paths)}")
     T = np.stack([_record_to_transform(r, spec) for r in records])
     _check_table_units(T, records, spec)
+    if spec.invert:
+        from ..se3 import invert
+
+        T = invert(T)
     if spec.one_per_file:
         names = tuple(_per_file_names(spec.paths))
     else:
