@@ -228,16 +228,17 @@ def test_target_scale_mode_is_checked(demo_copy, tmp_path, capsys):
 def test_inverted_robot_poses_are_named_and_the_advised_key_fixes_them(demo_copy, tmp_path, capsys):
     # the controller exported the base in the flange frame (T_ee_base): the checks say so and name the fix,
     # robot_poses: {invert: true}, which gives the ground truth back
+    from scipy.spatial.transform import Rotation
+
     from handeyecal.io.poses import load_poses
     from handeyecal.se3 import invert
 
     cfg = demo_copy / "config.yaml"
     poses = load_poses({"file": str(demo_copy / "robot_poses.csv"), "format": "xyz_quat", "quaternion_order": "wxyz"})
     Ti = invert(poses.T)
-    from scipy.spatial.transform import Rotation
-
     q = Rotation.from_matrix(Ti[:, :3, :3]).as_quat(scalar_first=True)
-    rows = ["x,y,z,qw,qx,qy,qz"] + [",".join(f"{v:.12g}" for v in (*t, *qq)) for t, qq in zip(Ti[:, :3, 3], q)]
+    rows = ["x,y,z,qw,qx,qy,qz"] + [",".join(f"{v:.12g}" for v in (*t, *qq))
+                                    for t, qq in zip(Ti[:, :3, 3], q, strict=True)]
     (demo_copy / "robot_poses.csv").write_text("\n".join(rows) + "\n")
     code, _, _ = _run(["calibrate", str(cfg), "--out", str(tmp_path / "bad"), "--quiet", "--no-report"], capsys)
     data = json.loads((tmp_path / "bad" / "result.json").read_text())
