@@ -252,3 +252,13 @@ def test_inverted_robot_poses_are_named_and_the_advised_key_fixes_them(demo_copy
     assert not [f for f in data["checks"]["findings"] if f["code"] == "inverted_robot_poses"]
     truth = read_ground_truth(demo_copy)
     assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0
+
+
+def test_intrinsics_for_another_resolution_are_refused(demo_copy, tmp_path, capsys):
+    intr = demo_copy / "intrinsics.yaml"
+    intr.write_text(intr.read_text().replace("image_width: 640", "image_width: 1280").replace(
+        "image_height: 480", "image_height: 960"))
+    code, _, err = _run(["calibrate", str(demo_copy / "config.yaml"), "--out", str(tmp_path / "o")], capsys)
+    assert code == 3
+    line = _error_line(err)
+    assert "view_00.png: image is 640x480 pixels but the intrinsics are for 1280x960" in line, line

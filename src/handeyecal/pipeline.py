@@ -513,13 +513,36 @@ def _image_views(
             f"the {target.type} target was found in none of the {len(detections)} images (first: {first})"
         )
     if config.camera is not None:
-        camera, source, intr_rms = config.camera, "given", None
+        camera, source, intr_rms = _camera_for_images(config.camera, detections), "given", None
     else:
         camera, intr_rms, _ = calibrate_intrinsics(detections, target, model=config.camera_model)
         source = "calibrated"
     detections = resolve_flips(detections, target, camera=camera, T_base_ee=T_base_ee)
     poses = estimate_target_poses(detections, target, camera)
     return camera, source, intr_rms, list(detections), poses
+
+
+def _camera_for_images(camera: CameraModel, detections: Sequence[Any]) -> CameraModel:
+    """The given intrinsics, checked against the images' size (or given it when they do not say theirs).
+
+    Raises
+    ------
+    DataError
+        An image whose size differs from the one the intrinsics are for (calibrated at another resolution).
+    """
+    sized = [d for d in detections if any(d.image_size)]
+    if not sized:
+        return camera
+    if camera.width and camera.height:
+        for d in sized:
+            if tuple(d.image_size) != (camera.width, camera.height):
+                raise DataError(
+                    f"{d.image}: image is {d.image_size[0]}x{d.image_size[1]} pixels but the intrinsics are for "
+                    f"{camera.width}x{camera.height}; calibrate the camera at the resolution of the images"
+                )
+        return camera
+    w, h = sized[0].image_size
+    return replace(camera, width=int(w), height=int(h))
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -608,6 +608,37 @@ def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorner
     return "\n".join(parts)
 
 
+def _refinement_block(ref: Mapping[str, Any]) -> str:
+    """The maximum-likelihood adjustment's model figures: noise estimates, the target's measured size, joint offsets."""
+    noise = ref.get("noise") or {}
+    if not noise:
+        return ""
+    est = noise.get("estimated") or {}
+    rows = [
+        f"<tr><th>corner noise [px]</th><td class='num'>{_num(noise.get('sigma_px'), 3)}</td>"
+        f"<td>{'estimated' if est.get('px') else 'given'}</td></tr>",
+        f"<tr><th>robot noise [deg / mm]</th><td class='num'>{_num(noise.get('sigma_robot_rotation_deg'), 3)} / "
+        f"{_num(noise.get('sigma_robot_translation_mm'), 3)}</td><td>{'estimated' if est.get('robot') else 'given'}"
+        "</td></tr>",
+    ]
+    tgt = ref.get("target") or {}
+    if tgt.get("estimated") and tgt.get("measured_size_mm") is not None:
+        rows.append(
+            f"<tr><th>target size [mm]</th><td class='num'>{_num(tgt['measured_size_mm'], 3)} ± "
+            f"{_num(tgt.get('measured_size_sigma_mm'), 3)}</td><td>measured from the robot's motion (configured "
+            f"{_num(tgt.get('configured_size_mm'), 3)})</td></tr>"
+        )
+    kin = ref.get("kinematics") or {}
+    for j in kin.get("joints_estimated", []):
+        rows.append(
+            f"<tr><th>joint {j} offset [deg]</th><td class='num'>{_num(kin['joint_offsets_deg'][j - 1], 3)} ± "
+            f"{_num(kin['joint_offsets_sigma_deg'][j - 1], 3)}</td><td>{_e(kin.get('robot'))}, from the joint "
+            "angles</td></tr>"
+        )
+    return ("<h3>Refinement model</h3><table class='grid small'><thead><tr><th></th><th>value</th><th>how</th>"
+            f"</tr></thead><tbody>{''.join(rows)}</tbody></table>")
+
+
 def _details_section(result: Mapping[str, Any]) -> str:
     parts = ['<section id="details"><h2>Details</h2><div class="two">']
     res = result.get("residuals") or {}
@@ -630,6 +661,7 @@ def _details_section(result: Mapping[str, Any]) -> str:
             "<h3>Closed-form candidates</h3><table class='grid small'><thead><tr><th>method</th>"
             f"<th>RMS rotation [deg]</th><th>RMS translation [mm]</th></tr></thead><tbody>{rows}</tbody></table>"
         )
+    left.append(_refinement_block(result.get("refinement") or {}))
     left.append("</div>")
     parts += left
     right = ["<div>"]
