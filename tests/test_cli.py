@@ -49,6 +49,12 @@ def test_calibrate_demo_recovers_ground_truth_within_noise(demo_copy, tmp_path, 
     bad = next(v for v in views if not v["used"])
     assert bad["image"].endswith("view_02.png") and "no chessboard 9x6 found" in bad["reason"]
     assert "T_ee_cam" in stdout and "view_02.png" in stdout
+    # the intrinsics used, for ROS: camera_info.yaml reads back as the result's camera
+    from handeyecal.io import load_intrinsics
+
+    cam = load_intrinsics(out / "camera_info.yaml")
+    np.testing.assert_array_equal(cam.K, np.array(data["intrinsics"]["K"]))
+    assert (cam.width, cam.height) == (640, 480)
 
 
 def test_json_output_is_the_result_file(demo_copy, tmp_path, capsys):

@@ -268,3 +268,30 @@ def test_invalid_values_are_data_errors_naming_the_file(tmp_path):
     h = _write_opencv(tmp_path / "d14.yml", {"camera_matrix": K, "distortion_coefficients": np.r_[D8, 0.01, 0, 0, 0]})
     with pytest.raises(ConfigError, match=r"d14\.yml: 12 distortion coefficients with non-zero thin-prism"):
         load_intrinsics(h)
+
+
+@pytest.mark.parametrize(
+    ("dist", "model"),
+    [([-0.1, 0.02, 0.001, -0.002, 0.003], "pinhole"), ([-0.1, 0.02, 0.001, -0.002], "pinhole"),
+     ([-0.1, 0.02, 0.001, -0.002, 0.003, 0.1, 0.2, 0.3], "pinhole"), ([0.1, -0.02, 0.003, -0.001], "fisheye")],
+)
+def test_ros_camera_info_written_is_read_back_exactly(dist, model, tmp_path):
+    import yaml
+
+    from handeyecal.io.intrinsics import camera_info_yaml_text
+
+    cam = CameraModel(K=[[500.123456789, 0, 320.5], [0, 501.25, 240.75], [0, 0, 1]], dist=dist, width=640, height=480,
+                      model=model)
+    text = camera_info_yaml_text(cam, "wrist_camera", "written by a test")
+    doc = yaml.safe_load(text)  # the plain YAML that camera_calibration_parsers reads
+    assert doc["camera_name"] == "wrist_camera"
+    assert doc["distortion_model"] == {"fisheye": "equidistant"}.get(model, "plumb_bob" if len(dist) < 8
+                                                                     else "rational_polynomial")
+    assert doc["projection_matrix"]["data"][:3] == [500.123456789, 0.0, 320.5]
+    p = tmp_path / "camera_info.yaml"
+    p.write_text(text)
+    back = load_intrinsics(p)
+    assert back.model == model and (back.width, back.height) == (640, 480)
+    np.testing.assert_array_equal(back.K, cam.K)
+    np.testing.assert_array_equal(back.dist[: len(dist)], cam.dist)
+    assert not np.any(back.dist[len(dist):])

@@ -675,6 +675,15 @@ def write_outputs(
         other = (res.Y, frames["ee"], frames["target"])
     prov = data["provenance"]
     write_exports(out, res.X, parent, child, other=other, provenance=prov)
+    if data["intrinsics"] is not None:  # the camera the result was computed with (refined, calibrated or given)
+        from .io.intrinsics import camera_info_yaml_text
+
+        intr = data["intrinsics"]
+        cam = CameraModel(K=np.asarray(intr["K"]), dist=np.asarray(intr["dist"]), width=intr["width"],
+                          height=intr["height"], model=intr["model"])
+        atomic_write_text(out / "camera_info.yaml", camera_info_yaml_text(
+            cam, frames["camera"], f"ROS camera_info of the intrinsics used ({intr['source']}); handeyecal "
+            f"{prov['version']}, {prov['created']}"))
     if run.detections:
         write_thumbnails(data, run.detections, run.config.image_paths, out)
     atomic_write_text(out / "result.json", json.dumps(data, indent=2) + "\n")

@@ -1,4 +1,5 @@
-"""Load camera intrinsics into :class:`handeyecal.camera.CameraModel`, and save them as OpenCV FileStorage YAML.
+"""Load camera intrinsics into :class:`handeyecal.camera.CameraModel`; save them as OpenCV FileStorage YAML and as
+ROS ``camera_info`` YAML.
 
 Readable sources (the key names are matched as listed; a file holding two different values under two aliases is
 rejected rather than one picked):
@@ -39,7 +40,7 @@ from ..errors import ConfigError, DataError, InvalidInputError
 from . import parse_yaml, read_text, to_float
 from .atomic import atomic_write_text
 
-__all__ = ["load_intrinsics", "save_intrinsics_yaml"]
+__all__ = ["camera_info_yaml_text", "load_intrinsics", "save_intrinsics_yaml"]
 
 _K_KEYS = (
     "camera_matrix",
@@ -187,6 +188,48 @@ def intrinsics_yaml_text(
     fs.write("distortion_model", dist_model)
     fs.write("distortion_coefficients", dist.reshape(1, -1))
     return fs.releaseAndGetString()
+
+
+def camera_info_yaml_text(camera: CameraModel, camera_name: str = "camera", comment: str = "") -> str:
+    """ROS ``camera_info`` YAML (the ``camera_calibration_parsers`` layout ``camera_info_manager`` loads).
+
+    ``distortion_model``: ``plumb_bob`` (k1 k2 p1 p2 k3; fewer coefficients padded with zeros),
+    ``rational_polynomial`` (8) or ``equidistant`` (fisheye k1..k4). Unrectified monocular camera: identity
+    ``rectification_matrix``, ``projection_matrix = [K | 0]``. :func:`load_intrinsics` reads it back exactly.
+
+    Parameters
+    ----------
+    camera : CameraModel
+    camera_name : str
+        ``camera_name`` field (the camera's ROS name, usually its frame or driver name).
+    comment : str
+        Comment lines at the top.
+    """
+    dist = np.asarray(camera.dist, dtype=np.float64).ravel()
+    if camera.model == "fisheye":
+        model = "equidistant"
+    elif dist.size == 8:
+        model = "rational_polynomial"
+    else:
+        model = "plumb_bob"
+        dist = np.concatenate([dist, np.zeros(5 - dist.size)])
+    K = np.asarray(camera.K, dtype=np.float64)
+    P = np.concatenate([K, np.zeros((3, 1))], axis=1)
+
+    def mat(name: str, a: np.ndarray) -> str:
+        data = ", ".join(repr(float(v)) for v in a.ravel())
+        return f"{name}:\n  rows: {a.shape[0]}\n  cols: {a.shape[1]}\n  data: [{data}]\n"
+
+    head = "".join(f"# {line}\n" for line in comment.splitlines() if comment)
+    return (
+        head
+        + f"image_width: {int(camera.width)}\nimage_height: {int(camera.height)}\ncamera_name: {camera_name}\n"
+        + mat("camera_matrix", K)
+        + f"distortion_model: {model}\n"
+        + mat("distortion_coefficients", dist.reshape(1, -1))
+        + mat("rectification_matrix", np.eye(3))
+        + mat("projection_matrix", P)
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------------
