@@ -156,3 +156,21 @@ def test_joints_config_block_end_to_end(tmp_path, capsys):
     cfg.write_text(base + "joints: {model: ur5e, file: bad.csv}\n")
     assert main(["calibrate", str(cfg), "--out", str(tmp_path / "e3"), "--quiet"]) == 3
     assert "bad.csv line 4: expected 6 joint angles" in capsys.readouterr().err
+
+
+def test_joints_are_never_silently_ignored(tmp_path):
+    from handeyecal.errors import ConfigError
+    from handeyecal.io.config import parse_config
+
+    (tmp_path / "poses.csv").write_text("0,0,0,1,0,0,0\n")
+    (tmp_path / "img.png").write_bytes(b"")
+    (tmp_path / "j.csv").write_text("0,0,0,0,0,0\n")
+    base = {"setup": "eye_in_hand", "images": "img.png", "target": {"type": "chessboard", "cols": 9, "rows": 6,
+            "square": 0.025}, "robot_poses": {"file": "poses.csv", "format": "xyz_quat", "quaternion_order": "wxyz"},
+            "joints": {"model": "ur5e", "file": "j.csv"}}
+    parse_config(base, tmp_path)  # images + method auto: used
+    with pytest.raises(ConfigError, match="joints: the joint offsets are estimated in the reprojection adjustment"):
+        parse_config({**base, "method": "park"}, tmp_path)
+    no_joints = {k: v for k, v in base.items() if k != "joints"}
+    with pytest.raises(ConfigError, match=r"refine\.joint_offsets: needs a joints block"):
+        parse_config({**no_joints, "refine": {"joint_offsets": True}}, tmp_path)
