@@ -158,7 +158,7 @@ def test_joints_config_block_end_to_end(tmp_path, capsys):
     assert "bad.csv line 4: expected 6 joint angles" in capsys.readouterr().err
 
 
-def test_joints_are_never_silently_ignored(tmp_path):
+def test_joints_without_images_or_refine_key_without_joints_are_refused(tmp_path):
     from handeyecal.errors import ConfigError
     from handeyecal.io.config import parse_config
 
@@ -168,9 +168,11 @@ def test_joints_are_never_silently_ignored(tmp_path):
     base = {"setup": "eye_in_hand", "images": "img.png", "target": {"type": "chessboard", "cols": 9, "rows": 6,
             "square": 0.025}, "robot_poses": {"file": "poses.csv", "format": "xyz_quat", "quaternion_order": "wxyz"},
             "joints": {"model": "ur5e", "file": "j.csv"}}
-    parse_config(base, tmp_path)  # images + method auto: used
+    parse_config(base, tmp_path)  # images: used by method auto (a closed form named by the user has no robot model)
+    tracker = {**{k: v for k, v in base.items() if k not in ("images", "target")},
+               "target_poses": {"file": "poses.csv", "format": "xyz_quat", "quaternion_order": "wxyz"}}
     with pytest.raises(ConfigError, match="joints: the joint offsets are estimated in the reprojection adjustment"):
-        parse_config({**base, "method": "park"}, tmp_path)
+        parse_config(tracker, tmp_path)
     no_joints = {k: v for k, v in base.items() if k != "joints"}
     with pytest.raises(ConfigError, match=r"refine\.joint_offsets: needs a joints block"):
         parse_config({**no_joints, "refine": {"joint_offsets": True}}, tmp_path)

@@ -82,7 +82,8 @@ def test_closed_forms_agree_with_published_reference(name, tmp_path):
 )
 def test_maximum_likelihood_result_agrees_with_published_reference(name, max_deg, max_mm, tmp_path):
     # under the references' own assumptions: the configured square size, the recorded poses without joint offsets
-    data, _ = _calibrate(name, tmp_path, _top={"refine": {"target_scale": "fixed", "joint_offsets": False}})
+    refine = {"target_scale": "fixed", **({"joint_offsets": False} if "joints" in DATASETS[name][1] else {})}
+    data, _ = _calibrate(name, tmp_path, _top={"refine": refine})
     assert data["method"] == "ml_reprojection"
     rot, trans = _distance_to_reference(name, data)
     assert rot < max_deg and trans < max_mm, f"{name}: {rot:.3f} deg, {trans:.2f} mm from the published reference"
