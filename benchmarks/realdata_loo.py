@@ -108,6 +108,15 @@ def run(name: str, target_scale: str = "auto", joint_offsets: bool = True) -> di
     return out
 
 
+def _bootstrap_ratio(a: np.ndarray, b: np.ndarray, n: int = 4000) -> tuple[float, float]:
+    """95 % paired bootstrap interval (views resampled) of median(a) / median(b)."""
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    idx = np.random.default_rng(0).integers(0, a.size, size=(n, a.size))
+    r = np.median(a[idx], axis=1) / np.median(b[idx], axis=1)
+    return float(np.percentile(r, 2.5)), float(np.percentile(r, 97.5))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", nargs="*", default=sorted(DATASETS))
@@ -117,7 +126,8 @@ def main() -> int:
     args = ap.parse_args()
     cols = ["handeyecal", *(f"cv_{m}" for m in (*AXXB, *AXYB))]
     print("leave-one-view-out prediction error of the held-out view's corners [px], median (mean) over views;")
-    print("ratio = ours / best OpenCV (by median); 'better' = views where ours beats that method")
+    print("ratio = ours / best OpenCV (by median), with its 95% paired bootstrap interval over views; 'better' =")
+    print("views where ours beats that method")
     print(f"{'dataset':24s}" + "".join(f"{c:>16s}" for c in cols) + f"{'ratio':>8s}  better")
     for name in args.datasets:
         res = run(name, args.target_scale, not args.no_joint_offsets)
@@ -128,8 +138,10 @@ def main() -> int:
         best = min((k for k in med if k != "handeyecal" and np.isfinite(med[k])), key=med.get)
         ratio = med["handeyecal"] / med[best]
         wins = int(np.sum(res["handeyecal"] < res[best]))
+        lo, hi = _bootstrap_ratio(res["handeyecal"], res[best])
         print(f"{name:24s}" + "".join(f"{med[c]:8.3f} ({mean[c]:5.2f})" for c in cols) + f"{ratio:8.3f}"
-              + ("  PASS" if ratio < 1 else "  FAIL") + f"  {wins}/{len(res[best])} vs {best}")
+              + ("  PASS" if ratio < 1 else "  FAIL")
+              + f"  {wins}/{len(res[best])} vs {best}, 95% CI {lo:.2f}-{hi:.2f}")
     return 0
 
 
