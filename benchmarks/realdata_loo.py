@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from handeyecal.diagnose import loo_validation
 from handeyecal.io.config import load_config, load_joint_table, load_pose_tables
-from handeyecal.pipeline import _image_views, refine_views
+from handeyecal.pipeline import image_views, refine_views
 from handeyecal.problem import absolute_form, chordal_mean
 from handeyecal.se3 import invert, make_transform
 from realdata import DATASETS, DATASETS_DIR, dataset_config
@@ -83,7 +83,7 @@ def run(name: str, target_scale: str = "auto", joint_offsets: bool = True) -> di
         cfg = replace(cfg, refine={**cfg.refine, "target_scale": target_scale, "joint_offsets": joint_offsets})
         robot, _ = load_pose_tables(cfg)
         joint_table = load_joint_table(cfg, len(robot))
-        camera, _, _, dets, poses = _image_views(cfg, robot.T, None, False, 1)
+        camera, _, _, dets, poses = image_views(cfg, robot.T, workers=1)
     idx = [i for i, p in enumerate(poses) if p.ok]
     E = robot.T[idx]
     Q = None if joint_table is None else joint_table.q[idx]

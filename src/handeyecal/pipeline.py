@@ -29,7 +29,8 @@ from .problem import HandEyeResult, calibrate_poses
 
 Array = NDArray[np.float64]
 
-__all__ = ["CalibrationRun", "ViewRecord", "inputs_digest", "refine_views", "run_calibration", "write_outputs"]
+__all__ = ["CalibrationRun", "ViewRecord", "image_views", "inputs_digest", "refine_views", "run_calibration",
+           "write_outputs"]
 
 @dataclass(frozen=True)
 class ViewRecord:
@@ -187,7 +188,7 @@ def run_calibration(
         npts = [0] * n
         camera, source, intr_rms, detections = None, "none", None, ()
     else:
-        camera, source, intr_rms, detections, poses = _image_views(config, robot.T, cache_dir, progress, workers)
+        camera, source, intr_rms, detections, poses = image_views(config, robot.T, cache_dir, progress, workers)
         images = [_display(p, base) for p in config.image_paths]
         T_cam_target = [p.T_cam_target if p.ok else None for p in poses]
         reasons = [p.reason for p in poses]  # empty for a good view, a warning for an ambiguous one
@@ -492,14 +493,35 @@ def _remap_views(node: Any, idx: list[int]) -> Any:
     return node
 
 
-def _image_views(
+def image_views(
     config: CalibrationConfig,
     T_base_ee: Array,
-    cache_dir: str | os.PathLike[str] | None,
-    progress: bool,
-    workers: int | None,
+    cache_dir: str | os.PathLike[str] | None = None,
+    progress: bool = False,
+    workers: int | None = None,
 ) -> tuple[CameraModel, str, float | None, list[Any], list[Any]]:
-    """Detect, get intrinsics, make board orientation consistent, and estimate each view's target pose."""
+    """Detect the target in every image, get the intrinsics, make board orientation consistent, and estimate each
+    view's target pose: the pipeline's steps before solving.
+
+    Parameters
+    ----------
+    config : CalibrationConfig
+        A config with images.
+    T_base_ee : ndarray, shape (N, 4, 4)
+        The recorded flange poses (they resolve the flips of symmetric boards).
+    cache_dir, progress, workers
+        As for :func:`run_calibration`.
+
+    Returns
+    -------
+    camera : CameraModel
+    source : {"given", "calibrated"}
+    intrinsics_rms_px : float or None
+    detections : list of Detection
+        One per image, in its final point order.
+    poses : list of ViewPose
+        One per image (``ok``, ``T_cam_target``, ``rms_px``, ``reason``).
+    """
     from .detect import detect_images, resolve_flips
     from .errors import DetectionError
     from .vision import calibrate_intrinsics, estimate_target_poses
