@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 from ._version import __version__
 from .errors import InvalidInputError
 from .io.atomic import atomic_write_text
-from .se3 import as_transforms, quaternion_wxyz, so3_log
+from .se3 import as_transforms, quaternion_wxyz, so3_log, transform_fields
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -91,29 +91,6 @@ def urdf_rpy(T: ArrayLike) -> Array:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # scipy's gimbal-lock notice; the angles stay valid
         return Rotation.from_matrix(R).as_euler("xyz")
-
-
-def transform_fields(T: ArrayLike) -> dict[str, Any]:
-    """JSON-ready fields of a transform (used in ``result.json``).
-
-    Parameters
-    ----------
-    T : array_like, shape (4, 4)
-        A rigid transform ``T_a_b`` (``docs/conventions.md``), translation in metres.
-
-    Returns
-    -------
-    dict
-        ``matrix`` (4x4 nested lists, row-major), ``quaternion_wxyz`` (unit, w >= 0), ``translation_m`` (3,),
-        ``rotation_vector_rad`` (axis * angle, angle in [0, pi]).
-    """
-    T = _validated(T, "T")
-    return {
-        "matrix": T.tolist(),
-        "quaternion_wxyz": quaternion_wxyz(T).tolist(),
-        "translation_m": T[:3, 3].tolist(),
-        "rotation_vector_rad": so3_log(T[:3, :3]).tolist(),
-    }
 
 
 def _provenance(provenance: Mapping[str, Any] | None) -> dict[str, Any]:

@@ -25,10 +25,9 @@ from .se3 import (
     invert,
     make_transform,
     project_to_so3,
-    quaternion_wxyz,
     relative_motions,
     rotation_angle,
-    so3_log,
+    transform_fields,
 )
 
 Array = NDArray[np.float64]
@@ -95,15 +94,6 @@ def view_residuals(A: Array, B: Array, X: Array, Y: Array) -> tuple[Array, Array
 def chordal_mean(T: Array) -> Array:
     """Chordal L2 mean of transforms (N, 4, 4): the mean rotation matrix projected onto SO(3), the mean translation."""
     return make_transform(project_to_so3(T[:, :3, :3].mean(axis=0)), T[:, :3, 3].mean(axis=0))
-
-
-def _fields(T: Array) -> dict[str, Any]:
-    return {
-        "matrix": T.tolist(),
-        "quaternion_wxyz": quaternion_wxyz(T).tolist(),
-        "translation_m": T[:3, 3].tolist(),
-        "rotation_vector_rad": so3_log(T[:3, :3]).tolist(),
-    }
 
 
 @dataclass(frozen=True)
@@ -198,8 +188,8 @@ class HandEyeResult:
         return {
             "setup": self.setup,
             "method": self.method,
-            "hand_eye": {"name": self.X_name, **_fields(self.X)},
-            "other": {"name": self.Y_name, **_fields(self.Y)},
+            "hand_eye": {"name": self.X_name, **transform_fields(self.X)},
+            "other": {"name": self.Y_name, **transform_fields(self.Y)},
             "residual_rotation_deg": self.residual_rotation_deg.tolist(),
             "residual_translation_mm": self.residual_translation_mm.tolist(),
             "candidates": {

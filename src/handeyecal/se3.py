@@ -14,6 +14,8 @@ This module is part of the math core and never imports OpenCV.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
@@ -37,6 +39,7 @@ __all__ = [
     "so3_exp",
     "so3_left_jacobian",
     "so3_log",
+    "transform_fields",
     "transform_from_dual_quaternion",
     "transform_from_rotvec",
     "transform_points",
@@ -317,6 +320,29 @@ def quaternion_wxyz(R: ArrayLike) -> Array:
     R = np.asarray(R, dtype=np.float64)[..., :3, :3]
     q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(canonical=True, scalar_first=True)
     return q.reshape(*R.shape[:-2], 4)
+
+
+def transform_fields(T: ArrayLike) -> dict[str, Any]:
+    """JSON-ready fields of a transform (``result.json`` and the exports).
+
+    Parameters
+    ----------
+    T : array_like, shape (4, 4)
+        A rigid transform ``T_a_b`` (``docs/conventions.md``), translation in metres.
+
+    Returns
+    -------
+    dict
+        ``matrix`` (4x4 nested lists, row-major), ``quaternion_wxyz`` (unit, w >= 0), ``translation_m`` (3,),
+        ``rotation_vector_rad`` (axis * angle, angle in [0, pi]).
+    """
+    T = as_transforms(T, "T", single=True)
+    return {
+        "matrix": T.tolist(),
+        "quaternion_wxyz": quaternion_wxyz(T).tolist(),
+        "translation_m": T[:3, 3].tolist(),
+        "rotation_vector_rad": so3_log(T[:3, :3]).tolist(),
+    }
 
 
 # ----------------------------------------------------------------------------------------------------------------
