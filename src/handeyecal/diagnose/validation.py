@@ -364,14 +364,20 @@ def loo_validation(
     out_r, thr_r = _outlier_views(rot, LOO_FLOOR_DEG)
     out = np.union1d(out_t, out_r)
     if out.size:
-        worst = int(out[np.argmax(cen[out])])
+        worst = int(out[np.argmax(np.maximum(cen[out] / thr_t, rot[out] / thr_r))])
+        parts = []
+        if out_t.size:
+            parts.append(f"up to {_fmt(float(np.max(cen[out_t])), 3)} mm where the others stay below "
+                         f"{_fmt(thr_t, 2)} mm")
+        if out_r.size:
+            parts.append(f"up to {_fmt(float(np.max(rot[out_r])), 3)} deg where the others stay below "
+                         f"{_fmt(thr_r, 2)} deg")
         findings.append(
             Finding(
                 "loo_outlier",
                 "warning",
                 f"{_list_views(out.tolist(), names)} ({out.size} of {N} views) are predicted much worse than the "
-                f"others when left out (up to {_fmt(float(cen[worst]), 3)} mm and {_fmt(float(rot[worst]), 3)} deg; "
-                f"the others stay below {_fmt(thr_t, 2)} mm and {_fmt(thr_r, 2)} deg)",
+                f"others when left out ({'; '.join(parts)})",
                 "check these views' robot poses and target detections; remove them if they are wrong",
                 value=float(cen[worst]),
                 unit="mm",
