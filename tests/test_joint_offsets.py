@@ -176,3 +176,34 @@ def test_joints_without_images_or_refine_key_without_joints_are_refused(tmp_path
     no_joints = {k: v for k, v in base.items() if k != "joints"}
     with pytest.raises(ConfigError, match=r"refine\.joint_offsets: needs a joints block"):
         parse_config({**no_joints, "refine": {"joint_offsets": True}}, tmp_path)
+
+
+def test_an_arm_given_by_its_dh_table_is_the_same_as_the_built_in_one(tmp_path):
+    import yaml
+
+    from handeyecal.errors import ConfigError
+    from handeyecal.io.config import load_config
+
+    out = tmp_path / "data"
+    simulate_dataset(out, setup="eye_in_hand", n_views=10, seed=6, robot="ur5e",
+                     kinematics=KinematicErrors(delta_theta_deg=OFFSETS_DEG))
+    cfg = out / "config.yaml"
+    base = yaml.safe_load(cfg.read_text())
+    dh = {"convention": "standard", "a": list(UR5E.a), "d": list(UR5E.d), "alpha": list(UR5E.alpha)}
+    results = {}
+    for name, block in (("model", {"model": "ur5e"}), ("dh", {"dh": dh})):
+        cfg.write_text(yaml.safe_dump({**base, "joints": {**block, "file": "robot_joints.csv"}}))
+        assert main(["calibrate", str(cfg), "--out", str(tmp_path / name), "--quiet", "--no-report"]) == 0
+        results[name] = json.loads((tmp_path / name / "result.json").read_text())
+    for key in ("hand_eye", "other"):
+        np.testing.assert_allclose(results["dh"][key]["matrix"], results["model"][key]["matrix"], atol=1e-12)
+    assert results["dh"]["refinement"]["kinematics"]["dh"]["a_m"] == list(UR5E.a)
+    for bad, message in (
+        ({"dh": {**dh, "convention": "craig"}}, "joints.dh: robot 'DH table from the config': convention must be"),
+        ({"dh": {k: v for k, v in dh.items() if k != "alpha"}}, r"joints\.dh\.alpha: missing"),
+        ({"dh": {**dh, "d": [0.1, 0.2]}}, "joints.dh: robot 'DH table from the config': a, d and alpha must have"),
+        ({"dh": dh, "model": "ur5e"}, "joints: give exactly one of 'model'"),
+    ):
+        cfg.write_text(yaml.safe_dump({**base, "joints": {**bad, "file": "robot_joints.csv"}}))
+        with pytest.raises(ConfigError, match=message):
+            load_config(cfg)

@@ -221,7 +221,7 @@ def run_calibration(
     kin = result.refinement.get("kinematics")
     E_model = None
     if kin is not None and joints is not None:
-        E_model = _kinematic_poses(kin, robot.T, joints)
+        E_model = _kinematic_poses(kin, robot.T, joints, config.joints.robot)
 
     res_r = dict(zip(idx, result.residual_rotation_deg.tolist(), strict=True))
     res_t = dict(zip(idx, result.residual_translation_mm.tolist(), strict=True))
@@ -304,6 +304,7 @@ def _solve(
         summary["kinematics"] = {
             "model": config.joints.model,
             "robot": ref.robot.name,
+            "dh": ref.robot.to_dict(),
             "joints_estimated": [int(j) + 1 for j in np.flatnonzero(est)],
             "joint_offsets_deg": np.rad2deg(ref.joint_offsets).tolist(),
             "joint_offsets_sigma_deg": [float(np.rad2deg(v)) if np.isfinite(v) else None
@@ -367,15 +368,13 @@ def _kinematics_args(config: CalibrationConfig, joints: Array | None) -> dict[st
     """``refine_reprojection``'s joint-offset arguments for the config (none without joints, or when disabled)."""
     if joints is None or config.joints is None or not config.refine.get("joint_offsets", True):
         return {}
-    return {"joints": joints, "robot": config.joints.model}
+    return {"joints": joints, "robot": config.joints.robot}
 
 
-def _kinematic_poses(kin: dict[str, Any], T_base_ee: Array, joints: Array) -> Array:
+def _kinematic_poses(kin: dict[str, Any], T_base_ee: Array, joints: Array, arm: Any) -> Array:
     """Recorded flange poses corrected by the offsets of ``result.refinement["kinematics"]`` (every view)."""
-    from .kinematics import get_robot
     from .se3 import invert
 
-    arm = get_robot(kin["model"])
     dq = np.deg2rad(np.asarray(kin["joint_offsets_deg"], dtype=np.float64))
     tool = np.asarray(kin["tool"], dtype=np.float64)
     return T_base_ee @ invert(tool) @ invert(arm.fk(joints)) @ arm.fk(joints + dq) @ tool

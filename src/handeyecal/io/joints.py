@@ -3,8 +3,9 @@
 One row of J numbers per view, in view order, from one text/CSV file (``file:``; whitespace, commas or semicolons,
 ``#`` comments, an optional header line) or one JSON/YAML file per view (``files:`` with ``json_key``, e.g.
 Franka's ``joint_pose``). Angles in radians unless ``angle_unit: deg``. ``model`` names the arm's nominal
-kinematics (:data:`handeyecal.kinematics.ROBOTS`). A row that cannot be read is a
-:class:`~handeyecal.errors.DataError` naming its file and line.
+kinematics (:data:`handeyecal.kinematics.ROBOTS`), or ``dh`` gives its Denavit-Hartenberg table (``convention``
+standard or modified, ``a``, ``d`` in metres, ``alpha``, optional ``theta_offset`` in radians, optional
+``flange_d``). A row that cannot be read is a :class:`~handeyecal.errors.DataError` naming its file and line.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ from .poses import check_keys
 __all__ = ["JOINT_KEYS", "JointSpec", "JointTable", "load_joints"]
 
 #: Keys of the ``joints`` config block.
-JOINT_KEYS = ("model", "file", "files", "json_key", "angle_unit")
+JOINT_KEYS = ("model", "dh", "file", "files", "json_key", "angle_unit")
+#: Keys of ``joints.dh``.
+DH_KEYS = ("convention", "a", "d", "alpha", "theta_offset", "flange_d")
 
 
 @dataclass(frozen=True)
@@ -37,13 +40,15 @@ class JointSpec:
     Parameters
     ----------
     model : str
-        Built-in arm (``ur5e``, ``ur10e``, ``panda``, ``fr3``): the nominal kinematics the offsets refer to.
+        Built-in arm (``ur5e``, ``ur10e``, ``panda``, ``fr3``), or ``"dh"`` for a table given in the config.
     paths : tuple of Path
         One file with a row per view (``one_per_file=False``) or one file per view, in view order.
     one_per_file : bool
     json_key : str or None
         Key of the joint angles in each JSON/YAML file.
     angle_unit : {"rad", "deg"}
+    robot : DHRobot
+        The kinematics the offsets refer to (the built-in arm, or the config's table).
     """
 
     model: str
@@ -51,6 +56,13 @@ class JointSpec:
     one_per_file: bool = False
     json_key: str | None = None
     angle_unit: str = "rad"
+    robot: Any = None
+
+    def __post_init__(self) -> None:
+        if self.robot is None:
+            from ..kinematics import get_robot
+
+            object.__setattr__(self, "robot", get_robot(self.model))
 
     @classmethod
     def from_config(cls, block: Any, base_dir: str | os.PathLike[str]) -> JointSpec:
@@ -66,12 +78,18 @@ class JointSpec:
         if not isinstance(block, Mapping):
             raise ConfigError(f"joints: expected a mapping with 'model' and 'file' or 'files', got {block!r}")
         check_keys(block, JOINT_KEYS, "joints")
-        model = str(block.get("model", "")).strip().lower()
-        if model not in ROBOTS:
-            raise ConfigError(
-                f"joints.model: expected one of {', '.join(sorted(ROBOTS))} (the arm's kinematics), "
-                f"got {block.get('model')!r}"
-            )
+        if ("model" in block) == ("dh" in block):
+            raise ConfigError("joints: give exactly one of 'model' (a built-in arm) or 'dh' (its DH table)")
+        robot = None
+        if "dh" in block:
+            model, robot = "dh", _dh_robot(block["dh"])
+        else:
+            model = str(block.get("model", "")).strip().lower()
+            if model not in ROBOTS:
+                raise ConfigError(
+                    f"joints.model: expected one of {', '.join(sorted(ROBOTS))} (the arm's kinematics), "
+                    f"got {block.get('model')!r}; or give its table as joints.dh"
+                )
         if ("file" in block) == ("files" in block):
             raise ConfigError("joints: give exactly one of 'file' (one row per view) or 'files' (one file per view)")
         one = "files" in block
@@ -85,7 +103,7 @@ class JointSpec:
         unit = block.get("angle_unit", "rad")
         if unit not in ("rad", "deg"):
             raise ConfigError(f"joints.angle_unit: expected rad or deg, got {unit!r}")
-        return cls(model, paths, one, key, unit)
+        return cls(model, paths, one, key, unit, robot)
 
 
 @dataclass(frozen=True)
@@ -105,6 +123,32 @@ class JointTable:
 
     def __len__(self) -> int:
         return int(self.q.shape[0])
+
+
+def _dh_robot(block: Any) -> Any:
+    """A :class:`~handeyecal.kinematics.DHRobot` from the ``joints.dh`` block."""
+    from ..errors import InvalidInputError
+    from ..kinematics import DHRobot
+    from . import to_float
+
+    if not isinstance(block, Mapping):
+        raise ConfigError(f"joints.dh: expected a mapping with keys {', '.join(DH_KEYS)}, got {block!r}")
+    check_keys(block, DH_KEYS, "joints.dh")
+    for key in ("convention", "a", "d", "alpha"):
+        if key not in block:
+            raise ConfigError(f"joints.dh.{key}: missing (keys: {', '.join(DH_KEYS)}; metres and radians)")
+    vals = {}
+    for key in ("a", "d", "alpha", "theta_offset"):
+        if key in block:
+            v = block[key]
+            if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)):
+                raise ConfigError(f"joints.dh.{key}: expected a list with one number per joint, got {v!r}")
+            vals[key] = tuple(to_float(x, f"joints.dh.{key}") for x in v)
+    try:
+        return DHRobot(name="DH table from the config", convention=str(block["convention"]),
+                       flange_d=to_float(block.get("flange_d", 0.0), "joints.dh.flange_d"), **vals)
+    except InvalidInputError as exc:
+        raise ConfigError(f"joints.dh: {exc}") from None
 
 
 def _numbers(text: str) -> list[str]:
@@ -143,9 +187,7 @@ def load_joints(spec: JointSpec, n_views: int) -> JointTable:
     DataError
         A row that is not J numbers (file and line named), a missing key, a row count other than ``n_views``.
     """
-    from ..kinematics import get_robot
-
-    J = get_robot(spec.model).n_joints
+    J = spec.robot.n_joints
     rows: list[list[float]] = []
     sources: list[str] = []
     if not spec.one_per_file:
