@@ -267,8 +267,9 @@ def _solve(
     ``method: auto`` with images: the closed forms (for the record and the agreement check), then the joint
     maximum-likelihood adjustment on the corner reprojection error with the robot poses as nuisance parameters and
     the noise scales estimated from the data, started from RANSAC over views and the best closed form on its
-    inliers (:func:`handeyecal.refine.refine_reprojection`). Without images (``target_poses``): the same at the
-    pose level. A solver name: that closed form alone.
+    inliers (:func:`refine_views`: with the target's size and the arm's joint offsets estimated when the config
+    calls for them). Without images (``target_poses``): the same at the pose level. A solver name: that closed
+    form alone.
     """
     from .problem import absolute_form, refinement_summary, view_residuals
 
