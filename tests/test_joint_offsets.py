@@ -62,7 +62,7 @@ def test_model_jacobian_with_joint_offsets_matches_finite_differences(setup, rob
     rng = np.random.default_rng(0)
     q = rng.normal(size=(4, 6))
     tool = se3_exp(np.array([0.3, -0.2, 0.5, 0.01, 0.02, 0.1]))  # a TCP frame that is not the flange
-    kin = _Kinematics(UR5E, q, invert(UR5E.fk(q)), tool, np.arange(1, 5), np.deg2rad(2.0))
+    kin = _Kinematics(UR5E, q, UR5E.fk(q), tool, np.arange(1, 5), np.deg2rad(2.0))
     model = _ReprojectionModel(setup, obs.xyz_target, obs.uv, obs.view, E, _Intrinsics.from_camera(CAM),
                                np.zeros(0, np.intp), scene.X, scene.Y, robot_free, True, 1.03, kin, np.full(4, 0.01))
     x = rng.normal(size=model.n_params) * 1e-2

@@ -26,7 +26,7 @@ from .se3 import as_transforms, invert, so3_log
 
 Array = NDArray[np.float64]
 
-__all__ = ["PANDA", "ROBOTS", "UR5E", "UR10E", "DHRobot", "get_robot"]
+__all__ = ["PANDA", "ROBOTS", "UR5E", "UR10E", "DHRobot", "get_robot", "offset_flange_poses"]
 
 
 @dataclass(frozen=True)
@@ -298,6 +298,30 @@ class DHRobot:
         if self.flange_d:
             out["flange_d_m"] = self.flange_d
         return out
+
+
+def offset_flange_poses(T_base_ee: Array, tool: Array, fk_q: Array, fk_q_dq: Array) -> Array:
+    """Recorded flange poses moved by the change joint offsets make in the kinematics.
+
+    ``T_base_ee @ inv(tool) @ inv(fk(q)) @ fk(q + dq) @ tool``: the controller recorded ``T_base_ee = fk_c(q) @
+    tool`` with its own model ``fk_c``; to first order the offsets move it as they move the nominal ``fk``.
+
+    Parameters
+    ----------
+    T_base_ee : ndarray, shape (N, 4, 4)
+        Recorded flange (or TCP) poses in the robot base, metres.
+    tool : ndarray, shape (4, 4)
+        The controller's flange-to-recorded-frame transform ``T_flange_ee``, metres.
+    fk_q, fk_q_dq : ndarray, shape (N, 4, 4)
+        The nominal kinematics at the recorded joint angles and at the angles plus the offsets
+        (``T_base_flange``, metres).
+
+    Returns
+    -------
+    ndarray, shape (N, 4, 4)
+        The corrected ``T_base_ee``, metres.
+    """
+    return T_base_ee @ invert(tool) @ invert(fk_q) @ fk_q_dq @ tool
 
 
 def _rotvec(R: Array) -> Array:

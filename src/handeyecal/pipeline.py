@@ -374,11 +374,11 @@ def _kinematics_args(config: CalibrationConfig, joints: Array | None) -> dict[st
 
 def _kinematic_poses(kin: dict[str, Any], T_base_ee: Array, joints: Array, arm: Any) -> Array:
     """Recorded flange poses corrected by the offsets of ``result.refinement["kinematics"]`` (every view)."""
-    from .se3 import invert
+    from .kinematics import offset_flange_poses
 
     dq = np.deg2rad(np.asarray(kin["joint_offsets_deg"], dtype=np.float64))
-    tool = np.asarray(kin["tool"], dtype=np.float64)
-    return T_base_ee @ invert(tool) @ invert(arm.fk(joints)) @ arm.fk(joints + dq) @ tool
+    return offset_flange_poses(T_base_ee, np.asarray(kin["tool"], dtype=np.float64), arm.fk(joints),
+                               arm.fk(joints + dq))
 
 
 def _target_scale_start(config: CalibrationConfig, T_base_ee: Array, T_cam_target: Array) -> tuple[float, bool]:

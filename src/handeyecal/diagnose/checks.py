@@ -311,7 +311,7 @@ def pair_invariants(
     T_base_ee : array_like, shape (N, 4, 4)
         Flange poses in the robot base, metres (``docs/conventions.md``).
     T_cam_target : array_like, shape (N, 4, 4)
-        Target poses in the camera frame.
+        Target poses in the camera frame (``T_cam_target``), metres.
     setup : {"eye_in_hand", "eye_to_hand"}
     pairs : array_like of int, shape (P, 2), optional
         View pairs; by default every pair (N <= 90) or 16 informative partners per view.
@@ -428,7 +428,7 @@ def check_pairs(
     T_base_ee : array_like, shape (N, 4, 4)
         Flange poses in the robot base, metres (``docs/conventions.md``).
     T_cam_target : array_like, shape (N, 4, 4)
-        Target poses in the camera frame.
+        Target poses in the camera frame (``T_cam_target``), metres.
     setup : {"eye_in_hand", "eye_to_hand"}
     camera_scale : float
         Ratio of camera-measured to robot-measured lengths (from :func:`check_scale`); camera pitches are divided

@@ -163,6 +163,17 @@ def save_intrinsics_yaml(camera: CameraModel, path: str | os.PathLike[str]) -> P
     return atomic_write_text(path, intrinsics_yaml_text(camera))
 
 
+def _ros_distortion(camera: CameraModel) -> tuple[str, np.ndarray]:
+    """ROS ``distortion_model`` name and coefficients (D,): ``equidistant`` (fisheye k1..k4),
+    ``rational_polynomial`` (8) or ``plumb_bob`` (k1 k2 p1 p2 k3, fewer padded with zeros)."""
+    dist = np.asarray(camera.dist, dtype=np.float64).ravel()
+    if camera.model == "fisheye":
+        return "equidistant", dist
+    if dist.size == 8:
+        return "rational_polynomial", dist
+    return "plumb_bob", np.concatenate([dist, np.zeros(5 - dist.size)])
+
+
 def intrinsics_yaml_text(
     camera: CameraModel,
     comment: str = "Camera intrinsics written by handeyecal. K in pixels; distortion in OpenCV order.",
@@ -170,14 +181,7 @@ def intrinsics_yaml_text(
     """The OpenCV FileStorage YAML text of :func:`save_intrinsics_yaml`, with ``comment`` as its first comment."""
     import cv2  # IO side only; the math core never imports OpenCV
 
-    dist = np.asarray(camera.dist, dtype=np.float64).ravel()
-    if camera.model == "fisheye":
-        dist_model = "equidistant"
-    elif dist.size == 8:
-        dist_model = "rational_polynomial"
-    else:
-        dist_model = "plumb_bob"
-        dist = np.concatenate([dist, np.zeros(5 - dist.size)])
+    dist_model, dist = _ros_distortion(camera)
     fs = cv2.FileStorage("intrinsics.yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY
                          | cv2.FILE_STORAGE_FORMAT_YAML)
     fs.writeComment(comment)
@@ -205,14 +209,7 @@ def camera_info_yaml_text(camera: CameraModel, camera_name: str = "camera", comm
     comment : str
         Comment lines at the top.
     """
-    dist = np.asarray(camera.dist, dtype=np.float64).ravel()
-    if camera.model == "fisheye":
-        model = "equidistant"
-    elif dist.size == 8:
-        model = "rational_polynomial"
-    else:
-        model = "plumb_bob"
-        dist = np.concatenate([dist, np.zeros(5 - dist.size)])
+    model, dist = _ros_distortion(camera)
     K = np.asarray(camera.K, dtype=np.float64)
     P = np.concatenate([K, np.zeros((3, 1))], axis=1)
 

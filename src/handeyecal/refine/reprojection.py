@@ -399,25 +399,26 @@ class _Kinematics:
     """
 
     robot: Any  # handeyecal.kinematics.DHRobot
-    q: Array  # (n, J)
-    F0_inv: Array  # (n, 4, 4) inv(fk(q))
-    tool: Array  # (4, 4) T_flange_ee of the controller
+    q: Array  # (n, J) joint angles, radians
+    F0: Array  # (n, 4, 4) fk(q), T_base_flange of the nominal arm, metres
+    tool: Array  # (4, 4) T_flange_ee of the controller, metres
     free: NDArray[np.intp]
     prior_sigma: float
 
     def subset(self, idx: NDArray[np.intp]) -> _Kinematics:
-        return replace(self, q=self.q[idx], F0_inv=self.F0_inv[idx])
+        return replace(self, q=self.q[idx], F0=self.F0[idx])
 
     def poses(self, E_rep: Array, dq_free: Array, want_twists: bool = False) -> tuple[Array, Array | None]:
         """Corrected flange poses (n, 4, 4) and, optionally, their twists in the recorded (tool) frame
         (n, 6, n_free): ``E(dq + h e_j) = E(dq) @ exp(h K[:, :, j])``."""
+        from ..kinematics import offset_flange_poses
+
         dq = np.zeros(self.q.shape[1])
         dq[self.free] = dq_free
-        tool_inv = invert(self.tool)
         if want_twists:
             F, K = self.robot.joint_twists(self.q + dq)
-            return E_rep @ tool_inv @ self.F0_inv @ F @ self.tool, _adjoint(tool_inv) @ K[:, :, self.free]
-        return E_rep @ tool_inv @ self.F0_inv @ self.robot.fk(self.q + dq) @ self.tool, None
+            return offset_flange_poses(E_rep, self.tool, self.F0, F), _adjoint(invert(self.tool)) @ K[:, :, self.free]
+        return offset_flange_poses(E_rep, self.tool, self.F0, self.robot.fk(self.q + dq)), None
 
 
 class _ReprojectionModel:
@@ -1093,14 +1094,29 @@ class RefinementResult:
     tool: Array | None = None
 
     def kinematic_flange_poses(self, T_base_ee: ArrayLike, joints: ArrayLike) -> Array:
-        """Recorded flange poses (N, 4, 4) corrected by the estimated joint offsets:
-        ``T @ inv(tool) @ inv(fk(q)) @ fk(q + dq) @ tool`` (unchanged without them). For predicting views the fit
-        did not see from their recorded poses and joint angles."""
+        """Recorded flange poses corrected by the estimated joint offsets
+        (:func:`handeyecal.kinematics.offset_flange_poses`; unchanged without them), for predicting views the fit
+        did not see.
+
+        Parameters
+        ----------
+        T_base_ee : array_like, shape (N, 4, 4)
+            Recorded flange poses in the robot base, metres.
+        joints : array_like, shape (N, J)
+            Their joint angles, radians.
+
+        Returns
+        -------
+        ndarray, shape (N, 4, 4)
+            Corrected ``T_base_ee``, metres.
+        """
+        from ..kinematics import offset_flange_poses
+
         E = as_transforms(T_base_ee, "T_base_ee")
         if self.joint_offsets is None or self.robot is None or self.tool is None:
             return E
         q = np.atleast_2d(np.asarray(joints, dtype=np.float64))
-        return E @ invert(self.tool) @ invert(self.robot.fk(q)) @ self.robot.fk(q + self.joint_offsets) @ self.tool
+        return offset_flange_poses(E, self.tool, self.robot.fk(q), self.robot.fk(q + self.joint_offsets))
 
     @property
     def X_name(self) -> str:
@@ -1177,8 +1193,8 @@ def _kinematics(joints: ArrayLike | None, robot: Any, which: bool | Sequence[int
         raise InvalidInputError(f"joint_offset_prior_deg: expected a positive number, got {prior_deg!r}")
     from ..problem import chordal_mean
 
-    F0_inv = invert(arm.fk(q))
-    tools = F0_inv @ E_rep
+    F0 = arm.fk(q)
+    tools = invert(F0) @ E_rep
     tool = chordal_mean(tools)
     dev = invert(tool)[None] @ tools
     dt = np.linalg.norm(dev[:, :3, 3], axis=1)
@@ -1189,7 +1205,7 @@ def _kinematics(joints: ArrayLike | None, robot: Any, which: bool | Sequence[int
             f"joints[{k}]: the recorded flange pose is {1e3 * dt[k]:.1f} mm / {np.rad2deg(dr[k]):.2f} deg from the "
             f"{arm.name} model's fk(joints) @ tool (the other views' mean tool frame); expected the same tool frame "
             "in every view: is it the right robot, are the joints in order and in radians?", index=k)
-    return _Kinematics(arm, q, F0_inv, tool, free.astype(np.intp), float(np.deg2rad(prior_deg)))
+    return _Kinematics(arm, q, F0, tool, free.astype(np.intp), float(np.deg2rad(prior_deg)))
 
 
 def _check_setup(setup: str) -> None:
