@@ -446,7 +446,8 @@ def test_detect_images_serial_and_cached(tmp_path, monkeypatch) -> None:
 
     # second run: every readable image is a cache hit, nothing is detected again
     calls = []
-    monkeypatch.setattr(batch_module, "detect_file", lambda p, t: calls.append(p) or pytest.fail("detected again"))
+    monkeypatch.setattr(batch_module, "detect_file", lambda p, t, c=None: calls.append(p)
+                        or pytest.fail("detected again"))
     again = detect_images(paths_all, CHESS, workers=1, progress=False, cache_dir=cache)
     assert calls == []
     for a, b in zip(dets, again, strict=True):
@@ -462,9 +463,12 @@ def test_detect_images_serial_and_cached(tmp_path, monkeypatch) -> None:
     monkeypatch.undo()
     other = TargetSpec("chessboard", cols=9, rows=6, square=0.03)
     calls2 = []
-    monkeypatch.setattr(batch_module, "detect_file", lambda p, t: calls2.append(p) or Detection(p, False, "x"))
+    monkeypatch.setattr(batch_module, "detect_file", lambda p, t, c=None: calls2.append(p) or Detection(p, False, "x"))
     detect_images(paths[:1], other, workers=1, progress=False, cache_dir=cache)
     assert calls2 == paths[:1]
+    # so are other intrinsics (tag corners depend on them)
+    detect_images(paths[:1], CHESS, workers=1, progress=False, cache_dir=cache, camera=CAM)
+    assert calls2 == paths[:1] * 2
 
 
 def test_detect_images_parallel_matches_serial(tmp_path) -> None:

@@ -51,13 +51,16 @@ def good_views(camera: CameraModel, target: TargetSpec, n: int, seed: int = 5) -
     return np.stack(keep[:n])
 
 
-def detection_errors(camera: CameraModel, target: TargetSpec, model: ImageModel, n_views: int) -> np.ndarray:
-    """Detected minus true pixel positions (M, 2) over n_views rendered views, pipeline detector."""
+def detection_errors(
+    camera: CameraModel, target: TargetSpec, model: ImageModel, n_views: int, use_camera: bool = True
+) -> np.ndarray:
+    """Detected minus true pixel positions (M, 2) over n_views rendered views, pipeline detector (given the
+    intrinsics, as the pipeline does when they are known, unless ``use_camera`` is false)."""
     renderer = Renderer(camera, make_texture(target), model)
     bg = make_background(camera.width, camera.height, "clutter", 1)
     errs = []
     for i, T in enumerate(good_views(camera, target, n_views)):
-        det = detect_target(renderer.render(T, rng=i, background=bg), target)
+        det = detect_target(renderer.render(T, rng=i, background=bg), target, camera=camera if use_camera else None)
         assert det.ok, f"view {i}: {det.reason}"
         uv_true = camera.project(transform_points(T, target.object_points()))
         errs.append(np.asarray(det.uv) - uv_true[np.asarray(det.point_ids)])
@@ -227,26 +230,22 @@ def test_analytic_filter_matches_brute_force_supersampling_under_perspective_and
 CLEAN = ImageModel.clean()
 
 
-@pytest.mark.parametrize(
-    "kind",
-    [
-        "chessboard",
-        "charuco",
-        "apriltag_grid",
-        pytest.param(
-            "apriltag",
-            marks=pytest.mark.xfail(
-                reason="detector limit, not the renderer: refine_quad_edges fits straight lines to a large tag's "
-                "edges in the distorted image (0.29 px RMS here; 0.017 px on the same renders without "
-                "distortion, test_single_tag_is_exact_without_distortion)",
-                strict=True,
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("kind", ["chessboard", "charuco", "apriltag_grid", "apriltag"])
 def test_clean_renders_detect_within_a_tenth_of_a_pixel(kind):
     err = detection_errors(CAM_DATASET, default_target(kind), CLEAN, 3)
     assert rms(err) < 0.1
+
+
+@pytest.mark.parametrize("kind", ["apriltag", "apriltag_grid"])
+def test_tag_edges_are_fitted_straight_in_the_undistorted_image(kind):
+    """A tag's edges are straight lines on the target, so straight in the undistorted image only: with the
+    intrinsics the corners are exact; fitting straight lines in the distorted pixels misplaces a large tag's corners
+    (0.4 px on these renders) and a grid's smaller tags' less."""
+    target = default_target(kind)
+    with_camera = rms(detection_errors(CAM_DATASET, target, CLEAN, 3))
+    without = rms(detection_errors(CAM_DATASET, target, CLEAN, 3, use_camera=False))
+    assert with_camera < 0.03
+    assert without > 2 * with_camera
 
 
 def test_single_tag_is_exact_without_distortion():

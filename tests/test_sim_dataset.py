@@ -281,3 +281,21 @@ def test_image_model_reaches_the_images_and_fisheye_intrinsics_are_read(tmp_path
     assert cam.model == "fisheye"
     np.testing.assert_array_equal(cam.K, fish.K)
     np.testing.assert_array_equal(cam.dist, fish.dist)
+
+
+def test_pipeline_locates_tag_corners_through_the_given_distortion(tmp_path):
+    """The pipeline gives the tag detector the config's intrinsics, so a single tag seen through a distorting lens
+    (default_camera: k1 = -0.12) is located from edges straight in the undistorted image: the corners match the
+    renderer's exact projections (fitting straight lines in the distorted pixels is off by ~0.1 px here,
+    tests/test_render.py::test_tag_edges_are_fitted_straight_in_the_undistorted_image)."""
+    from handeyecal.pipeline import image_views
+
+    d = simulate_dataset(tmp_path / "tag", target="apriltag", n_views=4, camera=SMALL, seed=1, image=ImageModel.clean())
+    cfg = load_config(d.path / "config.yaml")
+    robot, _ = load_pose_tables(cfg)
+    _, source, _, dets, _ = image_views(cfg, robot.T, workers=1)
+    assert source == "given"
+    err = np.concatenate([det.uv - d.point_uv[i][np.searchsorted(d.point_ids[i], det.point_ids)]
+                          for i, det in enumerate(dets)])
+    assert err.shape == (16, 2)
+    assert np.sqrt(np.mean(err**2)) < 0.03

@@ -528,7 +528,9 @@ def image_views(
 
     target = config.target
     assert target is not None  # guaranteed by parse_config when images are given
-    detections = detect_images(config.image_paths, target, progress=progress, cache_dir=cache_dir, workers=workers)
+    # given intrinsics are used by the tag detectors (edges straight in the undistorted image)
+    detections = detect_images(config.image_paths, target, progress=progress, cache_dir=cache_dir, workers=workers,
+                               camera=config.camera)
     if not any(d.ok for d in detections):
         first = next((d.reason for d in detections), "no images")
         raise DetectionError(

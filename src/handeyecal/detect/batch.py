@@ -11,6 +11,7 @@ from contextlib import contextmanager
 import cv2
 import numpy as np
 
+from ..camera import CameraModel
 from ..errors import InvalidInputError
 from ..targets import TargetSpec
 from .cache import DetectionCache, file_digest
@@ -19,8 +20,9 @@ from .detectors import Detection, detect_target, failed_detection
 __all__ = ["detect_file", "detect_images"]
 
 
-def detect_file(path: str, target: TargetSpec) -> Detection:
-    """Read one image file and detect ``target`` in it; an unreadable file gives a failed Detection."""
+def detect_file(path: str, target: TargetSpec, camera: CameraModel | None = None) -> Detection:
+    """Read one image file and detect ``target`` in it (``camera``: as for :func:`detect_target`); an unreadable
+    file gives a failed Detection."""
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as exc:
@@ -28,7 +30,7 @@ def detect_file(path: str, target: TargetSpec) -> Detection:
     gray = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
     if gray is None:
         return failed_detection(path, "image unreadable: not an image format OpenCV can decode (or a truncated file)")
-    return detect_target(gray, target, name=path)
+    return detect_target(gray, target, name=path, camera=camera)
 
 
 def _init_worker() -> None:
@@ -81,6 +83,7 @@ def detect_images(
     workers: int | None = None,
     progress: bool = True,
     cache_dir: str | os.PathLike[str] | None = None,
+    camera: CameraModel | None = None,
 ) -> list[Detection]:
     """Detect ``target`` in every image file, in parallel.
 
@@ -96,6 +99,8 @@ def detect_images(
         Show a progress bar on stderr (only when stderr is a terminal).
     cache_dir : path-like, optional
         Folder of cached detections (:mod:`handeyecal.detect.cache`); hits are not detected again.
+    camera : CameraModel, optional
+        The intrinsics, when given before detection (tag corners use them; :func:`detect_target`).
 
     Returns
     -------
@@ -122,7 +127,7 @@ def detect_images(
             except OSError as exc:
                 results[i] = failed_detection(path, f"image unreadable: {exc.strerror or exc}")
                 continue
-            hit = cache.load(cache.key(digest, target), path)
+            hit = cache.load(cache.key(digest, target, camera), path)
             if hit is not None:
                 results[i] = hit
                 continue
@@ -134,13 +139,13 @@ def detect_images(
     with _progress_bar(progress, len(todo), f"detecting {target.type}") as advance:
         if n_workers <= 1:
             for i, path, _ in todo:
-                results[i] = detect_file(path, target)
+                results[i] = detect_file(path, target, camera)
                 advance()
         else:
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_init_worker) as pool:
                 try:
-                    futures = {pool.submit(detect_file, path, target): i for i, path, _ in todo}
+                    futures = {pool.submit(detect_file, path, target, camera): i for i, path, _ in todo}
                     for fut in as_completed(futures):
                         results[futures[fut]] = fut.result()
                         advance()
@@ -152,5 +157,5 @@ def detect_images(
         for i, _, digest in todo:
             det = results[i]
             if digest is not None and det is not None:
-                cache.store(cache.key(digest, target), det, target, digest)
+                cache.store(cache.key(digest, target, camera), det, target, digest)
     return [r for r in results if r is not None]

@@ -17,6 +17,7 @@ import os
 import tempfile
 from pathlib import Path
 
+from ..camera import CameraModel
 from ..targets import TargetSpec
 from .detectors import DETECTOR_VERSION, Detection
 
@@ -46,9 +47,13 @@ class DetectionCache:
         self.dir.mkdir(parents=True, exist_ok=True)
 
     @staticmethod
-    def key(image_digest: str, target: TargetSpec) -> str:
-        """Cache key of an image (its content digest) detected with ``target`` by this detector version."""
-        spec = json.dumps(target.to_dict(), sort_keys=True, separators=(",", ":"))
+    def key(image_digest: str, target: TargetSpec, camera: CameraModel | None = None) -> str:
+        """Cache key of an image (its content digest) detected with ``target`` (and ``camera``, when the detector
+        was given one) by this detector version."""
+        inputs: dict = {"target": target.to_dict()}
+        if camera is not None:
+            inputs["camera"] = camera.to_dict()
+        spec = json.dumps(inputs, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(f"{image_digest}|{spec}|{DETECTOR_VERSION}".encode()).hexdigest()
 
     def _path(self, key: str) -> Path:

@@ -20,7 +20,11 @@ What is written here by hand, and why (OpenCV does the detection itself):
   (+0.5, +0.5) px, ``SUBPIX`` 0.12-0.19 px inside. :func:`refine_quad_edges` instead locates each of the four
   edges to sub-pixel accuracy (grey-level gradient centroid across the edge, many samples), fits a line to each and
   intersects them: on the same renders the corner RMS drops from 0.20-0.22 px (``SUBPIX``) to 0.010-0.012 px
-  (``tests/test_detect.py::test_tag_edge_refinement_accuracy`` prints both).
+  (``tests/test_detect.py::test_tag_edge_refinement_accuracy`` prints both). An edge is straight in the
+  undistorted image only: given the intrinsics (the pipeline passes them when the config has them), each edge is
+  sampled along its curved image and fitted in undistorted coordinates. On a large single tag rendered through a
+  k1 = -0.12 lens this took the corner RMS from 0.40 px (straight lines in pixels) to 0.007 px
+  (``tests/test_render.py::test_tag_edges_are_fitted_straight_in_the_undistorted_image``).
 - **Sub-pixel chessboard corners.** ``findChessboardCornersSB`` alone gave 0.13 px RMS on rendered boards;
   ``cv2.cornerSubPix`` afterwards 0.035 px, so every chessboard corner set is refined with it, with a window scaled
   to the corner spacing. ChArUco corners are left as ``CharucoDetector`` refines them (0.032 px; a further
@@ -37,6 +41,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from ..camera import CameraModel
 from ..errors import InvalidInputError
 from ..targets import TargetSpec
 
@@ -54,7 +59,7 @@ __all__ = [
 ]
 
 #: Bumped whenever a change can alter detected points; part of the cache key (:mod:`handeyecal.detect.cache`).
-DETECTOR_VERSION = "1"
+DETECTOR_VERSION = "2"
 
 Array = NDArray[np.float64]
 
@@ -152,7 +157,9 @@ def failed_detection(image: str, reason: str, image_size: tuple[int, int] = (0, 
 # ----------------------------------------------------------------------------------------------------------------
 # public entry point
 # ----------------------------------------------------------------------------------------------------------------
-def detect_target(image: NDArray[np.uint8], target: TargetSpec, *, name: str = "<array>") -> Detection:
+def detect_target(
+    image: NDArray[np.uint8], target: TargetSpec, *, name: str = "<array>", camera: CameraModel | None = None
+) -> Detection:
     """Find a calibration target in one image.
 
     Parameters
@@ -163,6 +170,10 @@ def detect_target(image: NDArray[np.uint8], target: TargetSpec, *, name: str = "
         What to look for; the detected ``point_ids`` index ``target.object_points()``.
     name : str
         Recorded as ``Detection.image``.
+    camera : CameraModel, optional
+        The intrinsics, when known before detection. Tag corners (``apriltag``, ``apriltag_grid``) are then located
+        from edges that are straight in the undistorted image (:func:`refine_quad_edges`); the other detectors do
+        not use it (their corner refinements are local).
 
     Returns
     -------
@@ -183,7 +194,7 @@ def detect_target(image: NDArray[np.uint8], target: TargetSpec, *, name: str = "
         elif target.type == "charuco":
             det = _detect_charuco(gray, target, name)
         elif target.type in ("apriltag", "apriltag_grid"):
-            det = _detect_tags(gray, target, name)
+            det = _detect_tags(gray, target, name, camera)
         elif target.type == "circles":
             det = _detect_circles(gray, target, name)
         else:  # pragma: no cover - TargetSpec validates the type
@@ -477,7 +488,9 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
     return cv2.aruco.getPredefinedDictionary(code)
 
 
-def refine_quad_edges(gray: NDArray[np.uint8], quad: Array, cells: int) -> Array | None:
+def refine_quad_edges(
+    gray: NDArray[np.uint8], quad: Array, cells: int, camera: CameraModel | None = None
+) -> Array | None:
     """Refine the four corners of a tag (dark square on a light surround) by fitting lines to its edges.
 
     Parameters
@@ -488,11 +501,17 @@ def refine_quad_edges(gray: NDArray[np.uint8], quad: Array, cells: int) -> Array
     cells : int
         Cells across the tag including its black border (``markerSize + 2``); limits how far across an edge is
         sampled, so that the profile stays within the one-cell black border.
+    camera : CameraModel, optional
+        The intrinsics, when known. A straight edge of the tag is straight in the undistorted image, not in the
+        distorted one: with a camera, each edge is sampled along its curved image and the lines are fitted and
+        intersected in undistorted normalised coordinates. Without one, straight lines are fitted in pixels
+        (exact for a distortion-free camera; on a large tag seen through a distorting lens the corners are then off
+        by a few tenths of a pixel).
 
     Returns
     -------
     ndarray, shape (4, 2) or None
-        The refined corners, or None when an edge could not be located (the caller keeps its estimate).
+        The refined corners in pixels, or None when an edge could not be located (the caller keeps its estimate).
 
     Notes
     -----
@@ -503,6 +522,19 @@ def refine_quad_edges(gray: NDArray[np.uint8], quad: Array, cells: int) -> Array
     Kalibr AprilGrid, whose corner squares touch the tags, about 3 px out). The gradient centroid is unbiased for a
     symmetric blur, which the corner refinements in ``cv2.aruco`` are not.
     """
+    if camera is None:
+        def to_plane(uv: Array) -> Array:
+            return uv
+
+        def to_pixels(xy: Array) -> Array:
+            return xy
+    else:
+        def to_plane(uv: Array) -> Array:
+            return camera.undistort_normalized(camera.pixels_to_normalized_distorted(uv))
+
+        def to_pixels(xy: Array) -> Array:
+            return camera.normalized_to_pixels(camera.distort_normalized(xy))
+
     img = gray.astype(np.float32)
     q = np.asarray(quad, dtype=np.float64).copy()
     for _ in range(3):
@@ -511,19 +543,24 @@ def refine_quad_edges(gray: NDArray[np.uint8], quad: Array, cells: int) -> Array
         half = float(np.clip(0.45 * side / cells, 0.75, 6.0))
         tau = np.arange(-half, half + 1e-9, 0.25)
         tmid = 0.5 * (tau[1:] + tau[:-1])
+        qp = to_plane(q)
         lines = []
         for k in range(4):
             a, b = q[k], q[(k + 1) % 4]
             length = float(np.linalg.norm(b - a))
             if length < 4.0:
                 return None
-            d = (b - a) / length
-            n = np.array([-d[1], d[0]])
-            if np.dot(n, 0.5 * (a + b) - centre) < 0:
-                n = -n  # outward
+            # sample points along the edge's image: straight in the plane of undistorted coordinates
             s = np.linspace(0.12, 0.88, int(np.clip(length / 2, 4, 40)))
-            base = a + s[:, None] * (b - a)
-            samp = base[:, None, :] + tau[None, :, None] * n
+            pa, pb = qp[k], qp[(k + 1) % 4]
+            base = to_pixels(pa + s[:, None] * (pb - pa))
+            ds = 1e-3
+            d = to_pixels(pa + (s[:, None] + ds) * (pb - pa)) - to_pixels(pa + (s[:, None] - ds) * (pb - pa))
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            n = np.column_stack([-d[:, 1], d[:, 0]])
+            if np.dot(n.mean(axis=0), 0.5 * (a + b) - centre) < 0:
+                n = -n  # outward
+            samp = base[:, None, :] + tau[None, :, None] * n[:, None, :]
             prof = cv2.remap(
                 img,
                 samp[..., 0].astype(np.float32),
@@ -537,7 +574,7 @@ def refine_quad_edges(gray: NDArray[np.uint8], quad: Array, cells: int) -> Array
             if good.sum() < 3:
                 return None
             t_edge = (g[good] * tmid).sum(axis=1) / w[good]
-            pts = base[good] + t_edge[:, None] * n
+            pts = to_plane(base[good] + t_edge[:, None] * n[good])
             c = pts.mean(axis=0)
             _, _, vt = np.linalg.svd(pts - c)
             lines.append((c, vt[0]))
@@ -549,7 +586,9 @@ def refine_quad_edges(gray: NDArray[np.uint8], quad: Array, cells: int) -> Array
                 return None
             t = np.linalg.solve(A, c2 - c1)
             new[k] = c1 + t[0] * d1
-        q = new
+        q = to_pixels(new)
+        if not np.all(np.isfinite(q)):
+            return None
     if np.max(np.linalg.norm(q - quad, axis=1)) > max(1.5, 0.6 * side / cells):
         return None
     return q
@@ -561,7 +600,7 @@ def _marker_detector(dictionary: cv2.aruco.Dictionary, refine: int) -> cv2.aruco
     return cv2.aruco.ArucoDetector(dictionary, params)
 
 
-def _detect_tags(gray: NDArray[np.uint8], target: TargetSpec, name: str) -> Detection:
+def _detect_tags(gray: NDArray[np.uint8], target: TargetSpec, name: str, camera: CameraModel | None) -> Detection:
     size = (gray.shape[1], gray.shape[0])
     dictionary = aruco_dictionary(target.dictionary)
     detector = _marker_detector(dictionary, cv2.aruco.CORNER_REFINE_SUBPIX)
@@ -597,7 +636,7 @@ def _detect_tags(gray: NDArray[np.uint8], target: TargetSpec, name: str) -> Dete
         if tid not in index or counts[tid] > 1:
             continue
         q = quad.reshape(4, 2).astype(np.float64)
-        refined = refine_quad_edges(gray, q, cells)
+        refined = refine_quad_edges(gray, q, cells, camera)
         if refined is not None:
             q = refined
         k = index[tid]
