@@ -299,3 +299,22 @@ def test_pipeline_locates_tag_corners_through_the_given_distortion(tmp_path):
                           for i, det in enumerate(dets)])
     assert err.shape == (16, 2)
     assert np.sqrt(np.mean(err**2)) < 0.03
+
+
+def test_pipeline_relocates_tag_corners_through_the_calibrated_distortion(tmp_path):
+    """Without given intrinsics, tag corners are located again through the distortion calibrated from the first
+    detections, and the camera calibrated from those: the focal length and principal point come out within 0.05 px
+    of the truth (one pass, with edges fitted straight in the distorted pixels: 0.15 px off on this dataset)."""
+    from handeyecal.pipeline import image_views
+
+    d = simulate_dataset(tmp_path / "grid", target="apriltag_grid", n_views=12, camera=SMALL, seed=2,
+                         image=ImageModel.clean())
+    cfg_dict = yaml.safe_load((d.path / "config.yaml").read_text())
+    del cfg_dict["camera"]
+    (d.path / "calibrate.yaml").write_text(yaml.safe_dump(cfg_dict))
+    cfg = load_config(d.path / "calibrate.yaml")
+    robot, _ = load_pose_tables(cfg)
+    camera, source, _, _, _ = image_views(cfg, robot.T, workers=1)
+    assert source == "calibrated"
+    assert np.abs(camera.K - SMALL.K).max() < 0.05
+    np.testing.assert_allclose(camera.dist[:2], SMALL.dist[:2], atol=1e-3)

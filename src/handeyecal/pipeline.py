@@ -541,6 +541,13 @@ def image_views(
     else:
         camera, intr_rms, _ = calibrate_intrinsics(detections, target, model=config.camera_model)
         source = "calibrated"
+        if target.type in ("apriltag", "apriltag_grid") and np.any(camera.dist):
+            # tag corners come from edges that are straight in the undistorted image only: locate them again
+            # through the distortion just calibrated, and calibrate from those (one pass: the distortion from the
+            # first corners is already close)
+            detections = detect_images(config.image_paths, target, progress=progress, cache_dir=cache_dir,
+                                       workers=workers, camera=camera)
+            camera, intr_rms, _ = calibrate_intrinsics(detections, target, model=config.camera_model)
     detections = resolve_flips(detections, target, camera=camera, T_base_ee=T_base_ee)
     poses = estimate_target_poses(detections, target, camera)
     return camera, source, intr_rms, list(detections), poses

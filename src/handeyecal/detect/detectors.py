@@ -55,6 +55,7 @@ __all__ = [
     "failed_detection",
     "grid_symmetries",
     "refine_quad_edges",
+    "refine_quads_edges",
     "to_gray",
 ]
 
@@ -522,6 +523,17 @@ def refine_quad_edges(
     Kalibr AprilGrid, whose corner squares touch the tags, about 3 px out). The gradient centroid is unbiased for a
     symmetric blur, which the corner refinements in ``cv2.aruco`` are not.
     """
+    return refine_quads_edges(gray, np.asarray(quad, dtype=np.float64)[None], cells, camera)[0]
+
+
+def refine_quads_edges(
+    gray: NDArray[np.uint8], quads: Array, cells: int, camera: CameraModel | None = None
+) -> list[Array | None]:
+    """:func:`refine_quad_edges` for the K tags ``quads`` (K, 4, 2) of one image; a list of K results.
+
+    The camera mappings (pixels to undistorted coordinates and back) of all the tags are made in one vectorised
+    call per step, which is what costs time with a distorting camera.
+    """
     if camera is None:
         def to_plane(uv: Array) -> Array:
             return uv
@@ -535,31 +547,45 @@ def refine_quad_edges(
         def to_pixels(xy: Array) -> Array:
             return camera.normalized_to_pixels(camera.distort_normalized(xy))
 
+    def split(a: Array, sizes: list[int]) -> list[Array]:
+        return np.split(a, np.cumsum(sizes)[:-1]) if sizes else []
+
     img = gray.astype(np.float32)
-    q = np.asarray(quad, dtype=np.float64).copy()
+    start = np.asarray(quads, dtype=np.float64).reshape(-1, 4, 2)
+    q = start.copy()
+    alive = [k for k in range(len(q)) if np.linalg.norm(np.roll(q[k], -1, axis=0) - q[k], axis=1).min() >= 4.0]
+    sides: dict[int, float] = {}
+    ds = 1e-3
     for _ in range(3):
-        centre = q.mean(axis=0)
-        side = float(np.mean(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)))
-        half = float(np.clip(0.45 * side / cells, 0.75, 6.0))
-        tau = np.arange(-half, half + 1e-9, 0.25)
-        tmid = 0.5 * (tau[1:] + tau[:-1])
-        qp = to_plane(q)
-        lines = []
-        for k in range(4):
-            a, b = q[k], q[(k + 1) % 4]
-            length = float(np.linalg.norm(b - a))
-            if length < 4.0:
-                return None
-            # sample points along the edge's image: straight in the plane of undistorted coordinates
-            s = np.linspace(0.12, 0.88, int(np.clip(length / 2, 4, 40)))
-            pa, pb = qp[k], qp[(k + 1) % 4]
-            base = to_pixels(pa + s[:, None] * (pb - pa))
-            ds = 1e-3
-            d = to_pixels(pa + (s[:, None] + ds) * (pb - pa)) - to_pixels(pa + (s[:, None] - ds) * (pb - pa))
+        # 1. sample points along each edge's image, straight in the plane of undistorted coordinates
+        qp = to_plane(q[alive].reshape(-1, 2)).reshape(-1, 4, 2) if alive else np.zeros((0, 4, 2))
+        plans, plane_pts = [], []
+        for j, k in enumerate(alive):
+            lengths = np.linalg.norm(np.roll(q[k], -1, axis=0) - q[k], axis=1)
+            counts = np.clip(lengths / 2, 4, 40).astype(int)
+            edge = np.repeat(np.arange(4), counts)
+            frac = np.concatenate([np.linspace(0.12, 0.88, c) for c in counts])[:, None]
+            pa, step = qp[j][edge], qp[j][(edge + 1) % 4] - qp[j][edge]
+            plans.append(edge)
+            plane_pts.append(np.concatenate([pa + frac * step, pa + (frac + ds) * step, pa + (frac - ds) * step]))
+        mapped = split(to_pixels(np.concatenate(plane_pts)), [len(p) for p in plane_pts]) if alive else []
+        # 2. locate the edge across each sample point (image profiles), per tag
+        edge_px, edge_ids, survivors = [], [], []
+        for k, edge, mp in zip(alive, plans, mapped, strict=True):
+            m = edge.size
+            base, d = mp[:m], mp[m : 2 * m] - mp[2 * m :]
             d /= np.linalg.norm(d, axis=1, keepdims=True)
             n = np.column_stack([-d[:, 1], d[:, 0]])
-            if np.dot(n.mean(axis=0), 0.5 * (a + b) - centre) < 0:
-                n = -n  # outward
+            centre = q[k].mean(axis=0)
+            mid = 0.5 * (q[k] + np.roll(q[k], -1, axis=0))
+            for e in range(4):
+                sel = edge == e
+                if np.dot(n[sel].mean(axis=0), mid[e] - centre) < 0:
+                    n[sel] = -n[sel]  # outward
+            sides[k] = side = float(np.mean(np.linalg.norm(q[k] - np.roll(q[k], -1, axis=0), axis=1)))
+            half = float(np.clip(0.45 * side / cells, 0.75, 6.0))
+            tau = np.arange(-half, half + 1e-9, 0.25)
+            tmid = 0.5 * (tau[1:] + tau[:-1])
             samp = base[:, None, :] + tau[None, :, None] * n[:, None, :]
             prof = cv2.remap(
                 img,
@@ -570,28 +596,47 @@ def refine_quad_edges(
             )
             g = np.clip(np.diff(prof, axis=1), 0.0, None)
             w = g.sum(axis=1)
-            good = w > 0.25 * max(float(np.median(w)), 1e-6)
-            if good.sum() < 3:
-                return None
+            good = np.zeros(m, dtype=bool)
+            for e in range(4):
+                sel = edge == e
+                good[sel] = w[sel] > 0.25 * max(float(np.median(w[sel])), 1e-6)
+            if min(int(good[edge == e].sum()) for e in range(4)) < 3:
+                continue
             t_edge = (g[good] * tmid).sum(axis=1) / w[good]
-            pts = to_plane(base[good] + t_edge[:, None] * n[good])
-            c = pts.mean(axis=0)
-            _, _, vt = np.linalg.svd(pts - c)
-            lines.append((c, vt[0]))
-        new = np.empty_like(q)
-        for k in range(4):
-            (c1, d1), (c2, d2) = lines[(k - 1) % 4], lines[k]
-            A = np.column_stack([d1, -d2])
-            if abs(np.linalg.det(A)) < 1e-6:
-                return None
-            t = np.linalg.solve(A, c2 - c1)
-            new[k] = c1 + t[0] * d1
-        q = to_pixels(new)
-        if not np.all(np.isfinite(q)):
-            return None
-    if np.max(np.linalg.norm(q - quad, axis=1)) > max(1.5, 0.6 * side / cells):
-        return None
-    return q
+            edge_px.append(base[good] + t_edge[:, None] * n[good])
+            edge_ids.append(edge[good])
+            survivors.append(k)
+        alive = survivors
+        # 3. fit a line to each edge in the plane and intersect adjacent ones
+        plane = split(to_plane(np.concatenate(edge_px)), [len(p) for p in edge_px]) if alive else []
+        new_plane, survivors = [], []
+        for k, pts_all, ids in zip(alive, plane, edge_ids, strict=True):
+            lines = []
+            for e in range(4):
+                pts = pts_all[ids == e]
+                c = pts.mean(axis=0)
+                _, _, vt = np.linalg.svd(pts - c)
+                lines.append((c, vt[0]))
+            corners = np.empty((4, 2))
+            for e in range(4):
+                (c1, d1), (c2, d2) = lines[(e - 1) % 4], lines[e]
+                A = np.column_stack([d1, -d2])
+                if abs(np.linalg.det(A)) < 1e-6:
+                    break
+                corners[e] = c1 + np.linalg.solve(A, c2 - c1)[0] * d1
+            else:
+                new_plane.append(corners)
+                survivors.append(k)
+        alive = survivors
+        if alive:
+            q[alive] = to_pixels(np.concatenate(new_plane)).reshape(-1, 4, 2)
+        alive = [k for k in alive if np.all(np.isfinite(q[k]))
+                 and np.linalg.norm(np.roll(q[k], -1, axis=0) - q[k], axis=1).min() >= 4.0]
+    out: list[Array | None] = [None] * len(q)
+    for k in alive:
+        if np.max(np.linalg.norm(q[k] - start[k], axis=1)) <= max(1.5, 0.6 * sides[k] / cells):
+            out[k] = q[k]
+    return out
 
 
 def _marker_detector(dictionary: cv2.aruco.Dictionary, refine: int) -> cv2.aruco.ArucoDetector:
@@ -632,13 +677,12 @@ def _detect_tags(gray: NDArray[np.uint8], target: TargetSpec, name: str, camera:
     cells = int(dictionary.markerSize) + 2
     ids_out: list[NDArray[np.int64]] = []
     uv_out: list[Array] = []
-    for quad, tid in zip(corners, seen, strict=True):
-        if tid not in index or counts[tid] > 1:
-            continue
-        q = quad.reshape(4, 2).astype(np.float64)
-        refined = refine_quad_edges(gray, q, cells, camera)
-        if refined is not None:
-            q = refined
+    kept = [(quad.reshape(4, 2).astype(np.float64), tid) for quad, tid in zip(corners, seen, strict=True)
+            if tid in index and counts[tid] == 1]
+    refined = refine_quads_edges(gray, np.array([q for q, _ in kept]).reshape(-1, 4, 2), cells, camera)
+    for (q, tid), r in zip(kept, refined, strict=True):
+        if r is not None:
+            q = r
         k = index[tid]
         ids_out.append(4 * k + np.arange(4, dtype=np.int64))
         uv_out.append(q)
