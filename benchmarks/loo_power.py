@@ -1,0 +1,137 @@
+"""Benchmark: how well a real dataset's leave-one-view-out comparison can tell estimators apart.
+
+Usage::
+
+    python benchmarks/loo_power.py [--datasets NAME ...] [--seeds 50]
+
+``benchmarks/realdata_loo.py`` ranks handeyecal against OpenCV by the median held-out corner error over a dataset's
+views. With few views that median is mostly the held-out views' own robot and corner noise, so it can rank the
+methods wrongly. This script measures how often, on each dataset's own geometry, by a parametric bootstrap:
+
+1. the real views are detected and posed, and handeyecal's default fit gives X, Y, the target scale and the noise
+   scales (corners px; robot rotation deg and translation mm, i.i.d. in the flange frame);
+2. every seed simulates the dataset again from that fit: the real recorded flange poses are taken as the true
+   ones, the target's points (the detected ids of each view) are projected through the true chain and given
+   Gaussian corner noise, each view is posed by PnP, and the recorded poses are the true ones moved by robot noise
+   of the fitted scales (right perturbation, as the refinement models it);
+3. on each simulated dataset, handeyecal and OpenCV's seven methods are scored exactly as in realdata_loo.py
+   (leave-one-view-out, median over views, ratio handeyecal / best OpenCV by median), and their X is compared with
+   the truth.
+
+It prints, per dataset: each method's median held-out error and median error of X against the truth over seeds,
+and the distribution of the ratio: its 5/50/95 percentiles and the fraction of seeds with ratio >= 1 (the
+real-data criterion fails although the truth is known to be the model that handeyecal fits). Joint offsets are not
+simulated (the robot noise is i.i.d.), so handeyecal fits without them here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from handeyecal.diagnose import loo_validation
+from handeyecal.io.config import load_config, load_pose_tables
+from handeyecal.pipeline import image_views, refine_views
+from handeyecal.se3 import invert, rotation_distance, se3_exp, transform_points, translation_distance
+from handeyecal.vision.pnp import estimate_target_pose
+from realdata import DATASETS, DATASETS_DIR, dataset_config
+from realdata_loo import AXXB, AXYB, opencv_axxb, opencv_axyb
+
+
+def _true_chain(setup: str, X: np.ndarray, Y: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """T_cam_target (N, 4, 4) of flange poses E for the setup's X and Y."""
+    if setup == "eye_in_hand":
+        return invert(E @ X) @ Y
+    return invert(X) @ E @ Y
+
+
+def power(name: str, seeds: int) -> dict | None:
+    """Simulated leave-one-out figures of every method on one dataset's geometry (None when it is absent)."""
+    folder = DATASETS[name][0]
+    if not (DATASETS_DIR / folder).is_dir():
+        print(f"{name}: dataset not found under {DATASETS_DIR}, skipped")
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = load_config(dataset_config(name, Path(tmp)))
+        cfg = replace(cfg, refine={**cfg.refine, "joint_offsets": False})
+        robot, _ = load_pose_tables(cfg)
+        camera, _, _, dets, poses = image_views(cfg, robot.T, workers=1)
+    idx = [i for i, p in enumerate(poses) if p.ok]
+    E = robot.T[idx]
+    dets = [dets[i] for i in idx]
+    C = np.stack([poses[i].T_cam_target for i in idx])
+    fit = refine_views(cfg, E, C, camera, dets)
+    X, Y, scale = fit.X, fit.Y, float(getattr(fit, "target_scale", 1.0))
+    sig_px, sig_r, sig_t = fit.sigma_px, np.deg2rad(fit.sigma_robot_rotation_deg), fit.sigma_robot_translation_mm * 1e-3
+    obj = cfg.target.object_points()
+    C_true = _true_chain(cfg.setup, X, Y, E)
+    n = len(E)
+    loo: dict[str, list[float]] = {}
+    x_err: dict[str, list[tuple[float, float]]] = {}
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        xi = np.concatenate([rng.normal(0.0, sig_r, (n, 3)), rng.normal(0.0, sig_t, (n, 3))], axis=1)
+        E_rec = np.stack([e @ se3_exp(x) for e, x in zip(E, xi, strict=True)])
+        sim_dets, sim_C = [], []
+        for d, Tc in zip(dets, C_true, strict=True):
+            uv = camera.project(transform_points(Tc, scale * obj[d.point_ids]))
+            sd = replace(d, uv=uv + rng.normal(0.0, sig_px, uv.shape))
+            sim_dets.append(sd)
+            sim_C.append(estimate_target_pose(sd, cfg.target, camera).T_cam_target)
+        Cs = np.stack(sim_C)
+        corners = [(obj[d.point_ids], d.uv) for d in sim_dets]
+
+        fits = {
+            "handeyecal": lambda keep, Cs=Cs, E_rec=E_rec, ds=sim_dets: refine_views(
+                cfg, E_rec[keep], Cs[keep], camera, [d for d, k in zip(ds, keep, strict=True) if k]
+            )
+        }
+        for m, flag in AXXB.items():
+            fits[f"cv_{m}"] = lambda keep, f=flag, Cs=Cs, E_rec=E_rec: opencv_axxb(E_rec[keep], Cs[keep], cfg.setup, f)
+        for m, flag in AXYB.items():
+            fits[f"cv_{m}"] = lambda keep, f=flag, Cs=Cs, E_rec=E_rec: opencv_axyb(E_rec[keep], Cs[keep], cfg.setup, f)
+        for label, f in fits.items():
+            rep = loo_validation(E_rec, Cs, cfg.setup, fold_fit=f, camera=camera, corners=corners)
+            loo.setdefault(label, []).append(float(np.nanmedian(rep.reprojection_rms_px)))
+            full = f(np.ones(n, dtype=bool))
+            Xh = full.X if hasattr(full, "X") else full[0]
+            x_err.setdefault(label, []).append(
+                (float(np.rad2deg(rotation_distance(Xh[:3, :3], X[:3, :3]))), float(1e3 * translation_distance(Xh, X)))
+            )
+    return {"loo": {k: np.array(v) for k, v in loo.items()}, "x_err": {k: np.array(v) for k, v in x_err.items()},
+            "noise": (sig_px, fit.sigma_robot_rotation_deg, fit.sigma_robot_translation_mm), "views": n}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--datasets", nargs="*", default=["visp_eye_to_hand"])
+    ap.add_argument("--seeds", type=int, default=50)
+    args = ap.parse_args()
+    for name in args.datasets:
+        res = power(name, args.seeds)
+        if res is None:
+            continue
+        s_px, s_r, s_t = res["noise"]
+        print(f"\n{name}: {res['views']} views, simulated from handeyecal's fit (corners {s_px:.3g} px, robot "
+              f"{s_r:.3g} deg / {s_t:.3g} mm), {args.seeds} seeds")
+        print(f"{'method':16s}{'LOO median px':>15s}{'X err deg':>11s}{'X err mm':>10s}")
+        for k, v in res["loo"].items():
+            e = res["x_err"][k]
+            print(f"{k:16s}{np.median(v):15.3f}{np.median(e[:, 0]):11.3f}{np.median(e[:, 1]):10.3f}")
+        cv = np.stack([v for k, v in res["loo"].items() if k != "handeyecal"])
+        ratio = res["loo"]["handeyecal"] / np.nanmin(cv, axis=0)
+        p5, p50, p95 = np.nanpercentile(ratio, [5, 50, 95])
+        print(f"ratio handeyecal / best OpenCV (LOO median): 5/50/95 % {p5:.2f} / {p50:.2f} / {p95:.2f}; "
+              f"ratio >= 1 in {np.mean(ratio >= 1):.0%} of seeds")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
