@@ -217,7 +217,8 @@ def run_calibration(
     diagnosis = _diagnose(config, E_used, list(C_used), result, idx, images, camera,
                           [detections[i] for i in idx] if detections else None,
                           None if timestamps is None else (timestamps[0][idx], timestamps[1][idx]),
-                          None if joints is None else joints[idx])
+                          None if joints is None else joints[idx],
+                          check_distortion=source == "given" and not config.refine.get("intrinsics", False))
     kin = result.refinement.get("kinematics")
     E_model = None
     if kin is not None and joints is not None:
@@ -416,8 +417,10 @@ def _diagnose(
     detections: list[Any] | None,
     timestamps: tuple[Array, Array] | None = None,
     joints: Array | None = None,
+    check_distortion: bool = False,
 ) -> dict[str, Any]:
-    """Checks, leave-one-out validation and verdict over the used views, with view indices of the dataset."""
+    """Checks, leave-one-out validation and verdict over the used views, with view indices of the dataset
+    (``check_distortion``: test the given intrinsics against the corners, :func:`handeyecal.diagnose.diagnose`)."""
     from .diagnose import diagnose
 
     target = config.target
@@ -443,6 +446,7 @@ def _diagnose(
         uncertainty=None if result.uncertainty is None else result.uncertainty.cov_X,
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
+        check_distortion=check_distortion,
     ).to_dict()
     return _remap_views(d, idx)
 

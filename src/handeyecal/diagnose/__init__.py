@@ -2,7 +2,8 @@
 
 Before solving, :func:`run_checks` (module :mod:`~handeyecal.diagnose.checks`) looks for inconsistent view pairs
 and the views behind them, inverted or swapped poses, a wrong scale (square size, units), degenerate motions and
-time skew. After solving, :mod:`~handeyecal.diagnose.validation` measures the leave-one-view-out prediction error
+time skew; :func:`check_distortion` whether given intrinsics miss the radial distortion the corners show.
+After solving, :mod:`~handeyecal.diagnose.validation` measures the leave-one-view-out prediction error
 (:func:`loo_validation`), the spread of the fixed transform over the views (:func:`transform_consistency`) and
 the agreement of the closed-form solvers (:func:`solver_agreement`), and :func:`verdict` says "good", "usable"
 or "do_not_use", with the reasons. :func:`diagnose` runs everything and lays it out for ``result.json``.
@@ -29,6 +30,7 @@ from .checks import (
     run_checks,
     worst_severity,
 )
+from .intrinsics import check_distortion
 from .validation import (
     LEVELS,
     Agreement,
@@ -56,6 +58,7 @@ __all__ = [
     "PairInvariants",
     "Verdict",
     "check_degeneracy",
+    "check_distortion",
     "check_inversion",
     "check_pairs",
     "check_scale",

@@ -32,7 +32,18 @@ from ..camera import CameraModel
 from ..errors import DataError, InvalidInputError
 from ..problem import absolute_form, calibrate_poses, chordal_mean, frame_names
 from ..se3 import as_transforms, invert, rotation_distance, transform_points
-from .checks import CheckReport, Finding, _fmt, _inputs, _list_views, _names, run_checks, worst_severity
+from .checks import (
+    SEVERITIES,
+    CheckReport,
+    Finding,
+    _fmt,
+    _inputs,
+    _list_views,
+    _names,
+    run_checks,
+    worst_severity,
+)
+from .intrinsics import check_distortion as _check_distortion
 
 Array = NDArray[np.float64]
 
@@ -829,6 +840,7 @@ def diagnose(
     measured_scale: tuple[float, float | None] | None = None,
     joints: ArrayLike | None = None,
     uncertainty: ArrayLike | None = None,
+    check_distortion: bool = False,
     tolerance_mm: float = GOOD_MM,
     tolerance_deg: float = GOOD_DEG,
     usable_mm: float = USABLE_MM,
@@ -851,6 +863,11 @@ def diagnose(
         Joint angles of the views, for folds that estimate joint offsets (:func:`loo_validation`).
     uncertainty : array_like, shape (6,) or (6, 6), optional
         Per-axis sigmas or covariance of X, for the solver agreement and the verdict.
+    check_distortion : bool
+        With ``camera`` and ``corners`` (and ``T_cam_target`` their PnP poses): test whether the corners show
+        radial distortion the camera model lacks (:func:`handeyecal.diagnose.intrinsics.check_distortion`; for
+        given intrinsics, not for ones calibrated from the same corners). Its finding joins the checks' findings
+        and its figures ``checks.figures["distortion"]``.
     tolerance_mm, tolerance_deg, usable_mm, usable_deg : float
         Verdict thresholds (:func:`verdict`).
 
@@ -863,6 +880,10 @@ def diagnose(
         view_names=view_names, square_m=square_m, measured_scale=measured_scale,
     )
     E, C = _inputs(T_base_ee, T_cam_target, setup)
+    if check_distortion and camera is not None and corners is not None:
+        dist = _check_distortion(camera, corners, C, view_names)
+        found = sorted(checks.findings + dist.findings, key=lambda f: -SEVERITIES.index(f.severity))
+        checks = CheckReport(tuple(found), {**checks.figures, "distortion": dist.figures})
     C_s = C  # the poses of a target of the measured size, for the figures that compare them with X
     if measured_scale is not None:
         C_s = C.copy()
