@@ -110,6 +110,9 @@ def power(name: str, seeds: int) -> dict | None:
 
 
 def main() -> int:
+    import cv2
+
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # OpenCV's Tsai logs every folded failure
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", nargs="*", default=["visp_eye_to_hand"])
     ap.add_argument("--seeds", type=int, default=50)
