@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -37,12 +36,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from handeyecal.diagnose import loo_validation
-from handeyecal.io.config import load_config, load_pose_tables
-from handeyecal.pipeline import image_views, refine_views
+from handeyecal.pipeline import refine_views
 from handeyecal.se3 import invert, rotation_distance, se3_exp, transform_points, translation_distance
 from handeyecal.vision.pnp import estimate_target_pose
-from realdata import DATASETS, DATASETS_DIR, dataset_config
-from realdata_loo import AXXB, AXYB, opencv_axxb, opencv_axyb
+from realdata_loo import load_views, opencv_fits
 
 
 def _true_chain(setup: str, X: np.ndarray, Y: np.ndarray, E: np.ndarray) -> np.ndarray:
@@ -54,19 +51,10 @@ def _true_chain(setup: str, X: np.ndarray, Y: np.ndarray, E: np.ndarray) -> np.n
 
 def power(name: str, seeds: int) -> dict | None:
     """Simulated leave-one-out figures of every method on one dataset's geometry (None when it is absent)."""
-    folder = DATASETS[name][0]
-    if not (DATASETS_DIR / folder).is_dir():
-        print(f"{name}: dataset not found under {DATASETS_DIR}, skipped")
+    views = load_views(name, joint_offsets=False)
+    if views is None:
         return None
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg = load_config(dataset_config(name, Path(tmp)))
-        cfg = replace(cfg, refine={**cfg.refine, "joint_offsets": False})
-        robot, _ = load_pose_tables(cfg)
-        camera, _, _, dets, poses = image_views(cfg, robot.T, workers=1)
-    idx = [i for i, p in enumerate(poses) if p.ok]
-    E = robot.T[idx]
-    dets = [dets[i] for i in idx]
-    C = np.stack([poses[i].T_cam_target for i in idx])
+    cfg, camera, E, C, dets, _ = views
     fit = refine_views(cfg, E, C, camera, dets)
     X, Y, scale = fit.X, fit.Y, float(getattr(fit, "target_scale", 1.0))
     sig_px, sig_r, sig_t = fit.sigma_px, np.deg2rad(fit.sigma_robot_rotation_deg), fit.sigma_robot_translation_mm * 1e-3
@@ -91,12 +79,9 @@ def power(name: str, seeds: int) -> dict | None:
         fits = {
             "handeyecal": lambda keep, Cs=Cs, E_rec=E_rec, ds=sim_dets: refine_views(
                 cfg, E_rec[keep], Cs[keep], camera, [d for d, k in zip(ds, keep, strict=True) if k]
-            )
+            ),
+            **opencv_fits(E_rec, Cs, cfg.setup),
         }
-        for m, flag in AXXB.items():
-            fits[f"cv_{m}"] = lambda keep, f=flag, Cs=Cs, E_rec=E_rec: opencv_axxb(E_rec[keep], Cs[keep], cfg.setup, f)
-        for m, flag in AXYB.items():
-            fits[f"cv_{m}"] = lambda keep, f=flag, Cs=Cs, E_rec=E_rec: opencv_axyb(E_rec[keep], Cs[keep], cfg.setup, f)
         for label, f in fits.items():
             rep = loo_validation(E_rec, Cs, cfg.setup, fold_fit=f, camera=camera, corners=corners)
             loo.setdefault(label, []).append(float(np.nanmedian(rep.reprojection_rms_px)))

@@ -72,23 +72,42 @@ def opencv_axyb(E: np.ndarray, C: np.ndarray, setup: str, flag: int) -> tuple[np
     return invert(make_transform(R_cg, t_cg.ravel())), invert(make_transform(R_wb, t_wb.ravel()))
 
 
-def run(name: str, target_scale: str = "auto", joint_offsets: bool = True) -> dict[str, np.ndarray] | None:
-    """Per-view leave-one-out pixel errors (N,) of every method on one dataset (None when it is absent)."""
+def load_views(name: str, **refine: object) -> tuple | None:
+    """One dataset's posed views through handeyecal's pipeline: ``(cfg, camera, E, C, detections, Q)`` of the views
+    with a pose (``Q`` the joint angles or None), ``refine`` overriding keys of the config's ``refine`` block; None
+    (with a message) when the dataset is absent."""
     folder = DATASETS[name][0]
     if not (DATASETS_DIR / folder).is_dir():
         print(f"{name}: dataset not found under {DATASETS_DIR}, skipped")
         return None
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config(dataset_config(name, Path(tmp)))
-        cfg = replace(cfg, refine={**cfg.refine, "target_scale": target_scale, "joint_offsets": joint_offsets})
+        cfg = replace(cfg, refine={**cfg.refine, **refine})
         robot, _ = load_pose_tables(cfg)
         joint_table = load_joint_table(cfg, len(robot))
         camera, _, _, dets, poses = image_views(cfg, robot.T, workers=1)
     idx = [i for i, p in enumerate(poses) if p.ok]
-    E = robot.T[idx]
     Q = None if joint_table is None else joint_table.q[idx]
     C = np.stack([poses[i].T_cam_target for i in idx])
-    kept_dets = [dets[i] for i in idx]
+    return cfg, camera, robot.T[idx], C, [dets[i] for i in idx], Q
+
+
+def opencv_fits(E: np.ndarray, C: np.ndarray, setup: str) -> dict:
+    """OpenCV's seven methods as fold fits ``keep (N,) bool -> (X, Y)``, labelled ``cv_<method>``."""
+    fits = {}
+    for m, flag in AXXB.items():
+        fits[f"cv_{m}"] = lambda keep, flag=flag: opencv_axxb(E[keep], C[keep], setup, flag)
+    for m, flag in AXYB.items():
+        fits[f"cv_{m}"] = lambda keep, flag=flag: opencv_axyb(E[keep], C[keep], setup, flag)
+    return fits
+
+
+def run(name: str, target_scale: str = "auto", joint_offsets: bool = True) -> dict[str, np.ndarray] | None:
+    """Per-view leave-one-out pixel errors (N,) of every method on one dataset (None when it is absent)."""
+    views = load_views(name, target_scale=target_scale, joint_offsets=joint_offsets)
+    if views is None:
+        return None
+    cfg, camera, E, C, kept_dets, Q = views
     obj = cfg.target.object_points()
     corners = [(obj[d.point_ids], d.uv) for d in kept_dets]
 
@@ -96,11 +115,7 @@ def run(name: str, target_scale: str = "auto", joint_offsets: bool = True) -> di
         return refine_views(cfg, E[keep], C[keep], camera, [d for d, k in zip(kept_dets, keep, strict=True) if k],
                             None if Q is None else Q[keep])
 
-    fits = {"handeyecal": ours}
-    for m, flag in AXXB.items():
-        fits[f"cv_{m}"] = lambda keep, flag=flag: opencv_axxb(E[keep], C[keep], cfg.setup, flag)
-    for m, flag in AXYB.items():
-        fits[f"cv_{m}"] = lambda keep, flag=flag: opencv_axyb(E[keep], C[keep], cfg.setup, flag)
+    fits = {"handeyecal": ours, **opencv_fits(E, C, cfg.setup)}
     out = {}
     for label, fit in fits.items():
         rep = loo_validation(E, C, cfg.setup, fold_fit=fit, camera=camera, corners=corners, joints=Q)
