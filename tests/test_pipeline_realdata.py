@@ -28,9 +28,22 @@ def _calibrate(name, tmp_path, _top=None, **target_overrides):
     return data, out
 
 
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    """The default calibration of a dataset, run once per module: ``name -> (result.json, output folder)``."""
+    runs: dict = {}
+
+    def get(name):
+        if name not in runs:
+            runs[name] = _calibrate(name, tmp_path_factory.mktemp(name))
+        return runs[name]
+
+    return get
+
+
 @pytest.mark.parametrize("name", sorted(DATASETS))
-def test_every_usable_image_is_detected_and_result_is_complete(name, tmp_path):
-    data, out = _calibrate(name, tmp_path)
+def test_every_usable_image_is_detected_and_result_is_complete(name, default_run):
+    data, out = default_run(name)
     n_images = DATASETS[name][3]
     assert data["n_views"] == n_images
     # every image of these datasets shows the whole target, sharp: a person calls all of them usable, so every
@@ -117,6 +130,40 @@ def test_scale_check_catches_the_wrong_square_size_of_public_datasets(name, conf
     finding = next(f for f in auto["checks"]["findings"] if f["code"] == "scale_mismatch")
     assert finding["severity"] == "warning" and "the result uses the measured size" in finding["message"]
     assert auto["validation"]["loo"]["summary"]["median_center_mm"] < loo_given / 2
+
+
+#: ViSP's own calibration of the D435 colour camera (its eye-to-hand tutorial, SOURCE.md) has k1 = kud = 0.0566
+VISP_K1 = 0.0566
+
+
+@pytest.mark.parametrize(
+    ("name", "flagged"),
+    [
+        # factory intrinsics without distortion (SOURCE.md): the corners show ViSP's own k1
+        ("visp_eye_in_hand", True),
+        ("visp_2023_eye_in_hand", True),
+        ("visp_eye_to_hand", False),  # 8 views x 4 tag corners: too few for the test (p ~ 1e-3), k1 still near
+        # intrinsics calibrated with their distortion: nothing to report
+        ("pumpkin", False),
+        ("franka_charuco", False),
+    ],
+)
+def test_distortion_check_finds_the_missing_lens_distortion_of_factory_intrinsics(name, flagged, default_run):
+    data, _ = default_run(name)
+    fig = data["checks"]["figures"]["distortion"]
+    found = [f for f in data["checks"]["findings"] if f["code"] == "distortion_mismatch"]
+    assert bool(found) == flagged, (fig, found)
+    if name.startswith("visp"):
+        assert fig["k1_given"] == 0.0
+        assert abs(fig["k1_fitted"] - VISP_K1) < max(4 * fig["k1_sigma"], 0.01), fig
+    else:
+        assert fig["shift_rms_px"] < 0.1 and fig["p_value"] > 1e-3, fig
+
+
+def test_distortion_check_is_skipped_for_intrinsics_calibrated_from_the_images(default_run):
+    data, _ = default_run("leo038")
+    assert data["intrinsics"]["source"] == "calibrated"
+    assert "distortion" not in data["checks"]["figures"]
 
 
 def test_joint_offsets_of_the_franka_arm_explain_its_pose_errors(tmp_path):
