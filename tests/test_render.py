@@ -236,14 +236,18 @@ def test_clean_renders_detect_within_a_tenth_of_a_pixel(kind):
     assert rms(err) < 0.1
 
 
+@pytest.mark.parametrize("lens", ["pinhole", "fisheye"])
 @pytest.mark.parametrize("kind", ["apriltag", "apriltag_grid"])
-def test_tag_edges_are_fitted_straight_in_the_undistorted_image(kind):
+def test_tag_edges_are_fitted_straight_in_the_undistorted_image(kind, lens):
     """A tag's edges are straight lines on the target, so straight in the undistorted image only: with the
     intrinsics the corners are exact; fitting straight lines in the distorted pixels misplaces a large tag's corners
-    (0.4 px on these renders) and a grid's smaller tags' less."""
+    (0.4 px through the pinhole lens, k1 = -0.12; 4.6 px through the fisheye) and a grid's smaller tags' less
+    (0.04 and 0.24 px)."""
+    camera = CAM_DATASET if lens == "pinhole" else FISHEYE
     target = default_target(kind)
-    with_camera = rms(detection_errors(CAM_DATASET, target, CLEAN, 3))
-    without = rms(detection_errors(CAM_DATASET, target, CLEAN, 3, use_camera=False))
+    n = 3 if lens == "pinhole" else 2
+    with_camera = rms(detection_errors(camera, target, CLEAN, n))
+    without = rms(detection_errors(camera, target, CLEAN, n, use_camera=False))
     assert with_camera < 0.03
     assert without > 2 * with_camera
 

@@ -23,8 +23,8 @@ What is written here by hand, and why (OpenCV does the detection itself):
   (``tests/test_detect.py::test_tag_edge_refinement_accuracy`` prints both). An edge is straight in the
   undistorted image only: given the intrinsics (the pipeline passes them when the config has them), each edge is
   sampled along its curved image and fitted in undistorted coordinates. On a large single tag rendered through a
-  k1 = -0.12 lens this took the corner RMS from 0.40 px (straight lines in pixels) to 0.007 px
-  (``tests/test_render.py::test_tag_edges_are_fitted_straight_in_the_undistorted_image``).
+  k1 = -0.12 lens this took the corner RMS from 0.40 px (straight lines in pixels) to 0.007 px, through a fisheye
+  from 4.6 px to 0.006 px (``tests/test_render.py::test_tag_edges_are_fitted_straight_in_the_undistorted_image``).
 - **Sub-pixel chessboard corners.** ``findChessboardCornersSB`` alone gave 0.13 px RMS on rendered boards;
   ``cv2.cornerSubPix`` afterwards 0.035 px, so every chessboard corner set is refined with it, with a window scaled
   to the corner spacing. ChArUco corners are left as ``CharucoDetector`` refines them (0.032 px; a further
