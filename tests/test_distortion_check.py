@@ -13,8 +13,8 @@ from handeyecal.camera import CameraModel
 from handeyecal.cli import main
 from handeyecal.diagnose import check_distortion
 from handeyecal.errors import InvalidInputError
-from handeyecal.se3 import make_transform, se3_exp, transform_points
-from handeyecal.simulate.dataset import ensure_demo_dataset
+from handeyecal.se3 import make_transform, se3_exp, transform_points, translation_distance
+from handeyecal.simulate.dataset import ensure_demo_dataset, read_ground_truth
 from handeyecal.targets import TargetSpec
 
 K = np.array([[600.0, 0, 320.0], [0, 600.0, 240.0], [0, 0, 1]])
@@ -81,25 +81,45 @@ def test_bad_input_is_named():
         check_distortion(cam, [corners[0], (corners[1][0], corners[1][1][:5]), corners[2]], T0)
 
 
-def test_calibrate_warns_when_the_intrinsics_lack_the_lens_distortion(tmp_path, capsys):
-    """The demo's intrinsics with the distortion zeroed: the run says so in result.json and the verdict; with the
-    demo's own intrinsics, it does not."""
+def _demo_without_distortion(tmp_path):
+    """A copy of the demo whose intrinsics file has the distortion zeroed (the lens: k1 = -0.12, k2 = 0.06)."""
     data = tmp_path / "data"
     shutil.copytree(ensure_demo_dataset(), data)
     intr = data / "intrinsics.yaml"
     text = intr.read_text()
     start = text.index("data: [ -0.12")
     intr.write_text(text[:start] + "data: [ 0., 0., 0., 0., 0. ]\n")
-    code = main(["calibrate", str(data / "config.yaml"), "--out", str(tmp_path / "o"), "--quiet", "--no-report",
-                 "--workers", "1"])
-    assert code in (0, 3)  # 3: written, but "do not use" (the lens is far from the model)
-    res = json.loads((tmp_path / "o" / "result.json").read_text())
+    return data
+
+
+def _calibrate(config, out):
+    code = main(["calibrate", str(config), "--out", str(out), "--quiet", "--no-report", "--workers", "1"])
+    res = json.loads((out / "result.json").read_text())
+    assert code == (3 if res["verdict"]["level"] == "do_not_use" else 0)
+    X = np.array(res["hand_eye"]["matrix"])
+    truth = read_ground_truth(ensure_demo_dataset())
+    return res, float(translation_distance(X, truth.X) * 1e3)
+
+
+def test_calibrate_warns_when_the_intrinsics_lack_the_lens_distortion(tmp_path):
+    """The demo's intrinsics with the distortion zeroed: the run says so in result.json and the verdict; the advised
+    ``refine.intrinsics: [k1, k2]`` estimates the distortion in the adjustment and recovers X."""
+    data = _demo_without_distortion(tmp_path)
+    res, err_mm = _calibrate(data / "config.yaml", tmp_path / "o")
     (f,) = [f for f in res["checks"]["findings"] if f["code"] == "distortion_mismatch"]
-    assert f["severity"] == "warning"
+    assert f["severity"] == "warning" and "refine.intrinsics: [k1]" in f["advice"]
     assert res["checks"]["figures"]["distortion"]["k1_fitted"] < -0.05  # the lens has k1 = -0.12 (and k2)
     assert res["verdict"]["level"] != "good"
     assert any("distortion_mismatch" in r for r in res["verdict"]["reasons"])
-    capsys.readouterr()
+
+    cfg = data / "config.yaml"
+    cfg.write_text(cfg.read_text() + "refine: {intrinsics: [k1, k2]}\n")
+    fixed, fixed_err_mm = _calibrate(cfg, tmp_path / "k")
+    assert fixed["intrinsics"]["source"] == "refined (start: given)"
+    assert fixed["intrinsics"]["dist"][0] == pytest.approx(-0.12, abs=0.01)
+    assert fixed["intrinsics"]["K"] == res["intrinsics"]["K"]  # only the named parameters move
+    assert "distortion" not in fixed["checks"]["figures"]  # the adjustment models it: no check
+    assert fixed_err_mm < 0.6 * err_mm and fixed_err_mm < 0.5
 
 
 def test_demo_intrinsics_pass_the_distortion_check(tmp_path):

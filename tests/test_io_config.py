@@ -187,6 +187,18 @@ def test_camera_options(tmp_path):
         load_config(write_config(tmp_path, file_cam.replace("  model: fisheye\n", "")))
 
 
+def test_refined_intrinsics_all_none_or_named(tmp_path):
+    make_dataset(tmp_path)
+    for value, parsed in [("true", True), ("false", False), ("[k1, k2]", ("k1", "k2")), ("k1", ("k1",)),
+                          ("[k1, k1, fx]", ("k1", "fx"))]:
+        cfg = load_config(write_config(tmp_path, BASE + f"refine: {{intrinsics: {value}}}\n"))
+        assert cfg.refine["intrinsics"] == parsed
+    with pytest.raises(ConfigError, match=r"refine\.intrinsics: unknown parameter 'k7'; expected names from fx, fy"):
+        load_config(write_config(tmp_path, BASE + "refine: {intrinsics: [k1, k7]}\n"))
+    with pytest.raises(ConfigError, match=r"refine\.intrinsics: expected true, false or a list of names"):
+        load_config(write_config(tmp_path, BASE + "refine: {intrinsics: 1}\n"))
+
+
 def test_target_poses_instead_of_images(tmp_path):
     make_dataset(tmp_path)
     (tmp_path / "tracker.txt").write_text("\n".join(f"0.0 0.0 {0.5 + 0.01 * i} 0 0 0" for i in range(12)))

@@ -17,7 +17,11 @@ from .errors import InvalidInputError
 
 Array = NDArray[np.float64]
 
-__all__ = ["CameraModel"]
+__all__ = ["FISHEYE_NAMES", "PINHOLE_NAMES", "CameraModel"]
+
+#: Names of the intrinsic parameters of each model, in the order of (fx, fy, cx, cy, distortion coefficients).
+PINHOLE_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+FISHEYE_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4")
 
 
 @dataclass(frozen=True)

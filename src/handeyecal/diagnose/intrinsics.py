@@ -182,8 +182,8 @@ def check_distortion(
                 f"{sig} (given: {_fmt(k1_given, 3)}) they fit with {_fmt(rms1, 3)} px RMS instead of {_fmt(rms0, 3)}"
                 f" px, and that distortion moves them by {_fmt(shift_rms, 2)} px RMS (up to "
                 f"{_fmt(float(shift.max()), 2)} px), which biases every target pose",
-                "calibrate the intrinsics with distortion (factory intrinsics often have none), or set "
-                "refine.intrinsics: true to estimate them in the adjustment",
+                "calibrate the intrinsics with distortion (factory intrinsics often have none), or let the "
+                "adjustment estimate it: refine.intrinsics: [k1] (or [k1, k2]; true refines every intrinsic)",
                 value=shift_rms,
                 unit="px",
             )

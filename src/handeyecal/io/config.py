@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..camera import CameraModel
+from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import ConfigError, DataError
 from ..problem import SETUPS
 from ..targets import TARGET_TYPES, TargetSpec
@@ -242,7 +242,7 @@ def parse_config(
             raise ConfigError(f"refine: expected a mapping with keys {', '.join(REFINE_KEYS)}, got {block!r}")
         check_keys(block, REFINE_KEYS, "refine")
         if "intrinsics" in block:
-            refine["intrinsics"] = _bool_value(block["intrinsics"], "refine.intrinsics")
+            refine["intrinsics"] = _refined_intrinsics(block["intrinsics"])
         if "joint_offsets" in block:
             refine["joint_offsets"] = _bool_value(block["joint_offsets"], "refine.joint_offsets")
         if "target_scale" in block:
@@ -427,6 +427,21 @@ def _int_value(v: Any, what: str) -> int:
     if x != int(x):
         raise ConfigError(f"{what}: expected a whole number, got {v!r}")
     return int(x)
+
+
+def _refined_intrinsics(v: Any) -> bool | tuple[str, ...]:
+    """``refine.intrinsics``: true (all), false (none) or a list of parameter names (e.g. ``[k1, k2]``)."""
+    if isinstance(v, bool):
+        return v
+    names = tuple(dict.fromkeys(PINHOLE_NAMES + FISHEYE_NAMES))
+    if isinstance(v, str):
+        v = [v]
+    if isinstance(v, Sequence) and v and all(isinstance(s, str) for s in v):
+        bad = [s for s in v if s not in names]
+        if not bad:
+            return tuple(dict.fromkeys(v))
+        raise ConfigError(f"refine.intrinsics: unknown parameter {bad[0]!r}; expected names from {', '.join(names)}")
+    raise ConfigError(f"refine.intrinsics: expected true, false or a list of names such as [k1, k2], got {v!r}")
 
 
 def _bool_value(v: Any, what: str) -> bool:

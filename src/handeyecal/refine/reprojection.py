@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import sparse, stats
 from scipy.optimize import least_squares
 
-from ..camera import CameraModel
+from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
 from ..problem import SETUPS, frame_names
 from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian
@@ -215,8 +215,6 @@ class CornerObservations:
 # ----------------------------------------------------------------------------------------------------------------
 # camera projection with derivatives
 # ----------------------------------------------------------------------------------------------------------------
-PINHOLE_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
-FISHEYE_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4")
 
 
 @dataclass(frozen=True)
