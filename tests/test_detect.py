@@ -466,9 +466,24 @@ def test_detect_images_serial_and_cached(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(batch_module, "detect_file", lambda p, t, c=None: calls2.append(p) or Detection(p, False, "x"))
     detect_images(paths[:1], other, workers=1, progress=False, cache_dir=cache)
     assert calls2 == paths[:1]
-    # so are other intrinsics (tag corners depend on them)
+    # the chessboard detector does not use the intrinsics: a hit whatever they are
     detect_images(paths[:1], CHESS, workers=1, progress=False, cache_dir=cache, camera=CAM)
-    assert calls2 == paths[:1] * 2
+    assert calls2 == paths[:1]
+
+
+def test_tag_detections_are_cached_per_intrinsics(tmp_path, monkeypatch) -> None:
+    img = render(TAG, pose(TAG, 0.5, 0.3, -0.2))
+    path = tmp_path / "tag.png"
+    cv2.imwrite(str(path), img)
+    cache = tmp_path / "cache"
+    first = detect_images([path], TAG, workers=1, progress=False, cache_dir=cache, camera=CAM)
+    assert first[0].ok, first[0].reason
+    calls = []
+    monkeypatch.setattr(batch_module, "detect_file", lambda p, t, c=None: calls.append(c) or first[0])
+    detect_images([path], TAG, workers=1, progress=False, cache_dir=cache, camera=CAM)
+    assert calls == []  # same intrinsics: a hit
+    detect_images([path], TAG, workers=1, progress=False, cache_dir=cache)
+    assert calls == [None]  # without intrinsics the corners differ: detected again
 
 
 def test_detect_images_parallel_matches_serial(tmp_path) -> None:

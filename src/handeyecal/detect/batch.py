@@ -114,6 +114,8 @@ def detect_images(
     ``if __name__ == "__main__":``, as usual for :mod:`concurrent.futures`. Each worker runs OpenCV single-threaded.
     """
     names = [os.fspath(p) for p in paths]
+    if target.type not in ("apriltag", "apriltag_grid"):
+        camera = None  # only the tag detectors use it: other targets' cached detections stay valid for any camera
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise InvalidInputError(f"workers: expected a positive integer or None, got {workers!r}")
     cache = DetectionCache(cache_dir) if cache_dir is not None else None
