@@ -528,6 +528,7 @@ def image_views(
     """
     from .detect import detect_images, resolve_flips
     from .errors import DetectionError
+    from .targets import TAG_TYPES
     from .vision import calibrate_intrinsics, estimate_target_poses
 
     target = config.target
@@ -545,7 +546,7 @@ def image_views(
     else:
         camera, intr_rms, _ = calibrate_intrinsics(detections, target, model=config.camera_model)
         source = "calibrated"
-        if target.type in ("apriltag", "apriltag_grid") and np.any(camera.dist):
+        if target.type in TAG_TYPES and np.any(camera.dist):
             # tag corners come from edges that are straight in the undistorted image only: locate them again
             # through the distortion just calibrated, and calibrate from those (one pass: the distortion from the
             # first corners is already close)

@@ -32,9 +32,11 @@ from numpy.typing import NDArray
 
 from .errors import ConfigError
 
-__all__ = ["TARGET_TYPES", "TargetSpec"]
+__all__ = ["TAG_TYPES", "TARGET_TYPES", "TargetSpec"]
 
 TARGET_TYPES = ("chessboard", "charuco", "apriltag_grid", "apriltag", "circles")
+#: Targets whose points are tag corners (located from the tags' edges).
+TAG_TYPES = ("apriltag", "apriltag_grid")
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..errors import InvalidInputError
-from ..targets import TargetSpec
+from ..targets import TAG_TYPES, TargetSpec
 from .cache import DetectionCache, file_digest
 from .detectors import Detection, detect_target, failed_detection
 
@@ -114,7 +114,7 @@ def detect_images(
     ``if __name__ == "__main__":``, as usual for :mod:`concurrent.futures`. Each worker runs OpenCV single-threaded.
     """
     names = [os.fspath(p) for p in paths]
-    if target.type not in ("apriltag", "apriltag_grid"):
+    if target.type not in TAG_TYPES:
         camera = None  # only the tag detectors use it: other targets' cached detections stay valid for any camera
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise InvalidInputError(f"workers: expected a positive integer or None, got {workers!r}")

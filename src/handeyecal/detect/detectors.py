@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 
 from ..camera import CameraModel
 from ..errors import InvalidInputError
-from ..targets import TargetSpec
+from ..targets import TAG_TYPES, TargetSpec
 
 __all__ = [
     "DETECTOR_VERSION",
@@ -194,7 +194,7 @@ def detect_target(
             det = _detect_chessboard(gray, target, name)
         elif target.type == "charuco":
             det = _detect_charuco(gray, target, name)
-        elif target.type in ("apriltag", "apriltag_grid"):
+        elif target.type in TAG_TYPES:
             det = _detect_tags(gray, target, name, camera)
         elif target.type == "circles":
             det = _detect_circles(gray, target, name)

@@ -45,7 +45,7 @@ from .._version import __version__
 from ..camera import CameraModel
 from ..errors import ConfigError, InvalidInputError, UsageError
 from ..se3 import invert, make_transform, so3_exp, transform_points
-from ..targets import TARGET_TYPES, TargetSpec
+from ..targets import TAG_TYPES, TARGET_TYPES, TargetSpec
 from .poses import NoiseModel, PoseScene, apply_outliers, look_at, make_scene, perturb_robot
 from .render import ImageModel, Renderer, make_background
 from .robot import DHRobot, KinematicErrors, get_robot, solve_configurations
@@ -278,7 +278,7 @@ def _default_distances(camera: CameraModel, target: TargetSpec) -> tuple[float, 
 def _feature_px(target: TargetSpec, uv: Array) -> float:
     """Smallest projected feature, pixels: the distance between neighbouring grid points (square side, circle
     spacing) or, for tags, half the tag's side (12 px is then 3 px per bit cell of an 8-cell tag36h11)."""
-    if target.type in ("apriltag", "apriltag_grid"):
+    if target.type in TAG_TYPES:
         quads = uv.reshape(-1, 4, 2)
         return float(np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=-1).min() / 2.0)
     cols = int(target.cols) - (1 if target.type == "charuco" else 0)
