@@ -243,13 +243,23 @@ def run_regime(setup: str, reg: Regime, seeds: range, cam, board) -> dict:
                        "rms_rot_deg": rms(np.array(v)[:, 0]), "rms_trans_mm": rms(np.array(v)[:, 1])}
                    for k, v in cv_rows.items()},
     }
-    # sampling uncertainty of the RMS ratio (each seed's squared error ~ 3 dof): relative sd ~ 1/sqrt(6 n)
-    out["rms_ratio_rel_sd"] = float(1.0 / np.sqrt(6.0 * len(seeds)))
+    # sampling uncertainty of the RMS ratio, measured: the relative sd of a mean of squared errors is
+    # sd(e^2) / (mean(e^2) sqrt(n)), and the square root halves it. (An isotropic 3-dof error would give
+    # 1/sqrt(6 n), 6 % at 40 seeds; X's error is usually dominated by one axis, which makes it up to twice that.)
+    for q, col in (("rot", 0), ("trans", 1)):
+        e2 = ours[:, col] ** 2
+        e2 = e2[np.isfinite(e2)]
+        out[f"ratio_crlb_{q}_sd"] = float(0.5 * np.std(e2) / (np.mean(e2) * np.sqrt(e2.size)))
     cv = out["opencv"]
     out["best_cv_trans"] = min(cv, key=lambda k: cv[k]["median_trans_mm"])
     out["best_cv_rot"] = min(cv, key=lambda k: cv[k]["median_rot_deg"])
     out["ratio_crlb_rot"] = out["ours_rms_rot_deg"] / out["crlb_rms_rot_deg"]
     out["ratio_crlb_trans"] = out["ours_rms_trans_mm"] / out["crlb_rms_trans_mm"]
+    for q in ("rot", "trans"):
+        out[f"ratio_crlb_{q}_sd"] *= out[f"ratio_crlb_{q}"]  # relative -> absolute
+    # within sampling noise of the goal: the ratio minus two of its sds at most GOAL_CRLB
+    out["crlb_within_noise"] = all(out[f"ratio_crlb_{q}"] - 2 * out[f"ratio_crlb_{q}_sd"] <= GOAL_CRLB
+                                   for q in ("rot", "trans"))
     out["ratio_cv_trans"] = out["ours_median_trans_mm"] / cv[out["best_cv_trans"]]["median_trans_mm"]
     out["ratio_cv_rot"] = out["ours_median_rot_deg"] / cv[out["best_cv_rot"]]["median_rot_deg"]
     goal_t = {"corner": GOAL_CORNER, "robot": GOAL_ROBOT}.get(reg.kind)
@@ -272,17 +282,20 @@ def print_table(results: list[dict]) -> None:
     for r in results:
         g = r["goals"]
         flag = lambda ok: "" if ok is None else (" ok" if ok else " !!")  # noqa: E731
+        crlb_flag = " ok" if g["crlb"] else (" ~ " if r["crlb_within_noise"] else " !!")
         print(
             f"{r['setup']:<11} {r['label']:<52} {r['kind']:<6} | "
-            f"{r['ratio_crlb_rot']:>9.3f}{flag(g['crlb'])} {r['ratio_crlb_trans']:>11.3f}{flag(g['crlb'])} | "
+            f"{r['ratio_crlb_rot']:>6.3f}+-{r['ratio_crlb_rot_sd']:.2f}{crlb_flag} "
+            f"{r['ratio_crlb_trans']:>8.3f}+-{r['ratio_crlb_trans_sd']:.2f}{crlb_flag} | "
             f"{r['ours_median_rot_deg']:.4f}/{r['opencv'][r['best_cv_rot']]['median_rot_deg']:.4f}"
             f"={r['ratio_cv_rot']:.2f}{flag(g['rotation_vs_opencv'])} "
             f"{r['ours_median_trans_mm']:.3f}/{r['opencv'][r['best_cv_trans']]['median_trans_mm']:.3f}"
             f"={r['ratio_cv_trans']:.2f}{flag(g['translation_vs_opencv'])} | {1e3 * r['time_median_s']:>5.0f}"
         )
     print()
-    print("RMS/CRLB: RMS error of X over the seeds divided by the RMS of the Cramér-Rao bound (goal <= "
-          f"{GOAL_CRLB}; sampling sd of the ratio ~{100 * results[0]['rms_ratio_rel_sd']:.0f}%).")
+    print("RMS/CRLB: RMS error of X over the seeds divided by the RMS of the Cramér-Rao bound, +- its sampling sd "
+          f"measured from the seeds (goal <= {GOAL_CRLB}; '~': above it by less than two sds, i.e. consistent with "
+          "the goal at this number of seeds).")
     print(f"ours/bestCV: median error divided by the best of OpenCV's 7 methods for that column (goals: rotation "
           f"<= {GOAL_ROT} everywhere, translation <= {GOAL_CORNER} corner-dominated, <= {GOAL_ROBOT} "
           "robot-dominated). ms: median refinement time.")
@@ -358,12 +371,13 @@ def main(argv: list[str] | None = None) -> int:
     print_table(results)
     paths = figures(results, args.out)
     goals = [v for r in results for v in r["goals"].values() if v is not None]
+    noise = sum(1 for r in results if not r["goals"]["crlb"] and r["crlb_within_noise"])
     meta = {"command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
             "seeds_per_regime": n_seeds, "elapsed_s": time.perf_counter() - t_start,
-            "goals_met": int(sum(goals)), "goals_total": len(goals)}
+            "goals_met": int(sum(goals)), "goals_total": len(goals), "crlb_within_sampling_noise": noise}
     (args.out / "results.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1))
-    print(f"\ngoals met: {sum(goals)}/{len(goals)}; figures: {', '.join(str(p) for p in paths)}; "
-          f"{meta['elapsed_s']:.0f} s")
+    print(f"\ngoals met: {sum(goals)}/{len(goals)} ({noise} of the CRLB misses within two sampling sds); figures: "
+          f"{', '.join(str(p) for p in paths)}; {meta['elapsed_s']:.0f} s")
     return 0
 
 
