@@ -28,7 +28,7 @@ from handeyecal.detect import (
     resolve_flips,
 )
 from handeyecal.detect import batch as batch_module
-from handeyecal.detect.detectors import refine_quad_edges
+from handeyecal.detect.detectors import refine_quad_edges, refine_quads_edges
 from handeyecal.errors import InvalidInputError
 from handeyecal.se3 import invert, make_transform, transform_points
 from handeyecal.targets import TargetSpec
@@ -307,6 +307,20 @@ def test_refine_quad_edges_recovers_from_a_displaced_estimate() -> None:
     refined = refine_quad_edges(img, start, cells=8)
     assert refined is not None
     assert np.linalg.norm(refined - truth, axis=1).max() < 0.15
+
+
+def test_refine_quads_edges_keeps_the_tags_it_can_refine() -> None:
+    """One image's tags are refined together; a tag that cannot be (sides under 4 px) gives None without disturbing
+    the others, which come out exactly as refined alone."""
+    T = pose(TAG, 0.35, 25.0, -10.0, 30.0)
+    img = render(TAG, T, noise=1.0)
+    truth = truth_uv(TAG, T)
+    start = truth + np.random.default_rng(0).uniform(-0.8, 0.8, truth.shape)
+    tiny = start[:1] + np.array([[0, 0], [2, 0], [2, 2], [0, 2]])  # sides under 4 px
+    out = refine_quads_edges(img, np.stack([tiny, start, tiny]), cells=8)
+    assert out[0] is None and out[2] is None
+    np.testing.assert_array_equal(out[1], refine_quad_edges(img, start, cells=8))
+    assert refine_quads_edges(img, np.zeros((0, 4, 2)), cells=8) == []
 
 
 def test_large_image_is_searched_reduced_and_refined_at_full_resolution() -> None:
