@@ -20,6 +20,10 @@ too, and the held-out view is predicted from its recorded pose corrected by the 
 leaves them out) and OpenCV's five ``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the
 same PnP poses; Y for the AX=XB methods averaged over the fold's views). The ratio printed is handeyecal's median
 over OpenCV's best median (below 1: handeyecal predicts held-out views better).
+
+With 8-20 views the median held-out error is mostly the held-out views' own noise, and the best of seven methods
+is picked after the fact: ``benchmarks/loo_power.py`` measures, on each dataset's own geometry, how often this
+comparison ranks a known-better estimator behind OpenCV.
 """
 
 from __future__ import annotations
