@@ -20,8 +20,10 @@ methods wrongly. This script measures how often, on each dataset's own geometry,
 
 It prints, per dataset: each method's median held-out error and median error of X against the truth over seeds,
 and the distribution of the ratio: its 5/50/95 percentiles and the fraction of seeds with ratio >= 1 (the
-real-data criterion fails although the truth is known to be the model that handeyecal fits). Joint offsets are not
-simulated (the robot noise is i.i.d.), so handeyecal fits without them here.
+real-data criterion fails although the truth is known to be the model that handeyecal fits), then the fraction of
+seeds in which handeyecal's X is closer to the truth than the closest of OpenCV's seven, in rotation and in
+translation (a stricter test than any single OpenCV method: the best one is picked per seed, knowing the truth).
+Joint offsets are not simulated (the robot noise is i.i.d.), so handeyecal fits without them here.
 """
 
 from __future__ import annotations
@@ -118,6 +120,12 @@ def main() -> int:
         p5, p50, p95 = np.nanpercentile(ratio, [5, 50, 95])
         print(f"ratio handeyecal / best OpenCV (LOO median): 5/50/95 % {p5:.2f} / {p50:.2f} / {p95:.2f}; "
               f"ratio >= 1 in {np.mean(ratio >= 1):.0%} of seeds")
+        # the same seeds judged by the truth: handeyecal's X against the OpenCV method closest to the truth
+        err = {k: v for k, v in res["x_err"].items() if k != "handeyecal"}
+        for col, what in enumerate(("rotation", "translation")):
+            best = np.nanmin(np.stack([v[:, col] for v in err.values()]), axis=0)
+            won = np.mean(res["x_err"]["handeyecal"][:, col] < best)
+            print(f"X {what} error below the most accurate OpenCV method's of that seed: {won:.0%} of seeds")
     return 0
 
 
