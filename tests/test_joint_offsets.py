@@ -158,7 +158,7 @@ def test_joints_config_block_end_to_end(tmp_path, capsys):
     assert "bad.csv line 4: expected 6 joint angles" in capsys.readouterr().err
 
 
-def test_joints_without_images_or_refine_key_without_joints_are_refused(tmp_path):
+def test_joints_with_images_or_tracker_poses_and_refine_key_without_joints_refused(tmp_path):
     from handeyecal.errors import ConfigError
     from handeyecal.io.config import parse_config
 
@@ -171,8 +171,7 @@ def test_joints_without_images_or_refine_key_without_joints_are_refused(tmp_path
     parse_config(base, tmp_path)  # images: used by method auto (a closed form named by the user has no robot model)
     tracker = {**{k: v for k, v in base.items() if k not in ("images", "target")},
                "target_poses": {"file": "poses.csv", "format": "xyz_quat", "quaternion_order": "wxyz"}}
-    with pytest.raises(ConfigError, match="joints: the joint offsets are estimated in the reprojection adjustment"):
-        parse_config(tracker, tmp_path)
+    assert parse_config(tracker, tmp_path).joints.model == "ur5e"  # the pose-level refinement estimates them too
     no_joints = {k: v for k, v in base.items() if k != "joints"}
     with pytest.raises(ConfigError, match=r"refine\.joint_offsets: needs a joints block"):
         parse_config({**no_joints, "refine": {"joint_offsets": True}}, tmp_path)
@@ -207,3 +206,104 @@ def test_an_arm_given_by_its_dh_table_is_the_same_as_the_built_in_one(tmp_path):
         cfg.write_text(yaml.safe_dump({**base, "joints": {**bad, "file": "robot_joints.csv"}}))
         with pytest.raises(ConfigError, match=message):
             load_config(cfg)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# pose level: target poses from an external tracker (refine_poses), with the joint angles
+# ----------------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+@pytest.mark.parametrize("robot_free", [True, False])
+def test_pose_model_jacobian_with_joint_offsets_matches_finite_differences(setup, robot_free):
+    from handeyecal.refine.posegraph import _PoseModel
+
+    data, _ = _arm_views(setup, seed=2, n_views=5)
+    rng = np.random.default_rng(1)
+    q = data.q_reported
+    tool = se3_exp(np.array([0.3, -0.2, 0.5, 0.01, 0.02, 0.1]))
+    kin = _Kinematics(UR5E, q, UR5E.fk(q), tool, np.arange(1, 5), np.deg2rad(2.0))
+    E = data.T_base_ee_reported @ tool  # a recorded frame that is not the flange
+    L_inv = np.tile(np.diag(1.0 / np.r_[[1e-3] * 3, [5e-4] * 3]), (5, 1, 1))
+    model = _PoseModel(setup, E, data.scene.T_cam_target, data.scene.X, data.scene.Y, L_inv, robot_free,
+                       kin=kin, dq_ref=np.full(4, 0.01))
+    x = rng.normal(size=model.n_params) * 1e-2
+    _, Jg, Jl = model.evaluate(x)
+    J = np.zeros((model.m, model.n_params))
+    J[:, : model.ng] = Jg
+    if Jl is not None:
+        np.put_along_axis(J, model.ng + 6 * model.row_view[:, None] + np.arange(6), Jl, axis=1)
+    J_fd = np.empty_like(J)
+    for j in range(model.n_params):
+        e = np.zeros(model.n_params)
+        e[j] = 1e-6
+        J_fd[:, j] = (model.evaluate(x + e)[0] - model.evaluate(x - e)[0]) / 2e-6
+    assert np.max(np.abs(J - J_fd).max(axis=0) / (np.abs(J_fd).max(axis=0) + 1e-12)) < 1e-6
+
+
+def _tracker_poses(data, seed, rot_deg=0.01, trans_mm=0.05):
+    """The true target poses of the simulated views, measured with isotropic tracker noise (left perturbation)."""
+    rng = np.random.default_rng(seed + 100)
+    n = data.scene.T_cam_target.shape[0]
+    xi = np.concatenate([rng.normal(0, np.deg2rad(rot_deg), (n, 3)), rng.normal(0, trans_mm * 1e-3, (n, 3))], 1)
+    return se3_exp(xi) @ data.scene.T_cam_target
+
+
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+def test_pose_level_joint_offsets_are_recovered_and_x_with_them(setup):
+    from handeyecal.refine import refine_poses
+
+    data, _ = _arm_views(setup, seed=7, n_views=20)
+    E, q = data.T_base_ee_reported, data.q_reported
+    C = _tracker_poses(data, 7)
+    res = refine_poses(E, C, setup, joints=q, robot="ur5e")
+    est, sig = np.rad2deg(res.joint_offsets), np.rad2deg(res.joint_offsets_sigma)
+    truth = np.array(OFFSETS_DEG)
+    assert np.isnan(sig[[0, 5]]).all()
+    assert np.all(np.abs(est[1:5] - truth[1:5]) < 4.0 * sig[1:5]), (est, sig)
+    assert np.all(sig[1:5] < 0.05)
+    assert np.all(np.abs(tangent_error(res.X, data.scene.X)) < 4.5 * np.sqrt(np.diag(res.uncertainty.cov_X)))
+    plain = refine_poses(E, C, setup)
+    e_plain = np.linalg.norm(tangent_error(plain.X, data.scene.X)[3:])
+    e_kin = np.linalg.norm(tangent_error(res.X, data.scene.X)[3:])
+    assert e_kin < 0.5 * e_plain, (e_kin, e_plain)
+
+
+def test_tracker_config_with_joints_end_to_end(tmp_path):
+    """A target_poses config (external tracker) with a joints block: the offsets are estimated and reported, the
+    leave-one-out folds estimate them again, and X is closer to the truth than without the joints."""
+    from scipy.spatial.transform import Rotation
+
+    data, _ = _arm_views("eye_to_hand", seed=8, n_views=16)
+    C = _tracker_poses(data, 8)
+    E, q = data.T_base_ee_reported, data.q_reported
+
+    def rows(T):
+        quat = Rotation.from_matrix(T[:, :3, :3]).as_quat()  # x, y, z, w
+        return "\n".join(",".join(f"{v:.12g}" for v in (*t[:3, 3], w, x, y, z))
+                         for t, (x, y, z, w) in zip(T, quat, strict=True)) + "\n"
+
+    (tmp_path / "robot.csv").write_text(rows(E))
+    (tmp_path / "tracker.csv").write_text(rows(C))
+    (tmp_path / "joints.csv").write_text("\n".join(",".join(f"{v:.12g}" for v in r) for r in q) + "\n")
+    fmt = '{format: xyz_quat, quaternion_order: wxyz}'
+    base = (f"setup: eye_to_hand\nrobot_poses: {{file: robot.csv, {fmt[1:-1]}}}\n"
+            f"target_poses: {{file: tracker.csv, {fmt[1:-1]}}}\n")
+    results = {}
+    for name, extra in (("joints", "joints: {model: ur5e, file: joints.csv}\n"), ("plain", "")):
+        cfg = tmp_path / f"{name}.yaml"
+        cfg.write_text(base + extra)
+        assert main(["calibrate", str(cfg), "--out", str(tmp_path / name), "--quiet", "--no-report"]) == 0
+        results[name] = json.loads((tmp_path / name / "result.json").read_text())
+    res = results["joints"]
+    assert res["method"] == "ml_poses"
+    kin = res["refinement"]["kinematics"]
+    assert kin["model"] == "ur5e" and kin["joints_estimated"] == [2, 3, 4, 5]
+    est = np.array(kin["joint_offsets_deg"])
+    sig = np.array([np.nan if s is None else s for s in kin["joint_offsets_sigma_deg"]])
+    assert np.all(np.abs(est[1:5] - np.array(OFFSETS_DEG)[1:5]) < 4.0 * sig[1:5]), (est, sig)
+    assert "T_base_ee_model" in res["views"][0]
+    assert res["validation"]["loo"]["fit"] == "pose_refinement_with_joint_offsets"
+    err = {k: np.linalg.norm(tangent_error(np.array(r["hand_eye"]["matrix"]), data.scene.X)[3:])
+           for k, r in results.items()}
+    assert err["joints"] < 0.5 * err["plain"], err
+    loo = {k: r["validation"]["loo"]["summary"]["median_center_mm"] for k, r in results.items()}
+    assert loo["joints"] < loo["plain"], loo

@@ -275,7 +275,12 @@ def _solve(
     from .problem import absolute_form, refinement_summary, view_residuals
 
     if config.method != "auto" or detections is None or camera is None:
-        return calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method=config.method)
+        kin = _kinematics_args(config, joints) if config.method == "auto" else {}
+        res = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method=config.method, **kin)
+        if "kinematics" in res.refinement:  # pose level (target_poses) with the arm's joint offsets
+            kin_summary = {"model": config.joints.model, **res.refinement["kinematics"]}
+            res = replace(res, refinement={**res.refinement, "kinematics": kin_summary})
+        return res
     closed = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method="closed_form")
     opts = config.refine
     try:
@@ -301,18 +306,8 @@ def _solve(
         "measured_size_mm": None if not (square and estimate_scale) else 1e3 * square * ref.target_scale,
         "measured_size_sigma_mm": None if not (square and estimate_scale) else 1e3 * square * ref.target_scale_sigma,
     }
-    if ref.joint_offsets is not None:
-        est = np.isfinite(ref.joint_offsets_sigma)
-        summary["kinematics"] = {
-            "model": config.joints.model,
-            "robot": ref.robot.name,
-            "dh": ref.robot.to_dict(),
-            "joints_estimated": [int(j) + 1 for j in np.flatnonzero(est)],
-            "joint_offsets_deg": np.rad2deg(ref.joint_offsets).tolist(),
-            "joint_offsets_sigma_deg": [float(np.rad2deg(v)) if np.isfinite(v) else None
-                                        for v in ref.joint_offsets_sigma],
-            "tool": ref.tool.tolist(),
-        }
+    if "kinematics" in summary:
+        summary["kinematics"] = {"model": config.joints.model, **summary["kinematics"]}
     if config.refine.get("intrinsics"):
         summary["camera"] = ref.camera.to_dict()
         summary["camera_sigma"] = ref.uncertainty.to_dict().get("intrinsics", {})
@@ -437,6 +432,8 @@ def _diagnose(
     fold_fit = None
     if result.method == "ml_reprojection" and detections is not None and camera is not None:
         fold_fit = _reprojection_fold_fit(config, T_base_ee, camera, detections, result, joints)
+    elif result.method == "ml_poses" and "kinematics" in result.refinement and joints is not None:
+        fold_fit = _pose_fold_fit(config, T_base_ee, T_cam_target, result, joints)
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
@@ -478,6 +475,23 @@ def _reprojection_fold_fit(
                                    **_kinematics_args(config, None if joints is None else joints[keep]))
 
     return reprojection_refinement
+
+
+def _pose_fold_fit(
+    config: CalibrationConfig, T_base_ee: Array, T_cam_target: list[Array], result: HandEyeResult, joints: Array
+) -> Any:
+    """Leave-one-out folds of the pose-level refinement with the arm's joint offsets (``target_poses`` with a
+    ``joints`` block): each fold estimates them again, so the held-out view is predicted from its recorded pose
+    corrected by that fold's offsets; started from the full solution, without RANSAC."""
+    from .refine import refine_poses
+
+    C = np.stack(T_cam_target)
+
+    def pose_refinement_with_joint_offsets(keep: NDArray[np.bool_]) -> Any:
+        return refine_poses(T_base_ee[keep], C[keep], config.setup, result.X, result.Y, ransac=False,
+                            reject_views=False, **_kinematics_args(config, joints[keep]))
+
+    return pose_refinement_with_joint_offsets
 
 
 def _remap_views(node: Any, idx: list[int]) -> Any:

@@ -223,6 +223,8 @@ def calibrate_poses(
     *,
     pairing: str = "auto",
     rng: np.random.Generator | int | None = 0,
+    joints: ArrayLike | None = None,
+    robot: Any = None,
 ) -> HandEyeResult:
     """Hand-eye calibration from pose pairs.
 
@@ -249,6 +251,11 @@ def calibrate_poses(
         within a few per cent of all 11175.
     rng : numpy.random.Generator or int or None
         Randomness of the pairing; fixed by default so that results are reproducible.
+    joints, robot : optional
+        With ``method="auto"``: the views' joint angles (N, J), radians, and the arm (a
+        :class:`handeyecal.kinematics.DHRobot` or a built-in name); the refinement then estimates the arm's joint
+        zero offsets too (:func:`handeyecal.refine.refine_poses`), and the residuals are those of the corrected
+        flange poses.
 
     Returns
     -------
@@ -321,7 +328,9 @@ def calibrate_poses(
 
     from .refine import refine_poses
 
-    ref = refine_poses(E, C, setup, ransac=True, rng=rng, alpha=VIEW_TEST_ALPHA)
+    ref = refine_poses(E, C, setup, ransac=True, rng=rng, alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot)
+    if ref.joint_offsets is not None:
+        A, B = absolute_form(setup, ref.kinematic_flange_poses(E, np.asarray(joints, dtype=np.float64)), C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
     return HandEyeResult(setup, ref.X, ref.Y, "ml_poses", r, t * 1e3, candidates, ref.uncertainty,
                          refinement_summary(ref, best))
@@ -333,13 +342,14 @@ def _finite_or_none(x: float) -> float | None:
 
 
 def refinement_summary(ref: Any, start: str) -> dict[str, Any]:
-    """JSON-ready account of a :class:`handeyecal.refine.RefinementResult`: noise estimates, excluded views.
+    """JSON-ready account of a :class:`handeyecal.refine.RefinementResult`: noise estimates, excluded views, and
+    the arm's joint offsets when they were estimated (``kinematics``).
 
     Noise scales that the model did not determine (for example the robot's, at the pose level without camera
     covariances) are None.
     """
     views = ref.views
-    return {
+    out = {
         "start": start,
         "noise": {
             "sigma_px": _finite_or_none(ref.sigma_px),
@@ -353,3 +363,15 @@ def refinement_summary(ref: Any, start: str) -> dict[str, Any]:
         "converged": bool(ref.converged),
         "elapsed_s": float(ref.elapsed_s),
     }
+    if getattr(ref, "joint_offsets", None) is not None:  # the arm and its estimated joint offsets
+        est = np.isfinite(ref.joint_offsets_sigma)
+        out["kinematics"] = {
+            "robot": ref.robot.name,
+            "dh": ref.robot.to_dict(),
+            "joints_estimated": [int(j) + 1 for j in np.flatnonzero(est)],
+            "joint_offsets_deg": np.rad2deg(ref.joint_offsets).tolist(),
+            "joint_offsets_sigma_deg": [float(np.rad2deg(v)) if np.isfinite(v) else None
+                                        for v in ref.joint_offsets_sigma],
+            "tool": ref.tool.tolist(),
+        }
+    return out

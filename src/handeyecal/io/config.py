@@ -272,11 +272,6 @@ def parse_config(
             raise ConfigError(f"timestamps.file: {timestamps_path} not found")
 
     joints = JointSpec.from_config(raw["joints"], base) if raw.get("joints") is not None else None
-    if joints is not None and not has_images:
-        raise ConfigError(
-            "joints: the joint offsets are estimated in the reprojection adjustment, which needs images (this "
-            "config has target_poses); remove the joints block"
-        )
     if "joint_offsets" in refine and joints is None:
         raise ConfigError("refine.joint_offsets: needs a joints block (the joint angles of every view and the arm)")
 

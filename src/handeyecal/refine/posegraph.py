@@ -34,6 +34,8 @@ This module is part of the math core and never imports OpenCV.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,12 +47,15 @@ from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobi
 from .reprojection import (
     SIGMA_FLOORS,
     RefinementResult,
+    _adjoint,
     _adjust,
     _chain,
     _chain_jacobians,
     _check_setup,
     _implied_T_base_ee,
     _Intrinsics,
+    _Kinematics,
+    _kinematics,
     _loss,
     _predicted_T_cam_target,
     _robot_sigma,
@@ -133,7 +138,7 @@ class _PoseModel:
     """
 
     def __init__(self, setup, E_rep, C_meas, X_ref, Y_ref, L_inv: Array | None, robot_free: bool = True,
-                 pooled: bool = False) -> None:
+                 pooled: bool = False, kin: _Kinematics | None = None, dq_ref: Array | None = None) -> None:
         self.setup = setup
         self.E_rep, self.C_meas = E_rep, C_meas
         self.X_ref, self.Y_ref = X_ref, Y_ref
@@ -141,8 +146,11 @@ class _PoseModel:
         self.robot_free = robot_free
         self.n = E_rep.shape[0]
         self.nv = self.n if robot_free else 0
-        self.ng = 12
-        self.m = 6 * self.n + 6 * self.nv
+        self.kin = kin
+        self.nq = 0 if kin is None else kin.free.size
+        self.dq_ref = np.zeros(self.nq) if dq_ref is None else np.asarray(dq_ref, dtype=np.float64).copy()
+        self.ng = 12 + self.nq
+        self.m = 6 * self.n + 6 * self.nv + self.nq
         if L_inv is not None:
             cam_groups, n_cam = np.zeros(6 * self.n, np.intp), 1
         elif pooled:  # PnP's symmetry: tilt (x, y), roll (z), lateral (x, y), depth (z)
@@ -151,8 +159,11 @@ class _PoseModel:
             cam_groups, n_cam = np.tile(np.arange(6), self.n), 6
         rob = [n_cam] * 3 + [n_cam + 1] * 3
         self.n_groups = n_cam + (2 if robot_free else 0)
-        self.group = np.concatenate([cam_groups, np.tile(rob, self.nv)]).astype(np.intp)
-        self.row_view = np.concatenate([np.repeat(np.arange(self.n), 6), np.repeat(np.arange(self.nv), 6)])
+        prior = np.full(self.nq, self.n_groups)  # the joint-offset prior: a group of its own
+        self.n_groups += int(self.nq > 0)
+        self.group = np.concatenate([cam_groups, np.tile(rob, self.nv), prior]).astype(np.intp)
+        self.row_view = np.concatenate([np.repeat(np.arange(self.n), 6), np.repeat(np.arange(self.nv), 6),
+                                        np.zeros(self.nq, np.intp)])
         self.row_view = self.row_view.astype(np.intp)
         self._zeros = np.zeros((self.n, 3))
         self._eye = np.broadcast_to(np.eye(3), (self.n, 3, 3))
@@ -160,13 +171,25 @@ class _PoseModel:
 
     @property
     def n_params(self) -> int:
-        return 12 + 6 * self.nv
+        return self.ng + 6 * self.nv
 
-    def unpack(self, x: Array):
-        d = x[12:].reshape(-1, 6) if self.nv else np.zeros((self.n, 6))
+    def joint_offsets(self, x: Array) -> Array:
+        """The estimated joint offsets (free joints, radians) at x."""
+        return self.dq_ref + x[12 : self.ng]
+
+    def kinematic_poses(self, x: Array, want_twists: bool = False) -> tuple[Array, Array | None]:
+        """Flange poses before the per-view corrections (n, 4, 4), and their joint twists (n, 6, j)."""
+        if self.kin is None:
+            return self.E_rep, None
+        return self.kin.poses(self.E_rep, self.joint_offsets(x), want_twists)
+
+    def unpack(self, x: Array, E_kin: Array | None = None):
+        d = x[self.ng :].reshape(-1, 6) if self.nv else np.zeros((self.n, 6))
         X = se3_exp(x[:6]) @ self.X_ref if np.any(x[:6]) else self.X_ref
         Y = se3_exp(x[6:12]) @ self.Y_ref if np.any(x[6:12]) else self.Y_ref
-        return X, Y, d, (self.E_rep @ se3_exp(d) if self.nv else self.E_rep)
+        if E_kin is None:
+            E_kin = self.kinematic_poses(x)[0]
+        return X, Y, d, (E_kin @ se3_exp(d) if self.nv else E_kin)
 
     def camera_error(self, X, Y, E) -> tuple[Array, Array]:
         """Decoupled errors (N, 6) of the measured target poses against the predicted ones, and the predictions."""
@@ -175,7 +198,8 @@ class _PoseModel:
         return np.concatenate([e_rot, self.C_meas[:, :3, 3] - C_pred[:, :3, 3]], axis=1), C_pred
 
     def evaluate(self, x: Array, recentred: bool = False):
-        X, Y, d, E = self.unpack(x)
+        E_kin, K = self.kinematic_poses(x, want_twists=self.nq > 0)
+        X, Y, d, E = self.unpack(x, E_kin)
         n = self.n
         e, _ = self.camera_error(X, Y, E)
         # translation rows: the chain applied to the target origin, with df/dp = I
@@ -195,36 +219,47 @@ class _PoseModel:
             Jd_r = Jb_r
         # e_rot = log(exp(e0) exp(-phi)): de = -Jr^-1(e0) dphi, with Jr(e) = Jl(-e)
         Jr_inv = np.linalg.inv(so3_left_jacobian(-e[:, :3]))
-        Jg = np.empty((n, 6, 12))
+        Jg = np.empty((n, 6, self.ng))
         Jg[:, :3, :6] = -Jr_inv @ Ja_r
-        Jg[:, :3, 6:] = -Jr_inv @ Jb_r
+        Jg[:, :3, 6:12] = -Jr_inv @ Jb_r
         Jg[:, 3:, :6] = -Ja_t
-        Jg[:, 3:, 6:] = -Jb_t
+        Jg[:, 3:, 6:12] = -Jb_t
         Jl = np.empty((n, 6, 6))
         Jl[:, :3] = -Jr_inv @ Jd_r
         Jl[:, 3:] = -Jd_t
+        if self.nq:
+            # E_kin exp(h K) exp(d) = E exp(h Ad(exp(-d)) K): the joint twist seen at the corrected pose
+            Kd = _adjoint(se3_exp(-d)) @ K if self.nv else K
+            Jg[:, :, 12:] = Jl @ Kd
         Jl = Jl @ se3_left_jacobian(-d)
         if not recentred:
             if np.any(x[:6]):
                 Jg[:, :, :6] = Jg[:, :, :6] @ se3_left_jacobian(x[:6])
             if np.any(x[6:12]):
-                Jg[:, :, 6:] = Jg[:, :, 6:] @ se3_left_jacobian(x[6:12])
+                Jg[:, :, 6:12] = Jg[:, :, 6:12] @ se3_left_jacobian(x[6:12])
         if self.L_inv is not None:
             e = np.einsum("vij,vj->vi", self.L_inv, e)
             Jg = self.L_inv @ Jg
             Jl = self.L_inv @ Jl
-        if not self.nv:
-            return e.ravel(), Jg.reshape(-1, 12), None
-        r = np.concatenate([e.ravel(), d.ravel()])
-        Jg_all = np.concatenate([Jg.reshape(-1, 12), np.zeros((6 * n, 12))])
-        Jl_all = np.concatenate([Jl.reshape(-1, 6), self._prior_J])
-        return r, Jg_all, Jl_all
+        rows_r, rows_g, rows_l = [e.ravel()], [Jg.reshape(-1, self.ng)], [Jl.reshape(-1, 6)]
+        if self.nv:
+            rows_r.append(d.ravel())
+            rows_g.append(np.zeros((6 * n, self.ng)))
+            rows_l.append(self._prior_J)
+        if self.nq:  # the zero-mean prior on the joint offsets
+            Jq = np.zeros((self.nq, self.ng))
+            Jq[:, 12:] = np.eye(self.nq)
+            rows_r.append(self.joint_offsets(x))
+            rows_g.append(Jq)
+            rows_l.append(np.zeros((self.nq, 6)))
+        return np.concatenate(rows_r), np.concatenate(rows_g), (np.concatenate(rows_l) if self.nv else None)
 
     def recentre(self, x: Array) -> Array:
         X, Y, _, _ = self.unpack(x)
         self.X_ref, self.Y_ref = X, Y
+        self.dq_ref = self.joint_offsets(x)
         x = x.copy()
-        x[:12] = 0.0
+        x[: self.ng] = 0.0
         return x
 
 
@@ -244,12 +279,12 @@ def _pose_view_tests(model: _PoseModel, scales: Array, alpha: float, cov_xy: Arr
         s_d = scales[model.group[6 * n :]].reshape(n, 6)
         Jd = Jl[: 6 * n].reshape(n, 6, 6)
         S = S + Jd @ (s_d[:, :, None] ** 2 * np.swapaxes(Jd, 1, 2))
-    Jxy = Jg[: 6 * n].reshape(n, 6, 12)
+    Jxy = Jg[: 6 * n, :12].reshape(n, 6, 12)
     S = S + (~in_fit)[:, None, None] * (Jxy @ cov_xy @ np.swapaxes(Jxy, 1, 2))
     ev, V = np.linalg.eigh(0.5 * (S + np.swapaxes(S, 1, 2)))
     ev = np.maximum(ev, 1e-3 * ev.max(axis=1, keepdims=True))
     c1 = np.einsum("vi,vij,vj->v", e, (V / ev[:, None, :]) @ np.swapaxes(V, 1, 2), e)
-    corr = invert(model.E_rep) @ _implied_T_base_ee(model.setup, X, Y, model.C_meas)
+    corr = invert(model.kinematic_poses(x)[0]) @ _implied_T_base_ee(model.setup, X, Y, model.C_meas)
     return {
         "innovation": c1,
         "p": chi2_sf(c1, 6),
@@ -276,6 +311,10 @@ def refine_poses(
     ransac: bool | str = "auto",
     max_rounds: int = 6,
     rng: np.random.Generator | int | None = 0,
+    joints: ArrayLike | None = None,
+    robot: Any = None,
+    joint_offsets: bool | Sequence[int] = True,
+    joint_offset_prior_deg: float = 2.0,
 ) -> RefinementResult:
     """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), with the noise of the robot and of the camera modelled.
 
@@ -310,6 +349,10 @@ def refine_poses(
     max_rounds : int
     rng : numpy.random.Generator or int or None
         Randomness of RANSAC.
+    joints, robot, joint_offsets, joint_offset_prior_deg
+        The views' joint angles (N, J), radians, and the arm (a :class:`handeyecal.kinematics.DHRobot` or a
+        built-in name): the arm's joint zero offsets are estimated with X and Y, as in
+        :func:`handeyecal.refine.refine_reprojection` (same model, prior and checks).
 
     Returns
     -------
@@ -335,6 +378,9 @@ def refine_poses(
     if n < 3:
         raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
     loss = _loss(robust_loss, robust_threshold)
+    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep)
+    if kin is not None and not kin.free.size:
+        kin = None
     s_rob = _robot_sigma(sigma_robot)
     if s_rob is not None and min(s_rob) <= 0:
         raise InvalidInputError(f"sigma_robot: both components must be positive for pose-level input, got {s_rob}")
@@ -403,6 +449,9 @@ def refine_poses(
         floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
         estimate = np.concatenate([estimate, [s_rob is None and estimate_noise] * 2])
     n_cam = (4 if pooled else 6) if L_inv_all is None else 1
+    if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
+        scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
+    dq_est = np.zeros(0 if kin is None else kin.free.size)
 
     d_all = np.zeros((n, 6))
     seen: list[frozenset[int]] = []
@@ -419,20 +468,23 @@ def refine_poses(
             )
         idx = np.flatnonzero(active)
         model = _PoseModel(setup, E_rep[idx], C_meas[idx], X, Y, None if L_inv_all is None else L_inv_all[idx],
-                           robot_free, pooled)
+                           robot_free, pooled, None if kin is None else kin.subset(idx), dq_est)
         robust_rows = np.full(model.m, loss is not None)
-        x0 = np.concatenate([np.zeros(12), d_all[idx].ravel() if robot_free else np.zeros(0)])
-        names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz")
+        robust_rows[6 * (model.n + model.nv) :] = False  # not the joint-offset prior
+        x0 = np.concatenate([np.zeros(model.ng), d_all[idx].ravel() if robot_free else np.zeros(0)])
+        names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
+                 *((f"joint{j + 1}.offset" for j in kin.free) if kin is not None else ()))
         state = _adjust(model, x0, scales, estimate, floors, loss, robust_rows, param_names=names)
         total_it += state.n_iter
         total_ev += state.nfev
         X, Y, d, _ = model.unpack(state.x)
+        dq_est = model.joint_offsets(state.x)
         if robot_free:
             d_all[idx] = d
         scales = state.scales
         if not reject_views:
             break
-        full = _PoseModel(setup, E_rep, C_meas, X, Y, L_inv_all, robot_free, pooled)
+        full = _PoseModel(setup, E_rep, C_meas, X, Y, L_inv_all, robot_free, pooled, kin, dq_est)
         tests = _pose_view_tests(full, scales, alpha, state.cov.gg[:12, :12], active)
         passed = ~tests["fail"]
         key = frozenset(np.flatnonzero(passed).tolist())
@@ -458,11 +510,17 @@ def refine_poses(
     views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha)
     rob_rot, rob_trans = (float(scales[n_cam]), float(scales[n_cam + 1])) if robot_free else (np.nan, np.nan)
     shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
-    unc = Uncertainty(setup=setup, X=X, Y=Y, cov=state.cov.gg, sigma_robot_rotation_rad=rob_rot,
+    unc = Uncertainty(setup=setup, X=X, Y=Y, cov=state.cov.gg[:12, :12], sigma_robot_rotation_rad=rob_rot,
                       sigma_robot_translation_m=rob_trans, cov_shares=shares, log_scale_cov=log_scale_cov)
-    E_est = E_rep.copy()
+    E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
+    E_est = E_kin.copy()
     if robot_free:
-        E_est[active] = E_rep[active] @ se3_exp(d_all[active])
+        E_est[active] = E_kin[active] @ se3_exp(d_all[active])
+    offsets = offsets_sigma = None
+    if kin is not None:
+        offsets, offsets_sigma = np.zeros(kin.q.shape[1]), np.full(kin.q.shape[1], np.nan)
+        offsets[kin.free] = dq_est
+        offsets_sigma[kin.free] = np.sqrt(np.diag(state.cov.gg)[12 : 12 + kin.free.size])
     red = {"camera": float(state.redundancy[:n_cam].sum())}
     if robot_free:
         red.update(robot_rotation=float(state.redundancy[n_cam]), robot_translation=float(state.redundancy[n_cam + 1]))
@@ -478,5 +536,6 @@ def refine_poses(
         noise_estimated={"camera": bool(estimate[0]), "robot": bool(robot_free and s_rob is None and estimate_noise)},
         redundancy=red, reprojection_rms_px=float("nan"), converged=state.converged, n_rounds=rounds,
         n_vce_iterations=total_it, n_evaluations=total_ev, elapsed_s=time.perf_counter() - t_start,
-        ransac=ransac_res, extra=extra,
+        ransac=ransac_res, extra=extra, joint_offsets=offsets, joint_offsets_sigma=offsets_sigma,
+        robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool,
     )
