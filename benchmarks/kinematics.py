@@ -9,7 +9,9 @@ Gaussian pixel noise (0.2 px). For every seed:
 - per-view target poses by ``cv2.solvePnP`` on the noisy corners; OpenCV's five ``calibrateHandEye`` and two
   ``calibrateRobotWorldHandEye`` methods on them (``benchmarks/accuracy.py``'s verified mappings);
 - handeyecal's ``refine_reprojection`` (RANSAC + closed form + maximum likelihood, noise scales estimated) without
-  the joint angles, and with them (``joints=q_reported, robot="ur5e"``: the offsets of joints 2-5 estimated).
+  the joint angles, and with them (``joints=q_reported, robot="ur5e"``: the offsets of joints 2-5 estimated);
+- the pose level (``refine_poses``, what a ``target_poses`` config runs) on the same PnP poses as OpenCV, without
+  and with the joint angles.
 
 Prints the median error of X (rotation deg, translation mm) per method, the ratios of handeyecal with joints to the
 best OpenCV method and to handeyecal without joints, and how well the offsets are recovered (median absolute error
@@ -34,12 +36,12 @@ from accuracy import opencv_methods, pnp_poses, verify_opencv_mappings, x_errors
 
 
 def run(setup: str, seeds: range, offset_deg: float, n_views: int, sigma_px: float) -> dict[str, np.ndarray]:
-    from handeyecal.refine import CornerObservations, refine_reprojection
+    from handeyecal.refine import CornerObservations, refine_poses, refine_reprojection
     from handeyecal.simulate import KinematicErrors, NoiseModel
     from handeyecal.simulate.dataset import render_dataset
 
     errs: dict[str, list[tuple[float, float]]] = {}
-    off_err, off_in = [], []
+    off_err, off_in, pose_err, pose_in = [], [], [], []
     for seed in seeds:
         rng = np.random.default_rng(10_000 + seed)
         delta = np.zeros(6)
@@ -63,9 +65,18 @@ def run(setup: str, seeds: range, offset_deg: float, n_views: int, sigma_px: flo
         est, sig = np.rad2deg(kin.joint_offsets[1:5]), np.rad2deg(kin.joint_offsets_sigma[1:5])
         off_err.extend(np.abs(est - delta[1:5]))
         off_in.extend(np.abs(est - delta[1:5]) <= 2 * sig)
+        # the pose level (what a target_poses config runs): the same PnP poses OpenCV gets
+        errs.setdefault("ours_poses_no_joints", []).append(x_errors(refine_poses(E, C, setup).X, X_true))
+        pk = refine_poses(E, C, setup, joints=q, robot="ur5e")
+        errs.setdefault("ours_poses_joints", []).append(x_errors(pk.X, X_true))
+        est, sig = np.rad2deg(pk.joint_offsets[1:5]), np.rad2deg(pk.joint_offsets_sigma[1:5])
+        pose_err.extend(np.abs(est - delta[1:5]))
+        pose_in.extend(np.abs(est - delta[1:5]) <= 2 * sig)
     out = {k: np.array(v) for k, v in errs.items()}
     out["_offset_abs_err_deg"] = np.array(off_err)
     out["_offset_within_2sigma"] = np.array(off_in)
+    out["_pose_offset_abs_err_deg"] = np.array(pose_err)
+    out["_pose_offset_within_2sigma"] = np.array(pose_in)
     return out
 
 
@@ -94,6 +105,11 @@ def main() -> int:
         print(f"  ours with joints / ours without: rotation {j[0] / p[0]:.3f}, translation {j[1] / p[1]:.3f}")
         print(f"  joint offsets: median |error| {np.median(res['_offset_abs_err_deg']):.4f} deg, "
               f"{100 * np.mean(res['_offset_within_2sigma']):.0f} % within the reported 2 sigma")
+        j, p = med["ours_poses_joints"], med["ours_poses_no_joints"]
+        print(f"  pose level with joints / best OpenCV: rotation {j[0] / best_r:.3f}, translation {j[1] / best_t:.3f};"
+              f" / pose level without: rotation {j[0] / p[0]:.3f}, translation {j[1] / p[1]:.3f}")
+        print(f"  pose-level joint offsets: median |error| {np.median(res['_pose_offset_abs_err_deg']):.4f} deg, "
+              f"{100 * np.mean(res['_pose_offset_within_2sigma']):.0f} % within the reported 2 sigma")
     return 0
 
 

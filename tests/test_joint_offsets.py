@@ -24,6 +24,7 @@ from handeyecal.se3 import invert, se3_exp, se3_log
 from handeyecal.simulate import KinematicErrors, NoiseModel
 from handeyecal.simulate.dataset import read_ground_truth, render_dataset, simulate_dataset
 from realdata import DATASETS_DIR
+from test_refine_reprojection import dense_jacobian, fd_jacobian
 
 OFFSETS_DEG = (0.0, 0.25, -0.2, 0.3, -0.15, 0.0)  # joints 2-5 off; 1 and 6 are absorbed by X and Y
 
@@ -56,7 +57,7 @@ def test_panda_model_reproduces_the_franka_controllers_poses():
 @pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
 @pytest.mark.parametrize("robot_free", [True, False])
 def test_model_jacobian_with_joint_offsets_matches_finite_differences(setup, robot_free):
-    from test_refine_reprojection import CAM, dense_jacobian, simulate
+    from test_refine_reprojection import CAM, simulate
 
     scene, obs, E = simulate(setup, n_views=4, seed=2)
     rng = np.random.default_rng(0)
@@ -66,13 +67,7 @@ def test_model_jacobian_with_joint_offsets_matches_finite_differences(setup, rob
     model = _ReprojectionModel(setup, obs.xyz_target, obs.uv, obs.view, E, _Intrinsics.from_camera(CAM),
                                np.zeros(0, np.intp), scene.X, scene.Y, robot_free, True, 1.03, kin, np.full(4, 0.01))
     x = rng.normal(size=model.n_params) * 1e-2
-    J = dense_jacobian(model, x) if robot_free else model.evaluate(x)[1]
-    J_fd = np.empty_like(J)
-    h = 1e-6
-    for j in range(model.n_params):
-        e = np.zeros(model.n_params)
-        e[j] = h
-        J_fd[:, j] = (model.evaluate(x + e)[0] - model.evaluate(x - e)[0]) / (2 * h)
+    J, J_fd = dense_jacobian(model, x), fd_jacobian(model, x)
     scale = np.abs(J_fd).max(axis=0) + 1e-12
     assert np.max(np.abs(J - J_fd).max(axis=0) / scale) < 5e-6
 
@@ -226,16 +221,7 @@ def test_pose_model_jacobian_with_joint_offsets_matches_finite_differences(setup
     model = _PoseModel(setup, E, data.scene.T_cam_target, data.scene.X, data.scene.Y, L_inv, robot_free,
                        kin=kin, dq_ref=np.full(4, 0.01))
     x = rng.normal(size=model.n_params) * 1e-2
-    _, Jg, Jl = model.evaluate(x)
-    J = np.zeros((model.m, model.n_params))
-    J[:, : model.ng] = Jg
-    if Jl is not None:
-        np.put_along_axis(J, model.ng + 6 * model.row_view[:, None] + np.arange(6), Jl, axis=1)
-    J_fd = np.empty_like(J)
-    for j in range(model.n_params):
-        e = np.zeros(model.n_params)
-        e[j] = 1e-6
-        J_fd[:, j] = (model.evaluate(x + e)[0] - model.evaluate(x - e)[0]) / 2e-6
+    J, J_fd = dense_jacobian(model, x), fd_jacobian(model, x)
     assert np.max(np.abs(J - J_fd).max(axis=0) / (np.abs(J_fd).max(axis=0) + 1e-12)) < 1e-6
 
 

@@ -14,6 +14,7 @@ from handeyecal.se3 import invert, se3_exp, skew, so3_exp, so3_log, transform_po
 from handeyecal.simulate import NoiseModel, simulate_poses
 from handeyecal.simulate.poses import perturb_camera
 from handeyecal.targets import TargetSpec
+from test_refine_reprojection import dense_jacobian, fd_jacobian
 
 SETUPS = ("eye_in_hand", "eye_to_hand")
 NOISE = NoiseModel(robot_rot_deg=0.02, robot_trans_mm=0.1, cam_rot_deg=0.05, cam_trans_mm=0.2)
@@ -45,16 +46,7 @@ def test_pose_model_jacobian_matches_finite_differences(setup, with_cov, robot_f
         if with_cov else None
     model = _PoseModel(setup, ds.T_base_ee, ds.T_cam_target, ds.scene.X, ds.scene.Y, L_inv, robot_free)
     x = np.random.default_rng(2).normal(size=model.n_params) * 1e-2
-    _, Jg, Jl = model.evaluate(x)
-    J = np.zeros((model.m, model.n_params))
-    J[:, :12] = Jg
-    if Jl is not None:
-        np.put_along_axis(J, 12 + 6 * model.row_view[:, None] + np.arange(6), Jl, axis=1)
-    J_fd = np.empty_like(J)
-    for j in range(model.n_params):
-        e = np.zeros(model.n_params)
-        e[j] = 1e-6
-        J_fd[:, j] = (model.evaluate(x + e)[0] - model.evaluate(x - e)[0]) / 2e-6
+    J, J_fd = dense_jacobian(model, x), fd_jacobian(model, x)
     assert np.max(np.abs(J - J_fd).max(axis=0) / (np.abs(J_fd).max(axis=0) + 1e-12)) < 1e-6
 
 

@@ -55,12 +55,23 @@ def start(scene, seed=0, rot=0.01, trans=0.005):
 
 
 def dense_jacobian(model, x):
+    """The model's analytic Jacobian at x as one dense (m, n_params) matrix (global columns, then 6 per view)."""
     _, Jg, Jl = model.evaluate(x)
     J = np.zeros((model.m, model.n_params))
     J[:, : model.ng] = Jg
     if Jl is not None:
         cols = model.ng + 6 * model.row_view[:, None] + np.arange(6)
         np.put_along_axis(J, cols, Jl, axis=1)
+    return J
+
+
+def fd_jacobian(model, x, step=lambda j: 1e-6):
+    """Central finite differences of the model's residuals at x, (m, n_params); ``step(j)`` for parameter j."""
+    J = np.empty((model.m, model.n_params))
+    for j in range(model.n_params):
+        e = np.zeros(model.n_params)
+        e[j] = step(j)
+        J[:, j] = (model.evaluate(x + e)[0] - model.evaluate(x - e)[0]) / (2 * e[j])
     return J
 
 
@@ -116,12 +127,8 @@ def test_model_jacobian_matches_finite_differences(setup, name, scale_free):
     x = rng.normal(size=model.n_params) * 1e-2  # away from the reference: exercises the exp chain rule
     x[12 : 12 + free.size] = 0.0
     J = dense_jacobian(model, x)
-    J_fd = np.empty_like(J)
-    for j in range(model.n_params):
-        h = 1e-6 if not 12 <= j < 12 + free.size else 1e-4 * max(1.0, abs(intr.theta[free[j - 12]]))
-        e = np.zeros(model.n_params)
-        e[j] = h
-        J_fd[:, j] = (model.evaluate(x + e)[0] - model.evaluate(x - e)[0]) / (2 * h)
+    J_fd = fd_jacobian(model, x, lambda j: 1e-6 if not 12 <= j < 12 + free.size
+                       else 1e-4 * max(1.0, abs(intr.theta[free[j - 12]])))
     scale = np.abs(J_fd).max(axis=0) + 1e-12
     assert np.max(np.abs(J - J_fd).max(axis=0) / scale) < 5e-6
 
