@@ -293,3 +293,6 @@ def test_tracker_config_with_joints_end_to_end(tmp_path):
     assert err["joints"] < 0.5 * err["plain"], err
     loo = {k: r["validation"]["loo"]["summary"]["median_center_mm"] for k, r in results.items()}
     assert loo["joints"] < loo["plain"], loo
+    # the spread of the fixed transform is measured with the flange poses the model used (corrected)
+    spread = {k: r["validation"]["consistency"]["std_translation_mm"] for k, r in results.items()}
+    assert spread["joints"] < 0.5 * spread["plain"], spread  # with the recorded poses it read 1.98 mm here

@@ -214,15 +214,16 @@ def run_calibration(
             result.refinement["excluded_views"].index(k)
         ]
 
-    diagnosis = _diagnose(config, E_used, list(C_used), result, idx, images, camera,
-                          [detections[i] for i in idx] if detections else None,
-                          None if timestamps is None else (timestamps[0][idx], timestamps[1][idx]),
-                          None if joints is None else joints[idx],
-                          check_distortion=source == "given" and not config.refine.get("intrinsics", False))
     kin = result.refinement.get("kinematics")
     E_model = None
     if kin is not None and joints is not None:
         E_model = _kinematic_poses(kin, robot.T, joints, config.joints.robot)
+    diagnosis = _diagnose(config, E_used, list(C_used), result, idx, images, camera,
+                          [detections[i] for i in idx] if detections else None,
+                          None if timestamps is None else (timestamps[0][idx], timestamps[1][idx]),
+                          None if joints is None else joints[idx],
+                          check_distortion=source == "given" and not config.refine.get("intrinsics", False),
+                          T_base_ee_model=None if E_model is None else E_model[idx])
 
     res_r = dict(zip(idx, result.residual_rotation_deg.tolist(), strict=True))
     res_t = dict(zip(idx, result.residual_translation_mm.tolist(), strict=True))
@@ -413,9 +414,10 @@ def _diagnose(
     timestamps: tuple[Array, Array] | None = None,
     joints: Array | None = None,
     check_distortion: bool = False,
+    T_base_ee_model: Array | None = None,
 ) -> dict[str, Any]:
     """Checks, leave-one-out validation and verdict over the used views, with view indices of the dataset
-    (``check_distortion``: test the given intrinsics against the corners, :func:`handeyecal.diagnose.diagnose`)."""
+    (``check_distortion``, ``T_base_ee_model``: as for :func:`handeyecal.diagnose.diagnose`)."""
     from .diagnose import diagnose
 
     target = config.target
@@ -443,7 +445,7 @@ def _diagnose(
         uncertainty=None if result.uncertainty is None else result.uncertainty.cov_X,
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
-        check_distortion=check_distortion,
+        check_distortion=check_distortion, T_base_ee_model=T_base_ee_model,
     ).to_dict()
     return _remap_views(d, idx)
 

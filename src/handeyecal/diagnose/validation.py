@@ -841,6 +841,7 @@ def diagnose(
     joints: ArrayLike | None = None,
     uncertainty: ArrayLike | None = None,
     check_distortion: bool = False,
+    T_base_ee_model: ArrayLike | None = None,
     tolerance_mm: float = GOOD_MM,
     tolerance_deg: float = GOOD_DEG,
     usable_mm: float = USABLE_MM,
@@ -868,6 +869,10 @@ def diagnose(
         radial distortion the camera model lacks (:func:`handeyecal.diagnose.intrinsics.check_distortion`; for
         given intrinsics, not for ones calibrated from the same corners). Its finding joins the checks' findings
         and its figures ``checks.figures["distortion"]``.
+    T_base_ee_model : array_like, shape (N, 4, 4), optional
+        The flange poses the calibration's model used, when they differ from the recorded ones (recorded poses
+        corrected by estimated joint offsets): the spread of the fixed transform is measured with them. The checks
+        before solving always see the recorded poses.
     tolerance_mm, tolerance_deg, usable_mm, usable_deg : float
         Verdict thresholds (:func:`verdict`).
 
@@ -901,7 +906,8 @@ def diagnose(
             X_full = as_transforms(X, "X", single=True)
         else:
             X_full = _as_xy((fit or _default_fit)(E, C_s, setup))[0]
-        cons = transform_consistency(E, C_s, setup, X_full)
+        E_c = E if T_base_ee_model is None else as_transforms(T_base_ee_model, "T_base_ee_model")
+        cons = transform_consistency(E_c, C_s, setup, X_full)
     except DataError:
         cons = None
     agree = solver_agreement(E, C_s, setup, uncertainty=uncertainty)
