@@ -131,10 +131,12 @@ POOLED_GROUPS = np.array([0, 0, 1, 2, 2, 3])
 class _PoseModel:
     """Residuals and Jacobians of the pose-level adjustment (same interface as the reprojection model).
 
-    ``x = (a (6), b (6), d_0 (6), ...)``. Rows: 6 per view for the camera (rotation then translation error,
-    camera axes; whitened by ``L_i^-1`` when covariances are given), then 6 per view for the robot prior. Groups:
-    per-axis mode 0..5 the camera axes, 6 robot rotation, 7 robot translation; covariance mode 0 the camera, 1, 2
-    the robot.
+    ``x = (a (6), b (6), [dq (j)], d_0 (6), ...)``, with ``kin`` the joint zero offsets ``dq_ref + dq`` of the
+    free joints (flange poses ``E_i = E_kin_i exp(d_i)``, ``E_kin`` the recorded poses corrected by them,
+    :class:`handeyecal.refine.reprojection._Kinematics`). Rows: 6 per view for the camera (rotation then
+    translation error, camera axes; whitened by ``L_i^-1`` when covariances are given), then 6 per view for the
+    robot prior, then j joint-offset prior rows (radians). Groups: per-axis mode 0..5 the camera axes, 6 robot
+    rotation, 7 robot translation; covariance mode 0 the camera, 1, 2 the robot; the joint-offset prior last.
     """
 
     def __init__(self, setup, E_rep, C_meas, X_ref, Y_ref, L_inv: Array | None, robot_free: bool = True,
