@@ -243,20 +243,18 @@ def run_regime(setup: str, reg: Regime, seeds: range, cam, board) -> dict:
                        "rms_rot_deg": rms(np.array(v)[:, 0]), "rms_trans_mm": rms(np.array(v)[:, 1])}
                    for k, v in cv_rows.items()},
     }
-    # sampling uncertainty of the RMS ratio, measured: the relative sd of a mean of squared errors is
-    # sd(e^2) / (mean(e^2) sqrt(n)), and the square root halves it. (An isotropic 3-dof error would give
-    # 1/sqrt(6 n), 6 % at 40 seeds; X's error is usually dominated by one axis, which makes it up to twice that.)
-    for q, col in (("rot", 0), ("trans", 1)):
-        e2 = ours[:, col] ** 2
-        e2 = e2[np.isfinite(e2)]
-        out[f"ratio_crlb_{q}_sd"] = float(0.5 * np.std(e2) / (np.mean(e2) * np.sqrt(e2.size)))
     cv = out["opencv"]
     out["best_cv_trans"] = min(cv, key=lambda k: cv[k]["median_trans_mm"])
     out["best_cv_rot"] = min(cv, key=lambda k: cv[k]["median_rot_deg"])
     out["ratio_crlb_rot"] = out["ours_rms_rot_deg"] / out["crlb_rms_rot_deg"]
     out["ratio_crlb_trans"] = out["ours_rms_trans_mm"] / out["crlb_rms_trans_mm"]
-    for q in ("rot", "trans"):
-        out[f"ratio_crlb_{q}_sd"] *= out[f"ratio_crlb_{q}"]  # relative -> absolute
+    # sampling sd of each RMS ratio, measured: the relative sd of a mean of squared errors is
+    # sd(e^2) / (mean(e^2) sqrt(n)), and the square root halves it. (An isotropic 3-dof error would give
+    # 1/sqrt(6 n), 6 % at 40 seeds; X's error is usually dominated by one axis, which makes it up to twice that.)
+    for q, col in (("rot", 0), ("trans", 1)):
+        e2 = ours[:, col] ** 2
+        e2 = e2[np.isfinite(e2)]
+        out[f"ratio_crlb_{q}_sd"] = float(out[f"ratio_crlb_{q}"] * 0.5 * np.std(e2) / (np.mean(e2) * np.sqrt(e2.size)))
     # within sampling noise of the goal: the ratio minus two of its sds at most GOAL_CRLB
     out["crlb_within_noise"] = all(out[f"ratio_crlb_{q}"] - 2 * out[f"ratio_crlb_{q}_sd"] <= GOAL_CRLB
                                    for q in ("rot", "trans"))

@@ -45,7 +45,8 @@ from realdata_loo import load_views, opencv_fits
 
 
 def _true_chain(setup: str, X: np.ndarray, Y: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """T_cam_target (N, 4, 4) of flange poses E for the setup's X and Y."""
+    """T_cam_target (N, 4, 4), metres, of the flange poses ``E = T_base_ee`` (N, 4, 4) through the setup's X
+    (``T_ee_cam`` / ``T_base_cam``) and Y (``T_base_target`` / ``T_ee_target``)."""
     if setup == "eye_in_hand":
         return invert(E @ X) @ Y
     return invert(X) @ E @ Y

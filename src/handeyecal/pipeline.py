@@ -363,7 +363,8 @@ def refine_views(
 
 
 def _kinematics_args(config: CalibrationConfig, joints: Array | None) -> dict[str, Any]:
-    """``refine_reprojection``'s joint-offset arguments for the config (none without joints, or when disabled)."""
+    """The joint-offset arguments (``joints``, ``robot``) of ``refine_reprojection``, ``refine_poses`` and
+    ``calibrate_poses`` for the config: none without joints, or when ``refine.joint_offsets: false``."""
     if joints is None or config.joints is None or not config.refine.get("joint_offsets", True):
         return {}
     return {"joints": joints, "robot": config.joints.robot}

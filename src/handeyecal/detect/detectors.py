@@ -529,7 +529,8 @@ def refine_quad_edges(
 def refine_quads_edges(
     gray: NDArray[np.uint8], quads: Array, cells: int, camera: CameraModel | None = None
 ) -> list[Array | None]:
-    """:func:`refine_quad_edges` for the K tags ``quads`` (K, 4, 2) of one image; a list of K results.
+    """:func:`refine_quad_edges` for the K tags ``quads`` (K, 4, 2), pixels, of one image; a list of K results
+    (each (4, 2) pixels, or None).
 
     The camera mappings (pixels to undistorted coordinates and back) of all the tags are made in one vectorised
     call per step, which is what costs time with a distorting camera.

@@ -32,7 +32,7 @@ from scipy.stats import f as f_dist
 from ..camera import CameraModel
 from ..errors import InvalidInputError
 from ..se3 import as_transforms, se3_exp
-from .checks import CheckReport, Finding, _fmt, _names
+from .checks import CheckReport, Finding, _fmt
 
 Array = NDArray[np.float64]
 
@@ -46,32 +46,37 @@ DISTORTION_ALPHA = 1e-6
 DISTORTION_MIN_SHIFT_PX = 0.3
 
 
-def _fit(camera: CameraModel, obj: list[Array], uv: list[Array], T0: Array, free_k1: bool) -> tuple[Array, Any]:
+def _with_k1_change(camera: CameraModel, dk1: float) -> CameraModel:
+    """``camera`` with its first radial coefficient moved by ``dk1`` (pinhole: padded to 8 coefficients)."""
+    d = camera.dist8.copy() if camera.model == "pinhole" else np.asarray(camera.dist, dtype=np.float64).copy()
+    d[0] += dk1
+    return replace(camera, dist=d)
+
+
+def _project(camera: CameraModel, obj: Array, view: NDArray[np.intp], T_cam_target: Array) -> Array:
+    """Pixels (M, 2) of the target points ``obj`` (M, 3), metres, each seen in view ``view`` (M,) at the pose
+    ``T_cam_target[view]`` ((N, 4, 4), metres)."""
+    R, t = T_cam_target[view, :3, :3], T_cam_target[view, :3, 3]
+    return camera.project(np.einsum("mij,mj->mi", R, obj) + t)
+
+
+def _fit(camera: CameraModel, obj: Array, uv: Array, view: NDArray[np.intp], T0: Array,
+         free_k1: bool) -> tuple[Array, Any]:
     """Least squares over every view's pose (left perturbation in the camera frame) and optionally ``dk1``."""
-    n = len(obj)
-    sizes = [2 * len(p) for p in obj]
-    rows = np.concatenate([[0], np.cumsum(sizes)])
+    n = T0.shape[0]
     n_par = 6 * n + (1 if free_k1 else 0)
-    dist0 = camera.dist8.copy() if camera.model == "pinhole" else np.asarray(camera.dist, dtype=np.float64).copy()
 
     def residuals(x: Array) -> Array:
-        cam = camera
-        if free_k1:
-            d = dist0.copy()
-            d[0] += x[-1]
-            cam = replace(camera, dist=d)
+        cam = _with_k1_change(camera, x[-1]) if free_k1 else camera
         T = se3_exp(x[: 6 * n].reshape(n, 6)) @ T0
-        out = []
-        for i in range(n):
-            p = obj[i] @ T[i, :3, :3].T + T[i, :3, 3]
-            out.append((cam.project(p) - uv[i]).ravel())
-        return np.concatenate(out)
+        return (_project(cam, obj, view, T) - uv).ravel()
 
-    sparsity = lil_matrix((int(rows[-1]), n_par), dtype=int)
+    rows = np.repeat(view, 2)  # u and v of each point
+    sparsity = lil_matrix((rows.size, n_par), dtype=int)
     for i in range(n):
-        sparsity[rows[i] : rows[i + 1], 6 * i : 6 * i + 6] = 1
-        if free_k1:
-            sparsity[rows[i] : rows[i + 1], -1] = 1
+        sparsity[np.flatnonzero(rows == i)[:, None], np.arange(6 * i, 6 * i + 6)] = 1
+    if free_k1:
+        sparsity[:, -1] = 1
     sol = least_squares(residuals, np.zeros(n_par), jac_sparsity=sparsity, x_scale="jac", method="trf")
     return sol.fun, sol
 
@@ -80,7 +85,6 @@ def check_distortion(
     camera: CameraModel,
     corners: Sequence[tuple[ArrayLike, ArrayLike]],
     T_cam_target: ArrayLike,
-    view_names: Sequence[str] | None = None,
     *,
     alpha: float = DISTORTION_ALPHA,
     min_shift_px: float = DISTORTION_MIN_SHIFT_PX,
@@ -95,8 +99,6 @@ def check_distortion(
         Per view: the detected target points (M_i, 3) in the target frame, metres, and their pixels (M_i, 2).
     T_cam_target : array_like, shape (N, 4, 4)
         The views' PnP target poses (the start of the refit), metres.
-    view_names : sequence of str, optional
-        Not used in the message (the finding concerns the camera, not views); validated for length.
     alpha : float
         Significance level of the F test for the extra coefficient.
     min_shift_px : float
@@ -119,8 +121,7 @@ def check_distortion(
     T0 = as_transforms(T_cam_target, "T_cam_target")
     if len(corners) != len(T0):
         raise InvalidInputError(f"check_distortion: {len(corners)} corner sets but {len(T0)} target poses")
-    _names(view_names, len(T0))
-    obj, uv = [], []
+    objs, uvs = [], []
     for i, (p, q) in enumerate(corners):
         p, q = np.asarray(p, dtype=np.float64), np.asarray(q, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 3 or q.shape != (p.shape[0], 2):
@@ -128,14 +129,17 @@ def check_distortion(
                 f"check_distortion: view {i}: expected object points (M, 3) and pixels (M, 2), got {p.shape} "
                 f"and {q.shape}"
             )
-        obj.append(p)
-        uv.append(q)
-    m = 2 * sum(len(p) for p in obj)
-    dof = m - 6 * len(obj) - 1
+        objs.append(p)
+        uvs.append(q)
+    n = len(objs)
+    view = np.repeat(np.arange(n), [len(p) for p in objs])
+    obj, uv = np.concatenate(objs), np.concatenate(uvs)
+    m = 2 * view.size
+    dof = m - 6 * n - 1
     if dof < 5:
-        return CheckReport((), {"skipped": f"too few corners ({m // 2}) for {len(obj)} views"})
-    r0, _ = _fit(camera, obj, uv, T0, free_k1=False)
-    r1, sol = _fit(camera, obj, uv, T0, free_k1=True)
+        return CheckReport((), {"skipped": f"too few corners ({view.size}) for {n} views"})
+    r0, _ = _fit(camera, obj, uv, view, T0, free_k1=False)
+    r1, sol = _fit(camera, obj, uv, view, T0, free_k1=True)
     rss0, rss1 = float(r0 @ r0), float(r1 @ r1)
     rms0, rms1 = math.sqrt(rss0 / (m / 2)), math.sqrt(rss1 / (m / 2))  # per corner (both axes)
     s2 = rss1 / dof
@@ -149,16 +153,9 @@ def check_distortion(
     k1_given = float(camera.dist[0]) if np.size(camera.dist) else 0.0
     k1_fit = k1_given + float(sol.x[-1])
     # how far the fitted coefficient moves the detected corners (at the refitted poses)
-    n = len(obj)
     T = se3_exp(sol.x[: 6 * n].reshape(n, 6)) @ T0
-    d_fit = (camera.dist8.copy() if camera.model == "pinhole" else np.asarray(camera.dist, dtype=np.float64).copy())
-    d_fit[0] = k1_fit
-    cam_fit = replace(camera, dist=d_fit)
-    shift = np.concatenate([
-        np.linalg.norm(cam_fit.project(p @ Ti[:3, :3].T + Ti[:3, 3]) - camera.project(p @ Ti[:3, :3].T + Ti[:3, 3]),
-                       axis=1)
-        for p, Ti in zip(obj, T, strict=True)
-    ])
+    shift = np.linalg.norm(_project(_with_k1_change(camera, float(sol.x[-1])), obj, view, T)
+                           - _project(camera, obj, view, T), axis=1)
     shift_rms = float(np.sqrt(np.mean(shift**2)))
     figures = {
         "rms_px": rms0,

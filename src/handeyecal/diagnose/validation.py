@@ -886,7 +886,7 @@ def diagnose(
     )
     E, C = _inputs(T_base_ee, T_cam_target, setup)
     if check_distortion and camera is not None and corners is not None:
-        dist = _check_distortion(camera, corners, C, view_names)
+        dist = _check_distortion(camera, corners, C)
         found = sorted(checks.findings + dist.findings, key=lambda f: -SEVERITIES.index(f.severity))
         checks = CheckReport(tuple(found), {**checks.figures, "distortion": dist.figures})
     C_s = C  # the poses of a target of the measured size, for the figures that compare them with X
