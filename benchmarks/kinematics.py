@@ -11,7 +11,8 @@ Gaussian pixel noise (0.2 px). For every seed:
 - handeyecal's ``refine_reprojection`` (RANSAC + closed form + maximum likelihood, noise scales estimated) without
   the joint angles, and with them (``joints=q_reported, robot="ur5e"``: the offsets of joints 2-5 estimated);
 - the pose level (``refine_poses``, what a ``target_poses`` config runs) on the same PnP poses as OpenCV, without
-  and with the joint angles.
+  and with the joint angles; and with the joint angles and each PnP pose's covariance (``cov_cam`` from
+  ``pnp_covariance``: what a caller of the API with per-view covariances gets; a config has no way to give them).
 
 Prints the median error of X (rotation deg, translation mm) per method, the ratios of handeyecal with joints to the
 best OpenCV method and to handeyecal without joints, and how well the offsets are recovered (median absolute error
@@ -36,12 +37,12 @@ from accuracy import opencv_methods, pnp_poses, verify_opencv_mappings, x_errors
 
 
 def run(setup: str, seeds: range, offset_deg: float, n_views: int, sigma_px: float) -> dict[str, np.ndarray]:
-    from handeyecal.refine import CornerObservations, refine_poses, refine_reprojection
+    from handeyecal.refine import CornerObservations, pnp_covariance, refine_poses, refine_reprojection
     from handeyecal.simulate import KinematicErrors, NoiseModel
     from handeyecal.simulate.dataset import render_dataset
 
     errs: dict[str, list[tuple[float, float]]] = {}
-    off_err, off_in, pose_err, pose_in = [], [], [], []
+    off_err, off_in, pose_err, pose_in, cov_err, cov_in = [], [], [], [], [], []
     for seed in seeds:
         rng = np.random.default_rng(10_000 + seed)
         delta = np.zeros(6)
@@ -72,11 +73,19 @@ def run(setup: str, seeds: range, offset_deg: float, n_views: int, sigma_px: flo
         est, sig = np.rad2deg(pk.joint_offsets[1:5]), np.rad2deg(pk.joint_offsets_sigma[1:5])
         pose_err.extend(np.abs(est - delta[1:5]))
         pose_in.extend(np.abs(est - delta[1:5]) <= 2 * sig)
+        cov = np.stack([pnp_covariance(c, obj, data.camera, sigma_px) for c in C])
+        pc = refine_poses(E, C, setup, joints=q, robot="ur5e", cov_cam=cov)
+        errs.setdefault("ours_poses_joints_cov", []).append(x_errors(pc.X, X_true))
+        est, sig = np.rad2deg(pc.joint_offsets[1:5]), np.rad2deg(pc.joint_offsets_sigma[1:5])
+        cov_err.extend(np.abs(est - delta[1:5]))
+        cov_in.extend(np.abs(est - delta[1:5]) <= 2 * sig)
     out = {k: np.array(v) for k, v in errs.items()}
     out["_offset_abs_err_deg"] = np.array(off_err)
     out["_offset_within_2sigma"] = np.array(off_in)
     out["_pose_offset_abs_err_deg"] = np.array(pose_err)
     out["_pose_offset_within_2sigma"] = np.array(pose_in)
+    out["_cov_offset_abs_err_deg"] = np.array(cov_err)
+    out["_cov_offset_within_2sigma"] = np.array(cov_in)
     return out
 
 
@@ -110,6 +119,11 @@ def main() -> int:
               f" / pose level without: rotation {j[0] / p[0]:.3f}, translation {j[1] / p[1]:.3f}")
         print(f"  pose-level joint offsets: median |error| {np.median(res['_pose_offset_abs_err_deg']):.4f} deg, "
               f"{100 * np.mean(res['_pose_offset_within_2sigma']):.0f} % within the reported 2 sigma")
+        j = med["ours_poses_joints_cov"]
+        print(f"  pose level with joints and PnP covariances / best OpenCV: rotation {j[0] / best_r:.3f}, "
+              f"translation {j[1] / best_t:.3f}; offsets: median |error| "
+              f"{np.median(res['_cov_offset_abs_err_deg']):.4f} deg, "
+              f"{100 * np.mean(res['_cov_offset_within_2sigma']):.0f} % within the reported 2 sigma")
     return 0
 
 

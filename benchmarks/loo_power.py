@@ -41,6 +41,7 @@ from handeyecal.diagnose import loo_validation
 from handeyecal.pipeline import refine_views
 from handeyecal.se3 import invert, rotation_distance, se3_exp, transform_points, translation_distance
 from handeyecal.vision.pnp import estimate_target_pose
+from realdata import DATASETS
 from realdata_loo import load_views, opencv_fits
 
 
@@ -102,7 +103,8 @@ def main() -> int:
 
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # OpenCV's Tsai logs every folded failure
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--datasets", nargs="*", default=["visp_eye_to_hand"])
+    ap.add_argument("--datasets", nargs="+", choices=sorted(DATASETS), default=["visp_eye_to_hand"], metavar="NAME",
+                    help=f"datasets to simulate (default: visp_eye_to_hand; any of {', '.join(sorted(DATASETS))})")
     ap.add_argument("--seeds", type=int, default=50)
     args = ap.parse_args()
     for name in args.datasets:

@@ -138,7 +138,8 @@ def _bootstrap_ratio(a: np.ndarray, b: np.ndarray, n: int = 4000) -> tuple[float
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--datasets", nargs="*", default=sorted(DATASETS))
+    ap.add_argument("--datasets", nargs="+", choices=sorted(DATASETS), default=sorted(DATASETS), metavar="NAME",
+                    help=f"datasets to run (default: all of {', '.join(sorted(DATASETS))})")
     ap.add_argument("--target-scale", choices=["auto", "fixed", "estimate"], default="auto",
                     help="refine.target_scale for handeyecal (default: auto, as the pipeline)")
     ap.add_argument("--no-joint-offsets", action="store_true", help="refine.joint_offsets: false for handeyecal")

@@ -323,6 +323,21 @@ def test_refine_quads_edges_keeps_the_tags_it_can_refine() -> None:
     assert refine_quads_edges(img, np.zeros((0, 4, 2)), cells=8) == []
 
 
+def test_refine_quad_edges_needs_an_edge_under_every_side() -> None:
+    """A quad over a plain (noisy) surface has no dark-to-light step to fit and gives None; the same tag at a tenth
+    of the contrast (a dim image) is still refined."""
+    T = pose(TAG, 0.35, 25.0, -10.0, 30.0)
+    truth = truth_uv(TAG, T)
+    start = truth + np.random.default_rng(0).uniform(-0.8, 0.8, truth.shape)
+    flat = np.clip(np.random.default_rng(1).normal(128.0, 2.0, (480, 640)), 0, 255).astype(np.uint8)
+    assert refine_quad_edges(flat, start, cells=8) is None
+    img = render(TAG, T, noise=1.0).astype(float)
+    dim = np.clip(100.0 + 0.1 * img, 0, 255).astype(np.uint8)  # a step of about 22 grey levels
+    refined = refine_quad_edges(dim, start, cells=8)
+    assert refined is not None
+    assert np.linalg.norm(refined - truth, axis=1).max() < 0.3
+
+
 def test_large_image_is_searched_reduced_and_refined_at_full_resolution() -> None:
     cam = CameraModel(K=np.array([[3200.0, 0, 1299.5], [0, 3200.0, 974.5], [0, 0, 1]]), width=2600, height=1950)
     T = pose(CHESS, 0.6, 20.0, 15.0, 10.0)

@@ -253,6 +253,35 @@ def test_pose_level_joint_offsets_are_recovered_and_x_with_them(setup):
     assert e_kin < 0.5 * e_plain, (e_kin, e_plain)
 
 
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+def test_pose_level_joint_offsets_with_per_view_covariances(setup):
+    """Tracker poses with anisotropic per-view noise (depth 5x the lateral error), their covariances given: the
+    offsets, X and the robot noise are estimated together (this combination once failed on the view test)."""
+    from handeyecal.refine import refine_poses
+
+    data, _ = _arm_views(setup, seed=11, n_views=20)
+    E, q = data.T_base_ee_reported, data.q_reported
+    n = E.shape[0]
+    rng = np.random.default_rng(5)
+    sd = np.r_[[np.deg2rad(0.01)] * 3, 2e-5, 2e-5, 1e-4]  # rotation rad; lateral and depth translation m
+    cov = np.empty((n, 6, 6))
+    xi = np.empty((n, 6))
+    for i in range(n):
+        Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))  # rotation axes of each view's error differ
+        B = np.zeros((6, 6))
+        B[:3, :3], B[3:, 3:] = Q, np.eye(3)
+        cov[i] = B @ np.diag(sd**2) @ B.T
+        xi[i] = np.linalg.cholesky(cov[i]) @ rng.normal(size=6)
+    C = se3_exp(xi) @ data.scene.T_cam_target
+    res = refine_poses(E, C, setup, joints=q, robot="ur5e", cov_cam=cov)
+    est, sig = np.rad2deg(res.joint_offsets), np.rad2deg(res.joint_offsets_sigma)
+    assert np.all(np.abs(est[1:5] - np.array(OFFSETS_DEG)[1:5]) < 4.0 * sig[1:5]), (est, sig)
+    assert np.all(sig[1:5] < 0.05)
+    assert np.isfinite(res.sigma_robot_rotation_rad) and np.isfinite(res.sigma_robot_translation_m)
+    assert res.views.used.all()
+    assert np.all(np.abs(tangent_error(res.X, data.scene.X)) < 4.5 * np.sqrt(np.diag(res.uncertainty.cov_X)))
+
+
 def test_tracker_config_with_joints_end_to_end(tmp_path):
     """A target_poses config (external tracker) with a joints block: the offsets are estimated and reported, the
     leave-one-out folds estimate them again, and X is closer to the truth than without the joints."""

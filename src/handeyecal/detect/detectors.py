@@ -60,11 +60,13 @@ __all__ = [
 ]
 
 #: Bumped whenever a change can alter detected points; part of the cache key (:mod:`handeyecal.detect.cache`).
-DETECTOR_VERSION = "2"
+DETECTOR_VERSION = "3"
 
 Array = NDArray[np.float64]
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 60, 1e-4)
+#: Smallest dark-to-light step across a tag's side (grey levels, median over its profiles) that counts as an edge.
+_MIN_EDGE_STEP = 8.0
 #: Images larger than this (longest side, px) are searched at a reduced scale, then refined at full resolution.
 _MAX_SEARCH_SIDE = 2000
 
@@ -512,7 +514,9 @@ def refine_quad_edges(
     Returns
     -------
     ndarray, shape (4, 2) or None
-        The refined corners in pixels, or None when an edge could not be located (the caller keeps its estimate).
+        The refined corners in pixels, or None when an edge could not be located (the caller keeps its estimate):
+        a side without a dark-to-light step of at least 8 grey levels under it, too few usable profiles, or
+        corners that would move more than 0.6 cell.
 
     Notes
     -----
@@ -598,6 +602,9 @@ def refine_quads_edges(
             g = np.clip(np.diff(prof, axis=1), 0.0, None)
             w = g.sum(axis=1)
             good = np.zeros(m, dtype=bool)
+            step = prof[:, -2:].mean(axis=1) - prof[:, :2].mean(axis=1)  # outside minus inside, grey levels
+            if min(float(np.median(step[edge == e])) for e in range(4)) < _MIN_EDGE_STEP:
+                continue  # no dark-to-light step under a side: nothing to fit, the estimate is kept
             for e in range(4):
                 sel = edge == e
                 good[sel] = w[sel] > 0.25 * max(float(np.median(w[sel])), 1e-6)

@@ -278,7 +278,7 @@ def _pose_view_tests(model: _PoseModel, scales: Array, alpha: float, cov_xy: Arr
     S = np.zeros((n, 6, 6))
     S[:, np.arange(6), np.arange(6)] = (scales[model.group[: 6 * n]] ** 2).reshape(n, 6)
     if model.nv:
-        s_d = scales[model.group[6 * n :]].reshape(n, 6)
+        s_d = scales[model.group[6 * n : 12 * n]].reshape(n, 6)  # the flange rows (not the joint-offset prior)
         Jd = Jl[: 6 * n].reshape(n, 6, 6)
         S = S + Jd @ (s_d[:, :, None] ** 2 * np.swapaxes(Jd, 1, 2))
     Jxy = Jg[: 6 * n, :12].reshape(n, 6, 12)
