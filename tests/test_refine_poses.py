@@ -165,6 +165,18 @@ def test_ransac_result_and_errors():
         ransac_views(ds.T_base_ee[:3], ds.T_cam_target[:3], "eye_in_hand")
 
 
+def test_noise_fixed_far_below_the_datas_says_so():
+    """The camera covariances and robot noise given as 1 % of the simulated ones: no view passes its test; the
+    error says the noise was fixed and names views with their evidence."""
+    ds = simulate_poses("eye_in_hand", 10, NOISE, rng=12)
+    with pytest.raises(DegenerateDataError) as info:
+        refine_poses(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", *start(ds, 12), cov_cam=1e-4 * true_cov_left(ds),
+                     sigma_robot=(np.deg2rad(2e-4), 1e-6), estimate_noise=False)
+    msg = str(info.value)
+    assert "of 10 views are consistent" in msg and "noise was fixed at sigma_robot" in msg, msg
+    assert "robot pose disagrees with the target pose" in msg and "\n" not in msg, msg
+
+
 def test_bad_inputs_raise_clear_errors():
     ds = simulate_poses("eye_to_hand", 6, NOISE, rng=10)
     X0, Y0 = start(ds, 10)

@@ -391,6 +391,17 @@ def test_bad_inputs_raise_clear_errors():
                             "eye_in_hand", X0, Y0)
 
 
+def test_noise_fixed_far_below_the_datas_says_so():
+    """Robot poses declared exact (sigma 0) and 0.3 px, on data with 0.1 deg / 1 mm robot noise: the views fail
+    their tests; the error says the noise was fixed, names views with their evidence, and stays one line."""
+    scene, obs, E = simulate("eye_in_hand", n_views=10, robot=(0.1, 1.0), seed=21)
+    with pytest.raises(DegenerateDataError) as info:
+        refine_reprojection(obs, E, CAM, "eye_in_hand", scene.X, scene.Y, sigma_px=0.3, sigma_robot=(0.0, 0.0))
+    msg = str(info.value)
+    assert "of 10 views are consistent" in msg and "noise was fixed at sigma_px = 0.3 px" in msg, msg
+    assert "view 0: robot pose disagrees with the image" in msg and "more" in msg and "\n" not in msg, msg
+
+
 def test_from_views_builds_stacked_observations():
     spec = TargetSpec("chessboard", 9, 6, 0.025)
     P = spec.object_points()

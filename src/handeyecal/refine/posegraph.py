@@ -52,6 +52,7 @@ from .reprojection import (
     _chain,
     _chain_jacobians,
     _check_setup,
+    _excluded_summary,
     _implied_T_base_ee,
     _Intrinsics,
     _Kinematics,
@@ -296,6 +297,21 @@ def _pose_view_tests(model: _PoseModel, scales: Array, alpha: float, cov_xy: Arr
     }
 
 
+def _pose_reasons(tests: dict[str, Array] | None, active: NDArray[np.bool_], alpha: float) -> list[str]:
+    """Why each view not in ``active`` is out, from the last view tests (empty string for views in the fit)."""
+    reasons = [""] * active.size
+    for i in np.flatnonzero(~active):
+        if tests is not None and tests["fail"][i]:
+            reasons[i] = (
+                f"robot pose disagrees with the target pose: innovation chi2 = {tests['innovation'][i]:.3g} (6 dof, "
+                f"p = {tests['p'][i]:.2g} < {alpha:g}); the target pose implies a flange pose "
+                f"{tests['corr_deg'][i]:.3f} deg / {tests['corr_mm'][i]:.2f} mm from the recorded one"
+            )
+        else:
+            reasons[i] = "left out by RANSAC and not re-tested"
+    return reasons
+
+
 def refine_poses(
     T_base_ee: ArrayLike,
     T_cam_target: ArrayLike,
@@ -464,8 +480,14 @@ def refine_poses(
     for _ in range(max_rounds):
         rounds += 1
         if active.sum() < 3:
+            fixed = [] if s_rob is None else [f"sigma_robot = {np.rad2deg(s_rob[0]):g} deg / {1e3 * s_rob[1]:g} mm"]
+            if cov_cam is not None and not estimate_noise:
+                fixed.append("cov_cam as given")
             raise DegenerateDataError(
-                f"only {int(active.sum())} views are consistent with each other; need at least 3",
+                f"only {int(active.sum())} of {n} views are consistent with each other; need at least 3"
+                + (f" (the noise was fixed at {', '.join(fixed)}: the views disagree by more than that)"
+                   if fixed else "")
+                + _excluded_summary(_pose_reasons(tests, active, alpha), ~active),
                 quantity="n_views", value=float(active.sum()),
             )
         idx = np.flatnonzero(active)
@@ -496,19 +518,9 @@ def refine_poses(
         active = passed
 
     nan = np.full(n, np.nan)
-    innov, pval, cdeg, cmm = nan.copy(), nan.copy(), nan.copy(), nan.copy()
-    reasons = [""] * n
-    if tests is not None:
-        innov, pval, cdeg, cmm = tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"]
-    for i in np.flatnonzero(~active):
-        if tests is not None and tests["fail"][i]:
-            reasons[i] = (
-                f"robot pose disagrees with the target pose: innovation chi2 = {innov[i]:.3g} (6 dof, "
-                f"p = {pval[i]:.2g} < {alpha:g}); the target pose implies a flange pose {cdeg[i]:.3f} deg / "
-                f"{cmm[i]:.2f} mm from the recorded one"
-            )
-        else:
-            reasons[i] = "left out by RANSAC and not re-tested"
+    innov, pval, cdeg, cmm = (nan.copy() for _ in range(4)) if tests is None else (
+        tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"])
+    reasons = _pose_reasons(tests, active, alpha)
     views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha)
     rob_rot, rob_trans = (float(scales[n_cam]), float(scales[n_cam + 1])) if robot_free else (np.nan, np.nan)
     shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)

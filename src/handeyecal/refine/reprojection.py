@@ -1253,6 +1253,59 @@ def _intrinsics_mask(camera: CameraModel, refine_intrinsics) -> tuple[NDArray[np
 # ----------------------------------------------------------------------------------------------------------------
 # public API
 # ----------------------------------------------------------------------------------------------------------------
+def _excluded_summary(reasons: Sequence[str], excluded: NDArray[np.bool_], shown: int = 3) -> str:
+    """``"; excluded: view i: why; ..."`` for the first ``shown`` excluded views with a reason, and how many more."""
+    items = [f"view {i}: {reasons[i]}" for i in np.flatnonzero(excluded) if reasons[i]]
+    if not items:
+        return ""
+    more = f"; and {len(items) - shown} more" if len(items) > shown else ""
+    return "; excluded: " + "; ".join(items[:shown]) + more
+
+
+def _view_report(
+    tests: dict[str, Array] | None,
+    cand: NDArray[np.intp],
+    active: NDArray[np.bool_],
+    corner_ok: NDArray[np.bool_],
+    view_of_point: NDArray[np.intp],
+    reasons: Sequence[str],
+    alpha: float,
+    corner_scale_limit: float,
+) -> tuple[Array, Array, Array, Array, Array, Array, list[str]]:
+    """Per-view figures of the last view tests (NaN for views not tested) and why each excluded view is out:
+    ``(innovation, p, correction_deg, correction_mm, corner_rms_px, corner_scale, reasons)``; ``reasons`` starts
+    from the given ones (views without enough corners) and is empty for views in the fit."""
+    n = active.size
+    innov, pval, corr_deg, corr_mm, crms, cscale = (np.full(n, np.nan) for _ in range(6))
+    reasons = list(reasons)
+    if tests is not None:
+        innov[cand], pval[cand] = tests["innovation"], tests["p"]
+        corr_deg[cand], corr_mm[cand] = tests["corr_deg"], tests["corr_mm"]
+        crms[cand], cscale[cand] = tests["corner_rms"], tests["corner_scale"]
+        for k, i in enumerate(cand):
+            if active[i]:
+                continue
+            if tests["fail_innov"][k]:
+                reasons[i] = (
+                    f"robot pose disagrees with the image: innovation chi2 = {innov[i]:.3g} (6 dof, "
+                    f"p = {pval[i]:.2g} < {alpha:g}); the image implies a flange pose {corr_deg[i]:.3f} deg / "
+                    f"{corr_mm[i]:.2f} mm from the recorded one"
+                )
+            elif tests["fail_corner"][k]:
+                reasons[i] = (
+                    f"corners do not fit one target pose: residual scale {cscale[i]:.2f} x the pixel sigma "
+                    f"(limit {corner_scale_limit:g}), RMS {crms[i]:.2f} px"
+                )
+            elif np.sum(corner_ok[view_of_point == i]) < 4:
+                n_bad = int(np.sum(~corner_ok[view_of_point == i]))
+                reasons[i] = f"fewer than 4 corners left after removing {n_bad} outliers"
+            else:
+                reasons[i] = "left out by RANSAC and not re-tested"
+    for i in np.flatnonzero(active):
+        reasons[i] = ""
+    return innov, pval, corr_deg, corr_mm, crms, cscale, reasons
+
+
 def refine_reprojection(
     obs: CornerObservations,
     T_base_ee: ArrayLike,
@@ -1471,9 +1524,16 @@ def refine_reprojection(
     for _ in range(max_rounds):
         rounds += 1
         if active.sum() < 3:
+            why = _view_report(tests, np.flatnonzero(usable), active, corner_ok, obs.view, reasons, alpha,
+                               corner_scale_limit)[-1]
+            fixed = [f"sigma_px = {sigma_px:g} px"] if sigma_px is not None else []
+            if s_rob is not None:
+                fixed.append(f"sigma_robot = {np.rad2deg(s_rob[0]):g} deg / {1e3 * s_rob[1]:g} mm")
             raise DegenerateDataError(
-                f"only {int(active.sum())} views are consistent with each other; need at least 3 "
-                f"(excluded: {', '.join(f'view {i}: {reasons[i]}' for i in np.flatnonzero(~active) if reasons[i])})",
+                f"only {int(active.sum())} of {n} views are consistent with each other; need at least 3"
+                + (f" (the noise was fixed at {', '.join(fixed)}: the views disagree by more than that)"
+                   if fixed else "")
+                + _excluded_summary(why, ~active),
                 quantity="n_views", value=float(active.sum()),
             )
         idx = np.flatnonzero(active)
@@ -1525,39 +1585,9 @@ def refine_reprojection(
         active, corner_ok = passed, new_ok
 
     # diagnostics ------------------------------------------------------------------------------------------------
-    innov = np.full(n, np.nan)
-    pval = np.full(n, np.nan)
-    corr_deg = np.full(n, np.nan)
-    corr_mm = np.full(n, np.nan)
-    crms = np.full(n, np.nan)
-    cscale = np.full(n, np.nan)
-    if tests is not None:
-        cand = np.flatnonzero(usable)
-        innov[cand], pval[cand] = tests["innovation"], tests["p"]
-        corr_deg[cand], corr_mm[cand] = tests["corr_deg"], tests["corr_mm"]
-        crms[cand], cscale[cand] = tests["corner_rms"], tests["corner_scale"]
-        for k, i in enumerate(cand):
-            if active[i]:
-                continue
-            if tests["fail_innov"][k]:
-                reasons[i] = (
-                    f"robot pose disagrees with the image: innovation chi2 = {innov[i]:.3g} (6 dof, "
-                    f"p = {pval[i]:.2g} < {alpha:g}); the image implies a flange pose {corr_deg[i]:.3f} deg / "
-                    f"{corr_mm[i]:.2f} mm from the recorded one"
-                )
-            elif tests["fail_corner"][k]:
-                reasons[i] = (
-                    f"corners do not fit one target pose: residual scale {cscale[i]:.2f} x the pixel sigma "
-                    f"(limit {corner_scale_limit:g}), RMS {crms[i]:.2f} px"
-                )
-            elif np.sum(corner_ok[obs.view == i]) < 4:
-                n_bad = int(np.sum(~corner_ok[obs.view == i]))
-                reasons[i] = f"fewer than 4 corners left after removing {n_bad} outliers"
-            else:
-                reasons[i] = "left out by RANSAC and not re-tested"
-    for i in range(n):
-        if active[i]:
-            reasons[i] = ""
+    innov, pval, corr_deg, corr_mm, crms, cscale, reasons = _view_report(
+        tests, np.flatnonzero(usable), active, corner_ok, obs.view, reasons, alpha, corner_scale_limit
+    )
     n_out = np.bincount(obs.view[~corner_ok], minlength=n)[:n].astype(np.intp)
     views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons), alpha, n_out)
 
