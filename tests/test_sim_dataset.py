@@ -199,6 +199,12 @@ def test_rendered_dataset_calibrates_to_its_ground_truth(tmp_path, setup, robot)
     assert rot_err < rot_tol, (rot_err, rot_tol)
     assert trans_err < trans_tol, (trans_err, trans_tol)
     assert rot_tol < 0.1 and trans_tol < 3.0  # the tolerance itself is that of a good calibration
+    # the verdict grades the uncertainty of X's origin, not the left tangent's v (which adds the rotation's lever
+    # arm about the base origin: for the eye-to-hand camera several times larger)
+    (reason,) = [r for r in run.diagnosis["verdict"]["reasons"] if r.startswith("uncertainty of the hand-eye")]
+    quoted_mm = float(reason.split(": ")[1].split(" mm")[0])
+    sigma_mm = np.linalg.norm(run.result.uncertainty.sigma_X_translation_mm)
+    assert quoted_mm == pytest.approx(sigma_mm, rel=5e-3), (reason, sigma_mm)
 
 
 def test_bad_arguments_raise_typed_errors(tmp_path, small_eih):

@@ -16,7 +16,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +26,9 @@ from .camera import CameraModel
 from .errors import DataError, DegenerateDataError
 from .io.config import CalibrationConfig, load_joint_table, load_pose_tables, load_timestamps
 from .problem import HandEyeResult, calibrate_poses
+
+if TYPE_CHECKING:
+    from .refine import Uncertainty
 
 Array = NDArray[np.float64]
 
@@ -443,7 +446,7 @@ def _diagnose(
         target_center_m=center, view_names=[images[i] for i in idx], square_m=square, fold_fit=fold_fit,
         measured_scale=(scale["scale"], scale["scale_sigma"]) if scale.get("estimated") else None,
         joints=joints if "kinematics" in result.refinement else None,
-        uncertainty=None if result.uncertainty is None else result.uncertainty.cov_X,
+        uncertainty=None if result.uncertainty is None else _sigmas_X(result.uncertainty),
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
         check_distortion=check_distortion, T_base_ee_model=T_base_ee_model,
@@ -669,6 +672,13 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
             "inputs_sha256": inputs_digest(run.config),
         },
     }
+
+
+def _sigmas_X(unc: Uncertainty) -> Array:
+    """Per-axis one-sigma of X (6,): rotation (rad) and the translation of its origin (m), the quantities the
+    solver agreement and the verdict compare (the tangent's ``v`` would add the rotation's lever arm about the
+    parent frame's origin: for an eye-to-hand camera a metre from the base, 0.5 deg adds 9 mm)."""
+    return np.r_[np.deg2rad(unc.sigma_X_rotation_deg), 1e-3 * unc.sigma_X_translation_mm]
 
 
 def _uncertainty_dict(run: CalibrationRun) -> dict[str, Any] | None:

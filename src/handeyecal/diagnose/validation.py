@@ -504,7 +504,8 @@ def transform_consistency(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: 
 # agreement of the closed-form solvers
 # ----------------------------------------------------------------------------------------------------------------
 def _sigma_norms(uncertainty: ArrayLike | None) -> tuple[float, float] | None:
-    """Norms of the rotation (deg) and translation (mm) per-axis sigmas of a (6,) sigma or (6, 6) covariance."""
+    """Norms of the rotation (deg) and translation (mm) per-axis sigmas of a (6,) sigma or (6, 6) covariance of
+    (rotation, origin translation)."""
     if uncertainty is None:
         return None
     u = np.asarray(uncertainty, dtype=np.float64)
@@ -517,8 +518,8 @@ def _sigma_norms(uncertainty: ArrayLike | None) -> tuple[float, float] | None:
         sigma = u
     else:
         raise InvalidInputError(
-            f"uncertainty: expected per-axis sigmas (6,) (rad, rad, rad, m, m, m) or a (6, 6) covariance in the "
-            f"tangent order (omega, v), got shape {u.shape}"
+            f"uncertainty: expected per-axis sigmas (6,) (rad, rad, rad, m, m, m) or a (6, 6) covariance of "
+            f"(rotation, origin translation), got shape {u.shape}"
         )
     if (sigma < 0).any() or not np.isfinite(sigma).all():
         raise InvalidInputError("uncertainty: sigmas must be finite and non-negative")
@@ -578,8 +579,8 @@ def solver_agreement(
 ) -> Agreement:
     """Solve with every closed form (AX=XB and AX=YB) and measure how far their hand-eye transforms spread.
 
-    With ``uncertainty`` (the calibration's per-axis sigmas of X, or its 6x6 covariance, tangent order
-    ``(omega, v)``, ``docs/conventions.md``) the spread is reported when it exceeds ``k_sigma`` times the norm of
+    With ``uncertainty`` (the calibration's per-axis sigmas of X: rotation, and translation of X's origin; or the
+    6x6 covariance of the same six quantities) the spread is reported when it exceeds ``k_sigma`` times the norm of
     the sigmas (rotation and translation separately; never less than 0.05 deg and 0.5 mm); without it, when it
     exceeds ``tolerance_deg`` or ``tolerance_mm``. Closed forms on consistent data differ by about their own
     estimation error (a few times the ML sigma); a spread beyond that means that they weigh data differently that
@@ -593,7 +594,10 @@ def solver_agreement(
     methods : sequence of str, optional
         Solvers to run; default every one (``handeyecal.AXXB_METHODS + handeyecal.AXYB_METHODS``).
     uncertainty : array_like, shape (6,) or (6, 6), optional
-        Per-axis sigmas (rad, rad, rad, m, m, m) or covariance of X.
+        Per-axis sigmas (rad, rad, rad, m, m, m) of X's rotation and of the translation of its origin
+        (``Uncertainty.sigma_X_rotation_deg`` / ``sigma_X_translation_mm`` in SI units), or their covariance. Not
+        the left-tangent covariance ``Uncertainty.cov_X``: its ``v`` part also holds the rotation error times the
+        lever arm to the parent frame's origin.
     k_sigma, tolerance_deg, tolerance_mm : float
         See above.
 
@@ -695,8 +699,9 @@ def verdict(
       ``tolerance_mm`` and ``tolerance_deg`` (default 2 mm, 0.2 deg) ``"good"``; below ``usable_mm`` and
       ``usable_deg`` (default 5 mm, 0.5 deg) ``"usable"``; above, ``"do_not_use"``. Without a leave-one-out report
       the result is at best ``"usable"`` (nothing was predicted);
-    - ``uncertainty`` of X (per-axis sigmas (6,) or a 6x6 covariance, tangent order): the norms of the rotation
-      and translation sigmas against the same thresholds;
+    - ``uncertainty`` of X (per-axis sigmas (6,) of its rotation and of its origin's translation, or their 6x6
+      covariance; as for :func:`solver_agreement`): the norms of the rotation and translation sigmas against the
+      same thresholds;
     - any finding of severity ``"warning"``: at best ``"usable"``.
 
     The spread of the fixed transform over the views (``consistency``) is quoted among the reasons but does not
@@ -863,7 +868,8 @@ def diagnose(
     joints : array_like, shape (N, J), optional
         Joint angles of the views, for folds that estimate joint offsets (:func:`loo_validation`).
     uncertainty : array_like, shape (6,) or (6, 6), optional
-        Per-axis sigmas or covariance of X, for the solver agreement and the verdict.
+        Per-axis sigmas of X's rotation and origin translation, or their covariance (as for
+        :func:`solver_agreement`), for the solver agreement and the verdict.
     check_distortion : bool
         With ``camera`` and ``corners`` (and ``T_cam_target`` their PnP poses): test whether the corners show
         radial distortion the camera model lacks (:func:`handeyecal.diagnose.intrinsics.check_distortion`; for
