@@ -15,8 +15,8 @@ methods wrongly. This script measures how often, on each dataset's own geometry,
    Gaussian corner noise, each view is posed by PnP, and the recorded poses are the true ones moved by robot noise
    of the fitted scales (right perturbation, as the refinement models it);
 3. on each simulated dataset, handeyecal and OpenCV's seven methods are scored exactly as in realdata_loo.py
-   (leave-one-view-out, median over views, ratio handeyecal / best OpenCV by median), and their X is compared with
-   the truth.
+   (leave-one-view-out, median over views, ratio handeyecal / best OpenCV by median; and the same by the mean over
+   views), and their X is compared with the truth.
 
 It prints, per dataset: each method's median held-out error and median error of X against the truth over seeds,
 and the distribution of the ratio: its 5/50/95 percentiles and the fraction of seeds with ratio >= 1 (the
@@ -66,6 +66,7 @@ def power(name: str, seeds: int) -> dict | None:
     C_true = _true_chain(cfg.setup, X, Y, E)
     n = len(E)
     loo: dict[str, list[float]] = {}
+    loo_mean: dict[str, list[float]] = {}
     x_err: dict[str, list[tuple[float, float]]] = {}
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
@@ -88,13 +89,18 @@ def power(name: str, seeds: int) -> dict | None:
         }
         for label, f in fits.items():
             rep = loo_validation(E_rec, Cs, cfg.setup, fold_fit=f, camera=camera, corners=corners)
-            loo.setdefault(label, []).append(float(np.nanmedian(rep.reprojection_rms_px)))
+            e = rep.reprojection_rms_px
+            loo.setdefault(label, []).append(float(np.nanmedian(e)))
+            loo_mean.setdefault(label, []).append(float(np.mean(e[np.isfinite(e)])) if np.isfinite(e).any()
+                                                  else float("nan"))
             full = f(np.ones(n, dtype=bool))
             Xh = full.X if hasattr(full, "X") else full[0]
             x_err.setdefault(label, []).append(
                 (float(np.rad2deg(rotation_distance(Xh[:3, :3], X[:3, :3]))), float(1e3 * translation_distance(Xh, X)))
             )
-    return {"loo": {k: np.array(v) for k, v in loo.items()}, "x_err": {k: np.array(v) for k, v in x_err.items()},
+    return {"loo": {k: np.array(v) for k, v in loo.items()},
+            "loo_mean": {k: np.array(v) for k, v in loo_mean.items()},
+            "x_err": {k: np.array(v) for k, v in x_err.items()},
             "noise": (sig_px, fit.sigma_robot_rotation_deg, fit.sigma_robot_translation_mm), "views": n}
 
 
@@ -114,15 +120,18 @@ def main() -> int:
         s_px, s_r, s_t = res["noise"]
         print(f"\n{name}: {res['views']} views, simulated from handeyecal's fit (corners {s_px:.3g} px, robot "
               f"{s_r:.3g} deg / {s_t:.3g} mm), {args.seeds} seeds")
-        print(f"{'method':16s}{'LOO median px':>15s}{'X err deg':>11s}{'X err mm':>10s}")
+        print(f"{'method':16s}{'LOO median px':>15s}{'LOO mean px':>13s}{'X err deg':>11s}{'X err mm':>10s}")
         for k, v in res["loo"].items():
             e = res["x_err"][k]
-            print(f"{k:16s}{np.median(v):15.3f}{np.median(e[:, 0]):11.3f}{np.median(e[:, 1]):10.3f}")
-        cv = np.stack([v for k, v in res["loo"].items() if k != "handeyecal"])
-        ratio = res["loo"]["handeyecal"] / np.nanmin(cv, axis=0)
-        p5, p50, p95 = np.nanpercentile(ratio, [5, 50, 95])
-        print(f"ratio handeyecal / best OpenCV (LOO median): 5/50/95 % {p5:.2f} / {p50:.2f} / {p95:.2f}; "
-              f"ratio >= 1 in {np.mean(ratio >= 1):.0%} of seeds")
+            print(f"{k:16s}{np.median(v):15.3f}{np.median(res['loo_mean'][k]):13.3f}{np.median(e[:, 0]):11.3f}"
+                  f"{np.median(e[:, 1]):10.3f}")
+        for stat in ("loo", "loo_mean"):
+            cv = np.stack([v for k, v in res[stat].items() if k != "handeyecal"])
+            ratio = res[stat]["handeyecal"] / np.nanmin(cv, axis=0)
+            p5, p50, p95 = np.nanpercentile(ratio, [5, 50, 95])
+            what = "median" if stat == "loo" else "mean"
+            print(f"ratio handeyecal / best OpenCV (LOO {what} over views): 5/50/95 % {p5:.2f} / {p50:.2f} / "
+                  f"{p95:.2f}; ratio >= 1 in {np.mean(ratio >= 1):.0%} of seeds")
         # the same seeds judged by the truth: handeyecal's X against the OpenCV method closest to the truth
         err = {k: v for k, v in res["x_err"].items() if k != "handeyecal"}
         for col, what in enumerate(("rotation", "translation")):

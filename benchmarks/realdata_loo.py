@@ -19,7 +19,8 @@ configured size; where the dataset records joint angles (the Franka set) the arm
 too, and the held-out view is predicted from its recorded pose corrected by the fold's offsets; ``--no-joint-offsets``
 leaves them out) and OpenCV's five ``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the
 same PnP poses; Y for the AX=XB methods averaged over the fold's views). The ratio printed is handeyecal's median
-over OpenCV's best median (below 1: handeyecal predicts held-out views better).
+over OpenCV's best median (below 1: handeyecal predicts held-out views better), and after it the same by the mean
+over views (handeyecal's mean over the lowest of OpenCV's means).
 
 With 8-20 views the median held-out error is mostly the held-out views' own noise, and the best of seven methods
 is picked after the fact: ``benchmarks/loo_power.py`` measures, on each dataset's own geometry, how often this
@@ -127,12 +128,12 @@ def run(name: str, target_scale: str = "auto", joint_offsets: bool = True) -> di
     return out
 
 
-def _bootstrap_ratio(a: np.ndarray, b: np.ndarray, n: int = 4000) -> tuple[float, float]:
-    """95 % paired bootstrap interval (views resampled) of median(a) / median(b)."""
+def _bootstrap_ratio(a: np.ndarray, b: np.ndarray, n: int = 4000, stat=np.median) -> tuple[float, float]:
+    """95 % paired bootstrap interval (views resampled) of stat(a) / stat(b), ``stat`` the median or the mean."""
     ok = np.isfinite(a) & np.isfinite(b)
     a, b = a[ok], b[ok]
     idx = np.random.default_rng(0).integers(0, a.size, size=(n, a.size))
-    r = np.median(a[idx], axis=1) / np.median(b[idx], axis=1)
+    r = stat(a[idx], axis=1) / stat(b[idx], axis=1)
     return float(np.percentile(r, 2.5)), float(np.percentile(r, 97.5))
 
 
@@ -147,7 +148,7 @@ def main() -> int:
     cols = ["handeyecal", *(f"cv_{m}" for m in (*AXXB, *AXYB))]
     print("leave-one-view-out prediction error of the held-out view's corners [px], median (mean) over views;")
     print("ratio = ours / best OpenCV (by median), with its 95% paired bootstrap interval over views; 'better' =")
-    print("views where ours beats that method")
+    print("views where ours beats that method; then the same ratio by the mean over views, against OpenCV's best mean")
     print(f"{'dataset':24s}" + "".join(f"{c:>16s}" for c in cols) + f"{'ratio':>8s}  better")
     for name in args.datasets:
         res = run(name, args.target_scale, not args.no_joint_offsets)
@@ -159,9 +160,13 @@ def main() -> int:
         ratio = med["handeyecal"] / med[best]
         wins = int(np.sum(res["handeyecal"] < res[best]))
         lo, hi = _bootstrap_ratio(res["handeyecal"], res[best])
+        best_m = min((k for k in mean if k != "handeyecal" and np.isfinite(mean[k])), key=mean.get)
+        ratio_m = mean["handeyecal"] / mean[best_m]
+        lo_m, hi_m = _bootstrap_ratio(res["handeyecal"], res[best_m], stat=np.mean)
         print(f"{name:24s}" + "".join(f"{med[c]:8.3f} ({mean[c]:5.2f})" for c in cols) + f"{ratio:8.3f}"
               + ("  PASS" if ratio < 1 else "  FAIL")
-              + f"  {wins}/{len(res[best])} vs {best}, 95% CI {lo:.2f}-{hi:.2f}")
+              + f"  {wins}/{len(res[best])} vs {best}, 95% CI {lo:.2f}-{hi:.2f}; by the mean: {ratio_m:.3f} vs "
+              + f"{best_m}, 95% CI {lo_m:.2f}-{hi_m:.2f}")
     return 0
 
 
