@@ -4,9 +4,10 @@ Usage::
 
     python benchmarks/loo_power.py [--datasets NAME ...] [--seeds 50]
 
-``benchmarks/realdata_loo.py`` ranks handeyecal against OpenCV by the median held-out corner error over a dataset's
-views. With few views that median is mostly the held-out views' own robot and corner noise, so it can rank the
-methods wrongly. This script measures how often, on each dataset's own geometry, by a parametric bootstrap:
+``benchmarks/realdata_loo.py`` ranks handeyecal against OpenCV by the mean held-out corner error over a dataset's
+views (and shows the median). With few views either is mostly the held-out views' own robot and corner noise, so
+it can rank the methods wrongly. This script measures how often, on each dataset's own geometry, by a parametric
+bootstrap:
 
 1. the real views are detected and posed, and handeyecal's default fit gives X, Y, the target scale and the noise
    scales (corners px; robot rotation deg and translation mm, i.i.d. in the flange frame);
@@ -18,9 +19,10 @@ methods wrongly. This script measures how often, on each dataset's own geometry,
    (leave-one-view-out, median over views, ratio handeyecal / best OpenCV by median; and the same by the mean over
    views), and their X is compared with the truth.
 
-It prints, per dataset: each method's median held-out error and median error of X against the truth over seeds,
-and the distribution of the ratio: its 5/50/95 percentiles and the fraction of seeds with ratio >= 1 (the
-real-data criterion fails although the truth is known to be the model that handeyecal fits), then the fraction of
+It prints, per dataset: each method's median and mean held-out error and median error of X against the truth over
+seeds, and for each statistic (median, mean over views) the distribution of the ratio: its 5/50/95 percentiles and
+the fraction of seeds with ratio >= 1 (the real-data criterion fails although the truth is known to be the model
+that handeyecal fits), then the fraction of
 seeds in which handeyecal's X is closer to the truth than the closest of OpenCV's seven, in rotation and in
 translation (a stricter test than any single OpenCV method: the best one is picked per seed, knowing the truth).
 Joint offsets are not simulated (the robot noise is i.i.d.), so handeyecal fits without them here.

@@ -18,13 +18,15 @@ more than 3 %; refitted from scratch on every fold, so the scale decision too; `
 configured size; where the dataset records joint angles (the Franka set) the arm's joint offsets are estimated
 too, and the held-out view is predicted from its recorded pose corrected by the fold's offsets; ``--no-joint-offsets``
 leaves them out) and OpenCV's five ``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the
-same PnP poses; Y for the AX=XB methods averaged over the fold's views). The ratio printed is handeyecal's median
-over OpenCV's best median (below 1: handeyecal predicts held-out views better), and after it the same by the mean
-over views (handeyecal's mean over the lowest of OpenCV's means).
+same PnP poses; Y for the AX=XB methods averaged over the fold's views).
 
-With 8-20 views the median held-out error is mostly the held-out views' own noise, and the best of seven methods
-is picked after the fact: ``benchmarks/loo_power.py`` measures, on each dataset's own geometry, how often this
-comparison ranks a known-better estimator behind OpenCV.
+The criterion (PASS/FAIL) is the leave-one-out estimate of the prediction error, the mean over the held-out views:
+handeyecal's mean over the lowest of OpenCV's seven means, with its 95 % paired bootstrap interval and the number of
+views handeyecal predicts better than that method. The same ratio by the median over views follows. Until
+2026-12-14 the median was the criterion; ``benchmarks/loo_power.py`` measured, on simulated replicas of each
+dataset's geometry where handeyecal's model is the truth, that the median ranks handeyecal behind OpenCV's best far
+more often than the mean (ViSP eye-to-hand 44 % of seeds against 26 %, pumpkin 63 % against 33 %, Franka 77 %
+against 47 %): with 8-20 views either is mostly the held-out views' own noise, and the median uses less of it.
 """
 
 from __future__ import annotations
@@ -145,28 +147,30 @@ def main() -> int:
                     help="refine.target_scale for handeyecal (default: auto, as the pipeline)")
     ap.add_argument("--no-joint-offsets", action="store_true", help="refine.joint_offsets: false for handeyecal")
     args = ap.parse_args()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # OpenCV's Tsai logs every folded failure
     cols = ["handeyecal", *(f"cv_{m}" for m in (*AXXB, *AXYB))]
     print("leave-one-view-out prediction error of the held-out view's corners [px], median (mean) over views;")
-    print("ratio = ours / best OpenCV (by median), with its 95% paired bootstrap interval over views; 'better' =")
-    print("views where ours beats that method; then the same ratio by the mean over views, against OpenCV's best mean")
-    print(f"{'dataset':24s}" + "".join(f"{c:>16s}" for c in cols) + f"{'ratio':>8s}  better")
+    print("ratio = ours / OpenCV's lowest, by the mean over views (the criterion), with its 95% paired bootstrap")
+    print("interval and the views where ours beats that method; then the same by the median over views")
+    print(f"{'dataset':24s}" + "".join(f"{c:>16s}" for c in cols) + f"{'ratio':>8s}")
     for name in args.datasets:
         res = run(name, args.target_scale, not args.no_joint_offsets)
         if res is None:
             continue
         med = {k: float(np.nanmedian(v)) if np.isfinite(v).any() else float("nan") for k, v in res.items()}
         mean = {k: float(np.mean(v[np.isfinite(v)])) if np.isfinite(v).any() else float("nan") for k, v in res.items()}
-        best = min((k for k in med if k != "handeyecal" and np.isfinite(med[k])), key=med.get)
-        ratio = med["handeyecal"] / med[best]
-        wins = int(np.sum(res["handeyecal"] < res[best]))
-        lo, hi = _bootstrap_ratio(res["handeyecal"], res[best])
-        best_m = min((k for k in mean if k != "handeyecal" and np.isfinite(mean[k])), key=mean.get)
-        ratio_m = mean["handeyecal"] / mean[best_m]
-        lo_m, hi_m = _bootstrap_ratio(res["handeyecal"], res[best_m], stat=np.mean)
-        print(f"{name:24s}" + "".join(f"{med[c]:8.3f} ({mean[c]:5.2f})" for c in cols) + f"{ratio:8.3f}"
-              + ("  PASS" if ratio < 1 else "  FAIL")
-              + f"  {wins}/{len(res[best])} vs {best}, 95% CI {lo:.2f}-{hi:.2f}; by the mean: {ratio_m:.3f} vs "
-              + f"{best_m}, 95% CI {lo_m:.2f}-{hi_m:.2f}")
+        cells = []
+        for stat, values in ((np.mean, mean), (np.median, med)):
+            best = min((k for k in values if k != "handeyecal" and np.isfinite(values[k])), key=values.get)
+            ratio = values["handeyecal"] / values[best]
+            wins = int(np.sum(res["handeyecal"] < res[best]))
+            lo, hi = _bootstrap_ratio(res["handeyecal"], res[best], stat=stat)
+            cells.append((ratio, best, wins, len(res[best]), lo, hi))
+        (r, best, wins, nv, lo, hi), (r_med, best_med, _, _, lo_med, hi_med) = cells
+        print(f"{name:24s}" + "".join(f"{med[c]:8.3f} ({mean[c]:5.2f})" for c in cols) + f"{r:8.3f}"
+              + ("  PASS" if r < 1 else "  FAIL")
+              + f"  vs {best}, 95% CI {lo:.2f}-{hi:.2f}, {wins}/{nv} views better; by the median: {r_med:.3f} vs "
+              + f"{best_med}, 95% CI {lo_med:.2f}-{hi_med:.2f}")
     return 0
 
 
