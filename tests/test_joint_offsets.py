@@ -146,7 +146,7 @@ def test_joints_config_block_end_to_end(tmp_path, capsys):
     (out / "short.csv").write_text("\n".join(lines[:-1]) + "\n")
     cfg.write_text(base + "joints: {model: ur5e, file: short.csv}\n")
     assert main(["calibrate", str(cfg), "--out", str(tmp_path / "e2"), "--quiet"]) == 3
-    assert "short.csv: 13 joint rows but 14 views" in capsys.readouterr().err
+    assert "short.csv: 13 rows of joint angles but 14 views" in capsys.readouterr().err
     (out / "bad.csv").write_text("\n".join([*lines[:3], "0.1, 0.2, oops, 0.4, 0.5, 0.6", *lines[4:]]) + "\n")
     cfg.write_text(base + "joints: {model: ur5e, file: bad.csv}\n")
     assert main(["calibrate", str(cfg), "--out", str(tmp_path / "e3"), "--quiet"]) == 3
@@ -316,7 +316,7 @@ def test_tracker_config_with_joints_end_to_end(tmp_path):
     sig = np.array([np.nan if s is None else s for s in kin["joint_offsets_sigma_deg"]])
     assert np.all(np.abs(est[1:5] - np.array(OFFSETS_DEG)[1:5]) < 4.0 * sig[1:5]), (est, sig)
     assert "T_base_ee_model" in res["views"][0]
-    assert res["validation"]["loo"]["fit"] == "pose_refinement_with_joint_offsets"
+    assert res["validation"]["loo"]["fit"] == "pose_refinement"
     err = {k: np.linalg.norm(tangent_error(np.array(r["hand_eye"]["matrix"]), data.scene.X)[3:])
            for k, r in results.items()}
     assert err["joints"] < 0.5 * err["plain"], err

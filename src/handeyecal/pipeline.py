@@ -24,7 +24,13 @@ from numpy.typing import NDArray
 from ._version import __version__
 from .camera import CameraModel
 from .errors import DataError, DegenerateDataError
-from .io.config import CalibrationConfig, load_joint_table, load_pose_tables, load_timestamps
+from .io.config import (
+    CalibrationConfig,
+    load_covariance_table,
+    load_joint_table,
+    load_pose_tables,
+    load_timestamps,
+)
 from .problem import HandEyeResult, calibrate_poses
 
 if TYPE_CHECKING:
@@ -182,6 +188,11 @@ def run_calibration(
     timestamps = load_timestamps(config, n)
     joint_table = load_joint_table(config, n)
     joints = None if joint_table is None else joint_table.q
+    cov_cam = None
+    if tracker is not None and config.target_pose_covariance is not None:
+        from .refine.posegraph import left_covariance
+
+        cov_cam = left_covariance(load_covariance_table(config, n), tracker.T)
 
     if tracker is not None:  # an external tracker gave T_cam_target per view: no images
         T_cam_target = [tracker.T[i] for i in range(n)]
@@ -207,7 +218,7 @@ def run_calibration(
     C_used = np.stack([T_cam_target[i] for i in idx])
     try:
         result = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None,
-                        None if joints is None else joints[idx])
+                        None if joints is None else joints[idx], None if cov_cam is None else cov_cam[idx])
     except DegenerateDataError as exc:
         raise DegenerateDataError(f"{len(idx)} usable views: {exc}", quantity=exc.quantity, value=exc.value) from exc
     for k in result.refinement.get("excluded_views", []):  # views the refinement found not to fit
@@ -226,7 +237,8 @@ def run_calibration(
                           None if timestamps is None else (timestamps[0][idx], timestamps[1][idx]),
                           None if joints is None else joints[idx],
                           check_distortion=source == "given" and not config.refine.get("intrinsics", False),
-                          T_base_ee_model=None if E_model is None else E_model[idx])
+                          T_base_ee_model=None if E_model is None else E_model[idx],
+                          cov_cam=None if cov_cam is None else cov_cam[idx])
 
     res_r = dict(zip(idx, result.residual_rotation_deg.tolist(), strict=True))
     res_t = dict(zip(idx, result.residual_translation_mm.tolist(), strict=True))
@@ -266,6 +278,7 @@ def _solve(
     camera: CameraModel | None,
     detections: list[Any] | None,
     joints: Array | None = None,
+    cov_cam: Array | None = None,
 ) -> HandEyeResult:
     """The calibration of the usable views.
 
@@ -273,13 +286,16 @@ def _solve(
     maximum-likelihood adjustment on the corner reprojection error with the robot poses as nuisance parameters and
     the noise scales estimated from the data, started from RANSAC over views and the best closed form on its
     inliers (:func:`refine_views`: with the target's size and the arm's joint offsets estimated when the config
-    calls for them). Without images (``target_poses``): the same at the pose level. A solver name: that closed
-    form alone.
+    calls for them). Without images (``target_poses``): the same at the pose level, weighted by the tracker poses'
+    covariances ``cov_cam`` (left tangent, (N, 6, 6)) when the config gives them. A solver name: that closed form
+    alone.
     """
     from .problem import absolute_form, refinement_summary, view_residuals
 
     if config.method != "auto" or detections is None or camera is None:
         kin = _kinematics_args(config, joints) if config.method == "auto" else {}
+        if config.method == "auto" and cov_cam is not None:
+            kin["cov_cam"] = cov_cam
         res = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method=config.method, **kin)
         if "kinematics" in res.refinement:  # pose level (target_poses) with the arm's joint offsets
             kin_summary = {"model": config.joints.model, **res.refinement["kinematics"]}
@@ -419,9 +435,11 @@ def _diagnose(
     joints: Array | None = None,
     check_distortion: bool = False,
     T_base_ee_model: Array | None = None,
+    cov_cam: Array | None = None,
 ) -> dict[str, Any]:
     """Checks, leave-one-out validation and verdict over the used views, with view indices of the dataset
-    (``check_distortion``, ``T_base_ee_model``: as for :func:`handeyecal.diagnose.diagnose`)."""
+    (``check_distortion``, ``T_base_ee_model``: as for :func:`handeyecal.diagnose.diagnose`; ``cov_cam``: the
+    tracker poses' covariances, for the pose-level folds)."""
     from .diagnose import diagnose
 
     target = config.target
@@ -438,8 +456,9 @@ def _diagnose(
     fold_fit = None
     if result.method == "ml_reprojection" and detections is not None and camera is not None:
         fold_fit = _reprojection_fold_fit(config, T_base_ee, camera, detections, result, joints)
-    elif result.method == "ml_poses" and "kinematics" in result.refinement and joints is not None:
-        fold_fit = _pose_fold_fit(config, T_base_ee, T_cam_target, result, joints)
+    elif result.method == "ml_poses":
+        fold_fit = _pose_fold_fit(config, T_base_ee, T_cam_target, result,
+                                  joints if "kinematics" in result.refinement else None, cov_cam)
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
@@ -484,20 +503,27 @@ def _reprojection_fold_fit(
 
 
 def _pose_fold_fit(
-    config: CalibrationConfig, T_base_ee: Array, T_cam_target: list[Array], result: HandEyeResult, joints: Array
+    config: CalibrationConfig,
+    T_base_ee: Array,
+    T_cam_target: list[Array],
+    result: HandEyeResult,
+    joints: Array | None,
+    cov_cam: Array | None,
 ) -> Any:
-    """Leave-one-out folds of the pose-level refinement with the arm's joint offsets (``target_poses`` with a
-    ``joints`` block): each fold estimates them again, so the held-out view is predicted from its recorded pose
-    corrected by that fold's offsets; started from the full solution, without RANSAC."""
+    """Leave-one-out folds of the pose-level refinement (``target_poses`` configs), the estimator that made the
+    result: weighted by the tracker poses' covariances when given, and with a ``joints`` block estimating the
+    arm's joint offsets again (the held-out view is then predicted from its recorded pose corrected by that fold's
+    offsets); started from the full solution, without RANSAC."""
     from .refine import refine_poses
 
     C = np.stack(T_cam_target)
 
-    def pose_refinement_with_joint_offsets(keep: NDArray[np.bool_]) -> Any:
+    def pose_refinement(keep: NDArray[np.bool_]) -> Any:
+        kin = {} if joints is None else _kinematics_args(config, joints[keep])
         return refine_poses(T_base_ee[keep], C[keep], config.setup, result.X, result.Y, ransac=False,
-                            reject_views=False, **_kinematics_args(config, joints[keep]))
+                            reject_views=False, cov_cam=None if cov_cam is None else cov_cam[keep], **kin)
 
-    return pose_refinement_with_joint_offsets
+    return pose_refinement
 
 
 def _remap_views(node: Any, idx: list[int]) -> Any:

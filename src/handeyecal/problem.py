@@ -225,6 +225,7 @@ def calibrate_poses(
     rng: np.random.Generator | int | None = 0,
     joints: ArrayLike | None = None,
     robot: Any = None,
+    cov_cam: ArrayLike | None = None,
 ) -> HandEyeResult:
     """Hand-eye calibration from pose pairs.
 
@@ -256,6 +257,10 @@ def calibrate_poses(
         :class:`handeyecal.kinematics.DHRobot` or a built-in name); the refinement then estimates the arm's joint
         zero offsets too (:func:`handeyecal.refine.refine_poses`), and the residuals are those of the corrected
         flange poses.
+    cov_cam : array_like, shape (N, 6, 6), optional
+        With ``method="auto"``: each target pose's covariance, left tangent of ``T_cam_target``
+        (:func:`handeyecal.refine.refine_poses`); one common variance factor of them is estimated, and the robot
+        noise with it.
 
     Returns
     -------
@@ -328,7 +333,8 @@ def calibrate_poses(
 
     from .refine import refine_poses
 
-    ref = refine_poses(E, C, setup, ransac=True, rng=rng, alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot)
+    ref = refine_poses(E, C, setup, ransac=True, rng=rng, alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot,
+                       cov_cam=cov_cam)
     if ref.joint_offsets is not None:
         A, B = absolute_form(setup, ref.kinematic_flange_poses(E, np.asarray(joints, dtype=np.float64)), C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
@@ -363,6 +369,14 @@ def refinement_summary(ref: Any, start: str) -> dict[str, Any]:
         "converged": bool(ref.converged),
         "elapsed_s": float(ref.elapsed_s),
     }
+    extra = getattr(ref, "extra", None) or {}
+    if "cam_variance_factor" in extra:  # pose level with the target poses' covariances given
+        out["camera_noise"] = {"model": "given covariances",
+                               "variance_factor": float(extra["cam_variance_factor"])}
+    elif "sigma_cam_rotation_deg" in extra:  # pose level, camera noise per axis estimated
+        out["camera_noise"] = {"model": "estimated per camera axis", "components": extra["camera_components"],
+                               "sigma_rotation_deg": np.asarray(extra["sigma_cam_rotation_deg"]).tolist(),
+                               "sigma_translation_mm": np.asarray(extra["sigma_cam_translation_mm"]).tolist()}
     if getattr(ref, "joint_offsets", None) is not None:  # the arm and its estimated joint offsets
         est = np.isfinite(ref.joint_offsets_sigma)
         out["kinematics"] = {

@@ -23,6 +23,7 @@ from ..errors import ConfigError, DataError
 from ..problem import SETUPS
 from ..targets import TARGET_TYPES, TargetSpec
 from . import expand_paths, parse_yaml, read_text, to_float
+from .covariance import CovarianceSpec, load_pose_covariances
 from .intrinsics import load_intrinsics
 from .joints import JointSpec, JointTable, load_joints
 from .poses import LENGTH_UNITS, PoseSpec, PoseTable, check_keys, load_poses
@@ -44,6 +45,7 @@ CONFIG_KEYS = (
     "camera",
     "robot_poses",
     "target_poses",
+    "target_pose_covariance",
     "method",
     "frames",
     "uncertainty_points",
@@ -115,6 +117,9 @@ class CalibrationConfig:
         Per-view robot and camera timestamps (``timestamps.file``).
     joints : JointSpec or None
         Per-view joint angles and the arm's model (``joints`` block), for the joint-offset refinement.
+    target_pose_covariance : CovarianceSpec or None
+        Per-view covariances of the tracker poses (``target_pose_covariance`` block, only with ``target_poses``),
+        for the pose-level adjustment.
     """
 
     setup: str
@@ -130,6 +135,7 @@ class CalibrationConfig:
     refine: dict[str, Any] = field(default_factory=dict)
     timestamps_path: Path | None = None
     joints: JointSpec | None = None
+    target_pose_covariance: CovarianceSpec | None = None
     config_path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -274,6 +280,12 @@ def parse_config(
     joints = JointSpec.from_config(raw["joints"], base) if raw.get("joints") is not None else None
     if "joint_offsets" in refine and joints is None:
         raise ConfigError("refine.joint_offsets: needs a joints block (the joint angles of every view and the arm)")
+    covariance = None
+    if raw.get("target_pose_covariance") is not None:
+        if target_poses is None:
+            raise ConfigError("target_pose_covariance: only with target_poses (a tracker's poses and their "
+                              "covariances); with images the corners give the uncertainty")
+        covariance = CovarianceSpec.from_config(raw["target_pose_covariance"], base)
 
     return CalibrationConfig(
         setup=setup,
@@ -289,6 +301,7 @@ def parse_config(
         refine=refine,
         timestamps_path=timestamps_path,
         joints=joints,
+        target_pose_covariance=covariance,
         config_path=Path(config_path) if config_path is not None else None,
         raw=copy.deepcopy(dict(raw)),
     )
@@ -337,6 +350,14 @@ def load_joint_table(config: CalibrationConfig, n_views: int) -> JointTable | No
     if config.joints is None:
         return None
     return load_joints(config.joints, n_views)
+
+
+def load_covariance_table(config: CalibrationConfig, n_views: int) -> Any:
+    """The tracker poses' covariances (``target_pose_covariance`` block;
+    :func:`handeyecal.io.covariance.load_pose_covariances`: (N, 6, 6), rotation first, SI units), or None."""
+    if config.target_pose_covariance is None:
+        return None
+    return load_pose_covariances(config.target_pose_covariance, n_views)
 
 
 def load_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable | None]:

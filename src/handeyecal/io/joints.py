@@ -10,9 +10,7 @@ standard or modified, ``a``, ``d`` in metres, ``alpha``, optional ``theta_offset
 
 from __future__ import annotations
 
-import json
 import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,8 +20,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError, DataError
-from . import expand_paths, parse_yaml, read_text
+from . import expand_paths
 from .poses import check_keys
+from .rows import read_rows
 
 __all__ = ["JOINT_KEYS", "JointSpec", "JointTable", "load_joints"]
 
@@ -151,24 +150,6 @@ def _dh_robot(block: Any) -> Any:
         raise ConfigError(f"joints.dh: {exc}") from None
 
 
-def _numbers(text: str) -> list[str]:
-    return [p for p in re.split(r"[,;\s]+", text.strip()) if p]
-
-
-def _row(values: Any, where: str, n_joints: int) -> list[float]:
-    if isinstance(values, Mapping) and "data" in values:
-        values = values["data"]
-    try:
-        row = [float(v) for v in np.asarray(values, dtype=object).ravel()]
-    except (TypeError, ValueError):
-        raise DataError(f"{where}: expected {n_joints} joint angles, found {values!r}") from None
-    if len(row) != n_joints:
-        raise DataError(f"{where}: expected {n_joints} joint angles, found {len(row)}")
-    if not np.all(np.isfinite(row)):
-        raise DataError(f"{where}: joint angles contain NaN or infinity")
-    return row
-
-
 def load_joints(spec: JointSpec, n_views: int) -> JointTable:
     """Read the joint angles of every view.
 
@@ -187,46 +168,8 @@ def load_joints(spec: JointSpec, n_views: int) -> JointTable:
     DataError
         A row that is not J numbers (file and line named), a missing key, a row count other than ``n_views``.
     """
-    J = spec.robot.n_joints
-    rows: list[list[float]] = []
-    sources: list[str] = []
-    if not spec.one_per_file:
-        path = spec.paths[0]
-        for k, line in enumerate(read_text(path, "joints").splitlines(), start=1):
-            text = line.split("#", 1)[0].strip()
-            if not text:
-                continue
-            parts = _numbers(text)
-            try:
-                [float(p) for p in parts]
-            except ValueError:
-                if not rows:  # a header line
-                    continue
-                raise DataError(f"{path.name} line {k}: expected {J} joint angles, found {text!r}") from None
-            rows.append(_row(parts, f"{path.name} line {k}", J))
-            sources.append(f"{path.name}:{k}")
-    else:
-        for path in spec.paths:
-            text = read_text(path, "joints")
-            if path.suffix.lower() == ".json":
-                try:
-                    doc = json.loads(text)
-                except json.JSONDecodeError as exc:
-                    raise DataError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-            elif path.suffix.lower() in (".yaml", ".yml"):
-                doc = parse_yaml(text, str(path))
-            else:
-                doc = _numbers(text.split("#", 1)[0])
-            if spec.json_key is not None:
-                if not isinstance(doc, Mapping) or spec.json_key not in doc:
-                    raise DataError(f"{path}: no key {spec.json_key!r} (joints.json_key)")
-                doc = doc[spec.json_key]
-            rows.append(_row(doc, str(path.name), J))
-            sources.append(str(path))
-    if len(rows) != n_views:
-        where = spec.paths[0].name if not spec.one_per_file else f"{len(spec.paths)} joints files"
-        raise DataError(f"{where}: {len(rows)} joint rows but {n_views} views")
-    q = np.asarray(rows, dtype=np.float64)
+    q, sources = read_rows(spec.paths, spec.one_per_file, spec.json_key, spec.robot.n_joints, n_views,
+                           "joint angles", "joints")
     if spec.angle_unit == "deg":
         q = np.deg2rad(q)
     elif np.abs(q).max() > 2 * np.pi + 1e-6:

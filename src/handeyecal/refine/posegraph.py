@@ -67,7 +67,7 @@ from .uncertainty import Uncertainty
 
 Array = NDArray[np.float64]
 
-__all__ = ["decoupled_covariance", "pnp_covariance", "refine_poses"]
+__all__ = ["decoupled_covariance", "left_covariance", "pnp_covariance", "refine_poses"]
 
 
 def decoupled_covariance(cov_left: ArrayLike, T_cam_target: ArrayLike) -> Array:
@@ -93,6 +93,31 @@ def decoupled_covariance(cov_left: ArrayLike, T_cam_target: ArrayLike) -> Array:
     M[:, 3:, 3:] = np.eye(3)
     M[:, 3:, :3] = -skew(t)
     return M @ cov_left @ np.swapaxes(M, 1, 2)
+
+
+def left_covariance(cov_decoupled: ArrayLike, T_cam_target: ArrayLike) -> Array:
+    """The inverse of :func:`decoupled_covariance`: camera-axes, target-origin error to the left tangent.
+
+    The decoupled error ``(w, d)`` (rotation about the camera axes at the target origin, translation of the origin)
+    is the left perturbation ``(w, v)`` with ``v = d - w x t = d + skew(t) w``.
+
+    Parameters
+    ----------
+    cov_decoupled : array_like, shape (N, 6, 6)
+        Rotation first: rad², rad·m, m² (e.g. a tracker's ROS covariance reordered,
+        :func:`handeyecal.io.covariance.load_pose_covariances`).
+    T_cam_target : array_like, shape (N, 4, 4)
+
+    Returns
+    -------
+    ndarray, shape (N, 6, 6)
+        For ``refine_poses(cov_cam=...)``.
+    """
+    cov = np.asarray(cov_decoupled, dtype=float)
+    t = np.asarray(T_cam_target, dtype=float)[:, :3, 3]
+    M = np.tile(np.eye(6), (t.shape[0], 1, 1))
+    M[:, 3:, :3] = skew(t)
+    return M @ cov @ np.swapaxes(M, 1, 2)
 
 
 def pnp_covariance(
