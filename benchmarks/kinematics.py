@@ -12,7 +12,8 @@ Gaussian pixel noise (0.2 px). For every seed:
   the joint angles, and with them (``joints=q_reported, robot="ur5e"``: the offsets of joints 2-5 estimated);
 - the pose level (``refine_poses``, what a ``target_poses`` config runs) on the same PnP poses as OpenCV, without
   and with the joint angles; and with the joint angles and each PnP pose's covariance (``cov_cam`` from
-  ``pnp_covariance``: what a caller of the API with per-view covariances gets; a config has no way to give them).
+  ``pnp_covariance``: what a caller with per-view covariances gets, through the API or a config's
+  ``target_pose_covariance`` block).
 
 Prints the median error of X (rotation deg, translation mm) per method, the ratios of handeyecal with joints to the
 best OpenCV method and to handeyecal without joints, and how well the offsets are recovered (median absolute error

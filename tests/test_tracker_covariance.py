@@ -146,8 +146,13 @@ def test_tracker_config_with_covariances_end_to_end(tmp_path, setup):
     for name, cov in (("cov", dec), ("plain", None)):
         (tmp_path / name).mkdir()
         cfg = _write_tracker_config(tmp_path / name, ds, C, cov, length_unit="mm")
-        assert main(["calibrate", str(cfg), "--out", str(tmp_path / name / "out"), "--quiet", "--no-report"]) == 0
+        assert main(["calibrate", str(cfg), "--out", str(tmp_path / name / "out"), "--quiet"]) == 0
         res[name] = json.loads((tmp_path / name / "out" / "result.json").read_text())
+    # the report's refinement table says which camera noise model was used, and what became of the robot's
+    page = {k: (tmp_path / k / "out" / "report.html").read_text(encoding="utf-8") for k in res}
+    assert "variance factor of the given covariances" in page["cov"] and "absorbed into" not in page["cov"]
+    assert "estimated per camera axis" in page["plain"] and "absorbed into the target pose noise" in page["plain"]
+    assert "corner noise" not in page["cov"] + page["plain"]
     r = res["cov"]
     assert r["method"] == "ml_poses"
     noise = r["refinement"]["camera_noise"]

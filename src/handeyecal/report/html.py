@@ -614,13 +614,27 @@ def _refinement_block(ref: Mapping[str, Any]) -> str:
     if not noise:
         return ""
     est = noise.get("estimated") or {}
-    rows = [
-        f"<tr><th>corner noise [px]</th><td class='num'>{_num(noise.get('sigma_px'), 3)}</td>"
-        f"<td>{'estimated' if est.get('px') else 'given'}</td></tr>",
-        f"<tr><th>robot noise [deg / mm]</th><td class='num'>{_num(noise.get('sigma_robot_rotation_deg'), 3)} / "
-        f"{_num(noise.get('sigma_robot_translation_mm'), 3)}</td><td>{'estimated' if est.get('robot') else 'given'}"
-        "</td></tr>",
-    ]
+    rows = []
+    if noise.get("sigma_px") is not None:  # the reprojection adjustment (images)
+        rows.append(f"<tr><th>corner noise [px]</th><td class='num'>{_num(noise.get('sigma_px'), 3)}</td>"
+                    f"<td>{'estimated' if est.get('px') else 'given'}</td></tr>")
+    cam = ref.get("camera_noise") or {}  # the pose-level adjustment (tracker poses)
+    if "variance_factor" in cam:
+        rows.append(f"<tr><th>target pose noise</th><td class='num'>{_num(cam['variance_factor'], 3)}</td>"
+                    "<td>variance factor of the given covariances (about 1 when they are right)</td></tr>")
+    elif "sigma_rotation_deg" in cam:
+        rows.append(f"<tr><th>target pose noise [deg / mm]</th><td class='num'>{_vec(cam['sigma_rotation_deg'], 3)}"
+                    f" / {_vec(cam['sigma_translation_mm'], 3)}</td><td>estimated per camera axis (x y z), the same "
+                    "for every view</td></tr>")
+    if noise.get("sigma_robot_rotation_deg") is None and noise.get("sigma_robot_translation_mm") is None:
+        rows.append("<tr><th>robot noise</th><td class='num'>—</td><td>absorbed into the target pose noise (the two "
+                    "are not separable without the target poses' covariances)</td></tr>")
+    else:
+        rows.append(
+            f"<tr><th>robot noise [deg / mm]</th><td class='num'>{_num(noise.get('sigma_robot_rotation_deg'), 3)} / "
+            f"{_num(noise.get('sigma_robot_translation_mm'), 3)}</td><td>{'estimated' if est.get('robot') else 'given'}"
+            "</td></tr>"
+        )
     tgt = ref.get("target") or {}
     if tgt.get("estimated") and tgt.get("measured_size_mm") is not None:
         rows.append(
