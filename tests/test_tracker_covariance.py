@@ -136,8 +136,8 @@ def test_tracker_config_with_covariances_end_to_end(tmp_path, setup):
     """Anisotropic tracker noise that differs from view to view, its covariances given in ROS layout (mm): the
     adjustment is weighted by them (variance factor about 1), X lies within its reported uncertainty, and the
     leave-one-out folds run the same estimator. (Against per-axis noise estimated without them, X is about as
-    accurate here: 16 and 13 of 30 seeds closer; the gain shows where the noise differs in size from view to view,
-    ``benchmarks/kinematics.py``.)"""
+    accurate with this noise, ``benchmarks/tracker_covariance.py``; the gain shows where the noise differs in size
+    from view to view, ``benchmarks/kinematics.py``.)"""
     rng = np.random.default_rng(3)
     ds = simulate_poses(setup, 20, NoiseModel(robot_rot_deg=0.01, robot_trans_mm=0.05), rng=3)
     dec = _random_decoupled(rng, 20)
