@@ -187,3 +187,25 @@ def test_cli_names_the_bad_covariance_row(tmp_path, capsys):
     assert "cov.txt line 6: expected 36 covariance values (6x6, row-major), found 30" in err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "out" / "result.json").exists()
+
+
+def test_covariances_pay_off_when_views_differ_in_noise():
+    """Each view's noise also scaled by 0.5-3x (near and far views): weighting by the given covariances makes X
+    more accurate than one per-axis noise for all views and keeps the 95 % region honest
+    (``benchmarks/tracker_covariance.py``, 30 seeds, eye-in-hand: median 0.25 against 0.33 mm, truth inside the
+    region 100 % against 80 %)."""
+    from handeyecal.refine import refine_poses
+
+    err, inside = {"cov": [], "plain": []}, []
+    for seed in range(16):
+        rng = np.random.default_rng(500 + seed)
+        ds = simulate_poses("eye_in_hand", 20, NoiseModel(robot_rot_deg=0.01, robot_trans_mm=0.05), rng=seed)
+        dec = _random_decoupled(rng, 20) * (rng.uniform(0.5, 3.0, 20) ** 2)[:, None, None]
+        C = _measure(ds.T_cam_target, dec, rng)
+        for name, kw in (("cov", {"cov_cam": left_covariance(dec, C)}), ("plain", {})):
+            r = refine_poses(ds.T_base_ee, C, "eye_in_hand", reject_views=False, **kw)
+            err[name].append(np.linalg.norm(tangent_error(r.X, ds.scene.X)[3:]))
+            if name == "cov":
+                inside.append(r.uncertainty.contains(ds.scene.X))
+    assert np.median(err["cov"]) < 0.8 * np.median(err["plain"]), err
+    assert np.mean(inside) >= 13 / 16, inside  # 95 % region: binomial sd over 16 runs 5 %
