@@ -21,9 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError, DataError
-from . import expand_paths
 from .poses import check_keys
-from .rows import read_rows
+from .rows import read_rows, row_files
 
 __all__ = ["COVARIANCE_KEYS", "CovarianceSpec", "load_pose_covariances"]
 
@@ -66,15 +65,7 @@ class CovarianceSpec:
         if not isinstance(block, Mapping):
             raise ConfigError(f"{name}: expected a mapping with 'file' or 'files', got {block!r}")
         check_keys(block, COVARIANCE_KEYS, name)
-        if ("file" in block) == ("files" in block):
-            raise ConfigError(f"{name}: give exactly one of 'file' (one row per view) or 'files' (one file per view)")
-        one = "files" in block
-        paths = expand_paths(block["files"] if one else block["file"], base_dir, f"{name}.{'files' if one else 'file'}")
-        if not one and len(paths) != 1:
-            raise ConfigError(f"{name}.file: expected one file, the pattern matches {len(paths)}; use 'files'")
-        key = block.get("json_key")
-        if key is not None and not isinstance(key, str):
-            raise ConfigError(f"{name}.json_key: expected a key name, got {key!r}")
+        paths, one, key = row_files(block, base_dir, name)
         unit = block.get("length_unit", "m")
         if unit not in _LENGTH:
             raise ConfigError(f"{name}.length_unit: expected m or mm, got {unit!r}")

@@ -20,9 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError, DataError
-from . import expand_paths
 from .poses import check_keys
-from .rows import read_rows
+from .rows import read_rows, row_files
 
 __all__ = ["JOINT_KEYS", "JointSpec", "JointTable", "load_joints"]
 
@@ -89,16 +88,7 @@ class JointSpec:
                     f"joints.model: expected one of {', '.join(sorted(ROBOTS))} (the arm's kinematics), "
                     f"got {block.get('model')!r}; or give its table as joints.dh"
                 )
-        if ("file" in block) == ("files" in block):
-            raise ConfigError("joints: give exactly one of 'file' (one row per view) or 'files' (one file per view)")
-        one = "files" in block
-        paths = expand_paths(block["files"] if one else block["file"], base_dir, "joints.files" if one else
-                             "joints.file")
-        if not one and len(paths) != 1:
-            raise ConfigError(f"joints.file: expected one file, the pattern matches {len(paths)}; use 'files'")
-        key = block.get("json_key")
-        if key is not None and not isinstance(key, str):
-            raise ConfigError(f"joints.json_key: expected a key name, got {key!r}")
+        paths, one, key = row_files(block, base_dir, "joints")
         unit = block.get("angle_unit", "rad")
         if unit not in ("rad", "deg"):
             raise ConfigError(f"joints.angle_unit: expected rad or deg, got {unit!r}")

@@ -10,6 +10,7 @@ file and line.
 from __future__ import annotations
 
 import json
+import os
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -18,10 +19,33 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import DataError
-from . import parse_yaml, read_text
+from ..errors import ConfigError, DataError
+from . import expand_paths, parse_yaml, read_text
 
-__all__ = ["read_rows"]
+__all__ = ["read_rows", "row_files"]
+
+
+def row_files(
+    block: Mapping[str, Any], base_dir: str | os.PathLike[str], name: str
+) -> tuple[tuple[Path, ...], bool, str | None]:
+    """The ``file`` / ``files`` and ``json_key`` entries of a per-view block: ``(paths, one_per_file, json_key)``.
+
+    Raises
+    ------
+    ConfigError
+        Both or neither of ``file``/``files``, a ``file`` pattern matching several files, a glob matching nothing,
+        a ``json_key`` that is not a string.
+    """
+    if ("file" in block) == ("files" in block):
+        raise ConfigError(f"{name}: give exactly one of 'file' (one row per view) or 'files' (one file per view)")
+    one = "files" in block
+    paths = expand_paths(block["files"] if one else block["file"], base_dir, f"{name}.{'files' if one else 'file'}")
+    if not one and len(paths) != 1:
+        raise ConfigError(f"{name}.file: expected one file, the pattern matches {len(paths)}; use 'files'")
+    key = block.get("json_key")
+    if key is not None and not isinstance(key, str):
+        raise ConfigError(f"{name}.json_key: expected a key name, got {key!r}")
+    return paths, one, key
 
 
 def _numbers(text: str) -> list[str]:
