@@ -84,6 +84,18 @@ def test_ros_layout_is_read_into_rotation_first_si_units(tmp_path):
         (tmp_path / f"pose_{i}.json").write_text(json.dumps({"pose": {}, "covariance": ros.ravel().tolist()}))
     spec = CovarianceSpec.from_config({"files": "pose_*.json", "json_key": "covariance"}, tmp_path)
     np.testing.assert_allclose(load_pose_covariances(spec, 4), dec, rtol=1e-12, atol=1e-22)
+    for i in range(4):  # `ros2 topic echo` of a PoseWithCovarianceStamped: the covariance is under pose.covariance
+        ros = np.empty((6, 6))
+        ros[np.ix_(ROS, ROS)] = dec[i]
+        body = "\n".join(f"  - {float(v)!r}" for v in ros.ravel())
+        (tmp_path / f"msg_{i}.yaml").write_text(
+            "header:\n  frame_id: camera\npose:\n  pose:\n    position: {x: 0.1, y: 0.0, z: 0.5}\n"
+            f"    orientation: {{x: 0.0, y: 0.0, z: 0.0, w: 1.0}}\n  covariance:\n{body}\n")
+    spec = CovarianceSpec.from_config({"files": "msg_*.yaml", "json_key": "pose.covariance"}, tmp_path)
+    np.testing.assert_allclose(load_pose_covariances(spec, 4), dec, rtol=1e-12, atol=1e-22)
+    spec = CovarianceSpec.from_config({"files": "msg_*.yaml", "json_key": "pose.cov"}, tmp_path)
+    with pytest.raises(DataError, match=r"msg_0.yaml: no key 'pose.cov' \(target_pose_covariance.json_key\)"):
+        load_pose_covariances(spec, 4)
 
 
 def test_bad_covariance_files_are_named_with_their_line(tmp_path):

@@ -3,8 +3,8 @@
 Shared by the ``joints`` block (joint angles) and the ``target_pose_covariance`` block (6x6 covariances). A text
 file's rows are split on whitespace, commas or semicolons; ``#`` starts a comment; a first line that is not
 numbers is a header. In a JSON/YAML file ``json_key`` picks the entry (a list, nested lists, or an OpenCV
-``{data: [...]}`` matrix). Every value that cannot be read is a :class:`~handeyecal.errors.DataError` naming the
-file and line.
+``{data: [...]}`` matrix); a dotted key such as ``pose.covariance`` reaches into nested mappings. Every value that
+cannot be read is a :class:`~handeyecal.errors.DataError` naming the file and line.
 """
 
 from __future__ import annotations
@@ -66,6 +66,19 @@ def _row(values: Any, where: str, n_values: int, what: str) -> list[float]:
     return row
 
 
+def _lookup(doc: Any, key: str, path: Path, block: str) -> Any:
+    """``doc[key]``, or for a dotted key such as ``pose.covariance`` (a ``ros2 topic echo`` dump of a
+    PoseWithCovarianceStamped) the nested entry; a key that exists as written is taken as it is."""
+    if isinstance(doc, Mapping) and key in doc:
+        return doc[key]
+    node = doc
+    for part in key.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            raise DataError(f"{path}: no key {key!r} ({block}.json_key)")
+        node = node[part]
+    return node
+
+
 def read_rows(
     paths: Sequence[Path],
     one_per_file: bool,
@@ -83,7 +96,7 @@ def read_rows(
         One file with a row per view (``one_per_file=False``), or one file per view in view order.
     one_per_file : bool
     json_key : str or None
-        Key of the row in each JSON/YAML file.
+        Key of the row in each JSON/YAML file; a dotted key (``pose.covariance``) reaches into nested mappings.
     n_values, n_views : int
         Numbers per row; rows expected.
     what : str
@@ -133,9 +146,7 @@ def read_rows(
             else:
                 doc = _numbers(text.split("#", 1)[0])
             if json_key is not None:
-                if not isinstance(doc, Mapping) or json_key not in doc:
-                    raise DataError(f"{path}: no key {json_key!r} ({block}.json_key)")
-                doc = doc[json_key]
+                doc = _lookup(doc, json_key, path, block)
             rows.append(_row(doc, str(path.name), n_values, what))
             sources.append(str(path))
     if len(rows) != n_views:
