@@ -260,6 +260,32 @@ def test_inverted_robot_poses_are_named_and_the_advised_key_fixes_them(demo_copy
     assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0
 
 
+def test_a_wrong_robot_pose_is_excluded_and_the_verdict_rests_on_the_rest(demo_copy, tmp_path, capsys):
+    """One recorded pose 36 mm off (a pose table out of step): the pair check names the view, the refinement
+    excludes it with its evidence, and the verdict is "usable" (the result does not use that view, but it is
+    worth a look), not "do not use"; X stays at the truth."""
+    poses = demo_copy / "robot_poses.csv"
+    lines = poses.read_text().splitlines()
+    row = [float(v) for v in lines[6].split(",")]  # view 5 (line 0 is the header)
+    row[0] += 0.03
+    row[2] -= 0.02
+    lines[6] = ",".join(repr(v) for v in row)
+    poses.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    code, _, err = _run(["calibrate", str(demo_copy / "config.yaml"), "--out", str(out), "--quiet", "--no-report"],
+                        capsys)
+    data = json.loads((out / "result.json").read_text())
+    assert code == 0, err
+    assert data["verdict"]["level"] == "usable", data["verdict"]
+    view = data["views"][5]
+    assert not view["used"] and view["reason"].startswith("excluded by the refinement: robot pose disagrees")
+    pair = next(f for f in data["checks"]["findings"] if f["code"] == "pair_inconsistency")
+    assert pair["severity"] == "warning" and pair["views"] == [5]
+    assert pair["message"].endswith("the refinement excluded this view from the result")
+    truth = read_ground_truth(demo_copy)
+    assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0
+
+
 def test_intrinsics_for_another_resolution_are_refused(demo_copy, tmp_path, capsys):
     intr = demo_copy / "intrinsics.yaml"
     intr.write_text(intr.read_text().replace("image_width: 640", "image_width: 1280").replace(

@@ -224,6 +224,21 @@ def test_verdict_do_not_use_on_wrong_views(setup):
     assert verdict(None, d.loo).level == "do_not_use"
 
 
+def test_error_findings_on_excluded_views_become_warnings():
+    """A pair-check error naming views the calibration excluded is demoted to a warning that says so; one that also
+    names a view still in use stays an error."""
+    ds = simulate_poses("eye_in_hand", 20, OUTLIERS, rng=1)
+    d = diagnose(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", fit=linear_fit)
+    (pair,) = d.checks.by_code("pair_inconsistency")
+    assert pair.severity == "error" and len(pair.views) >= 2
+    out = diagnose(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", fit=linear_fit, excluded_views=pair.views)
+    (demoted,) = out.checks.by_code("pair_inconsistency")
+    assert demoted.severity == "warning" and demoted.message.endswith("the refinement excluded these views from the "
+                                                                      "result")
+    part = diagnose(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", fit=linear_fit, excluded_views=pair.views[:1])
+    assert part.checks.by_code("pair_inconsistency")[0].severity == "error"
+
+
 @pytest.mark.parametrize("setup", SETUPS)
 def test_verdict_do_not_use_on_inverted_poses(setup):
     ds = simulate_poses(setup, 20, NOISE, rng=2)

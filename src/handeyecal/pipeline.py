@@ -469,6 +469,7 @@ def _diagnose(
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
         check_distortion=check_distortion, T_base_ee_model=T_base_ee_model,
+        excluded_views=result.refinement.get("excluded_views", []),
     ).to_dict()
     return _remap_views(d, idx)
 

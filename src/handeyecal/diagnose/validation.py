@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -795,6 +795,20 @@ def verdict(
 # ----------------------------------------------------------------------------------------------------------------
 # everything at once
 # ----------------------------------------------------------------------------------------------------------------
+def _excluded_views_demoted(checks: CheckReport, excluded_views: Sequence[int]) -> CheckReport:
+    """The checks with every error finding that names only views the calibration excluded turned into a warning
+    saying so (the data error is real, but the result does not use those views)."""
+    out = {int(i) for i in excluded_views}
+    found = []
+    for f in checks.findings:
+        if f.severity == "error" and f.views and set(f.views) <= out:
+            these = "this view" if len(f.views) == 1 else "these views"
+            f = replace(f, severity="warning", message=f"{f.message}; the refinement excluded {these} from the result")
+        found.append(f)
+    found.sort(key=lambda f: -SEVERITIES.index(f.severity))
+    return CheckReport(tuple(found), checks.figures)
+
+
 @dataclass(frozen=True, eq=False)
 class Diagnosis:
     """Checks, validation and verdict of one calibration; :meth:`to_dict` is the layout of ``result.json``."""
@@ -847,6 +861,7 @@ def diagnose(
     uncertainty: ArrayLike | None = None,
     check_distortion: bool = False,
     T_base_ee_model: ArrayLike | None = None,
+    excluded_views: Sequence[int] = (),
     tolerance_mm: float = GOOD_MM,
     tolerance_deg: float = GOOD_DEG,
     usable_mm: float = USABLE_MM,
@@ -879,6 +894,9 @@ def diagnose(
         The flange poses the calibration's model used, when they differ from the recorded ones (recorded poses
         corrected by estimated joint offsets): the spread of the fixed transform is measured with them. The checks
         before solving always see the recorded poses.
+    excluded_views : sequence of int
+        Positions of views the calibration left out (the refinement's view test). An error finding that names only
+        such views becomes a warning that says so: the result does not rest on them, but they are worth a look.
     tolerance_mm, tolerance_deg, usable_mm, usable_deg : float
         Verdict thresholds (:func:`verdict`).
 
@@ -895,6 +913,8 @@ def diagnose(
         dist = _check_distortion(camera, corners, C)
         found = sorted(checks.findings + dist.findings, key=lambda f: -SEVERITIES.index(f.severity))
         checks = CheckReport(tuple(found), {**checks.figures, "distortion": dist.figures})
+    if len(excluded_views):
+        checks = _excluded_views_demoted(checks, excluded_views)
     C_s = C  # the poses of a target of the measured size, for the figures that compare them with X
     if measured_scale is not None:
         C_s = C.copy()
