@@ -287,7 +287,8 @@ def _solve(
     the noise scales estimated from the data, started from RANSAC over views and the best closed form on its
     inliers (:func:`refine_views`: with the target's size and the arm's joint offsets estimated when the config
     calls for them). Without images (``target_poses``): the same at the pose level, weighted by the tracker poses'
-    covariances ``cov_cam`` (left tangent, (N, 6, 6)) when the config gives them. A solver name: that closed form
+    covariances ``cov_cam`` ((N, 6, 6), left tangent of ``T_cam_target``: rad², rad·m, m²) when the config gives
+    them. A solver name: that closed form
     alone.
     """
     from .problem import absolute_form, refinement_summary, view_residuals

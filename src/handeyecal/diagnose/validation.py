@@ -805,8 +805,12 @@ def _excluded_views_demoted(checks: CheckReport, excluded_views: Sequence[int]) 
             these = "this view" if len(f.views) == 1 else "these views"
             f = replace(f, severity="warning", message=f"{f.message}; the refinement excluded {these} from the result")
         found.append(f)
-    found.sort(key=lambda f: -SEVERITIES.index(f.severity))
-    return CheckReport(tuple(found), checks.figures)
+    return CheckReport(_by_severity(found), checks.figures)
+
+
+def _by_severity(findings: Sequence[Finding]) -> tuple[Finding, ...]:
+    """Findings with the most severe first (stable: equal severities keep their order)."""
+    return tuple(sorted(findings, key=lambda f: -SEVERITIES.index(f.severity)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -911,8 +915,8 @@ def diagnose(
     E, C = _inputs(T_base_ee, T_cam_target, setup)
     if check_distortion and camera is not None and corners is not None:
         dist = _check_distortion(camera, corners, C)
-        found = sorted(checks.findings + dist.findings, key=lambda f: -SEVERITIES.index(f.severity))
-        checks = CheckReport(tuple(found), {**checks.figures, "distortion": dist.figures})
+        checks = CheckReport(_by_severity(checks.findings + dist.findings), {**checks.figures,
+                                                                             "distortion": dist.figures})
     if len(excluded_views):
         checks = _excluded_views_demoted(checks, excluded_views)
     C_s = C  # the poses of a target of the measured size, for the figures that compare them with X

@@ -18,6 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import ConfigError, DataError
 from ..problem import SETUPS
@@ -352,7 +355,7 @@ def load_joint_table(config: CalibrationConfig, n_views: int) -> JointTable | No
     return load_joints(config.joints, n_views)
 
 
-def load_covariance_table(config: CalibrationConfig, n_views: int) -> Any:
+def load_covariance_table(config: CalibrationConfig, n_views: int) -> NDArray[np.float64] | None:
     """The tracker poses' covariances (``target_pose_covariance`` block;
     :func:`handeyecal.io.covariance.load_pose_covariances`: (N, 6, 6), rotation first, SI units), or None."""
     if config.target_pose_covariance is None:

@@ -6,7 +6,7 @@ With ``target_poses`` from an external tracker, its per-measurement uncertainty 
 about z), all in the camera frame: the translation error of the target's origin, and the rotation error about the
 camera's axes at that origin (``R' = exp(dtheta) R``). Translation variances are in ``length_unit`` squared
 (``m`` by default, or ``mm``), rotation variances in rad². One row per view from one text/CSV file (``file``),
-or one JSON/YAML file per view (``files`` with ``json_key``, e.g. ``covariance`` of a dumped ROS message).
+or one JSON/YAML file per view (``files`` with ``json_key``: ``pose.covariance`` of a ``ros2 topic echo`` dump).
 """
 
 from __future__ import annotations

@@ -52,7 +52,7 @@ from .reprojection import (
     _chain,
     _chain_jacobians,
     _check_setup,
-    _excluded_summary,
+    _fixed_robot_noise,
     _implied_T_base_ee,
     _Intrinsics,
     _Kinematics,
@@ -60,6 +60,7 @@ from .reprojection import (
     _loss,
     _predicted_T_cam_target,
     _robot_sigma,
+    _too_few_views,
     se3_left_jacobian,
 )
 from .robust import RobustLoss, ViewDiagnostics, best_closed_form, chi2_sf, ransac_views
@@ -107,11 +108,12 @@ def left_covariance(cov_decoupled: ArrayLike, T_cam_target: ArrayLike) -> Array:
         Rotation first: rad², rad·m, m² (e.g. a tracker's ROS covariance reordered,
         :func:`handeyecal.io.covariance.load_pose_covariances`).
     T_cam_target : array_like, shape (N, 4, 4)
+        The target poses in the camera frame, metres.
 
     Returns
     -------
     ndarray, shape (N, 6, 6)
-        For ``refine_poses(cov_cam=...)``.
+        Left-tangent covariances (rad², rad·m, m²), for ``refine_poses(cov_cam=...)``.
     """
     cov = np.asarray(cov_decoupled, dtype=float)
     t = np.asarray(T_cam_target, dtype=float)[:, :3, 3]
@@ -505,16 +507,9 @@ def refine_poses(
     for _ in range(max_rounds):
         rounds += 1
         if active.sum() < 3:
-            fixed = [] if s_rob is None else [f"sigma_robot = {np.rad2deg(s_rob[0]):g} deg / {1e3 * s_rob[1]:g} mm"]
-            if cov_cam is not None and not estimate_noise:
-                fixed.append("cov_cam as given")
-            raise DegenerateDataError(
-                f"only {int(active.sum())} of {n} views are consistent with each other; need at least 3"
-                + (f" (the noise was fixed at {', '.join(fixed)}: the views disagree by more than that)"
-                   if fixed else "")
-                + _excluded_summary(_pose_reasons(tests, active, alpha), ~active),
-                quantity="n_views", value=float(active.sum()),
-            )
+            fixed = _fixed_robot_noise(s_rob) + (["cov_cam as given"] if cov_cam is not None and not estimate_noise
+                                                 else [])
+            raise _too_few_views(active, _pose_reasons(tests, active, alpha), fixed)
         idx = np.flatnonzero(active)
         model = _PoseModel(setup, E_rep[idx], C_meas[idx], X, Y, None if L_inv_all is None else L_inv_all[idx],
                            robot_free, pooled, None if kin is None else kin.subset(idx), dq_est)

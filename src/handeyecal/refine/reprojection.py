@@ -1253,13 +1253,24 @@ def _intrinsics_mask(camera: CameraModel, refine_intrinsics) -> tuple[NDArray[np
 # ----------------------------------------------------------------------------------------------------------------
 # public API
 # ----------------------------------------------------------------------------------------------------------------
-def _excluded_summary(reasons: Sequence[str], excluded: NDArray[np.bool_], shown: int = 3) -> str:
-    """``"; excluded: view i: why; ..."`` for the first ``shown`` excluded views with a reason, and how many more."""
-    items = [f"view {i}: {reasons[i]}" for i in np.flatnonzero(excluded) if reasons[i]]
-    if not items:
-        return ""
-    more = f"; and {len(items) - shown} more" if len(items) > shown else ""
-    return "; excluded: " + "; ".join(items[:shown]) + more
+def _too_few_views(active: NDArray[np.bool_], reasons: Sequence[str], fixed: Sequence[str],
+                   shown: int = 3) -> DegenerateDataError:
+    """The error when fewer than 3 views pass their tests (both levels): how many did, the noise scales the caller
+    fixed (``fixed``, already formatted with units), and why the first ``shown`` excluded views are out."""
+    n = active.size
+    msg = f"only {int(active.sum())} of {n} views are consistent with each other; need at least 3"
+    if fixed:
+        msg += f" (the noise was fixed at {', '.join(fixed)}: the views disagree by more than that)"
+    items = [f"view {i}: {reasons[i]}" for i in np.flatnonzero(~active) if reasons[i]]
+    if items:
+        msg += "; excluded: " + "; ".join(items[:shown]) + (f"; and {len(items) - shown} more" if len(items) > shown
+                                                            else "")
+    return DegenerateDataError(msg, quantity="n_views", value=float(active.sum()))
+
+
+def _fixed_robot_noise(s_rob: tuple[float, float] | None) -> list[str]:
+    """``["sigma_robot = ... deg / ... mm"]`` when the caller fixed the robot noise (radians, metres), else []."""
+    return [] if s_rob is None else [f"sigma_robot = {np.rad2deg(s_rob[0]):g} deg / {1e3 * s_rob[1]:g} mm"]
 
 
 def _view_report(
@@ -1526,16 +1537,8 @@ def refine_reprojection(
         if active.sum() < 3:
             why = _view_report(tests, np.flatnonzero(usable), active, corner_ok, obs.view, reasons, alpha,
                                corner_scale_limit)[-1]
-            fixed = [f"sigma_px = {sigma_px:g} px"] if sigma_px is not None else []
-            if s_rob is not None:
-                fixed.append(f"sigma_robot = {np.rad2deg(s_rob[0]):g} deg / {1e3 * s_rob[1]:g} mm")
-            raise DegenerateDataError(
-                f"only {int(active.sum())} of {n} views are consistent with each other; need at least 3"
-                + (f" (the noise was fixed at {', '.join(fixed)}: the views disagree by more than that)"
-                   if fixed else "")
-                + _excluded_summary(why, ~active),
-                quantity="n_views", value=float(active.sum()),
-            )
+            fixed = ([f"sigma_px = {sigma_px:g} px"] if sigma_px is not None else []) + _fixed_robot_noise(s_rob)
+            raise _too_few_views(active, why, fixed)
         idx = np.flatnonzero(active)
         local = np.full(n, -1, np.intp)
         local[idx] = np.arange(idx.size)
