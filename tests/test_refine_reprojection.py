@@ -313,10 +313,11 @@ def test_gross_corner_outliers_do_not_move_the_result(setup):
 
 
 @pytest.mark.parametrize("setup", SETUPS)
-def test_views_with_wrong_robot_poses_are_excluded_with_evidence(setup):
+def test_views_with_wrong_robot_poses_are_excluded_or_down_weighted_with_evidence(setup):
     scene, obs, E = simulate(setup, n_views=20, sigma_px=0.3, seed=13)
     rng = np.random.default_rng(14)
     bad = np.array([2, 7, 11, 16])  # 20% of the views: a wrong pose was recorded
+    gross = [2, 11]  # off by degrees and centimetres: excluded; the others by less: weighed down by the t model
     E_bad = E.copy()
     for i, (rot, trans) in zip(bad, [(5.0, 20.0), (0.5, 2.0), (20.0, 100.0), (0.2, 0.0)], strict=True):
         axis = rng.normal(size=3)
@@ -325,14 +326,24 @@ def test_views_with_wrong_robot_poses_are_excluded_with_evidence(setup):
     X0, Y0 = start(scene, 13)
     clean = refine_reprojection(obs, E, CAM, setup, X0, Y0)
     res = refine_reprojection(obs, E_bad, CAM, setup, X0, Y0)
-    assert res.views.excluded == tuple(bad)
-    for i in bad:
+    assert res.views.excluded == tuple(gross)
+    for i in gross:
         assert "robot pose disagrees with the image" in res.views.reason[i]
+    for i in bad:
         assert res.views.innovation_p[i] < 1e-3
     assert res.views.robot_correction_deg[11] == pytest.approx(20.0, abs=0.5)
+    good = np.setdiff1d(np.arange(20), bad)
+    # 0.5 deg and 0.2 deg against a robot noise of 0.02 deg: their robot poses count for less
+    assert res.views.weight[7] < 0.1
+    assert res.views.weight[16] < 0.7
+    assert np.all(res.views.weight[good] > 0.3)
+    assert np.all(clean.views.weight > 0.3)
     sig = np.sqrt(np.diag(clean.uncertainty.cov_X))
     assert np.all(np.abs(tangent_error(res.X, scene.X)) < 5.0 * sig)
-    assert len(res.views.summary()) == 4
+    assert len(res.views.summary()) == 2
+    # the Gaussian model with the hard test (view_dof=None) excludes all four
+    hard = refine_reprojection(obs, E_bad, CAM, setup, X0, Y0, view_dof=None)
+    assert hard.views.excluded == tuple(bad)
 
 
 def test_view_with_garbage_corners_is_excluded():

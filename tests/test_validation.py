@@ -209,7 +209,7 @@ def test_verdict_good_on_good_data(setup):
         out = d.to_dict()
         json.dumps(out)
         assert set(out) == {"checks", "validation", "verdict"}
-        assert set(out["validation"]) == {"loo", "consistency", "agreement"}
+        assert set(out["validation"]) == {"loo", "consistency", "agreement", "stability"}
         assert out["verdict"]["level"] == "good"
 
 

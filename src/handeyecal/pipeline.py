@@ -232,13 +232,15 @@ def run_calibration(
     E_model = None
     if kin is not None and joints is not None:
         E_model = _kinematic_poses(kin, robot.T, joints, config.joints.robot)
-    diagnosis = _diagnose(config, E_used, list(C_used), result, idx, images, camera,
+    diagnosis, honest = _diagnose(config, E_used, list(C_used), result, idx, images, camera,
                           [detections[i] for i in idx] if detections else None,
                           None if timestamps is None else (timestamps[0][idx], timestamps[1][idx]),
                           None if joints is None else joints[idx],
                           check_distortion=source == "given" and not config.refine.get("intrinsics", False),
                           T_base_ee_model=None if E_model is None else E_model[idx],
                           cov_cam=None if cov_cam is None else cov_cam[idx])
+    if honest is not None:  # the uncertainty with the model error the jackknife over views measured
+        result = replace(result, uncertainty=honest)
 
     res_r = dict(zip(idx, result.residual_rotation_deg.tolist(), strict=True))
     res_t = dict(zip(idx, result.residual_translation_mm.tolist(), strict=True))
@@ -437,10 +439,14 @@ def _diagnose(
     check_distortion: bool = False,
     T_base_ee_model: Array | None = None,
     cov_cam: Array | None = None,
-) -> dict[str, Any]:
-    """Checks, leave-one-out validation and verdict over the used views, with view indices of the dataset
-    (``check_distortion``, ``T_base_ee_model``: as for :func:`handeyecal.diagnose.diagnose`; ``cov_cam``: the
-    tracker poses' covariances, for the pose-level folds)."""
+) -> tuple[dict[str, Any], Uncertainty | None]:
+    """Checks, leave-one-out validation, jackknife and verdict over the used views, with view indices of the
+    dataset (``check_distortion``, ``T_base_ee_model``: as for :func:`handeyecal.diagnose.diagnose`; ``cov_cam``:
+    the tracker poses' covariances, for the pose-level folds); and the result's uncertainty with model error
+    included (None without one).
+
+    The folds refit the result's estimator without each view, on the views the result used: views the refinement
+    excluded stay out of every fold (a fold never re-admits what the full fit rejected)."""
     from .diagnose import diagnose
 
     target = config.target
@@ -455,24 +461,32 @@ def _diagnose(
         if detections is not None:
             corners = [(obj[d.point_ids], d.uv) for d in detections]
     fold_fit = None
+    excluded = result.refinement.get("excluded_views", [])
     if result.method == "ml_reprojection" and detections is not None and camera is not None:
         fold_fit = _reprojection_fold_fit(config, T_base_ee, camera, detections, result, joints)
     elif result.method == "ml_poses":
         fold_fit = _pose_fold_fit(config, T_base_ee, T_cam_target, result,
                                   joints if "kinematics" in result.refinement else None, cov_cam)
+    if fold_fit is not None and excluded:
+        inner, out = fold_fit, np.isin(np.arange(len(T_base_ee)), excluded)
+
+        def fold_fit(keep: NDArray[np.bool_]) -> Any:
+            return inner(keep & ~out)
+
+        fold_fit.__name__ = getattr(inner, "__name__", "fold_fit")
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
         target_center_m=center, view_names=[images[i] for i in idx], square_m=square, fold_fit=fold_fit,
         measured_scale=(scale["scale"], scale["scale_sigma"]) if scale.get("estimated") else None,
         joints=joints if "kinematics" in result.refinement else None,
-        uncertainty=None if result.uncertainty is None else _sigmas_X(result.uncertainty),
+        model_uncertainty=result.uncertainty,
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
         check_distortion=check_distortion, T_base_ee_model=T_base_ee_model,
-        excluded_views=result.refinement.get("excluded_views", []),
-    ).to_dict()
-    return _remap_views(d, idx)
+        excluded_views=excluded,
+    )
+    return _remap_views(d.to_dict(), idx), d.uncertainty
 
 
 def _reprojection_fold_fit(
@@ -700,13 +714,6 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
             "inputs_sha256": inputs_digest(run.config),
         },
     }
-
-
-def _sigmas_X(unc: Uncertainty) -> Array:
-    """Per-axis one-sigma of X (6,): rotation (rad) and the translation of its origin (m), the quantities the
-    solver agreement and the verdict compare (the tangent's ``v`` would add the rotation's lever arm about the
-    parent frame's origin: for an eye-to-hand camera a metre from the base, 0.5 deg adds 9 mm)."""
-    return np.r_[np.deg2rad(unc.sigma_X_rotation_deg), 1e-3 * unc.sigma_X_translation_mm]
 
 
 def _uncertainty_dict(run: CalibrationRun) -> dict[str, Any] | None:

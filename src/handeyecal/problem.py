@@ -366,6 +366,7 @@ def refinement_summary(ref: Any, start: str) -> dict[str, Any]:
         "reprojection_rms_px": _finite_or_none(ref.reprojection_rms_px),
         "excluded_views": [int(i) for i in views.excluded],
         "excluded_reasons": [views.reason[i] for i in views.excluded],
+        "view_weights": [float(w) for w in views.weight],
         "converged": bool(ref.converged),
         "elapsed_s": float(ref.elapsed_s),
     }

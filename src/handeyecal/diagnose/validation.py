@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..camera import CameraModel
 from ..errors import DataError, InvalidInputError
 from ..problem import absolute_form, calibrate_poses, chordal_mean, frame_names
+from ..refine.uncertainty import Stability, Uncertainty, jackknife_stability
 from ..se3 import as_transforms, invert, rotation_distance, transform_points
 from .checks import (
     SEVERITIES,
@@ -53,11 +54,14 @@ __all__ = [
     "Consistency",
     "Diagnosis",
     "LooReport",
+    "StabilityReport",
     "Verdict",
     "diagnose",
     "loo_validation",
     "predict_target_poses",
+    "sigmas_X",
     "solver_agreement",
+    "stability_report",
     "transform_consistency",
     "verdict",
 ]
@@ -173,6 +177,9 @@ class LooReport:
         What fitted the folds.
     findings : tuple of Finding
         ``"loo_outlier"`` (warning): views predicted much worse than the others.
+    X_folds, Y_folds : ndarray, shape (N, 4, 4)
+        Each fold's estimate of X and Y, metres (NaN where the fold failed): the jackknife's input
+        (:func:`handeyecal.refine.uncertainty.jackknife_stability`).
     """
 
     translation_mm: Array
@@ -184,6 +191,8 @@ class LooReport:
     failed: dict[int, str] = field(default_factory=dict)
     fit_name: str = ""
     findings: tuple[Finding, ...] = ()
+    X_folds: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    Y_folds: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
 
     @property
     def n_views(self) -> int:
@@ -343,6 +352,7 @@ def loo_validation(
     rot = np.full(N, np.nan)
     px = np.full(N, np.nan) if (camera is not None and corner_list is not None) else None
     C_pred_all = np.full((N, 4, 4), np.nan)
+    X_all, Y_all = np.full((N, 4, 4), np.nan), np.full((N, 4, 4), np.nan)
     failed: dict[int, str] = {}
     for k in range(N):
         keep = np.arange(N) != k
@@ -352,6 +362,7 @@ def loo_validation(
         except DataError as exc:
             failed[k] = str(exc)
             continue
+        X_all[k], Y_all[k] = X, Y
         s = float(getattr(res, "target_scale", 1.0))
         C_k = C[k].copy()
         C_k[:3, 3] *= s  # the measured pose of a target of the fitted size (PnP lengths scale with the target)
@@ -408,7 +419,7 @@ def loo_validation(
                 views=tuple(sorted(failed)),
             )
         )
-    return LooReport(trans, cen, rot, px, center, C_pred_all, failed, fit_name, tuple(findings))
+    return LooReport(trans, cen, rot, px, center, C_pred_all, failed, fit_name, tuple(findings), X_all, Y_all)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -689,25 +700,26 @@ def verdict(
     tolerance_deg: float = GOOD_DEG,
     usable_mm: float = USABLE_MM,
     usable_deg: float = USABLE_DEG,
+    uncertainty_source: str = "noise model",
 ) -> Verdict:
     """Say whether the calibration is good, usable or not to be used, and why.
 
     The rules (each figure against the thresholds; the worst level wins):
 
     - any finding of severity ``"error"`` (checks, leave-one-out, agreement): ``"do_not_use"``;
-    - the median leave-one-out error of the target centre (mm) and of the rotation (deg): below
-      ``tolerance_mm`` and ``tolerance_deg`` (default 2 mm, 0.2 deg) ``"good"``; below ``usable_mm`` and
-      ``usable_deg`` (default 5 mm, 0.5 deg) ``"usable"``; above, ``"do_not_use"``. Without a leave-one-out report
-      the result is at best ``"usable"`` (nothing was predicted);
     - ``uncertainty`` of X (per-axis sigmas (6,) of its rotation and of its origin's translation, or their 6x6
-      covariance; as for :func:`solver_agreement`): the norms of the rotation and translation sigmas against the
-      same thresholds;
+      covariance; as for :func:`solver_agreement`; it should include model error, see
+      :func:`handeyecal.refine.uncertainty.jackknife_stability`): the norms of the rotation and translation sigmas
+      below ``tolerance_mm`` and ``tolerance_deg`` (default 2 mm, 0.2 deg) ``"good"``; below ``usable_mm`` and
+      ``usable_deg`` (default 5 mm, 0.5 deg) ``"usable"``; above, ``"do_not_use"``;
+    - the median leave-one-out error of the target centre (mm) and of the rotation (deg) is quoted as evidence
+      (it contains the held-out views' own measurement noise, so it grades a new measurement, not X); without an
+      uncertainty it is graded against the same thresholds. Without a leave-one-out report the result is at best
+      ``"usable"`` (nothing was predicted);
     - any finding of severity ``"warning"``: at best ``"usable"``.
 
     The spread of the fixed transform over the views (``consistency``) is quoted among the reasons but does not
-    decide: it is the fit's residual, which the leave-one-out error already contains. Note that the leave-one-out
-    error is measured against the held-out view's measured pose, so it contains that view's measurement noise: it
-    grades what the calibration predicts for a new measurement, not only the error of X.
+    decide: it is the fit's residual, which the leave-one-out error already contains.
 
     Parameters
     ----------
@@ -724,6 +736,8 @@ def verdict(
         "good" thresholds.
     usable_mm, usable_deg : float
         "usable" thresholds.
+    uncertainty_source : str
+        What the uncertainty's size rests on, for the reason's text (``Uncertainty.source``).
 
     Returns
     -------
@@ -765,9 +779,14 @@ def verdict(
         if f.severity == "error":
             reasons.append((2, f"{f.code}: {f.message}"))
             level = 2
+    sig = _sigma_norms(uncertainty)
     if loo_report is not None:
         s = loo_report.summary()
-        grade("median leave-one-view-out prediction error", s.get("median_center_mm"), s.get("median_rotation_deg"))
+        # With an uncertainty of X the held-out error is evidence, not the grade: it contains the held-out view's
+        # own measurement noise, so a noisy camera would read "do not use" even when X is good.
+        grade("median leave-one-view-out prediction error" + (" (includes the held-out views' own noise)"
+                                                             if sig is not None else ""),
+              s.get("median_center_mm"), s.get("median_rotation_deg"), decides=sig is None)
         if s.get("median_center_mm") is None:
             reasons.append((2, "no fold of the leave-one-out validation could be fitted"))
             level = 2
@@ -777,9 +796,9 @@ def verdict(
     if consistency is not None:
         grade(f"spread of {consistency.name} over the views (RMS)", consistency.std_translation_mm,
               consistency.std_rotation_deg, decides=False)
-    sig = _sigma_norms(uncertainty)
     if sig is not None:
-        grade("uncertainty of the hand-eye transform (norm of the per-axis sigmas)", sig[1], sig[0])
+        grade(f"uncertainty of the hand-eye transform (norm of the per-axis sigmas; {uncertainty_source})", sig[1],
+              sig[0])
     for f in findings:
         if f.severity == "warning":
             reasons.append((1, f"{f.code}: {f.message}"))
@@ -813,24 +832,82 @@ def _by_severity(findings: Sequence[Finding]) -> tuple[Finding, ...]:
     return tuple(sorted(findings, key=lambda f: -SEVERITIES.index(f.severity)))
 
 
+#: A result "rests on one view" when that view's fold carries more than this share of the jackknife spread ...
+REST_SHARE = 0.5
+#: ... and the spread is this many times the noise model's (variance factor): otherwise one view's large share of a
+#: small spread is harmless.
+REST_FACTOR = 2.0
+
+
+@dataclass(frozen=True, eq=False)
+class StabilityReport:
+    """The jackknife over views (:class:`handeyecal.refine.uncertainty.Stability`) and what it finds."""
+
+    stability: Stability
+    findings: tuple[Finding, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        return {**self.stability.to_dict(), "findings": [f.to_dict() for f in self.findings]}
+
+
+def stability_report(stab: Stability, view_names: Sequence[str] | None = None) -> StabilityReport:
+    """Findings of the jackknife: model error beyond the noise model (``"model_error"``, info: the reported
+    uncertainty is scaled to cover it) and a result that rests on one view (``"rests_on_one_view"``, warning: one
+    fold carries more than ``REST_SHARE`` of a spread ``REST_FACTOR`` times the noise model's or more)."""
+    names = _names(view_names, int(stab.views.max()) + 1)
+    found: list[Finding] = []
+    if stab.factor > 1.0:
+        found.append(Finding(
+            "model_error", "info",
+            f"the views disagree more than the noise model explains: left out one at a time, they move the hand-eye "
+            f"transform {_fmt(stab.ratio_translation, 2)}x (translation) and {_fmt(stab.ratio_rotation, 2)}x "
+            f"(rotation) as far as its noise-model sigma says; the reported uncertainty is scaled by "
+            f"{_fmt(np.sqrt(stab.factor), 3)} to cover it (jackknife over {stab.n_folds} views)",
+            "systematic errors the model lacks (robot kinematics, intrinsics, board flatness): give the joint "
+            "angles (joints block) so the arm's errors are estimated, or add views",
+            value=float(np.sqrt(stab.factor)), unit="x",
+        ))
+    k = int(np.argmax(stab.share))
+    if stab.share[k] > REST_SHARE and stab.factor >= REST_FACTOR:
+        v = int(stab.views[k])
+        found.append(Finding(
+            "rests_on_one_view", "warning",
+            f"the result rests on {names[v]}: without it the hand-eye transform moves "
+            f"{_fmt(float(stab.move_translation_mm[k]), 3)} mm / {_fmt(float(stab.move_rotation_deg[k]), 3)} deg "
+            f"({_fmt(float(stab.move_sigma[k]), 2)} sigma), {100 * stab.share[k]:.0f} % of the spread over all views",
+            f"check {names[v]}'s robot pose and image; add views near its pose so that no single view decides",
+            value=float(stab.share[k]), unit="share", views=(v,),
+        ))
+    return StabilityReport(stab, tuple(found))
+
+
 @dataclass(frozen=True, eq=False)
 class Diagnosis:
-    """Checks, validation and verdict of one calibration; :meth:`to_dict` is the layout of ``result.json``."""
+    """Checks, validation and verdict of one calibration; :meth:`to_dict` is the layout of ``result.json``.
+
+    ``uncertainty`` is the calibration's uncertainty with model error included (the input one scaled by the
+    jackknife's factor, :func:`handeyecal.refine.uncertainty.jackknife_stability`), None when none was given.
+    """
 
     checks: CheckReport
     loo: LooReport | None
     consistency: Consistency | None
     agreement: Agreement | None
     verdict: Verdict
+    stability: StabilityReport | None = None
+    uncertainty: Uncertainty | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"checks": ..., "validation": {"loo", "consistency", "agreement"}, "verdict": ...}``, JSON-ready."""
+        """``{"checks": ..., "validation": {"loo", "consistency", "agreement", "stability"}, "verdict": ...}``,
+        JSON-ready."""
         return {
             "checks": self.checks.to_dict(),
             "validation": {
                 "loo": None if self.loo is None else self.loo.to_dict(),
                 "consistency": None if self.consistency is None else self.consistency.to_dict(),
                 "agreement": None if self.agreement is None else self.agreement.to_dict(),
+                "stability": None if self.stability is None else self.stability.to_dict(),
             },
             "verdict": self.verdict.to_dict(),
         }
@@ -839,10 +916,17 @@ class Diagnosis:
     def worst(self) -> str:
         """Highest severity among all findings (``"ok"`` when there are none)."""
         f = list(self.checks.findings)
-        for src in (self.loo, self.agreement):
+        for src in (self.loo, self.agreement, self.stability):
             if src is not None:
                 f += list(src.findings)
         return worst_severity(f)
+
+
+def sigmas_X(unc: Uncertainty) -> Array:
+    """Per-axis one-sigma of X (6,): rotation (rad) and the translation of its origin (m), the quantities the
+    solver agreement and the verdict compare (the tangent's ``v`` would add the rotation's lever arm about the
+    parent frame's origin: for an eye-to-hand camera a metre from the base, 0.5 deg adds 9 mm)."""
+    return np.r_[np.deg2rad(unc.sigma_X_rotation_deg), 1e-3 * unc.sigma_X_translation_mm]
 
 
 def diagnose(
@@ -866,6 +950,7 @@ def diagnose(
     check_distortion: bool = False,
     T_base_ee_model: ArrayLike | None = None,
     excluded_views: Sequence[int] = (),
+    model_uncertainty: Uncertainty | None = None,
     tolerance_mm: float = GOOD_MM,
     tolerance_deg: float = GOOD_DEG,
     usable_mm: float = USABLE_MM,
@@ -901,6 +986,12 @@ def diagnose(
     excluded_views : sequence of int
         Positions of views the calibration left out (the refinement's view test). An error finding that names only
         such views becomes a warning that says so: the result does not rest on them, but they are worth a look.
+    model_uncertainty : Uncertainty, optional
+        The calibration's uncertainty from its noise model. With it (and ``fold_fit``, the estimator that made the
+        result) the leave-one-out folds of the used views give the jackknife over views: the uncertainty is scaled
+        up where the views disagree more than the noise model explains (``Diagnosis.uncertainty``), and the
+        solver agreement and the verdict use that one (it replaces ``uncertainty``); how far single views move the
+        result is in ``Diagnosis.stability``.
     tolerance_mm, tolerance_deg, usable_mm, usable_deg : float
         Verdict thresholds (:func:`verdict`).
 
@@ -931,6 +1022,18 @@ def diagnose(
         )
     except DataError:
         loo = None
+    stab = None
+    honest = model_uncertainty
+    if model_uncertainty is not None:
+        uncertainty = sigmas_X(model_uncertainty)
+    if loo is not None and model_uncertainty is not None and fold_fit is not None:
+        used = np.ones(E.shape[0], bool)
+        used[np.asarray(list(excluded_views), dtype=np.intp)] = False
+        ok = used & np.isfinite(loo.X_folds).all(axis=(1, 2))
+        if ok.sum() >= 3:
+            honest, s = jackknife_stability(model_uncertainty, loo.X_folds[ok], loo.Y_folds[ok], np.flatnonzero(ok))
+            stab = stability_report(s, view_names)
+            uncertainty = sigmas_X(honest)
     try:
         if X is not None:
             X_full = as_transforms(X, "X", single=True)
@@ -941,8 +1044,10 @@ def diagnose(
     except DataError:
         cons = None
     agree = solver_agreement(E, C_s, setup, uncertainty=uncertainty)
+    extra = () if stab is None else stab.findings
     v = verdict(
-        checks, loo, cons, agree, uncertainty=uncertainty, tolerance_mm=tolerance_mm, tolerance_deg=tolerance_deg,
-        usable_mm=usable_mm, usable_deg=usable_deg,
+        CheckReport(_by_severity(checks.findings + extra), checks.figures), loo, cons, agree,
+        uncertainty=uncertainty, tolerance_mm=tolerance_mm, tolerance_deg=tolerance_deg, usable_mm=usable_mm,
+        usable_deg=usable_deg, uncertainty_source="noise model" if honest is None else honest.source,
     )
-    return Diagnosis(checks, loo, cons, agree, v)
+    return Diagnosis(checks, loo, cons, agree, v, stab, honest)

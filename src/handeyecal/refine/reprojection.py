@@ -45,6 +45,7 @@ from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobi
 from .robust import (
     RansacResult,
     RobustLoss,
+    StudentBlocks,
     ViewDiagnostics,
     batched_lm,
     best_closed_form,
@@ -73,6 +74,14 @@ __all__ = [
     "refine_reprojection",
     "se3_left_jacobian",
 ]
+
+#: A robot pose whose image asks for a flange correction of at least this much (degrees, millimetres) is a gross
+#: error (a wrong pose, a swapped file row) and is left out of the fit when its innovation test fails too; smaller
+#: disagreements are weighed by the Student-t view model (``view_dof``), not cut.
+GROSS_ROBOT_ERROR = (1.0, 10.0)
+
+#: Default degrees of freedom of the Student-t model of each view's robot pose error (``view_dof``).
+VIEW_DOF = 4.0
 
 #: Smallest noise scales variance-component estimation may reach (no robot or detector is better; below these the
 #: weights only make the problem stiff).
@@ -577,6 +586,7 @@ class _AdjustState:
     converged: bool
     blocks: list = field(default_factory=list)
     estimated: NDArray[np.bool_] | None = None
+    view_weight: Array | None = None  # (nv,) Student-t weights of the views' robot pose blocks
 
     def shares(self, n_rows: Array, n: int = 12) -> tuple[Array, Array]:
         """Per-group shares (K, n, n) of the covariance of the first n global parameters, and the covariance
@@ -605,7 +615,17 @@ class _Whitened:
         Jgs = Jg * inv_s[:, None]
         Jls = Jl * inv_s[:, None] if Jl is not None else None
         self.w = row_weights(eng.loss, eng.robust_rows, self.rs)
-        self.cost = float(np.sum(row_rho(eng.loss, eng.robust_rows, self.rs)))
+        rho = row_rho(eng.loss, eng.robust_rows, self.rs)
+        self.view_weight = None
+        if eng.t_blocks is not None:
+            tb = eng.t_blocks
+            q = tb.mahalanobis2(self.rs)
+            self.view_weight = tb.weights(q)
+            self.w[tb.rows] = self.view_weight[tb.view]
+            rho[tb.rows] = 0.0
+            self.cost = float(np.sum(rho) + np.sum(tb.rho(q)))
+        else:
+            self.cost = float(np.sum(rho))
         wr = self.w * self.rs
         self.grad_g = Jgs.T @ wr
         self.grad_l = np.asarray(eng.S @ (wr[:, None] * Jls)) if eng.nv else np.zeros((0, 6))
@@ -619,9 +639,13 @@ class _Whitened:
         self.N = N
 
 class _Engine:
-    def __init__(self, model, loss: RobustLoss | None, robust_rows: NDArray[np.bool_], n_groups: int) -> None:
+    def __init__(self, model, loss: RobustLoss | None, robust_rows: NDArray[np.bool_], n_groups: int,
+                 t_blocks: StudentBlocks | None = None) -> None:
         self.model = model
         self.loss = loss
+        self.t_blocks = t_blocks
+        if t_blocks is not None:
+            robust_rows = robust_rows & ~t_blocks.rows
         self.robust_rows = robust_rows
         self.group = model.group
         self.nv = model.nv
@@ -631,6 +655,7 @@ class _Engine:
         self.S_groups = [self.S[:, s] if model.nv else None for s in self.sel]
         self.n_per_group = np.array([s.sum() for s in self.sel])
         self.robust_group = np.array([loss is not None and bool(robust_rows[s].any()) for s in self.sel])
+        self.t_group = np.array([t_blocks is not None and bool(t_blocks.rows[s].any()) for s in self.sel])
 
     def vce(self, wh: _Whitened, scales: Array, estimate, floors, cov: MarginalCovariance) -> tuple[Array, Array]:
         """Förstner's variance-component update; returns (new scales, redundancies).
@@ -643,7 +668,10 @@ class _Engine:
         num = np.zeros(self.G)
         for g in range(self.G):
             s = self.sel[g]
-            if self.robust_group[g]:
+            if self.t_group[g]:  # the weighted sum of squares, unbiased for Gaussian blocks
+                num[g] = float(np.sum(wh.w[s] * wh.rs[s] ** 2)) / self.t_blocks.consistency(
+                    np.sqrt(max(red[g], 1e-9) / self.n_per_group[g]))
+            elif self.robust_group[g]:
                 num[g] = float(np.sum(self.loss.scale_terms(wh.rs[s]))) / self.loss.kappa(
                     np.sqrt(max(red[g], 1e-9) / self.n_per_group[g]))
             else:
@@ -700,6 +728,7 @@ def _adjust(
     max_iter: int = 100,
     vce_tol: float = 1e-3,
     param_names: tuple[str, ...] | None = None,
+    t_blocks: StudentBlocks | None = None,
 ) -> _AdjustState:
     """Robust weighted least squares with the noise scales estimated by variance-component estimation.
 
@@ -716,11 +745,13 @@ def _adjust(
     step.
     """
     if solver == "scipy":
+        if t_blocks is not None:
+            raise InvalidInputError("solver='scipy' has no Student-t view blocks: use solver='schur'")
         return _adjust_scipy(model, x0, scales0, estimate, floors, loss, robust_rows, max_vce=max_iter,
                              vce_tol=vce_tol, param_names=param_names)
     if solver != "schur":
         raise InvalidInputError(f"solver: expected 'schur' or 'scipy', got {solver!r}")
-    eng = _Engine(model, loss, robust_rows, scales0.size)
+    eng = _Engine(model, loss, robust_rows, scales0.size, t_blocks)
     ng = model.ng
     scales = scales0.astype(float).copy()
     x = model.recentre(x0)
@@ -795,7 +826,8 @@ def _adjust(
         _, red = eng.vce(wh, scales, estimate, floors, cov)
     else:
         red = np.array([eng.n_per_group[g] - cov.trace_with(wh.blocks[g]) for g in range(eng.G)])
-    return _AdjustState(x, scales, cov, red, wh.w, wh.rs, it + 1, nfev, converged, wh.blocks, estimate.copy())
+    return _AdjustState(x, scales, cov, red, wh.w, wh.rs, it + 1, nfev, converged, wh.blocks, estimate.copy(),
+                        wh.view_weight)
 
 
 def _adjust_scipy(model, x0, scales0, estimate, floors, loss, robust_rows, *, max_vce, vce_tol, param_names):
@@ -986,19 +1018,22 @@ def _view_tests(
     splits = np.split(np.abs(r_free)[order], np.cumsum(cnt.astype(int))[:-1])
     corner_scale = np.array([1.4826 * np.median(a) if a.size else np.nan for a in splits])
     corr = invert(E) @ _implied_T_base_ee(setup, X, Y, C_fit)
+    corr_deg = np.rad2deg(np.linalg.norm(se3_log(corr)[:, :3], axis=1))
+    corr_mm = 1e3 * np.linalg.norm(corr[:, :3, 3], axis=1)
     z2 = np.sum(r_free.reshape(-1, 2) ** 2, axis=1)
     return {
         "rows": np.flatnonzero(sel),
         "z2": z2,
         "innovation": innovation,
         "p": chi2_sf(innovation, 6),
-        "corr_deg": np.rad2deg(np.linalg.norm(se3_log(corr)[:, :3], axis=1)),
-        "corr_mm": 1e3 * np.linalg.norm(corr[:, :3, 3], axis=1),
+        "corr_deg": corr_deg,
+        "corr_mm": corr_mm,
         "corner_rms": corner_rms,
         "corner_scale": corner_scale,
         "C_fit": C_fit,
         "fail_innov": innovation > stats.chi2.ppf(1.0 - alpha, 6),
         "fail_corner": corner_scale > corner_scale_limit,
+        "gross": (corr_deg >= GROSS_ROBOT_ERROR[0]) | (corr_mm >= GROSS_ROBOT_ERROR[1]),
     }
 
 
@@ -1345,6 +1380,7 @@ def refine_reprojection(
     ransac: bool | str = "auto",
     max_rounds: int = 6,
     rng: np.random.Generator | int | None = 0,
+    view_dof: float | None = VIEW_DOF,
 ) -> RefinementResult:
     """Joint maximum-likelihood refinement of X and Y on corner reprojection error, with robot pose error modelled.
 
@@ -1416,6 +1452,12 @@ def refine_reprojection(
         Adjust / test rounds (views excluded or re-admitted between rounds).
     rng : numpy.random.Generator or int or None
         Randomness of RANSAC.
+    view_dof : float or None
+        Degrees of freedom of the Student-t model of each view's robot pose error (its 6 prior components as
+        one block, :class:`~handeyecal.refine.robust.StudentBlocks`): a view whose image disagrees with its robot
+        pose is down-weighted smoothly (``views.weight``), and the view test only excludes gross errors (a flange
+        correction of ``GROSS_ROBOT_ERROR`` or more, 1 deg / 10 mm, with a failed innovation test). ``None``:
+        Gaussian prior (with ``robust_loss`` on its components) and views excluded by the test at ``alpha``.
 
     Returns
     -------
@@ -1547,10 +1589,16 @@ def refine_reprojection(
                                    intr, free, X, Y, robot_free, estimate_target_scale, s_target,
                                    kin.subset(idx) if kin is not None else None, dq_est)
         robust_rows = model.corner_rows | (loss is not None)  # the prior rows are robust too
+        t_blocks = None
+        if view_dof is not None and robot_free:  # each view's 6 flange prior rows: one Student-t block
+            t_rows = np.zeros(model.m, bool)
+            t_rows[2 * model.M : 2 * model.M + 6 * model.nv] = True
+            t_blocks = StudentBlocks(t_rows, np.repeat(np.arange(model.nv), 6), model.nv, float(view_dof))
         x0 = np.zeros(model.n_params)
         if robot_free:
             x0[model.ng:] = d_all[idx].ravel()
-        state = _adjust(model, x0, scales, estimate, floors, loss, robust_rows, param_names=names)
+        state = _adjust(model, x0, scales, estimate, floors, loss, robust_rows, param_names=names,
+                        t_blocks=t_blocks)
         total_vce += state.n_iter
         total_eval += state.nfev
         converged = state.converged
@@ -1573,6 +1621,8 @@ def refine_reprojection(
                             (float(scales[1]), float(scales[2])) if robot_free else None,
                             loss, C_pnp, alpha, corner_scale_limit, cov_xy=state.cov.gg[:12, :12],
                             in_fit=active[cand])
+        if t_blocks is not None:  # the t model weighs views that are off; only gross errors leave the fit
+            tests["fail_innov"] = tests["fail_innov"] & tests["gross"]
         passed = np.zeros(n, bool)
         passed[cand] = ~(tests["fail_innov"] | tests["fail_corner"])
         new_ok = np.ones(obs.n_points, bool)
@@ -1592,7 +1642,11 @@ def refine_reprojection(
         tests, np.flatnonzero(usable), active, corner_ok, obs.view, reasons, alpha, corner_scale_limit
     )
     n_out = np.bincount(obs.view[~corner_ok], minlength=n)[:n].astype(np.intp)
-    views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons), alpha, n_out)
+    weight = active.astype(float)
+    if state.view_weight is not None:
+        weight[active] = np.minimum(state.view_weight, 1.0)
+    views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons), alpha, n_out,
+                            weight)
 
     # uncertainty ------------------------------------------------------------------------------------------------
     cov = state.cov

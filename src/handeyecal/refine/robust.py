@@ -35,6 +35,7 @@ __all__ = [
     "LOSSES",
     "RansacResult",
     "RobustLoss",
+    "StudentBlocks",
     "ViewDiagnostics",
     "ransac_views",
 ]
@@ -133,6 +134,89 @@ class RobustLoss:
     def weight(self, z: Array) -> Array:
         """IRLS weights ``rho'(z)`` (m,) of squared residuals (m,)."""
         return self.rho(z)[1]
+
+
+@lru_cache(maxsize=512)
+def _t_consistency(p: int, nu: float, knee: float, s: float) -> float:
+    """``E[w(q) q] / E[q]`` for ``q = s² chi²_p`` and the weights of :class:`StudentBlocks`: the factor by which the
+    weighted sum of squares of Gaussian blocks falls short of the plain one (it keeps the scale estimate unbiased
+    when the noise is Gaussian)."""
+    s2 = s * s
+    core = p * s2 * stats.chi2.cdf(knee / s2, p + 2)  # E[q; q < k]: q f_p(q) = p f_(p+2)(q) for chi-square densities
+    dist = stats.chi2(p, scale=s2)
+    tail, _ = integrate.quad(lambda q: q * (nu + knee) / (nu + q) * dist.pdf(q), knee, np.inf, limit=200)
+    return float((core + tail) / (p * s2))
+
+
+@dataclass(frozen=True)
+class StudentBlocks:
+    """Blocks of whitened residual rows with a Gaussian core and Student-t tails: one block per view.
+
+    A block of p rows (a view's flange pose correction: 3 rotation and 3 translation components, each divided by
+    its noise scale) with squared length ``q`` costs ``q`` up to the knee ``k`` (the chi-square ``knee_level``
+    quantile with p dof) and ``k + (nu + k) log((nu + q) / (nu + k))`` beyond, the tail of a multivariate
+    Student-t with ``nu`` degrees of freedom; the IRLS weight on all its rows is ``min(1, (nu + k) / (nu + q))``.
+    A view whose robot pose disagrees with its image more than the noise explains is down-weighted smoothly, in
+    proportion to how far off it is, instead of being in or out at a significance level: adding or removing a view
+    that is a little off moves the result a little. Views as good as the noise says keep weight 1, so with
+    Gaussian noise the estimate and its covariance are those of the Gaussian model (the core makes the difference
+    to a plain t, whose weights ``(nu + p) / (nu + q)`` exceed 1 near q = 0 and overstate the information). The
+    scale is estimated from the weighted sum of squares with the consistency factor :func:`_t_consistency`.
+
+    Attributes
+    ----------
+    rows : ndarray of bool, shape (m,)
+        Rows that belong to a block.
+    view : ndarray of int, shape (sum(rows),)
+        Block (view) of each of those rows, in row order.
+    n_blocks : int
+    nu : float
+        Degrees of freedom of the tail (> 0).
+    knee_level : float
+        Chi-square probability of the knee (0 < level < 1).
+    """
+
+    rows: NDArray[np.bool_]
+    view: NDArray[np.intp]
+    n_blocks: int
+    nu: float
+    knee_level: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.nu) and self.nu > 0):
+            raise InvalidInputError(f"view_dof: expected a positive number of degrees of freedom, got {self.nu!r}")
+        if not 0.0 < self.knee_level < 1.0:
+            raise InvalidInputError(f"knee_level: expected a probability in (0, 1), got {self.knee_level!r}")
+
+    @property
+    def dim(self) -> Array:
+        """Rows per block (n_blocks,)."""
+        return np.bincount(self.view, minlength=self.n_blocks).astype(float)
+
+    @property
+    def knee(self) -> Array:
+        """Squared length (n_blocks,) where the tail starts."""
+        return stats.chi2.ppf(self.knee_level, np.maximum(self.dim, 1.0))
+
+    def mahalanobis2(self, rs: Array) -> Array:
+        """Squared length ``q`` (n_blocks,) of each block of the whitened residuals ``rs`` (m,)."""
+        return np.bincount(self.view, weights=rs[self.rows] ** 2, minlength=self.n_blocks)
+
+    def weights(self, q: Array) -> Array:
+        """IRLS weights (n_blocks,) ``min(1, (nu + k) / (nu + q))``."""
+        k = self.knee
+        return np.minimum(1.0, (self.nu + k) / (self.nu + q))
+
+    def rho(self, q: Array) -> Array:
+        """Cost of each block (n_blocks,): q in the core, the t's log tail beyond the knee."""
+        k = self.knee
+        return np.where(q <= k, q, k + (self.nu + k) * np.log((self.nu + np.maximum(q, k)) / (self.nu + k)))
+
+    def consistency(self, s: float) -> float:
+        """:func:`_t_consistency` for these blocks (all of one size) at residual spread ``s`` (noise sigmas)."""
+        p = int(round(float(np.median(self.dim))))
+        k = float(stats.chi2.ppf(self.knee_level, p))
+        return _t_consistency(p, float(self.nu), k, float(np.clip(round(float(s), 3), 0.05, 1.0)))
 
 
 def masked_rho(loss: RobustLoss | None, robust_rows: NDArray[np.bool_]) -> Callable[[Array], Array] | str:
@@ -286,6 +370,10 @@ class ViewDiagnostics:
         Significance level of the tests.
     corner_outliers : ndarray of int, shape (N,)
         Corners of each view left out as gross outliers (0 for pose-level input).
+    weight : ndarray, shape (N,)
+        Weight of each view's robot pose in the final adjustment under the Student-t view model
+        (:class:`StudentBlocks`): about 1 for a view that fits as well as the noise says, less for one that is
+        off (0.1: its robot pose counts a tenth), 0 for views left out; 1 for used views without that model.
     """
 
     used: NDArray[np.bool_]
@@ -298,12 +386,15 @@ class ViewDiagnostics:
     reason: tuple[str, ...]
     alpha: float
     corner_outliers: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, np.intp))
+    weight: Array = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         if np.asarray(self.corner_outliers).size == 0:
             object.__setattr__(self, "corner_outliers", np.zeros(np.asarray(self.used).size, np.intp))
+        if np.asarray(self.weight).size == 0:
+            object.__setattr__(self, "weight", np.asarray(self.used, dtype=float))
         for name in ("used", "innovation_chi2", "innovation_p", "robot_correction_deg", "robot_correction_mm",
-                     "corner_rms_px", "corner_scale", "corner_outliers"):
+                     "corner_rms_px", "corner_scale", "corner_outliers", "weight"):
             a = np.array(getattr(self, name))
             a.setflags(write=False)
             object.__setattr__(self, name, a)

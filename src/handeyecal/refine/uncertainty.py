@@ -19,7 +19,7 @@ This module is part of the math core and never imports OpenCV.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -32,7 +32,9 @@ Array = NDArray[np.float64]
 
 __all__ = [
     "PositionError",
+    "Stability",
     "Uncertainty",
+    "jackknife_stability",
     "marginal_covariance",
     "point_covariance",
     "quadratic_form_quantile",
@@ -397,6 +399,12 @@ class Uncertainty:
     log_scale_cov : ndarray, shape (K, K)
         Covariance of the estimated log variance components ``log s_k²`` (zero rows for given scales). Confidence
         regions account for the estimation of the scales through it (:meth:`region_threshold`).
+    model_error_factor : float
+        Factor (>= 1) by which ``cov`` was scaled because the views disagree more than the noise model explains
+        (:func:`jackknife_stability`); 1 when the noise model's covariance was kept.
+    model_error_dof : float
+        Degrees of freedom of that factor's estimate (the regions then widen as for a variance estimated with
+        them); infinite when no factor was applied.
     """
 
     setup: str
@@ -410,6 +418,8 @@ class Uncertainty:
     sigma_robot_translation_m: float = float("nan")
     cov_shares: Array = field(default_factory=lambda: np.zeros((0, 12, 12)))
     log_scale_cov: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    model_error_factor: float = 1.0
+    model_error_dof: float = float("inf")
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -451,6 +461,31 @@ class Uncertainty:
         """Whether any noise scale the covariance depends on was estimated from the data."""
         return bool(self.log_scale_cov.size and np.any(np.diag(self.log_scale_cov) > 0))
 
+    @property
+    def inflated(self) -> bool:
+        """Whether ``cov`` is the noise model's covariance scaled up for model error (:func:`jackknife_stability`)."""
+        return self.model_error_factor > 1.0
+
+    @property
+    def source(self) -> str:
+        """``"noise model"`` or ``"jackknife over views"``: what the reported covariance's size rests on."""
+        return "jackknife over views" if self.inflated else "noise model"
+
+    def with_model_error(self, factor: float, dof: float) -> Uncertainty:
+        """This uncertainty with every covariance scaled by ``factor`` (>= 1), estimated with ``dof`` degrees of
+        freedom (see :func:`jackknife_stability`)."""
+        if not (np.isfinite(factor) and factor >= 1.0 and dof > 0):
+            raise InvalidInputError(f"model error factor: expected >= 1 with dof > 0, got {factor!r}, {dof!r}")
+        f = float(factor) / self.model_error_factor if self.inflated else float(factor)
+        return replace(self, cov=self.cov * f, cov_intrinsics=self.cov_intrinsics * f,
+                       cov_shares=self.cov_shares * f, model_error_factor=float(factor),
+                       model_error_dof=float(dof), _cache={})
+
+    @property
+    def _mixed(self) -> bool:
+        """The error's distribution is a scale mixture (estimated noise scales or an estimated model error)."""
+        return self.noise_estimated or self.inflated
+
     def _predictive(self, which: str) -> Array:
         """Draws (S, 6) of the error of X or Y from its predictive distribution, whitened by the reported
         covariance (``y`` with ``e = C^1/2 y``), cached.
@@ -470,7 +505,10 @@ class Uncertainty:
         rng = np.random.default_rng(20240601)
         n_draws = 20000
         z = rng.standard_normal((n_draws, 6))
-        if not self.noise_estimated:
+        if self.inflated:  # the size of the covariance was estimated from the folds: a t-like mixture over it
+            dof = self.model_error_dof
+            y = z * np.sqrt(dof / rng.chisquare(dof, size=(n_draws, 1)))
+        elif not self.noise_estimated:
             y = z
         else:
             w, V = np.linalg.eigh(C)
@@ -505,7 +543,7 @@ class Uncertainty:
         :meth:`_predictive`), larger by an amount that shrinks as the redundancy of the estimates grows.
         """
         self._block(which)
-        if not self.noise_estimated:
+        if not self._mixed:
             return float(stats.chi2.ppf(level, 6))
         y = self._predictive(which)
         return float(np.quantile(np.sum(y * y, axis=1), level))
@@ -514,7 +552,7 @@ class Uncertainty:
         """Multiples (6,) of each tangent component's one-sigma value that give two-sided intervals of probability
         ``level`` (1.96 at 95% with given noise scales; a little more with estimated ones)."""
         self._block(which)
-        if not self.noise_estimated:
+        if not self._mixed:
             return np.full(6, float(stats.norm.ppf(0.5 + 0.5 * level)))
         e = self._predictive(which) @ self._whiten_root(which)
         sl = slice(0, 6) if which == "X" else slice(6, 12)
@@ -602,7 +640,7 @@ class Uncertainty:
             raise InvalidInputError(f"point_m: expected a finite (3,) point in metres, got shape {p.shape}")
         c, Jp = point_covariance(cov6, T, p, given_in)
         c_mm = 1e6 * c
-        if self.noise_estimated:  # quantile of the predictive error's length
+        if self._mixed:  # quantile of the predictive error's length
             e_mm = 1e3 * (self._predictive(which) @ self._whiten_root(which)) @ Jp.T
             radius = float(np.quantile(np.linalg.norm(e_mm, axis=1), level))
         else:
@@ -639,6 +677,9 @@ class Uncertainty:
                 "sigma_translation_mm": self.sigma_translation_mm(which).tolist(),
             }
         out["cov"] = self.cov.tolist()
+        out["source"] = self.source
+        out["model_error_factor"] = self.model_error_factor
+        out["model_error_dof"] = self.model_error_dof if np.isfinite(self.model_error_dof) else None
         out["region95_mahalanobis2"] = {fr[w][0]: self.region_threshold(0.95, w) for w in ("X", "Y")}
         out["noise"] = {
             "sigma_px": self.sigma_px,
@@ -650,3 +691,143 @@ class Uncertainty:
                 n: float(np.sqrt(self.cov_intrinsics[i, i])) for i, n in enumerate(self.intrinsics_names)
             }
         return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# model error: the spread over subsets of views
+# ----------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Stability:
+    """How much the result depends on single views, from the leave-one-view-out refits (jackknife).
+
+    Attributes
+    ----------
+    n_folds : int
+        Folds that entered (views used by the result whose fold could be fitted).
+    cov_jackknife : ndarray, shape (12, 12)
+        Jackknife covariance of ``(xi_X, xi_Y)`` (left tangent, rad², rad·m, m²):
+        ``(n - 1) / n sum_k (e_k - e_mean)(e_k - e_mean)^T`` with ``e_k`` the tangent of fold k's estimate
+        relative to the full one.
+    ratio_translation, ratio_rotation : float
+        Jackknife sigma over the noise model's sigma of X: ``sqrt(tr)`` of the 3x3 covariances of X's origin
+        (translation) and of its rotation.
+    factor : float
+        Variance factor (>= 1) applied to the noise model's covariance: ``max(1, tr(C_model^-1 C_jack) / 6)`` over
+        X's six components.
+    dof : float
+        Degrees of freedom of that factor, ``6 (n - 1)``.
+    move_translation_mm, move_rotation_deg : ndarray, shape (n_folds,)
+        How far X's origin (mm) and rotation (deg) move when each view is left out.
+    move_sigma : ndarray, shape (n_folds,)
+        The larger of the two moves in units of the reported sigma (``sqrt(tr)`` of the reported covariance's
+        translation or rotation block).
+    views : ndarray of int, shape (n_folds,)
+        The view each fold left out.
+    share : ndarray, shape (n_folds,)
+        Each fold's part of the jackknife spread (whitened by the noise model's covariance of X; sums to 1): a
+        result that rests on one view has one share near 1.
+    """
+
+    n_folds: int
+    cov_jackknife: Array
+    ratio_translation: float
+    ratio_rotation: float
+    factor: float
+    dof: float
+    move_translation_mm: Array
+    move_rotation_deg: Array
+    move_sigma: Array
+    views: NDArray[np.intp]
+    share: Array
+
+    @property
+    def worst(self) -> int:
+        """Position (into ``views``) of the fold that moves X most, in sigmas."""
+        return int(np.argmax(self.move_sigma))
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the largest move with its view, the ratios, the factor)."""
+        w = self.worst
+        return {
+            "n_folds": self.n_folds,
+            "jackknife_over_model_sigma": {"translation": self.ratio_translation, "rotation": self.ratio_rotation},
+            "variance_factor": self.factor,
+            "factor_dof": self.dof,
+            "largest_move": {"view": int(self.views[w]), "translation_mm": float(self.move_translation_mm[w]),
+                             "rotation_deg": float(self.move_rotation_deg[w]), "sigma": float(self.move_sigma[w])},
+            "largest_share": {"view": int(self.views[int(np.argmax(self.share))]), "share": float(self.share.max())},
+            "move_sigma": self.move_sigma.tolist(),
+            "views": self.views.tolist(),
+        }
+
+
+def _origin_and_rotation(e: Array, X: Array) -> tuple[Array, Array]:
+    """Translation of X's origin (m) and rotation (rad) of left-tangent errors ``e`` (k, 6) of X, to first order."""
+    w, v = e[:, :3], e[:, 3:]
+    return v + np.cross(w, X[:3, 3]), w
+
+
+def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike,
+                        views: ArrayLike | None = None) -> tuple[Uncertainty, Stability]:
+    """The uncertainty with model error included, and the stability figures, from leave-one-view-out refits.
+
+    The noise model's covariance assumes that every view's errors are independent and as large as the estimated
+    noise scales say. On real data (arm kinematics, intrinsics, board flatness) the views disagree more than
+    that, and the result then moves more than its covariance allows when a view is left out. The jackknife over
+    views (Efron & Stein; Shao & Wu 1989) measures that spread without the noise model: it is consistent for
+    the variance of a smooth estimator whether or not the model holds. With 8-20 folds its 6x6 estimate is too
+    noisy to use as it is (its largest eigenvalues are biased up several times), so one factor is taken from it:
+    the noise model's covariance is scaled by ``k = max(1, tr(C^-1 C_jack) / 6)`` over X's six components. ``k``
+    is continuous in the data (no switch between the two), 1 when the noise model explains the spread, and its
+    estimate has about ``6 (n - 1)`` degrees of freedom, which the reported regions account for.
+
+    Parameters
+    ----------
+    unc : Uncertainty
+        The noise model's uncertainty of the full result.
+    X_folds, Y_folds : array_like, shape (n, 4, 4)
+        The estimates of the folds (each without one of the result's views), metres; rows with NaN are skipped.
+    views : array_like of int, shape (n,), optional
+        The view each fold left out (default ``0..n-1``).
+
+    Returns
+    -------
+    Uncertainty
+        ``unc`` scaled by ``k`` (unchanged when ``k = 1``).
+    Stability
+
+    Raises
+    ------
+    InvalidInputError
+        Fewer than 3 usable folds, or shapes that do not match.
+    """
+    Xf = np.asarray(X_folds, dtype=np.float64)
+    Yf = np.asarray(Y_folds, dtype=np.float64)
+    if Xf.ndim != 3 or Xf.shape[1:] != (4, 4) or Yf.shape != Xf.shape:
+        raise InvalidInputError(f"X_folds, Y_folds: expected (n, 4, 4) each, got {Xf.shape} and {Yf.shape}")
+    idx = np.arange(Xf.shape[0]) if views is None else np.asarray(views, dtype=np.intp)
+    ok = np.isfinite(Xf).all(axis=(1, 2)) & np.isfinite(Yf).all(axis=(1, 2))
+    Xf, Yf, idx = Xf[ok], Yf[ok], idx[ok]
+    n = Xf.shape[0]
+    if n < 3:
+        raise InvalidInputError(f"jackknife: need at least 3 fitted folds, got {n}")
+    e = np.concatenate([tangent_error(Xf, unc.X), tangent_error(Yf, unc.Y)], axis=1)
+    d = e - e.mean(axis=0)
+    C_jack = (n - 1) / n * (d.T @ d)
+    C = unc.cov
+    t_model, _ = point_covariance(C[:6, :6], unc.X, np.zeros(3), "b")
+    t_jack, _ = point_covariance(C_jack[:6, :6], unc.X, np.zeros(3), "b")
+    ratio_t = float(np.sqrt(np.trace(t_jack) / np.trace(t_model)))
+    ratio_r = float(np.sqrt(np.trace(C_jack[:3, :3]) / np.trace(C[:3, :3])))
+    Ci = np.linalg.inv(C[:6, :6])
+    k = max(1.0, float(np.trace(Ci @ C_jack[:6, :6])) / 6.0)
+    dof = 6.0 * (n - 1)
+    out = unc.with_model_error(k, dof) if k > 1.0 else unc
+    dt, dr = _origin_and_rotation(e[:, :6], unc.X)
+    mv_t, mv_r = 1e3 * np.linalg.norm(dt, axis=1), np.rad2deg(np.linalg.norm(dr, axis=1))
+    s_t = 1e3 * np.sqrt(np.trace(t_model) * k)
+    s_r = np.rad2deg(np.sqrt(np.trace(C[:3, :3]) * k))
+    q = np.einsum("ki,ij,kj->k", d[:, :6], Ci, d[:, :6])
+    share = q / q.sum() if q.sum() > 0 else np.full(n, 1.0 / n)
+    stab = Stability(n, C_jack, ratio_t, ratio_r, k, dof, mv_t, mv_r, np.maximum(mv_t / s_t, mv_r / s_r), idx, share)
+    return out, stab
