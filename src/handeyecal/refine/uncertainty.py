@@ -711,9 +711,11 @@ class Stability:
     ratio_translation, ratio_rotation : float
         Jackknife sigma over the noise model's sigma of X: ``sqrt(tr)`` of the 3x3 covariances of X's origin
         (translation) and of its rotation.
+    spread : float
+        ``tr(C_model^-1 C_jack) / 6`` over X's six components: the jackknife's variance in units of the noise
+        model's (about 1 when the model holds; unbiased for an estimator linear in the views).
     factor : float
-        Variance factor (>= 1) applied to the noise model's covariance: ``max(1, tr(C_model^-1 C_jack) / 6)`` over
-        X's six components.
+        Variance factor applied to the noise model's covariance, ``max(1, spread)``.
     dof : float
         Degrees of freedom of that factor, ``6 (n - 1)``.
     move_translation_mm, move_rotation_deg : ndarray, shape (n_folds,)
@@ -732,6 +734,7 @@ class Stability:
     cov_jackknife: Array
     ratio_translation: float
     ratio_rotation: float
+    spread: float
     factor: float
     dof: float
     move_translation_mm: Array
@@ -751,6 +754,7 @@ class Stability:
         return {
             "n_folds": self.n_folds,
             "jackknife_over_model_sigma": {"translation": self.ratio_translation, "rotation": self.ratio_rotation},
+            "spread_over_model": self.spread,
             "variance_factor": self.factor,
             "factor_dof": self.dof,
             "largest_move": {"view": int(self.views[w]), "translation_mm": float(self.move_translation_mm[w]),
@@ -820,7 +824,8 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
     ratio_t = float(np.sqrt(np.trace(t_jack) / np.trace(t_model)))
     ratio_r = float(np.sqrt(np.trace(C_jack[:3, :3]) / np.trace(C[:3, :3])))
     Ci = np.linalg.inv(C[:6, :6])
-    k = max(1.0, float(np.trace(Ci @ C_jack[:6, :6])) / 6.0)
+    spread = float(np.trace(Ci @ C_jack[:6, :6])) / 6.0
+    k = max(1.0, spread)
     dof = 6.0 * (n - 1)
     out = unc.with_model_error(k, dof) if k > 1.0 else unc
     dt, dr = _origin_and_rotation(e[:, :6], unc.X)
@@ -829,5 +834,5 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
     s_r = np.rad2deg(np.sqrt(np.trace(C[:3, :3]) * k))
     q = np.einsum("ki,ij,kj->k", d[:, :6], Ci, d[:, :6])
     share = q / q.sum() if q.sum() > 0 else np.full(n, 1.0 / n)
-    stab = Stability(n, C_jack, ratio_t, ratio_r, k, dof, mv_t, mv_r, np.maximum(mv_t / s_t, mv_r / s_r), idx, share)
+    stab = Stability(n, C_jack, ratio_t, ratio_r, spread, k, dof, mv_t, mv_r, np.maximum(mv_t / s_t, mv_r / s_r), idx, share)
     return out, stab
