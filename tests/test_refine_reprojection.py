@@ -485,4 +485,6 @@ def test_wrong_pnp_poses_are_readmitted_when_their_corners_agree():
     assert res.views.used.all()
     X0, Y0 = start(scene, 23)
     ref = refine_reprojection(obs, E, CAM, setup, X0, Y0)
-    assert np.all(np.abs(tangent_error(res.X, ref.X)) < 1e-3 * np.sqrt(np.diag(ref.uncertainty.cov_X)))
+    # the same optimum: the Student-t scale's EM step converges linearly, to 1e-3 in the scales, so two starts agree
+    # to well under a percent of sigma
+    assert np.all(np.abs(tangent_error(res.X, ref.X)) < 1e-2 * np.sqrt(np.diag(ref.uncertainty.cov_X)))

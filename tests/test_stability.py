@@ -5,6 +5,8 @@ Ground truth throughout: a linear estimator whose jackknife is exactly unbiased,
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -13,7 +15,7 @@ from handeyecal.diagnose import verdict
 from handeyecal.diagnose.validation import stability_report
 from handeyecal.errors import InvalidInputError
 from handeyecal.refine import Uncertainty, refine_reprojection, tangent_error
-from handeyecal.refine.robust import StudentBlocks, _t_consistency
+from handeyecal.refine.robust import StudentBlocks
 from handeyecal.refine.uncertainty import jackknife_stability
 from handeyecal.se3 import se3_exp
 from test_refine_reprojection import CAM, simulate, start
@@ -107,23 +109,20 @@ def test_jackknife_stability_figures_and_findings(linear_case):
         jackknife_stability(unc, Xf[:2], Yf[:2])
 
 
-def test_student_blocks_core_tail_and_consistency():
+def test_student_blocks_weights_are_the_cost_derivative():
     rows = np.ones(12, bool)
     tb = StudentBlocks(rows, np.repeat([0, 1], 6), 2, 4.0)
-    k = float(stats.chi2.ppf(0.9, 6))
-    rs = np.r_[np.full(6, 0.5), np.full(6, 3.0)]  # q = 1.5 (core) and 54 (tail)
+    rs = np.r_[np.full(6, 0.5), np.full(6, 3.0)]  # q = 1.5 and 54
     q = tb.mahalanobis2(rs)
     np.testing.assert_allclose(q, [1.5, 54.0])
-    np.testing.assert_allclose(tb.weights(q), [1.0, (4 + k) / (4 + 54)])
-    # the cost's derivative is the weight (IRLS is the cost's Gauss-Newton), and it is continuous at the knee
+    np.testing.assert_allclose(tb.weights(q), [10 / 5.5, 10 / 58])
+    np.testing.assert_allclose(tb.relative_weights(q), [1.0, 10 / 58])
+    # the cost's derivative is the weight (IRLS is the cost's Gauss-Newton), and the cost is q for small q
     h = 1e-6
-    for qq in (1.5, k, 54.0):
+    for qq in (1.5, 54.0):
         d = (tb.rho(np.array([qq + h, qq + h])) - tb.rho(np.array([qq - h, qq - h]))) / (2 * h)
-        np.testing.assert_allclose(d, tb.weights(np.array([qq, qq])), rtol=1e-5)
-    # consistency: the weighted sum of squares of Gaussian blocks, against sampling
-    z = np.random.default_rng(6).chisquare(6, 400_000)
-    sampled = np.mean(z * np.minimum(1.0, (4 + k) / (4 + z))) / 6
-    assert _t_consistency(6, 4.0, k, 1.0) == pytest.approx(sampled, rel=3e-3)
+        np.testing.assert_allclose(d, tb.weights(np.array([qq, qq])), rtol=1e-6)
+    np.testing.assert_allclose(tb.rho(np.array([1e-8, 1e-8])), [1e-8 * 10 / 4] * 2, rtol=1e-6)
     with pytest.raises(InvalidInputError):
         StudentBlocks(rows, np.repeat([0, 1], 6), 2, 0.0)
 
@@ -144,7 +143,7 @@ def test_a_view_a_little_off_moves_the_result_a_little():
         assert 0.0 < res.views.weight[3] <= 1.0
     res = refine_reprojection(obs, E, CAM, setup, X0, Y0)
     sig = np.sqrt(np.diag(res.uncertainty.cov_X))
-    steps = [np.max(np.abs(tangent_error(a, b)) / sig) for a, b in zip(moves[:-1], moves[1:], strict=True)]
+    steps = [np.max(np.abs(tangent_error(a, b)) / sig) for a, b in itertools.pairwise(moves)]
     assert max(steps) < 0.5, steps  # no jump between neighbouring sizes of the error
     assert np.all(np.abs(tangent_error(moves[-1], scene.X)) < 5 * sig)
 

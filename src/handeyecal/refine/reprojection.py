@@ -609,7 +609,8 @@ class _AdjustState:
 class _Whitened:
     """Residuals, weights, gradient and per-group normal blocks at one point, for given noise scales."""
 
-    def __init__(self, eng: _Engine, r: Array, Jg: Array, Jl: Array | None, scales: Array) -> None:
+    def __init__(self, eng: _Engine, r: Array, Jg: Array, Jl: Array | None, scales: Array,
+                 cap_t: bool = False) -> None:
         inv_s = 1.0 / scales[eng.group]
         self.rs = r * inv_s
         Jgs = Jg * inv_s[:, None]
@@ -621,7 +622,7 @@ class _Whitened:
             tb = eng.t_blocks
             q = tb.mahalanobis2(self.rs)
             self.view_weight = tb.weights(q)
-            self.w[tb.rows] = self.view_weight[tb.view]
+            self.w[tb.rows] = (np.minimum(self.view_weight, 1.0) if cap_t else self.view_weight)[tb.view]
             rho[tb.rows] = 0.0
             self.cost = float(np.sum(rho) + np.sum(tb.rho(q)))
         else:
@@ -668,9 +669,8 @@ class _Engine:
         num = np.zeros(self.G)
         for g in range(self.G):
             s = self.sel[g]
-            if self.t_group[g]:  # the weighted sum of squares, unbiased for Gaussian blocks
-                num[g] = float(np.sum(wh.w[s] * wh.rs[s] ** 2)) / self.t_blocks.consistency(
-                    np.sqrt(max(red[g], 1e-9) / self.n_per_group[g]))
+            if self.t_group[g]:  # EM for the Student-t scale: the weighted sum of squares
+                num[g] = float(np.sum(wh.w[s] * wh.rs[s] ** 2))
             elif self.robust_group[g]:
                 num[g] = float(np.sum(self.loss.scale_terms(wh.rs[s]))) / self.loss.kappa(
                     np.sqrt(max(red[g], 1e-9) / self.n_per_group[g]))
@@ -693,6 +693,10 @@ class _Engine:
             step = forstner
         if not (np.all(np.isfinite(step)) and np.all(np.sign(step) == np.sign(forstner))):
             step = forstner
+        # Student-t groups: their weights move with the scale, which the score above ignores (it cycles between
+        # two values where the group is weakly determined); the EM step is the monotone fixed-point update
+        t = self.t_group[idx]
+        step[t] = forstner[t]
         step = np.clip(step, -1.0, 1.0)
         new[idx] = np.maximum(scales[idx] * np.exp(0.5 * step), floors[idx])
         return new, red
@@ -826,7 +830,15 @@ def _adjust(
         _, red = eng.vce(wh, scales, estimate, floors, cov)
     else:
         red = np.array([eng.n_per_group[g] - cov.trace_with(wh.blocks[g]) for g in range(eng.G)])
-    return _AdjustState(x, scales, cov, red, wh.w, wh.rs, it + 1, nfev, converged, wh.blocks, estimate.copy(),
+    blocks = wh.blocks
+    if t_blocks is not None:
+        # The reported covariance counts a view's robot pose for at most what the Gaussian model with the same
+        # scale would: the t's IRLS weights exceed 1 for views that fit better than typical ((nu + p) / nu at a
+        # perfect fit), which is not information (with Gaussian noise the 95 % region covered 87 % of 60 seeds
+        # with them, 93 % with this cap; tests/test_uncertainty.py).
+        wc = _Whitened(eng, r, Jg, Jl, scales, cap_t=True)
+        cov, blocks = marginal_covariance(wc.N, param_names), wc.blocks
+    return _AdjustState(x, scales, cov, red, wh.w, wh.rs, it + 1, nfev, converged, blocks, estimate.copy(),
                         wh.view_weight)
 
 
@@ -1456,8 +1468,9 @@ def refine_reprojection(
         Degrees of freedom of the Student-t model of each view's robot pose error (its 6 prior components as
         one block, :class:`~handeyecal.refine.robust.StudentBlocks`): a view whose image disagrees with its robot
         pose is down-weighted smoothly (``views.weight``), and the view test only excludes gross errors (a flange
-        correction of ``GROSS_ROBOT_ERROR`` or more, 1 deg / 10 mm, with a failed innovation test). ``None``:
-        Gaussian prior (with ``robust_loss`` on its components) and views excluded by the test at ``alpha``.
+        correction of ``GROSS_ROBOT_ERROR`` or more, 1 deg / 10 mm, with a failed innovation test). ``None`` (and
+        ``robust_loss=None``, the plain Gaussian model): Gaussian prior (with ``robust_loss`` on its components)
+        and views excluded by the test at ``alpha``.
 
     Returns
     -------
@@ -1590,7 +1603,7 @@ def refine_reprojection(
                                    kin.subset(idx) if kin is not None else None, dq_est)
         robust_rows = model.corner_rows | (loss is not None)  # the prior rows are robust too
         t_blocks = None
-        if view_dof is not None and robot_free:  # each view's 6 flange prior rows: one Student-t block
+        if view_dof is not None and robot_free and loss is not None:  # each view's flange prior: one t block
             t_rows = np.zeros(model.m, bool)
             t_rows[2 * model.M : 2 * model.M + 6 * model.nv] = True
             t_blocks = StudentBlocks(t_rows, np.repeat(np.arange(model.nv), 6), model.nv, float(view_dof))
@@ -1644,7 +1657,7 @@ def refine_reprojection(
     n_out = np.bincount(obs.view[~corner_ok], minlength=n)[:n].astype(np.intp)
     weight = active.astype(float)
     if state.view_weight is not None:
-        weight[active] = np.minimum(state.view_weight, 1.0)
+        weight[active] = np.minimum(state.view_weight, 1.0)  # relative to a view that fits as the noise says
     views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons), alpha, n_out,
                             weight)
 

@@ -136,32 +136,22 @@ class RobustLoss:
         return self.rho(z)[1]
 
 
-@lru_cache(maxsize=512)
-def _t_consistency(p: int, nu: float, knee: float, s: float) -> float:
-    """``E[w(q) q] / E[q]`` for ``q = s² chi²_p`` and the weights of :class:`StudentBlocks`: the factor by which the
-    weighted sum of squares of Gaussian blocks falls short of the plain one (it keeps the scale estimate unbiased
-    when the noise is Gaussian)."""
-    s2 = s * s
-    core = p * s2 * stats.chi2.cdf(knee / s2, p + 2)  # E[q; q < k]: q f_p(q) = p f_(p+2)(q) for chi-square densities
-    dist = stats.chi2(p, scale=s2)
-    tail, _ = integrate.quad(lambda q: q * (nu + knee) / (nu + q) * dist.pdf(q), knee, np.inf, limit=200)
-    return float((core + tail) / (p * s2))
-
-
 @dataclass(frozen=True)
 class StudentBlocks:
-    """Blocks of whitened residual rows with a Gaussian core and Student-t tails: one block per view.
+    """Blocks of whitened residual rows with a multivariate Student-t noise model: one block per view.
 
     A block of p rows (a view's flange pose correction: 3 rotation and 3 translation components, each divided by
-    its noise scale) with squared length ``q`` costs ``q`` up to the knee ``k`` (the chi-square ``knee_level``
-    quantile with p dof) and ``k + (nu + k) log((nu + q) / (nu + k))`` beyond, the tail of a multivariate
-    Student-t with ``nu`` degrees of freedom; the IRLS weight on all its rows is ``min(1, (nu + k) / (nu + q))``.
-    A view whose robot pose disagrees with its image more than the noise explains is down-weighted smoothly, in
-    proportion to how far off it is, instead of being in or out at a significance level: adding or removing a view
-    that is a little off moves the result a little. Views as good as the noise says keep weight 1, so with
-    Gaussian noise the estimate and its covariance are those of the Gaussian model (the core makes the difference
-    to a plain t, whose weights ``(nu + p) / (nu + q)`` exceed 1 near q = 0 and overstate the information). The
-    scale is estimated from the weighted sum of squares with the consistency factor :func:`_t_consistency`.
+    its noise scale) with squared length ``q`` has the negative log-likelihood ``(nu + p) log(1 + q / nu)`` up to
+    constants, and the IRLS weight ``w = (nu + p) / (nu + q)`` on all its rows. So a view whose robot pose
+    disagrees with its image more than the noise explains is down-weighted smoothly, in proportion to how far off
+    it is, instead of being in or out at a significance level: adding or removing a view that is a little off moves
+    the result a little. With the scale estimated by the EM update ``s² <- sum w r² / redundancy`` the model is the
+    multivariate t with ``nu`` degrees of freedom (Lange, Little & Taylor 1989); ``nu -> inf`` is the Gaussian.
+
+    A Gaussian core (weight 1 up to a chi-square quantile, the t's tail beyond) was tried and rejected: with its
+    scale made consistent for Gaussian blocks, the views that are a little off inflate the scale instead of losing
+    weight, and held-out views of the public datasets were predicted worse (pumpkin 1.17 px against 0.73 px for
+    the plain t, ViSP eye-to-hand 8.1 against 7.3; ``benchmarks/realdata_loo.py``).
 
     Attributes
     ----------
@@ -171,52 +161,39 @@ class StudentBlocks:
         Block (view) of each of those rows, in row order.
     n_blocks : int
     nu : float
-        Degrees of freedom of the tail (> 0).
-    knee_level : float
-        Chi-square probability of the knee (0 < level < 1).
+        Degrees of freedom (> 0).
     """
 
     rows: NDArray[np.bool_]
     view: NDArray[np.intp]
     n_blocks: int
     nu: float
-    knee_level: float = 0.9
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.nu) and self.nu > 0):
             raise InvalidInputError(f"view_dof: expected a positive number of degrees of freedom, got {self.nu!r}")
-        if not 0.0 < self.knee_level < 1.0:
-            raise InvalidInputError(f"knee_level: expected a probability in (0, 1), got {self.knee_level!r}")
 
     @property
     def dim(self) -> Array:
         """Rows per block (n_blocks,)."""
         return np.bincount(self.view, minlength=self.n_blocks).astype(float)
 
-    @property
-    def knee(self) -> Array:
-        """Squared length (n_blocks,) where the tail starts."""
-        return stats.chi2.ppf(self.knee_level, np.maximum(self.dim, 1.0))
-
     def mahalanobis2(self, rs: Array) -> Array:
         """Squared length ``q`` (n_blocks,) of each block of the whitened residuals ``rs`` (m,)."""
         return np.bincount(self.view, weights=rs[self.rows] ** 2, minlength=self.n_blocks)
 
     def weights(self, q: Array) -> Array:
-        """IRLS weights (n_blocks,) ``min(1, (nu + k) / (nu + q))``."""
-        k = self.knee
-        return np.minimum(1.0, (self.nu + k) / (self.nu + q))
+        """IRLS weights (n_blocks,) ``(nu + p) / (nu + q)``."""
+        return (self.nu + self.dim) / (self.nu + q)
+
+    def relative_weights(self, q: Array) -> Array:
+        """Weights (n_blocks,) relative to a block of typical size (q = p, weight 1), capped at 1: what a view's
+        robot pose counts for against one that fits as well as the noise says."""
+        return np.minimum(1.0, self.weights(q))
 
     def rho(self, q: Array) -> Array:
-        """Cost of each block (n_blocks,): q in the core, the t's log tail beyond the knee."""
-        k = self.knee
-        return np.where(q <= k, q, k + (self.nu + k) * np.log((self.nu + np.maximum(q, k)) / (self.nu + k)))
-
-    def consistency(self, s: float) -> float:
-        """:func:`_t_consistency` for these blocks (all of one size) at residual spread ``s`` (noise sigmas)."""
-        p = int(round(float(np.median(self.dim))))
-        k = float(stats.chi2.ppf(self.knee_level, p))
-        return _t_consistency(p, float(self.nu), k, float(np.clip(round(float(s), 3), 0.05, 1.0)))
+        """Cost of each block (n_blocks,), ``(nu + p) log(1 + q / nu)``."""
+        return (self.nu + self.dim) * np.log1p(q / self.nu)
 
 
 def masked_rho(loss: RobustLoss | None, robust_rows: NDArray[np.bool_]) -> Callable[[Array], Array] | str:

@@ -834,5 +834,6 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
     s_r = np.rad2deg(np.sqrt(np.trace(C[:3, :3]) * k))
     q = np.einsum("ki,ij,kj->k", d[:, :6], Ci, d[:, :6])
     share = q / q.sum() if q.sum() > 0 else np.full(n, 1.0 / n)
-    stab = Stability(n, C_jack, ratio_t, ratio_r, spread, k, dof, mv_t, mv_r, np.maximum(mv_t / s_t, mv_r / s_r), idx, share)
+    stab = Stability(n, C_jack, ratio_t, ratio_r, spread, k, dof, mv_t, mv_r, np.maximum(mv_t / s_t, mv_r / s_r),
+                     idx, share)
     return out, stab
