@@ -105,7 +105,8 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         for reason in verdict.get("reasons", [])[:3]:
             con.print(f"                    - {reason}")
     findings = [f for f in (data.get("checks") or {}).get("findings", []) if f["severity"] in ("error", "warning")]
-    for src in ((data.get("validation") or {}).get("loo") or {}, (data.get("validation") or {}).get("agreement") or {}):
+    val = data.get("validation") or {}
+    for src in (val.get("loo") or {}, val.get("agreement") or {}, val.get("stability") or {}):
         findings += [f for f in src.get("findings", []) if f["severity"] in ("error", "warning")]
     for f in findings:
         views = f" (views {', '.join(map(str, f['views']))})" if f.get("views") else ""
@@ -125,8 +126,16 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
     unc = (data.get("uncertainty") or {}).get(he["name"])
     if unc:
         st, sr = unc["sigma_translation_mm"], unc["sigma_rotation_deg"]
+        src = (data.get("uncertainty") or {}).get("source", "noise model")
         con.print(f"  1-sigma           rotation {sr[0]:.3f} {sr[1]:.3f} {sr[2]:.3f} deg, "
-                  f"translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (per axis)")
+                  f"translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (per axis; {src})")
+    stab = val.get("stability")
+    if stab:
+        mv = stab["largest_move"]
+        name = next((v["image"] for v in data["views"] if v["index"] == mv["view"]), f"view {mv['view']}")
+        con.print(f"  stability         one view left out moves it at most {mv['translation_mm']:.2f} mm / "
+                  f"{mv['rotation_deg']:.3f} deg ({mv['sigma']:.2f} sigma, without {name}); jackknife "
+                  f"{stab['jackknife_over_model_sigma']['translation']:.2f}x the noise model's sigma")
     for pt in (data.get("uncertainty") or {}).get("points", []):
         xyz = " ".join(f"{v:g}" for v in pt["point_m"])
         con.print(f"  point error       ({xyz}) m in {pt['given_frame']}: {pt['sigma_radial_mm']:.2f} mm RMS, "

@@ -410,6 +410,7 @@ _SKIP = {
     "loo": _LOO_PER_VIEW,
     "consistency": ("rotation_deviation_deg", "translation_deviation_mm"),
     "agreement": ("X_by_method", "findings"),
+    "stability": ("move_sigma", "views", "findings"),
 }
 
 
@@ -480,6 +481,7 @@ _VALIDATION_TITLES = {
     "loo": "Leave-one-view-out prediction (per view: see the views)",
     "consistency": "Consistency of the fixed transform over the views",
     "agreement": "Agreement of the closed-form solvers",
+    "stability": "Stability over the views (jackknife: each view left out in turn)",
 }
 
 
