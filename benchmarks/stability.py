@@ -41,10 +41,15 @@ the full run's.
 
 **Simulated datasets** where the truth is known: ``handeyecal.simulate.render_dataset`` on a UR5e
 (``robot="ur5e"``) whose true arm differs from the nominal model the controller reports with by systematic DH
-errors drawn per seed (``KinematicErrors``: every link length ``a`` and offset ``d`` off by N(0, ``--dh-mm``),
-0.3 mm by default, every joint zero by N(0, ``--theta-deg``), 0.03 deg), plus the usual small i.i.d. pose noise
-(0.01 deg / 0.05 mm, ``noise_preset("low")``). The calibration is given NO joint angles: the systematic error is
-unmodelled. Two levels (``--level``):
+errors drawn per seed (``KinematicErrors``: the link lengths ``a`` of joints 1-5 and the offsets ``d`` of joints
+2-5 off by N(0, ``--dh-mm``), 0.3 mm by default, the zeros of joints 2-5 by N(0, ``--theta-deg``), 0.03 deg), plus
+the usual small i.i.d. pose noise (0.01 deg / 0.05 mm, ``noise_preset("low")``). The calibration is given NO joint
+angles: the systematic error is unmodelled. The other DH parameters stay exact because their error is a constant
+transform: every parameter of joint 6 moves the flange by a fixed ``T_ee_true = T_ee_nominal @ D`` (checked
+numerically to 1e-16), d and theta of joint 1 the base by a fixed ``D @ T_base``; data cannot tell them from X or
+Y, and the X the nominal model needs is then ``D @ X``, not the true one (eye-in-hand; the base's for X
+eye-to-hand), so drawing them would score an estimator against a truth no data determines. Two levels
+(``--level``):
 
 - ``images`` (what the issue asks for): ``write_dataset`` writes the folder and its ``config.yaml`` (checked to
   have no ``joints`` block); the pipeline runs on it as above (detection, PnP, the whole estimator, verdict).
@@ -378,11 +383,13 @@ def real_datasets(names: list[str], folds_table: bool) -> None:
             if f.X is None:
                 print(f"- without {f.name}: the run failed: {f.error}")
             else:
+                what = []
                 if f.verdict != res.verdict:
-                    print(f"- without {f.name}: verdict {res.verdict} -> {f.verdict}")
+                    what.append(f"verdict {res.verdict} -> {f.verdict}")
                 if set(f.excluded) != set(res.excluded) - {f.name}:
-                    print(f"- without {f.name}: excluded {', '.join(f.excluded) or 'none'} (full run: "
-                          f"{', '.join(res.excluded) or 'none'})")
+                    what.append(f"excluded {', '.join(f.excluded) or 'none'}")
+                if what:
+                    print(f"- without {f.name}: {'; '.join(what)}")
         if folds_table and res.jack is not None:
             print("\n| view left out | used | move, translation [sigma] | rotation [sigma] | verdict |")
             print("|---|---|---|---|---|")
@@ -398,15 +405,17 @@ def real_datasets(names: list[str], folds_table: bool) -> None:
 # simulated datasets with unmodelled systematic robot error
 # ----------------------------------------------------------------------------------------------------------------
 def systematic_errors(seed: int, dh_mm: float, theta_deg: float):
-    """The true arm's DH errors of one seed: every a and d off by N(0, dh_mm), every joint zero by N(0, theta_deg)."""
+    """The true arm's DH errors of one seed: a of joints 1-5, d and the joint zeros of joints 2-5 off by
+    N(0, dh_mm) and N(0, theta_deg); the parameters whose error is a constant transform of the flange (all of
+    joint 6's) or of the base (d and theta of joint 1) are left exact (module docstring)."""
     from handeyecal.kinematics import get_robot
     from handeyecal.simulate import KinematicErrors
 
     J = get_robot("ur5e").n_joints
     rng = np.random.default_rng(70_000 + seed)
-    return KinematicErrors(delta_a_mm=tuple(rng.normal(scale=dh_mm, size=J)),
-                           delta_d_mm=tuple(rng.normal(scale=dh_mm, size=J)),
-                           delta_theta_deg=tuple(rng.normal(scale=theta_deg, size=J)))
+    a, d, th = (rng.normal(scale=s, size=J) for s in (dh_mm, dh_mm, theta_deg))
+    a[-1] = d[0] = d[-1] = th[0] = th[-1] = 0.0
+    return KinematicErrors(delta_a_mm=tuple(a), delta_d_mm=tuple(d), delta_theta_deg=tuple(th))
 
 
 def _render(setup: str, seed: int, args):
@@ -485,11 +494,11 @@ def jack_z(X: np.ndarray, X_true: np.ndarray, j: Jackknife) -> tuple[float, floa
 
 def simulated(setups: list[str], levels: list[str], args) -> None:
     print("## Simulated: UR5e with unmodelled systematic DH errors, no joint angles given\n")
-    print(f"{args.views} views per seed; true arm: a, d off by N(0, {args.dh_mm} mm), joint zeros by "
-          f"N(0, {args.theta_deg} deg); reported poses + 0.01 deg / 0.05 mm i.i.d. noise; corners level: "
-          f"{args.sigma_px} px. Errors of X against the truth; sigma = sqrt(trace) of the reported 3x3 block; "
-          f"coverage = truth inside the reported 95 % region (Uncertainty.contains), Clopper-Pearson 95 % interval; "
-          f"jackknife on the first {args.jack_seeds} seeds.\n")
+    print(f"{args.views} views per seed; true arm: a (joints 1-5), d (2-5) off by N(0, {args.dh_mm} mm), zeros "
+          f"of joints 2-5 by N(0, {args.theta_deg} deg); reported poses + 0.01 deg / 0.05 mm i.i.d. noise; "
+          f"corners level: {args.sigma_px} px. Errors of X against the truth; sigma = sqrt(trace) of the reported "
+          "3x3 block; coverage = truth inside the reported 95 % region (Uncertainty.contains), Clopper-Pearson 95 % "
+          f"interval; jackknife on the first {args.jack_seeds} seeds.\n")
     table, goals = [], []
     for setup in setups:
         for level in levels:
@@ -555,7 +564,7 @@ def main() -> int:
     ap.add_argument("--level", choices=["images", "corners", "both"], default="images",
                     help="simulated level: rendered images through the pipeline, or exact corners + noise")
     ap.add_argument("--views", type=int, default=15)
-    ap.add_argument("--dh-mm", type=float, default=0.3, help="one-sigma error of every DH a and d, mm")
+    ap.add_argument("--dh-mm", type=float, default=0.3, help="one-sigma error of the DH a and d, mm")
     ap.add_argument("--theta-deg", type=float, default=0.03, help="one-sigma joint zero-offset error, deg")
     ap.add_argument("--sigma-px", type=float, default=0.02, help="corner noise of the corners level, px")
     ap.add_argument("--folds-table", action="store_true", help="print every fold of every real dataset")
