@@ -346,6 +346,7 @@ def real_datasets(names: list[str], folds_table: bool) -> None:
         with tempfile.TemporaryDirectory() as tmp:
             cfg = realdata.dataset_config(name, Path(tmp))
             res = pipeline_jackknife(cfg, Path(tmp) / "cache")
+        print(f"- {name}: the full run and {len(res.folds)} folds in {res.seconds:.0f} s", flush=True)
         rows.append((name, res))
         details.append((name, res))
     print()
