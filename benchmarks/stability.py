@@ -37,7 +37,8 @@ Figures (frames and units: ``docs/conventions.md``; X is ``T_ee_cam`` eye-in-han
 
 Goals (PASS/FAIL, per dataset): both ratios in [0.67, 1.5]; largest move (translation and rotation) <= 1.5 sigma.
 The verdict of the full run is printed, and every fold whose verdict or whose set of excluded views differs from
-the full run's.
+the full run's. ``--no-joint-offsets`` runs the datasets that record joint angles (the Franka set) with
+``refine.joint_offsets: false``, as before the joint-offset model existed.
 
 **Simulated datasets** where the truth is known: ``handeyecal.simulate.render_dataset`` on a UR5e
 (``robot="ur5e"``) whose true arm differs from the nominal model the controller reports with by systematic DH
@@ -332,7 +333,7 @@ def pipeline_jackknife(config_path: Path, cache_dir: Path, folds: bool = True) -
 # ----------------------------------------------------------------------------------------------------------------
 # real datasets
 # ----------------------------------------------------------------------------------------------------------------
-def real_datasets(names: list[str], folds_table: bool) -> None:
+def real_datasets(names: list[str], folds_table: bool, joint_offsets: bool = True) -> None:
     print("## Real datasets: jackknife over views through the pipeline (handeyecal calibrate)\n")
     print(f"Datasets under {realdata.DATASETS_DIR.resolve()}. Ratio = jackknife / reported one-sigma "
           "(sqrt(trace) of the 3x3 blocks; translation = X's origin); move = largest |X_i - X_full| over the "
@@ -344,7 +345,9 @@ def real_datasets(names: list[str], folds_table: bool) -> None:
             print(f"- {name}: dataset not found under {realdata.DATASETS_DIR.resolve()}, skipped")
             continue
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = realdata.dataset_config(name, Path(tmp))
+            top = None if joint_offsets or "joints" not in realdata.DATASETS[name][1] else {
+                "refine": {"joint_offsets": False}}
+            cfg = realdata.dataset_config(name, Path(tmp), top=top)
             res = pipeline_jackknife(cfg, Path(tmp) / "cache")
         print(f"- {name}: the full run and {len(res.folds)} folds in {res.seconds:.0f} s", flush=True)
         rows.append((name, res))
@@ -568,6 +571,8 @@ def main() -> int:
     ap.add_argument("--dh-mm", type=float, default=0.3, help="one-sigma error of the DH a and d, mm")
     ap.add_argument("--theta-deg", type=float, default=0.03, help="one-sigma joint zero-offset error, deg")
     ap.add_argument("--sigma-px", type=float, default=0.02, help="corner noise of the corners level, px")
+    ap.add_argument("--no-joint-offsets", action="store_true",
+                    help="refine.joint_offsets: false for the datasets with a joints block (the Franka set)")
     ap.add_argument("--folds-table", action="store_true", help="print every fold of every real dataset")
     ap.add_argument("--quick", action="store_true", help="4 seeds, 1 jackknifed (a smoke run)")
     ap.add_argument("--no-real", action="store_true")
@@ -581,7 +586,7 @@ def main() -> int:
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     t0 = time.perf_counter()
     if not args.no_real:
-        real_datasets(args.datasets, args.folds_table)
+        real_datasets(args.datasets, args.folds_table, not args.no_joint_offsets)
     if not args.no_sim:
         setups = ["eye_in_hand", "eye_to_hand"] if args.setup == "both" else [args.setup]
         levels = ["images", "corners"] if args.level == "both" else [args.level]
