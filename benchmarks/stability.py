@@ -373,8 +373,10 @@ def real_datasets(names: list[str], folds_table: bool, joint_offsets: bool = Tru
             ok_ratio = all(RATIO_BAND[0] <= r <= RATIO_BAND[1] for r in (j.ratio_t, j.ratio_r))
             goals.append(f"- {name}: jackknife / reported sigma in [{RATIO_BAND[0]}, {RATIO_BAND[1]}]: translation "
                          f"{j.ratio_t:.2f}, rotation {j.ratio_r:.2f}: {verdict_str(ok_ratio)}; largest one-view move "
-                         f"<= {MAX_MOVE_SIGMA} sigma: translation {j.move_t.max():.2f}, rotation "
-                         f"{j.move_r.max():.2f}: {verdict_str(max(j.move_t.max(), j.move_r.max()) <= MAX_MOVE_SIGMA)}")
+                         f"<= {MAX_MOVE_SIGMA} sigma: translation {j.move_t.max():.2f} (without "
+                         f"{j.names[int(np.argmax(j.move_t))]}), rotation {j.move_r.max():.2f} (without "
+                         f"{j.names[int(np.argmax(j.move_r))]}): "
+                         f"{verdict_str(max(j.move_t.max(), j.move_r.max()) <= MAX_MOVE_SIGMA)}")
         extra = f"; {len(failed)} folds failed" if failed else ""
         print(f"| {name} | {posed} ({used}) | " + " | ".join(cells)
               + f" | {res.verdict} | {len(flips)} of {posed} | {len(moved)} of {posed}{extra} | {res.seconds:.0f} s |")
