@@ -513,6 +513,9 @@ def simulated(setups: list[str], levels: list[str], args) -> None:
             for s in range(args.seeds):
                 fn = sim_images if level == "images" else sim_corners
                 rows.append(fn(setup, s, s < args.jack_seeds, args))
+                r = rows[-1]
+                print(f"  {setup} {level} seed {s}: {r['err_r_deg']:.4f} deg {r['err_t_mm']:.3f} mm, "
+                      f"{r['z_t']:.1f} sigma, inside {r['inside']}", file=sys.stderr, flush=True)
             secs = time.perf_counter() - t0
             inside = [r["inside"] for r in rows]
             k, n = int(np.sum(inside)), len(inside)
