@@ -48,8 +48,9 @@ the usual small i.i.d. pose noise (0.01 deg / 0.05 mm, ``noise_preset("low")``).
 angles: the systematic error is unmodelled. The other DH parameters stay exact because their error is a constant
 transform: every parameter of joint 6 moves the flange by a fixed ``T_ee_true = T_ee_nominal @ D`` (checked
 numerically to 1e-16), d and theta of joint 1 the base by a fixed ``D @ T_base``; data cannot tell them from X or
-Y, and the X the nominal model needs is then ``D @ X``, not the true one (eye-in-hand; the base's for X
-eye-to-hand), so drawing them would score an estimator against a truth no data determines. Two levels
+Y, and the X the nominal model needs is then not the true one (eye-in-hand ``D @ X`` with joint 6's D;
+eye-to-hand, X = ``T_base_cam``, joint 1's), so drawing them would score an estimator against a truth no data
+determines. ``--dh-mm 0 --theta-deg 0`` is the control: a perfect arm, where the model holds. Two levels
 (``--level``):
 
 - ``images`` (what the issue asks for): ``write_dataset`` writes the folder and its ``config.yaml`` (checked to
