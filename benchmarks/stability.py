@@ -72,6 +72,16 @@ error / jackknife sigma. Goal: coverage 90-99 %: PASS when the interval meets [9
 count rules the band out); the median jackknife ratios against [0.67, 1.5].
 
 Tables are Markdown. The exit code is 0 (a benchmark); the PASS/FAIL lines say whether each goal is met.
+
+Baseline (2026-12-18, the code of be084fb): jackknife / reported sigma, translation / rotation, and the largest
+one-view move: pumpkin 5.83 / 4.76, 3.64 sigma (8 of 16 folds turn "usable" into "do not use", each by undoing the
+exclusion of views 5-8); ViSP 2023 1.83 / 1.47, 1.23 sigma; Franka 1.57 / 2.50, 1.66 sigma (1.14 / 1.37, 0.99 sigma
+with ``--no-joint-offsets``, the issue's figures); leo038 10.2 / 8.1, 10.2 sigma (without images16.jpg); ViSP
+eye-in-hand 1.90 / 1.47, 1.33 sigma; ViSP eye-to-hand 2.48 / 1.42, 1.87 sigma. Simulated, 0.3 mm / 0.03 deg DH
+errors: coverage eye-in-hand 3/12 (images), 7/16 (corners), eye-to-hand 0/12, 0/16, the truth 3.6-9x the reported
+origin sigma (RMS), verdict "good" in 20 of 24 image-level seeds; the jackknife ratio stays 0.8-1.4 there (the
+systematic error moves X the same way whatever view is left out). Control (perfect arm, corners): 15/16 in both
+setups, jackknife ratio 1.0-1.2.
 """
 
 from __future__ import annotations
