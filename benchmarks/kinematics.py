@@ -19,9 +19,18 @@ Prints the median error of X (rotation deg, translation mm) per method, the rati
 best OpenCV method and to handeyecal without joints, and how well the offsets are recovered (median absolute error
 and the fraction within the reported 2-sigma).
 
+``--links`` runs the second benchmark, the full DH model (``refine_reprojection(kinematics="dh")``): the true arm's
+link lengths and offsets (``a``, ``d`` of every joint) are off by N(0, ``--link-mm``) (0.3 mm: sub-millimetre
+manufacturing tolerance) and its joint zeros by N(0, ``--offset-deg``); the same seeds are rendered from a perfect
+arm (nominal kinematics, the same planned views). For each method (joint offsets only, full DH) it prints the
+median error of X against the perfect arm's (joint-offset model, the same seeds), and how often the truth lies in
+X's reported 95 % region (6-dof chi-square on the tangent error), with the two-sided 95 % binomial (Clopper-Pearson)
+interval of a calibrated region for that many seeds: an honest coverage lies inside it.
+
 Usage::
 
     python benchmarks/kinematics.py [--seeds 20] [--offset-deg 0.2] [--views 15]
+    python benchmarks/kinematics.py --links [--seeds 20] [--link-mm 0.3] [--offset-deg 0.05]
 """
 
 from __future__ import annotations
@@ -90,13 +99,90 @@ def run(setup: str, seeds: range, offset_deg: float, n_views: int, sigma_px: flo
     return out
 
 
+def coverage_interval(n: int, level: float = 0.95, conf: float = 0.95) -> tuple[int, int]:
+    """Counts k of n seeds inside a calibrated ``level`` region that a two-sided ``conf`` binomial test accepts."""
+    from scipy import stats
+
+    lo = int(stats.binom.ppf((1 - conf) / 2, n, level))
+    hi = int(stats.binom.isf((1 - conf) / 2, n, level))
+    return lo, min(hi + 1, n)
+
+
+def run_links(setup: str, seeds: range, link_mm: float, offset_deg: float, n_views: int, sigma_px: float,
+              modes: tuple[str, ...]) -> dict[str, dict[str, np.ndarray]]:
+    """Per arm ("true", "perfect") and method: X errors (rotation deg, translation mm) and the 6-dof chi-square
+    statistic of X's tangent error under its reported covariance, over the seeds."""
+    import inspect
+
+    from handeyecal.refine import CornerObservations, refine_reprojection, tangent_error
+    from handeyecal.simulate import KinematicErrors, NoiseModel
+    from handeyecal.simulate.dataset import render_dataset
+
+    has_dh = "kinematics" in inspect.signature(refine_reprojection).parameters
+    out: dict[str, dict[str, list]] = {}
+    for seed in seeds:
+        rng = np.random.default_rng(20_000 + seed)
+        kin_err = KinematicErrors(delta_a_mm=tuple(rng.normal(scale=link_mm, size=6)),
+                                  delta_d_mm=tuple(rng.normal(scale=link_mm, size=6)),
+                                  delta_theta_deg=tuple(rng.normal(scale=offset_deg, size=6)))
+        for arm, kinematics in (("true", kin_err), ("perfect", KinematicErrors())):
+            data = render_dataset(setup=setup, n_views=n_views, seed=seed, robot="ur5e", kinematics=kinematics,
+                                  noise=NoiseModel(robot_rot_deg=0.005, robot_trans_mm=0.02))
+            noise_rng = np.random.default_rng(seed)
+            uv = [u + noise_rng.normal(scale=sigma_px, size=u.shape) for u in data.point_uv]
+            obs = CornerObservations.from_views(data.point_ids, uv, data.target.object_points())
+            E, q, X_true = data.T_base_ee_reported, data.q_reported, data.scene.X
+            for mode in modes:
+                if mode == "dh" and not has_dh:
+                    continue
+                extra = {"kinematics": mode} if has_dh else {}
+                res = refine_reprojection(obs, E, data.camera, setup, T_cam_target=data.scene.T_cam_target,
+                                          joints=q, robot="ur5e", **extra)
+                e = tangent_error(res.X, X_true)
+                chi2 = float(e @ np.linalg.solve(res.uncertainty.cov_X, e))
+                row = out.setdefault(f"{arm}/{mode}", {"err": [], "chi2": []})
+                row["err"].append(x_errors(res.X, X_true))
+                row["chi2"].append(chi2)
+    return {k: {kk: np.array(vv) for kk, vv in v.items()} for k, v in out.items()}
+
+
+def main_links(args: argparse.Namespace) -> int:
+    from scipy import stats
+
+    modes = ("offsets", "dh")
+    cut = float(stats.chi2.ppf(0.95, 6))
+    print(f"UR5e, link a and d off by N(0, {args.link_mm} mm), joint zeros by N(0, {args.offset_deg} deg), "
+          f"{args.views} views, {args.sigma_px} px, robot noise 0.005 deg / 0.02 mm, {args.seeds} seeds, joints "
+          "given; median error of X: rotation [deg] / translation [mm]; coverage of X's 95 % region")
+    lo, hi = coverage_interval(args.seeds)
+    print(f"honest coverage for {args.seeds} seeds (two-sided 95 % binomial): {lo}-{hi} of {args.seeds}")
+    for setup in ("eye_in_hand", "eye_to_hand"):
+        t0 = time.perf_counter()
+        res = run_links(setup, range(args.seeds), args.link_mm, args.offset_deg, args.views, args.sigma_px, modes)
+        print(f"\n{setup} ({time.perf_counter() - t0:.0f} s)")
+        ref = np.median(res["perfect/offsets"]["err"], axis=0)
+        for key, r in res.items():
+            med = np.median(r["err"], axis=0)
+            inside = int(np.sum(r["chi2"] <= cut))
+            ok = "honest" if lo <= inside <= hi else "NOT honest"
+            print(f"  {key:16s} {med[0]:8.4f} deg {med[1]:8.3f} mm   / perfect arm: rotation {med[0] / ref[0]:6.2f}, "
+                  f"translation {med[1] / ref[1]:6.2f}   in 95 % region {inside:2d}/{r['chi2'].size} ({ok})")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--offset-deg", type=float, default=0.2)
     ap.add_argument("--views", type=int, default=15)
     ap.add_argument("--sigma-px", type=float, default=0.2)
+    ap.add_argument("--links", action="store_true", help="the full DH benchmark (link length and offset errors)")
+    ap.add_argument("--link-mm", type=float, default=0.3)
     args = ap.parse_args()
+    if args.links:
+        if "--offset-deg" not in sys.argv:
+            args.offset_deg = 0.05
+        return main_links(args)
     verify_opencv_mappings()
     print(f"UR5e, joints 2-5 offset by N(0, {args.offset_deg} deg), {args.views} views, {args.sigma_px} px, "
           f"{args.seeds} seeds; median error of X: rotation [deg] / translation [mm]")
