@@ -26,7 +26,13 @@ from .se3 import as_transforms, invert, so3_log
 
 Array = NDArray[np.float64]
 
-__all__ = ["PANDA", "ROBOTS", "UR5E", "UR10E", "DHRobot", "get_robot", "offset_flange_poses"]
+__all__ = ["DH_PARAMETERS", "PANDA", "ROBOTS", "UR5E", "UR10E", "DHRobot", "get_robot", "offset_flange_poses"]
+
+#: The DH parameters of a joint, in the order of :meth:`DHRobot.dh_twists` and :meth:`DHRobot.with_dh_delta`
+#: (type-major: the J joint offsets first, then the J link offsets d, the J lengths a, the J twists alpha).
+DH_PARAMETERS = ("offset", "d", "a", "alpha")
+#: Unit twists ``(omega, v)`` of the elementary transform each parameter enters: Rz, Tz, Tx, Rx.
+_UNIT_TWIST = {"offset": (2, 0), "d": (2, 1), "a": (0, 1), "alpha": (0, 0)}  # (axis, 0 rotation / 1 translation)
 
 
 @dataclass(frozen=True)
@@ -116,21 +122,27 @@ class DHRobot:
         T = self._chain(q)[0]
         return T[0] if single else T
 
-    def _chain(self, q: Array) -> tuple[Array, list[Array]]:
+    def _chain(self, q: Array, all_frames: bool = False) -> tuple[Array, list]:
         """Flange poses (N, 4, 4) and, per joint j, the frame ``F_j`` (N, 4, 4) whose z axis is joint j's axis
-        (after its rotation), so that ``T_base_ee = F_j @ S_j`` with S_j not depending on joint j."""
+        (after its rotation), so that ``T_base_ee = F_j @ S_j`` with S_j not depending on joint j.
+
+        With ``all_frames``, per joint a dict from each DH parameter's name to the chain up to and including the
+        elementary transform it enters (N, 4, 4) instead."""
         T = np.broadcast_to(np.eye(4), (q.shape[0], 4, 4)).copy()
-        frames = []
+        frames: list = []
         for i in range(self.n_joints):
             th = q[:, i] + self.theta_offset[i]
             if self.convention == "standard":  # Rz(theta) Tz(d) Tx(a) Rx(alpha)
-                T = T @ _rot_z(th)
-                frames.append(T)
-                T = T @ _trans_z(self.d[i]) @ _trans_x(self.a[i]) @ _rot_x(self.alpha[i])
+                steps = (("offset", _rot_z(th)), ("d", _trans_z(self.d[i])), ("a", _trans_x(self.a[i])),
+                         ("alpha", _rot_x(self.alpha[i])))
             else:  # Rx(alpha) Tx(a) Rz(theta) Tz(d)
-                T = T @ (_rot_x(self.alpha[i]) @ _trans_x(self.a[i])) @ _rot_z(th)
-                frames.append(T)
-                T = T @ _trans_z(self.d[i])
+                steps = (("alpha", _rot_x(self.alpha[i])), ("a", _trans_x(self.a[i])), ("offset", _rot_z(th)),
+                         ("d", _trans_z(self.d[i])))
+            seen = {}
+            for name, G in steps:
+                T = T @ G
+                seen[name] = T
+            frames.append(seen if all_frames else seen["offset"])
         if self.flange_d:
             T = T @ _trans_z(self.flange_d)
         return T, frames
@@ -166,6 +178,62 @@ class DHRobot:
             K[:, :3, j] = w
             K[:, 3:, j] = np.cross(S_inv[:, :3, 3], w)  # skew(t) R z
         return T, K
+
+    def dh_parameter_names(self) -> list[str]:
+        """Names of the 4 J DH parameters in :meth:`dh_twists` order: ``joint{j}.offset`` (J of them), then
+        ``joint{j}.d``, ``joint{j}.a``, ``joint{j}.alpha`` (joints numbered from 1)."""
+        return [f"joint{j + 1}.{p}" for p in DH_PARAMETERS for j in range(self.n_joints)]
+
+    def dh_twists(self, q: ArrayLike) -> tuple[Array, Array]:
+        """Flange poses and their derivatives with respect to every DH parameter, as flange-frame twists.
+
+        For a parameter p entering the chain as the elementary transform ``G(p)`` (``Rz`` for the joint offset,
+        ``Tz`` for d, ``Tx`` for a, ``Rx`` for alpha), ``G(p + h) = G(p) exp(h xi)`` with xi the unit twist of that
+        transform, so ``T(p + h) = T exp(h Ad(inv(T) W) xi)`` with W the chain up to and including ``G(p)``.
+        Parameter order as :meth:`dh_parameter_names` (type-major). The joint-offset columns equal
+        :meth:`joint_twists`.
+
+        Parameters
+        ----------
+        q : array_like, shape (N, J)
+            Joint angles, radians.
+
+        Returns
+        -------
+        T_base_ee : ndarray, shape (N, 4, 4)
+            Flange poses, metres.
+        K : ndarray, shape (N, 6, 4 J)
+            Twists ``(omega, v)`` in the flange frame, per radian (offset, alpha) or metre (d, a).
+        """
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        if q.shape[1] != self.n_joints:
+            raise InvalidInputError(f"robot {self.name}: expected {self.n_joints} joint angles per row, got {q.shape}")
+        T, frames = self._chain(q, all_frames=True)
+        T_inv = invert(T)
+        J = self.n_joints
+        K = np.zeros((q.shape[0], 6, 4 * J))
+        for k, name in enumerate(DH_PARAMETERS):
+            axis, kind = _UNIT_TWIST[name]
+            for j in range(J):
+                B = T_inv @ frames[j][name]  # inv of the chain after G(p)
+                u = B[:, :3, axis]  # R e
+                col = k * J + j
+                if kind == 0:  # rotation: Ad (e, 0) = (R e, t x R e)
+                    K[:, :3, col] = u
+                    K[:, 3:, col] = np.cross(B[:, :3, 3], u)
+                else:  # translation: Ad (0, e) = (0, R e)
+                    K[:, 3:, col] = u
+        return T, K
+
+    def with_dh_delta(self, delta: ArrayLike, name: str | None = None) -> DHRobot:
+        """The arm with all 4 J DH parameters changed by ``delta`` (:meth:`dh_parameter_names` order; radians
+        for the offsets and twists, metres for d and a)."""
+        delta = np.asarray(delta, dtype=np.float64).ravel()
+        J = self.n_joints
+        if delta.size != 4 * J:
+            raise InvalidInputError(f"robot {self.name}: expected {4 * J} DH deltas, got {delta.size}")
+        return self.with_errors(delta_theta=delta[:J], delta_d=delta[J : 2 * J], delta_a=delta[2 * J : 3 * J],
+                                delta_alpha=delta[3 * J :], name=name or self.name)
 
     def _fk_one(self, q: Array) -> Array:
         """Forward kinematics of one configuration (J,) -> (4, 4), without validation (the IK's inner loop)."""

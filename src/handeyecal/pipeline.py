@@ -25,6 +25,7 @@ from ._version import __version__
 from .camera import CameraModel
 from .errors import DataError, DegenerateDataError
 from .io.config import (
+    DEFAULT_KINEMATICS,
     CalibrationConfig,
     load_covariance_table,
     load_joint_table,
@@ -387,16 +388,22 @@ def _kinematics_args(config: CalibrationConfig, joints: Array | None) -> dict[st
     ``calibrate_poses`` for the config: none without joints, or when ``refine.joint_offsets: false``."""
     if joints is None or config.joints is None or not config.refine.get("joint_offsets", True):
         return {}
-    return {"joints": joints, "robot": config.joints.robot}
+    from .refine.kinematic_model import KinematicOptions
+
+    return {"joints": joints, "robot": config.joints.robot,
+            "kinematics": KinematicOptions(**config.refine.get("kinematics", {"model": DEFAULT_KINEMATICS}))}
 
 
 def _kinematic_poses(kin: dict[str, Any], T_base_ee: Array, joints: Array, arm: Any) -> Array:
-    """Recorded flange poses corrected by the offsets of ``result.refinement["kinematics"]`` (every view)."""
+    """Recorded flange poses corrected by the kinematic errors of ``result.refinement["kinematics"]`` (every
+    view): its ``dh_delta`` (every DH parameter), or the joint offsets alone."""
     from .kinematics import offset_flange_poses
 
-    dq = np.deg2rad(np.asarray(kin["joint_offsets_deg"], dtype=np.float64))
-    return offset_flange_poses(T_base_ee, np.asarray(kin["tool"], dtype=np.float64), arm.fk(joints),
-                               arm.fk(joints + dq))
+    if "dh_delta" in kin:
+        moved = arm.with_dh_delta(np.asarray(kin["dh_delta"], dtype=np.float64)).fk(joints)
+    else:
+        moved = arm.fk(joints + np.deg2rad(np.asarray(kin["joint_offsets_deg"], dtype=np.float64)))
+    return offset_flange_poses(T_base_ee, np.asarray(kin["tool"], dtype=np.float64), arm.fk(joints), moved)
 
 
 def _target_scale_start(config: CalibrationConfig, T_base_ee: Array, T_cam_target: Array) -> tuple[float, bool]:

@@ -226,6 +226,7 @@ def calibrate_poses(
     joints: ArrayLike | None = None,
     robot: Any = None,
     cov_cam: ArrayLike | None = None,
+    kinematics: Any = "offsets",
 ) -> HandEyeResult:
     """Hand-eye calibration from pose pairs.
 
@@ -261,6 +262,8 @@ def calibrate_poses(
         With ``method="auto"``: each target pose's covariance, left tangent of ``T_cam_target``
         (:func:`handeyecal.refine.refine_poses`); one common variance factor of them is estimated, and the robot
         noise with it.
+    kinematics : {"offsets", "dh"} or KinematicOptions
+        With ``joints``: which kinematic errors the refinement estimates (``refine_poses``).
 
     Returns
     -------
@@ -334,7 +337,7 @@ def calibrate_poses(
     from .refine import refine_poses
 
     ref = refine_poses(E, C, setup, ransac=True, rng=rng, alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot,
-                       cov_cam=cov_cam)
+                       cov_cam=cov_cam, kinematics=kinematics)
     if ref.joint_offsets is not None:
         A, B = absolute_form(setup, ref.kinematic_flange_poses(E, np.asarray(joints, dtype=np.float64)), C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
@@ -377,7 +380,7 @@ def refinement_summary(ref: Any, start: str) -> dict[str, Any]:
         out["camera_noise"] = {"model": "estimated per camera axis", "components": extra["camera_components"],
                                "sigma_rotation_deg": np.asarray(extra["sigma_cam_rotation_deg"]).tolist(),
                                "sigma_translation_mm": np.asarray(extra["sigma_cam_translation_mm"]).tolist()}
-    if getattr(ref, "joint_offsets", None) is not None:  # the arm and its estimated joint offsets
+    if getattr(ref, "joint_offsets", None) is not None:  # the arm and its estimated kinematic errors
         est = np.isfinite(ref.joint_offsets_sigma)
         out["kinematics"] = {
             "robot": ref.robot.name,
@@ -388,4 +391,7 @@ def refinement_summary(ref: Any, start: str) -> dict[str, Any]:
                                         for v in ref.joint_offsets_sigma],
             "tool": ref.tool.tolist(),
         }
+        kcal = getattr(ref, "kinematics", None)
+        if kcal is not None:  # every estimated DH parameter, the held ones and why
+            out["kinematics"].update(kcal.to_dict())
     return out

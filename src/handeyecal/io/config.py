@@ -59,7 +59,13 @@ CONFIG_KEYS = (
 )
 #: Keys of the ``refine:`` block (the maximum-likelihood refinement of ``method: auto``).
 REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale",
-               "joint_offsets")
+               "joint_offsets", "kinematics")
+#: Values of ``refine.kinematics`` (with a joints block): the joint zero offsets, or every identifiable DH
+#: parameter (``handeyecal.refine.kinematic_model``); and the keys of its mapping form.
+KINEMATICS_MODELS = ("offsets", "dh")
+KINEMATICS_KEYS = ("model", "offset_prior_deg", "length_prior_mm", "twist_prior_deg")
+#: The kinematic model when the config does not choose one.
+DEFAULT_KINEMATICS = "offsets"
 #: Values of ``refine.target_scale``: estimate the target's true size when the scale check finds the configured
 #: one wrong (``auto``), always, or never.
 TARGET_SCALE_MODES = ("auto", "estimate", "fixed")
@@ -254,6 +260,8 @@ def parse_config(
             refine["intrinsics"] = _refined_intrinsics(block["intrinsics"])
         if "joint_offsets" in block:
             refine["joint_offsets"] = _bool_value(block["joint_offsets"], "refine.joint_offsets")
+        if "kinematics" in block:
+            refine["kinematics"] = _kinematics_value(block["kinematics"])
         if "target_scale" in block:
             mode = block["target_scale"]
             if mode not in TARGET_SCALE_MODES:
@@ -281,8 +289,9 @@ def parse_config(
             raise ConfigError(f"timestamps.file: {timestamps_path} not found")
 
     joints = JointSpec.from_config(raw["joints"], base) if raw.get("joints") is not None else None
-    if "joint_offsets" in refine and joints is None:
-        raise ConfigError("refine.joint_offsets: needs a joints block (the joint angles of every view and the arm)")
+    for key in ("joint_offsets", "kinematics"):
+        if key in refine and joints is None:
+            raise ConfigError(f"refine.{key}: needs a joints block (the joint angles of every view and the arm)")
     covariance = None
     if raw.get("target_pose_covariance") is not None:
         if target_poses is None:
@@ -461,6 +470,26 @@ def _refined_intrinsics(v: Any) -> bool | tuple[str, ...]:
             return tuple(dict.fromkeys(v))
         raise ConfigError(f"refine.intrinsics: unknown parameter {bad[0]!r}; expected names from {', '.join(names)}")
     raise ConfigError(f"refine.intrinsics: expected true, false or a list of names such as [k1, k2], got {v!r}")
+
+
+def _kinematics_value(v: Any) -> dict[str, Any]:
+    """``refine.kinematics``: a model name, or ``{model: dh, length_prior_mm: 0.5, ...}``."""
+    block = {"model": v} if isinstance(v, str) else v
+    if not isinstance(block, Mapping):
+        raise ConfigError(f"refine.kinematics: expected {' or '.join(KINEMATICS_MODELS)} or a mapping with keys "
+                          f"{', '.join(KINEMATICS_KEYS)}, got {v!r}")
+    check_keys(block, KINEMATICS_KEYS, "refine.kinematics")
+    model = block.get("model", DEFAULT_KINEMATICS)
+    if model not in KINEMATICS_MODELS:
+        raise ConfigError(f"refine.kinematics: expected one of {', '.join(KINEMATICS_MODELS)}, got {model!r}")
+    out: dict[str, Any] = {"model": model}
+    for key in KINEMATICS_KEYS[1:]:
+        if key in block:
+            x = to_float(block[key], f"refine.kinematics.{key}")
+            if not x > 0:
+                raise ConfigError(f"refine.kinematics.{key}: expected a positive number, got {block[key]!r}")
+            out[key] = x
+    return out
 
 
 def _bool_value(v: Any, what: str) -> bool:

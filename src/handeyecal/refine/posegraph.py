@@ -44,6 +44,7 @@ from scipy import stats
 from ..camera import CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
 from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian, so3_log
+from .kinematic_model import KinematicOptions, _Kinematics, _kinematics
 from .reprojection import (
     SIGMA_FLOORS,
     RefinementResult,
@@ -55,8 +56,6 @@ from .reprojection import (
     _fixed_robot_noise,
     _implied_T_base_ee,
     _Intrinsics,
-    _Kinematics,
-    _kinematics,
     _loss,
     _predicted_T_cam_target,
     _robot_sigma,
@@ -359,7 +358,8 @@ def refine_poses(
     joints: ArrayLike | None = None,
     robot: Any = None,
     joint_offsets: bool | Sequence[int] = True,
-    joint_offset_prior_deg: float = 2.0,
+    joint_offset_prior_deg: float | None = None,
+    kinematics: str | KinematicOptions = "offsets",
 ) -> RefinementResult:
     """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), with the noise of the robot and of the camera modelled.
 
@@ -394,10 +394,11 @@ def refine_poses(
     max_rounds : int
     rng : numpy.random.Generator or int or None
         Randomness of RANSAC.
-    joints, robot, joint_offsets, joint_offset_prior_deg
+    joints, robot, joint_offsets, joint_offset_prior_deg, kinematics
         The views' joint angles (N, J), radians, and the arm (a :class:`handeyecal.kinematics.DHRobot` or a
-        built-in name): the arm's joint zero offsets are estimated with X and Y, as in
-        :func:`handeyecal.refine.refine_reprojection` (same model, prior and checks).
+        built-in name): the arm's joint zero offsets (``kinematics="dh"``: every identifiable DH parameter) are
+        estimated with X and Y, as in :func:`handeyecal.refine.refine_reprojection` (same model, prior and
+        checks).
 
     Returns
     -------
@@ -423,7 +424,7 @@ def refine_poses(
     if n < 3:
         raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
     loss = _loss(robust_loss, robust_threshold)
-    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep)
+    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep, kinematics)
     if kin is not None and not kin.free.size:
         kin = None
     s_rob = _robot_sigma(sigma_robot)
@@ -517,7 +518,7 @@ def refine_poses(
         robust_rows[6 * (model.n + model.nv) :] = False  # not the joint-offset prior
         x0 = np.concatenate([np.zeros(model.ng), d_all[idx].ravel() if robot_free else np.zeros(0)])
         names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
-                 *((f"joint{j + 1}.offset" for j in kin.free) if kin is not None else ()))
+                 *(kin.names if kin is not None else ()))
         state = _adjust(model, x0, scales, estimate, floors, loss, robust_rows, param_names=names)
         total_it += state.n_iter
         total_ev += state.nfev
@@ -551,10 +552,10 @@ def refine_poses(
     if robot_free:
         E_est[active] = E_kin[active] @ se3_exp(d_all[active])
     offsets = offsets_sigma = None
+    kcal = None
     if kin is not None:
-        offsets, offsets_sigma = np.zeros(kin.q.shape[1]), np.full(kin.q.shape[1], np.nan)
-        offsets[kin.free] = dq_est
-        offsets_sigma[kin.free] = np.sqrt(np.diag(state.cov.gg)[12 : 12 + kin.free.size])
+        kcal = kin.calibration(dq_est, state.cov.gg[12 : 12 + kin.free.size, 12 : 12 + kin.free.size])
+        offsets, offsets_sigma = kcal.joint_offsets, kcal.joint_offsets_sigma
     red = {"camera": float(state.redundancy[:n_cam].sum())}
     if robot_free:
         red.update(robot_rotation=float(state.redundancy[n_cam]), robot_translation=float(state.redundancy[n_cam + 1]))
@@ -571,5 +572,5 @@ def refine_poses(
         redundancy=red, reprojection_rms_px=float("nan"), converged=state.converged, n_rounds=rounds,
         n_vce_iterations=total_it, n_evaluations=total_ev, elapsed_s=time.perf_counter() - t_start,
         ransac=ransac_res, extra=extra, joint_offsets=offsets, joint_offsets_sigma=offsets_sigma,
-        robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool,
+        robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool, kinematics=kcal,
     )

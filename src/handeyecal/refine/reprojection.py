@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -42,6 +42,7 @@ from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
 from ..problem import SETUPS, frame_names
 from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian
+from .kinematic_model import KinematicCalibration, KinematicOptions, _Kinematics, _kinematics
 from .robust import (
     RansacResult,
     RobustLoss,
@@ -384,41 +385,6 @@ def _chain_jacobians(setup: str, c: _ChainPoints, Jp: Array) -> tuple[Array, Arr
 # ----------------------------------------------------------------------------------------------------------------
 # the adjustment model
 # ----------------------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class _Kinematics:
-    """Joint angles of the views and the nominal arm, for the joint zero-offset parameters.
-
-    The recorded pose is the controller's ``fk(q) @ T_flange_ee`` (its tool frame, e.g. the Franka Hand's TCP).
-    With offsets dq it becomes ``E_rep @ inv(tool) @ inv(fk(q)) @ fk(q + dq) @ tool``: the recorded pose moved by
-    the change the offsets make in the nominal kinematics, so the controller's own (possibly calibrated) model need
-    not equal the nominal one. ``tool`` is measured from the data (the mean of ``inv(fk(q_i)) @ E_rep_i``).
-    ``free`` are the joints whose offsets are estimated, ``prior_sigma`` (radians) the zero-mean prior that keeps
-    weakly determined combinations bounded.
-    """
-
-    robot: Any  # handeyecal.kinematics.DHRobot
-    q: Array  # (n, J) joint angles, radians
-    F0: Array  # (n, 4, 4) fk(q), T_base_flange of the nominal arm, metres
-    tool: Array  # (4, 4) T_flange_ee of the controller, metres
-    free: NDArray[np.intp]
-    prior_sigma: float
-
-    def subset(self, idx: NDArray[np.intp]) -> _Kinematics:
-        return replace(self, q=self.q[idx], F0=self.F0[idx])
-
-    def poses(self, E_rep: Array, dq_free: Array, want_twists: bool = False) -> tuple[Array, Array | None]:
-        """Corrected flange poses (n, 4, 4) and, optionally, their twists in the recorded (tool) frame
-        (n, 6, n_free): ``E(dq + h e_j) = E(dq) @ exp(h K[:, :, j])``."""
-        from ..kinematics import offset_flange_poses
-
-        dq = np.zeros(self.q.shape[1])
-        dq[self.free] = dq_free
-        if want_twists:
-            F, K = self.robot.joint_twists(self.q + dq)
-            return offset_flange_poses(E_rep, self.tool, self.F0, F), _adjoint(invert(self.tool)) @ K[:, :, self.free]
-        return offset_flange_poses(E_rep, self.tool, self.F0, self.robot.fk(self.q + dq)), None
-
-
 class _ReprojectionModel:
     """Residuals and Jacobians of the joint reprojection adjustment over a subset of views.
 
@@ -1061,6 +1027,9 @@ class RefinementResult:
         The kinematic model the offsets refer to.
     tool : ndarray, shape (4, 4) or None
         The controller's flange-to-recorded-frame transform ``mean(inv(fk(q_i)) @ T_base_ee_i)``, metres.
+    kinematics : KinematicCalibration or None
+        Every estimated kinematic error (the offsets, and with ``kinematics="dh"`` the link offsets, lengths and
+        twists), their sigmas, the parameters held and why (``handeyecal.refine.kinematic_model``).
     """
 
     setup: str
@@ -1090,10 +1059,11 @@ class RefinementResult:
     joint_offsets_sigma: Array | None = None
     robot: Any = None
     tool: Array | None = None
+    kinematics: KinematicCalibration | None = None
 
     def kinematic_flange_poses(self, T_base_ee: ArrayLike, joints: ArrayLike) -> Array:
-        """Recorded flange poses corrected by the estimated joint offsets
-        (:func:`handeyecal.kinematics.offset_flange_poses`; unchanged without them), for predicting views the fit
+        """Recorded flange poses corrected by the estimated kinematic errors (joint offsets, DH parameters;
+        :func:`handeyecal.kinematics.offset_flange_poses`; unchanged without them), for predicting views the fit
         did not see.
 
         Parameters
@@ -1111,6 +1081,8 @@ class RefinementResult:
         from ..kinematics import offset_flange_poses
 
         E = as_transforms(T_base_ee, "T_base_ee")
+        if self.kinematics is not None:
+            return self.kinematics.flange_poses(E, joints)
         if self.joint_offsets is None or self.robot is None or self.tool is None:
             return E
         q = np.atleast_2d(np.asarray(joints, dtype=np.float64))
@@ -1153,59 +1125,6 @@ class RefinementResult:
 # ----------------------------------------------------------------------------------------------------------------
 # input handling shared with the pose-level refinement
 # ----------------------------------------------------------------------------------------------------------------
-#: Recorded flange poses whose implied tool transform ``inv(fk(q)) @ T_base_ee`` spreads by more than this
-#: (metres, radians) do not belong to the joint angles under the given model (wrong robot, joint order or unit).
-TOOL_SPREAD_LIMIT = (0.02, np.deg2rad(5.0))
-
-
-def _kinematics(joints: ArrayLike | None, robot: Any, which: bool | Sequence[int], prior_deg: float,
-                E_rep: Array) -> _Kinematics | None:
-    """Validate the joint-offset inputs of :func:`refine_reprojection`; measure the controller's tool frame."""
-    n = E_rep.shape[0]
-    if joints is None:
-        if robot is not None:
-            raise InvalidInputError("robot: given without joints (the joint angles of every view)")
-        return None
-    from ..kinematics import get_robot
-
-    if robot is None:
-        raise InvalidInputError("joints: given without robot (the arm's kinematic model, e.g. 'panda' or 'ur5e')")
-    arm = get_robot(robot)
-    q = np.asarray(joints, dtype=np.float64)
-    J = arm.n_joints
-    if q.shape != (n, J):
-        raise InvalidInputError(f"joints: expected shape ({n}, {J}) for {n} views of the {arm.name}, got {q.shape}")
-    bad = ~np.isfinite(q).all(axis=1)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        raise InvalidInputError(f"joints[{k}]: contains NaN or infinity", index=k)
-    if which is True:
-        free = np.arange(1, J - 1)
-    elif which is False:
-        free = np.zeros(0, np.intp)
-    else:
-        free = np.unique(np.asarray(list(which), dtype=np.intp))
-        if free.size and (free.min() < 0 or free.max() >= J):
-            raise InvalidInputError(f"joint_offsets: joint indices must be 0..{J - 1}, got {list(which)}")
-    if not (np.isfinite(prior_deg) and prior_deg > 0):
-        raise InvalidInputError(f"joint_offset_prior_deg: expected a positive number, got {prior_deg!r}")
-    from ..problem import chordal_mean
-
-    F0 = arm.fk(q)
-    tools = invert(F0) @ E_rep
-    tool = chordal_mean(tools)
-    dev = invert(tool)[None] @ tools
-    dt = np.linalg.norm(dev[:, :3, 3], axis=1)
-    dr = np.linalg.norm(se3_log(dev)[:, :3], axis=1)
-    k = int(np.argmax(dt / TOOL_SPREAD_LIMIT[0] + dr / TOOL_SPREAD_LIMIT[1]))
-    if dt[k] > TOOL_SPREAD_LIMIT[0] or dr[k] > TOOL_SPREAD_LIMIT[1]:
-        raise InvalidInputError(
-            f"joints[{k}]: the recorded flange pose is {1e3 * dt[k]:.1f} mm / {np.rad2deg(dr[k]):.2f} deg from the "
-            f"{arm.name} model's fk(joints) @ tool (the other views' mean tool frame); expected the same tool frame "
-            "in every view: is it the right robot, are the joints in order and in radians?", index=k)
-    return _Kinematics(arm, q, F0, tool, free.astype(np.intp), float(np.deg2rad(prior_deg)))
-
-
 def _check_setup(setup: str) -> None:
     if setup not in SETUPS:
         raise InvalidInputError(f"setup: expected 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
@@ -1332,7 +1251,8 @@ def refine_reprojection(
     joints: ArrayLike | None = None,
     robot: Any = None,
     joint_offsets: bool | Sequence[int] = True,
-    joint_offset_prior_deg: float = 2.0,
+    joint_offset_prior_deg: float | None = None,
+    kinematics: str | KinematicOptions = "offsets",
     robust_loss: str | RobustLoss | None = "huber",
     robust_threshold: float = 2.5,
     sigma_px: float | None = None,
@@ -1383,11 +1303,17 @@ def refine_reprojection(
         The arm's nominal kinematics (:func:`handeyecal.kinematics.get_robot`: ``"ur5e"``, ``"ur10e"``,
         ``"panda"``, ``"fr3"``), needed with ``joints``.
     joint_offsets : bool or sequence of int
-        Which joints' offsets to estimate (0-based). ``True``: all but the first and the last, whose offsets are
-        rotations about the base's and the flange's axis and so are absorbed by X and Y; ``False``: none.
-    joint_offset_prior_deg : float
-        One-sigma zero-mean prior on each estimated offset, degrees: keeps combinations the views do not
-        determine bounded (a calibrated arm's offsets are a fraction of a degree).
+        Which joints' offsets to estimate (0-based). ``True``: all that X and Y do not absorb (all but the first
+        and the last, whose offsets are rotations about the base's and the flange's axis); ``False``: none.
+    joint_offset_prior_deg : float, optional
+        One-sigma zero-mean prior on each estimated offset, degrees (default: the ``kinematics`` options', 2):
+        keeps combinations the views do not determine bounded (a calibrated arm's offsets are a fraction of a
+        degree).
+    kinematics : {"offsets", "dh"} or KinematicOptions
+        With ``joints``: ``"offsets"`` estimates the joint zero offsets; ``"dh"`` every DH parameter (offsets,
+        link offsets d, lengths a, twists alpha) the views determine beyond what X and Y absorb, each with a
+        zero-mean prior (:class:`handeyecal.refine.kinematic_model.KinematicOptions`: 0.5 mm, 0.05 deg by
+        default). Reported in ``RefinementResult.kinematics``.
     robust_loss : {"huber", "cauchy"} or RobustLoss or None
         Loss on the corner residuals and the robot prior components (in sigmas).
     robust_threshold : float
@@ -1452,7 +1378,7 @@ def refine_reprojection(
             raise InvalidInputError(f"T_cam_target has {C_pnp.shape[0]} poses but T_base_ee has {n}")
     loss = _loss(robust_loss, robust_threshold)
     s_rob = _robot_sigma(sigma_robot)
-    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep)
+    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep, kinematics)
     if not (np.isfinite(target_scale) and target_scale > 0):
         raise InvalidInputError(f"target_scale: expected a positive number, got {target_scale!r}")
     if C_pnp is not None and target_scale != 1.0:  # PnP with the nominal size: lengths scale with the target
@@ -1505,7 +1431,7 @@ def refine_reprojection(
     intr = _Intrinsics.from_camera(camera, n_dist_out)
     names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
              *(intr.names[i] for i in free),
-             *((f"joint{j + 1}.offset" for j in kin.free) if kin is not None else ()),
+             *(kin.names if kin is not None else ()),
              *(("target.log_scale",) if estimate_target_scale else ()))
     s_target = float(target_scale)
     dq_est = np.zeros(0 if kin is None else kin.free.size)
@@ -1611,11 +1537,10 @@ def refine_reprojection(
     E_est = E_kin.copy()
     if robot_free:
         E_est[active] = E_kin[active] @ se3_exp(d_all[active])
-    offsets = offsets_sigma = None
+    offsets = offsets_sigma = kcal = None
     if kin is not None:
-        offsets, offsets_sigma = np.zeros(kin.q.shape[1]), np.full(kin.q.shape[1], np.nan)
-        offsets[kin.free] = dq_est
-        offsets_sigma[kin.free] = np.sqrt(np.diag(Cg)[model.iq : model.iq + model.nq])
+        kcal = kin.calibration(dq_est, Cg[model.iq : model.iq + model.nq, model.iq : model.iq + model.nq])
+        offsets, offsets_sigma = kcal.joint_offsets, kcal.joint_offsets_sigma
     r_px = state.residuals[: 2 * model.M] * scales[0]
     rms = float(np.sqrt(np.sum(r_px**2) / max(model.M, 1)))
     red = {"corners": float(state.redundancy[0])}
@@ -1633,7 +1558,7 @@ def refine_reprojection(
         target_scale=s_target,
         target_scale_sigma=s_target * float(np.sqrt(Cg[-1, -1])) if estimate_target_scale else None,
         joint_offsets=offsets, joint_offsets_sigma=offsets_sigma, robot=None if kin is None else kin.robot,
-        tool=None if kin is None else kin.tool,
+        tool=None if kin is None else kin.tool, kinematics=kcal,
     )
 
 
