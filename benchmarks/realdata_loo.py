@@ -17,8 +17,9 @@ reprojection refinement, with the target's size estimated when the scale check f
 more than 3 %; refitted from scratch on every fold, so the scale decision too; ``--target-scale fixed`` keeps the
 configured size; where the dataset records joint angles (the Franka set) the arm's joint offsets are estimated
 too, and the held-out view is predicted from its recorded pose corrected by the fold's offsets; ``--no-joint-offsets``
-leaves them out) and OpenCV's five ``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the
-same PnP poses; Y for the AX=XB methods averaged over the fold's views).
+leaves them out, ``--kinematics dh`` estimates every identifiable DH parameter instead) and OpenCV's five
+``calibrateHandEye`` and two ``calibrateRobotWorldHandEye`` methods (fed the same PnP poses; Y for the AX=XB methods
+averaged over the fold's views).
 
 The criterion (PASS/FAIL) is the leave-one-out estimate of the prediction error, the mean over the held-out views:
 handeyecal's mean over the lowest of OpenCV's seven means, with its 95 % paired bootstrap interval and the number of
@@ -109,9 +110,12 @@ def opencv_fits(E: np.ndarray, C: np.ndarray, setup: str) -> dict:
     return fits
 
 
-def run(name: str, target_scale: str = "auto", joint_offsets: bool = True) -> dict[str, np.ndarray] | None:
-    """Per-view leave-one-out pixel errors (N,) of every method on one dataset (None when it is absent)."""
-    views = load_views(name, target_scale=target_scale, joint_offsets=joint_offsets)
+def run(name: str, target_scale: str = "auto", joint_offsets: bool = True,
+        kinematics: str | None = None) -> dict[str, np.ndarray] | None:
+    """Per-view leave-one-out pixel errors (N,) of every method on one dataset (None when it is absent);
+    ``kinematics`` overrides ``refine.kinematics`` (offsets, dh)."""
+    extra = {} if kinematics is None else {"kinematics": {"model": kinematics}}
+    views = load_views(name, target_scale=target_scale, joint_offsets=joint_offsets, **extra)
     if views is None:
         return None
     cfg, camera, E, C, kept_dets, Q = views
@@ -146,6 +150,8 @@ def main() -> int:
     ap.add_argument("--target-scale", choices=["auto", "fixed", "estimate"], default="auto",
                     help="refine.target_scale for handeyecal (default: auto, as the pipeline)")
     ap.add_argument("--no-joint-offsets", action="store_true", help="refine.joint_offsets: false for handeyecal")
+    ap.add_argument("--kinematics", choices=["offsets", "dh"], default=None,
+                    help="refine.kinematics for handeyecal where the dataset has joint angles (default: the config's)")
     args = ap.parse_args()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # OpenCV's Tsai logs every folded failure
     cols = ["handeyecal", *(f"cv_{m}" for m in (*AXXB, *AXYB))]
@@ -154,7 +160,7 @@ def main() -> int:
     print("interval and the views where ours beats that method; then the same by the median over views")
     print(f"{'dataset':24s}" + "".join(f"{c:>16s}" for c in cols) + f"{'ratio':>8s}")
     for name in args.datasets:
-        res = run(name, args.target_scale, not args.no_joint_offsets)
+        res = run(name, args.target_scale, not args.no_joint_offsets, args.kinematics)
         if res is None:
             continue
         med = {k: float(np.nanmedian(v)) if np.isfinite(v).any() else float("nan") for k, v in res.items()}

@@ -141,6 +141,12 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         parts = [f"j{j} {kin['joint_offsets_deg'][j - 1]:+.3f}+-{kin['joint_offsets_sigma_deg'][j - 1]:.3f}"
                  for j in kin["joints_estimated"]]
         con.print(f"  joint offsets     {', '.join(parts)} deg ({kin['model']}; estimated from the joint angles)")
+        if kin.get("kinematic_model") == "dh":
+            links = [p for p in kin["parameters"] if not p["name"].endswith(".offset")]
+            big = sorted(links, key=lambda p: -abs(p["estimate"]) / p["sigma"])[:3]
+            con.print(f"  DH parameters     {len(kin['parameters'])} estimated, {len(kin['held'])} held (absorbed by "
+                      f"X and Y or redundant), {kin['n_determined']} combinations determined by the data; largest: "
+                      + ", ".join(f"{p['name']} {p['estimate']:+.3f}+-{p['sigma']:.3f} {p['unit']}" for p in big))
     intr = data.get("intrinsics")
     if intr:
         rms = f", RMS {intr['rms_px']:.3f} px" if intr.get("rms_px") is not None else ""

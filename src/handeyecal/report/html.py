@@ -649,6 +649,19 @@ def _refinement_block(ref: Mapping[str, Any]) -> str:
             f"{_num(kin['joint_offsets_sigma_deg'][j - 1], 3)}</td><td>{_e(kin.get('robot'))}, from the joint "
             "angles</td></tr>"
         )
+    if kin.get("kinematic_model") == "dh":
+        for p in kin.get("parameters", []):
+            if p["name"].endswith(".offset"):
+                continue
+            rows.append(
+                f"<tr><th>{_e(p['name'])} [{_e(p['unit'])}]</th><td class='num'>{_num(p['estimate'], 3)} ± "
+                f"{_num(p['sigma'], 3)}</td><td>DH parameter, prior ± {_num(p['prior_sigma'], 3)}, "
+                f"{_num(100 * p['data_share'], 0)} % from the data</td></tr>"
+            )
+        held = ", ".join(f"{h['name']}" for h in kin.get("held", []))
+        if held:
+            rows.append(f"<tr><th>DH parameters held</th><td></td><td>{_e(held)}: absorbed by X and Y or an exact "
+                        "combination of the others</td></tr>")
     return ("<h3>Refinement model</h3><table class='grid small'><thead><tr><th></th><th>value</th><th>how</th>"
             f"</tr></thead><tbody>{''.join(rows)}</tbody></table>")
 
