@@ -22,7 +22,9 @@ and the fraction within the reported 2-sigma).
 ``--links`` runs the second benchmark, the full DH model (``refine_reprojection(kinematics="dh")``): the true arm's
 link lengths and offsets (``a``, ``d`` of every joint) are off by N(0, ``--link-mm``) (0.3 mm: sub-millimetre
 manufacturing tolerance) and its joint zeros by N(0, ``--offset-deg``); the same seeds are rendered from a perfect
-arm (nominal kinematics, the same planned views). For each method (joint offsets only, full DH) it prints the
+arm (nominal kinematics, the same planned views). The true arm's base and tool errors (its first joint's offset and
+d, its last joint's four parameters) are indistinguishable from a different X and Y; X is compared with the X they
+make (:func:`equivalent_truth`). For each method (joint offsets only, full DH) it prints the
 median error of X against the perfect arm's (joint-offset model, the same seeds), and how often the truth lies in
 X's reported 95 % region (6-dof chi-square on the tangent error), with the two-sided 95 % binomial (Clopper-Pearson)
 interval of a calibrated region for that many seeds: an honest coverage lies inside it.
@@ -108,6 +110,32 @@ def coverage_interval(n: int, level: float = 0.95, conf: float = 0.95) -> tuple[
     return lo, min(hi + 1, n)
 
 
+def equivalent_truth(kin_err, q: np.ndarray, X: np.ndarray, setup: str) -> np.ndarray:
+    """The X that the nominal kinematics can reach: the true arm's base and tool errors moved into it.
+
+    The true UR5e's first-joint offset and d are a base error ``B = Rz(dtheta_1) Tz(dd_1)`` and its last joint's
+    four parameters a tool error T (``fk_true(q) = B fk_eq(q) T``, fk_eq the nominal arm with the other errors):
+    no calibration can tell them from a different X and Y, so the X to compare with is ``T X`` eye-in-hand
+    (``X = T_ee_cam``) and ``inv(B) X`` eye-to-hand (``X = T_base_cam``). Checked: T is the same in every view.
+    """
+    from handeyecal.kinematics import UR5E
+    from handeyecal.se3 import invert
+
+    J = UR5E.n_joints
+    delta = np.r_[np.deg2rad(kin_err.delta_theta_deg), 1e-3 * np.asarray(kin_err.delta_d_mm),
+                  1e-3 * np.asarray(kin_err.delta_a_mm), np.zeros(J)]
+    eq = delta.copy()
+    eq[[0, J, J - 1, 2 * J - 1, 3 * J - 1, 4 * J - 1]] = 0.0  # joint 1: offset, d; joint 6: offset, d, a, alpha
+    B = np.eye(4)
+    c, s = np.cos(delta[0]), np.sin(delta[0])
+    B[:2, :2] = [[c, -s], [s, c]]
+    B[2, 3] = delta[J]
+    T = invert(UR5E.with_dh_delta(eq).fk(q)) @ invert(B) @ UR5E.with_dh_delta(delta).fk(q)
+    if np.abs(T - T[0]).max() > 1e-9:
+        raise RuntimeError("the base/tool split of the true arm's errors is not exact")
+    return T[0] @ X if setup == "eye_in_hand" else invert(B) @ X
+
+
 def run_links(setup: str, seeds: range, link_mm: float, offset_deg: float, n_views: int, sigma_px: float,
               modes: tuple[str, ...]) -> dict[str, dict[str, np.ndarray]]:
     """Per arm ("true", "perfect") and method: X errors (rotation deg, translation mm) and the 6-dof chi-square
@@ -131,7 +159,8 @@ def run_links(setup: str, seeds: range, link_mm: float, offset_deg: float, n_vie
             noise_rng = np.random.default_rng(seed)
             uv = [u + noise_rng.normal(scale=sigma_px, size=u.shape) for u in data.point_uv]
             obs = CornerObservations.from_views(data.point_ids, uv, data.target.object_points())
-            E, q, X_true = data.T_base_ee_reported, data.q_reported, data.scene.X
+            E, q = data.T_base_ee_reported, data.q_reported
+            X_true = equivalent_truth(kinematics, data.q_true, data.scene.X, setup) if arm == "true" else data.scene.X
             for mode in modes:
                 if mode == "dh" and not has_dh:
                     continue
