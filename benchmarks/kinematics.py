@@ -22,10 +22,10 @@ and the fraction within the reported 2-sigma).
 ``--links`` runs the second benchmark, the full DH model (``refine_reprojection(kinematics="dh")``): the true arm's
 link lengths and offsets (``a``, ``d`` of every joint) are off by N(0, ``--link-mm``) (0.3 mm: sub-millimetre
 manufacturing tolerance) and its joint zeros by N(0, ``--offset-deg``); the same seeds are rendered from a perfect
-arm (nominal kinematics, the same planned views). The true arm's base and tool errors (its first joint's offset and
+arm (nominal kinematics, the same planned views) and fitted by both models. The true arm's base and tool errors (its first joint's offset and
 d, its last joint's four parameters) are indistinguishable from a different X and Y; X is compared with the X they
-make (:func:`equivalent_truth`). For each method (joint offsets only, full DH) it prints the
-median error of X against the perfect arm's (joint-offset model, the same seeds), and how often the truth lies in
+make (:func:`equivalent_truth`). For each model (joint offsets only, full DH) it prints the
+median error of X against the perfect arm's with the joint-offset model and with the same model, and how often the truth lies in
 X's reported 95 % region (6-dof chi-square on the tangent error), with the two-sided 95 % binomial (Clopper-Pearson)
 interval of a calibrated region for that many seeds: an honest coverage lies inside it.
 
@@ -194,8 +194,11 @@ def main_links(args: argparse.Namespace) -> int:
             med = np.median(r["err"], axis=0)
             inside = int(np.sum(r["chi2"] <= cut))
             ok = "honest" if lo <= inside <= hi else "NOT honest"
-            print(f"  {key:16s} {med[0]:8.4f} deg {med[1]:8.3f} mm   / perfect arm: rotation {med[0] / ref[0]:6.2f}, "
-                  f"translation {med[1] / ref[1]:6.2f}   in 95 % region {inside:2d}/{r['chi2'].size} ({ok})")
+            same = np.median(res[f"perfect/{key.split('/')[1]}"]["err"], axis=0)
+            print(f"  {key:16s} {med[0]:8.4f} deg {med[1]:8.3f} mm   / perfect arm (offsets): rotation "
+                  f"{med[0] / ref[0]:5.2f}, translation {med[1] / ref[1]:5.2f}   / perfect arm (same model): "
+                  f"{med[0] / same[0]:5.2f}, {med[1] / same[1]:5.2f}   in 95 % region {inside:2d}/{r['chi2'].size} "
+                  f"({ok})")
     return 0
 
 
