@@ -26,8 +26,9 @@ arm (nominal kinematics, the same planned views) and fitted by both models. The 
 (its first joint's offset and d, its last joint's four parameters) are indistinguishable from a different X and Y;
 X is compared with the X they make (:func:`equivalent_truth`). For each model (joint offsets only, full DH) it
 prints the median error of X against the perfect arm's with the joint-offset model and with the same model, and how
-often the truth lies in X's reported 95 % region (6-dof chi-square on the tangent error), with the counts a two-sided 95 % binomial test of a
-calibrated region (p = 0.95) accepts for that many seeds: an honest coverage lies inside them.
+often the truth lies in X's reported 95 % region (6-dof chi-square on the tangent error), with the counts a
+two-sided 95 % binomial test of a calibrated region (p = 0.95) accepts for that many seeds: an honest coverage lies
+inside them.
 
 Usage::
 
