@@ -65,7 +65,7 @@ REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robo
 KINEMATICS_MODELS = ("offsets", "dh")
 KINEMATICS_KEYS = ("model", "offset_prior_deg", "length_prior_mm", "twist_prior_deg")
 #: The kinematic model when the config does not choose one.
-DEFAULT_KINEMATICS = "offsets"
+DEFAULT_KINEMATICS = "dh"
 #: Values of ``refine.target_scale``: estimate the target's true size when the scale check finds the configured
 #: one wrong (``auto``), always, or never.
 TARGET_SCALE_MODES = ("auto", "estimate", "fixed")
