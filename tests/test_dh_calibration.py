@@ -185,6 +185,10 @@ def test_kinematic_options_are_checked():
         KinematicOptions(model="full")
     with pytest.raises(InvalidInputError, match="length_prior_mm: expected a positive number"):
         KinematicOptions(model="dh", length_prior_mm=0.0)
+    assert KinematicOptions.of({"model": "dh", "length_prior_mm": 0.2}).length_prior_mm == 0.2
+    assert KinematicOptions.of("dh", offset_prior_deg=1.0).offset_prior_deg == 1.0
+    with pytest.raises(InvalidInputError, match="kinematics: unknown option 'length_prior'"):
+        KinematicOptions.of({"model": "dh", "length_prior": 0.2})
 
 
 def test_config_with_full_dh_end_to_end(tmp_path):

@@ -29,7 +29,7 @@ This module is part of the math core and never imports OpenCV.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -85,10 +85,17 @@ class KinematicOptions:
                 raise InvalidInputError(f"kinematics.{name}: expected a positive number, got {v!r}")
 
     @classmethod
-    def of(cls, value: str | KinematicOptions | None, offset_prior_deg: float | None = None) -> KinematicOptions:
-        """Options from a model name or options (``offset_prior_deg`` overrides theirs when given)."""
+    def of(cls, value: str | Mapping | KinematicOptions | None,
+           offset_prior_deg: float | None = None) -> KinematicOptions:
+        """Options from a model name, a mapping of the fields or options (``offset_prior_deg`` overrides theirs
+        when given)."""
         if value is None:
             value = "offsets"
+        if isinstance(value, Mapping):
+            bad = sorted(set(value) - {"model", "offset_prior_deg", "length_prior_mm", "twist_prior_deg"})
+            if bad:
+                raise InvalidInputError(f"kinematics: unknown option {bad[0]!r}")
+            value = cls(**value)
         out = value if isinstance(value, KinematicOptions) else cls(model=str(value))
         return out if offset_prior_deg is None else replace(out, offset_prior_deg=float(offset_prior_deg))
 
