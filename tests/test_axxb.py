@@ -204,6 +204,33 @@ def test_andreff_rows_weighted_by_their_noise():
         assert np.sqrt(np.mean(np.square(ours))) < 0.95 * np.sqrt(np.mean(np.square(textbook))), (ours, textbook)
 
 
+def _unit_axis_procrustes(Am, Bm):
+    """Park's rotation step fed unit rotation axes instead of rotation vectors theta * k (a plausible bug): each
+    motion then counts the same whatever its angle, so small rotations, whose axes are the noisiest, weigh as much
+    as large ones."""
+    qa, qb = quaternion_wxyz(Am), quaternion_wxyz(Bm)  # w >= 0
+    a = qa[:, 1:] / np.linalg.norm(qa[:, 1:], axis=1, keepdims=True)
+    b = qb[:, 1:] / np.linalg.norm(qb[:, 1:], axis=1, keepdims=True)
+    return project_to_so3(a.T @ b)  # argmax_R sum a_k^T R b_k
+
+
+def test_park_weights_motions_by_their_rotation_angle():
+    """Park's least squares is over rotation vectors theta * k: with consecutive pairs (motions of very different
+    angles) its rotation error is much lower than the same step on unit axes (measured over 20 seeds of 15 views:
+    RMS 0.075 vs 0.133 deg eye-in-hand, 0.079 vs 0.145 deg eye-to-hand, ratio 0.55). The bound 0.75 leaves room for
+    the ~9 % sampling error of an RMS over 60 error components and fails the unit-axis variant (ratio 1)."""
+    noise = NoiseModel(robot_rot_deg=0.05, robot_trans_mm=0.2, cam_rot_deg=0.05, cam_trans_mm=0.3)
+    for setup in SETUPS:
+        park, unit = [], []
+        for seed in range(20):
+            Am, Bm, ds = dataset_motions(setup, 15, 300 + seed, noise, strategy="consecutive")
+            park.append(rotation_distance(solve_axxb(Am, Bm, "park"), ds.scene.X))
+            unit.append(rotation_distance(_unit_axis_procrustes(Am, Bm), ds.scene.X[:3, :3]))
+        rms_park, rms_unit = np.sqrt(np.mean(np.square(park))), np.sqrt(np.mean(np.square(unit)))
+        assert rms_park < 0.75 * rms_unit, (setup, np.rad2deg(rms_park), np.rad2deg(rms_unit))
+        assert np.rad2deg(rms_park) < 0.12  # and it is of the size of the noise (0.05 deg per pose) / sqrt(pairs)
+
+
 @pytest.mark.parametrize("method", AXXB_METHODS)
 def test_weights_drop_a_corrupted_motion(method):
     Am, Bm, ds = dataset_motions("eye_in_hand", 12, 2)
