@@ -268,3 +268,25 @@ def test_invalid_input_is_named():
         solve_axyb(A, B, weights=np.ones(5))
     with pytest.raises(InvalidInputError, match=r"weights\[3\]: expected a finite value >= 0, got -1"):
         solve_axyb(A, B, weights=[1, 1, 1, -1, 1, 1])
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_view_residuals_are_the_camera_frame_discrepancy(setup):
+    """``problem.view_residuals`` is the discrepancy ``inv(Y B_i) A_i X`` in the camera frame: a target pose
+    measured as ``P_i @ T_cam_target_i`` (P_i an error of the camera's measurement, in the camera frame) gives a
+    discrepancy of exactly P_i, so a pure rotation about the camera origin shows no translation. In the base or
+    flange frame the same error would show the rotation times the camera's lever arm (about 0.5-1 mm here)."""
+    from handeyecal.problem import view_residuals
+    from handeyecal.se3 import rotation_angle, se3_exp
+
+    sc = make_scene(setup, 10, rng=11)
+    rng = np.random.default_rng(12)
+    xi = np.concatenate([rng.normal(scale=np.deg2rad(0.5), size=(10, 3)), rng.normal(scale=1e-3, size=(10, 3))], 1)
+    xi[:4, 3:] = 0.0  # rotation only
+    xi[4:7, :3] = 0.0  # translation only
+    P = se3_exp(xi)
+    A, B = absolute_form(setup, sc.T_base_ee, P @ sc.T_cam_target)
+    rot_deg, trans = view_residuals(A, B, sc.X, sc.Y)
+    np.testing.assert_allclose(rot_deg, np.rad2deg(rotation_angle(P[:, :3, :3])), atol=1e-9)
+    np.testing.assert_allclose(trans, np.linalg.norm(P[:, :3, 3], axis=1), atol=1e-12)
+    assert np.all(trans[:4] < 1e-12) and np.all(rot_deg[4:7] < 1e-9)
