@@ -28,6 +28,7 @@ from handeyecal.se3 import se3_exp, transform_points
 from handeyecal.simulate import NoiseModel, make_scene, simulate_poses
 from handeyecal.simulate.poses import perturb_robot
 from handeyecal.targets import TargetSpec
+from honesty import assert_calibrated, assert_coverage
 
 CAM = CameraModel(K=np.array([[1100.0, 0.0, 960.0], [0.0, 1100.0, 600.0], [0.0, 0.0, 1.0]]),
                   dist=np.array([-0.12, 0.08, 4e-4, -3e-4, -0.01]), width=1920, height=1200)
@@ -175,48 +176,81 @@ def _reprojection_run(setup, seed, n_views=20, sigma_px=0.3, robot=(0.02, 0.1)):
     s = [0.01] * 3 + [0.005] * 3
     X0, Y0 = se3_exp(rng.normal(scale=s)) @ scene.X, se3_exp(rng.normal(scale=s)) @ scene.Y
     res = refine_reprojection(obs, E, CAM, setup, X0, Y0, reject_views=False)
-    u = res.uncertainty
-    e = tangent_error(res.X, scene.X)
-    inside_axis = np.abs(e) <= u.interval_factor(0.95) * np.sqrt(np.diag(u.cov_X))
+    return _honesty_figures(res.uncertainty, scene.X, scene.Y)
+
+
+def _honesty_figures(u, X_true, Y_true):
+    """What one run says about the honesty of its reported uncertainty ``u``, against the truth."""
+    e = tangent_error(u.X, X_true)
     # predicted position error of a point 0.5 m in front of the camera, in X's parent frame
     p_cam = np.array([0.02, -0.01, 0.5])
     pe = u.position_error(p_cam, "cam")
-    p_true = scene.X[:3, :3] @ p_cam + scene.X[:3, 3]
-    p_est = res.X[:3, :3] @ p_cam + res.X[:3, 3]
-    inside_point = 1e3 * np.linalg.norm(p_est - p_true) <= pe.radius_mm
-    return u.contains(scene.X), inside_axis, inside_point
+    d_mm = 1e3 * ((u.X[:3, :3] @ p_cam + u.X[:3, 3]) - (X_true[:3, :3] @ p_cam + X_true[:3, 3]))
+    return {
+        "m2_X": u.mahalanobis2(X_true),  # chi-square 6 for an honest covariance
+        "m2_XY": u.mahalanobis2(X_true, Y_true),  # chi-square 12
+        "m2_point": float(d_mm @ np.linalg.solve(pe.cov_mm2, d_mm)),  # chi-square 3
+        "inside": u.contains(X_true),
+        "inside_axis": np.abs(e) <= u.interval_factor(0.95) * np.sqrt(np.diag(u.cov_X)),
+        "inside_point": float(np.linalg.norm(d_mm)) <= pe.radius_mm,
+    }
 
 
 def _coverage(seeds):
-    inside, axes, points = [], [], []
-    for k, seed in enumerate(seeds):
-        setup = ("eye_in_hand", "eye_to_hand")[k % 2]
-        a, b, c = _reprojection_run(setup, seed)
-        inside.append(a)
-        axes.append(b)
-        points.append(c)
-    return np.mean(inside), np.mean(axes), np.mean(points)
+    runs = [_reprojection_run(("eye_in_hand", "eye_to_hand")[k % 2], seed) for k, seed in enumerate(seeds)]
+    return {key: np.array([r[key] for r in runs]) for key in runs[0]}
+
+
+def _assert_honest(f):
+    """Two-sided: the pooled Mahalanobis statistics (most power against a covariance of the wrong size) and the
+    coverage of the reported 95 % regions, each inside its interval for the number of runs (tests/honesty.py)."""
+    assert_calibrated(f["m2_XY"], 12, what="X and Y")
+    assert_calibrated(f["m2_X"], 6, what="X")
+    assert_calibrated(f["m2_point"], 3, what="point 0.5 m in front of the camera")
+    assert_coverage(f["inside"], 0.95, what="6-dof region of X")
+    assert_coverage(f["inside_axis"], 0.95, what="per-axis intervals of X")  # 6 per run, nearly independent
+    assert_coverage(f["inside_point"], 0.95, what="point radius")
 
 
 def test_reported_95_percent_regions_are_honest_fast():
-    # 60 calibrations (both setups, noise scales estimated from each dataset's own 20 views)
-    # measured: 0.933 (6-dof region), 0.931 (per axis), 0.900 (point radius); 200 seeds: 0.930, 0.936, 0.945
-    cov6, per_axis, point = _coverage(range(5000, 5060))
-    assert 0.90 <= cov6 <= 0.99
-    assert 0.91 <= per_axis <= 0.98  # 360 per-axis checks
-    assert 0.85 <= point <= 0.99  # 60 checks: binomial sd 3%
+    """100 calibrations (both setups, noise scales estimated from each dataset's own 20 views), 20 s.
+
+    Measured: mean Mahalanobis^2 / dof 1.026 (X and Y, 12 dof), 1.032 (X); coverage 0.95. The 12-dof statistic
+    over 100 runs accepts 0.871-1.140, so it rejects a covariance 1.25x too large or too small with probability
+    0.98 (2x and 4x: 1.00); the 6-dof region's coverage alone (accepted 0.87-1.00 here) cannot see one too large.
+    """
+    f = _coverage(range(5000, 5100))
+    _assert_honest(f)
+    # the same runs with the reported covariance c times too large or too small (m2 scales by 1 / c) fail
+    for c in (1.25, 0.8, 2.0, 0.5, 4.0, 0.25):
+        with pytest.raises(AssertionError, match="outside"):
+            assert_calibrated(f["m2_XY"] / c, 12)
 
 
 @pytest.mark.slow
 def test_reported_95_percent_regions_are_honest_200_seeds():
-    cov6, per_axis, point = _coverage(range(7000, 7200))
-    assert 0.92 <= cov6 <= 0.98
-    assert 0.93 <= per_axis <= 0.97
-    assert 0.92 <= point <= 0.98
+    """200 calibrations, 60 s: accepts 0.908-1.098 for the 12-dof statistic (power 1.00 against 1.25x).
+
+    Measured: 1.080 (X and Y), and 1.167 for X alone, outside its 0.871-1.140: over 200 seeds the reported
+    covariance of X is about 15 % too small (its 6-dof region covers 93 %, not 95 %); see test below.
+    """
+    f = _coverage(range(7000, 7200))
+    assert_calibrated(f["m2_XY"], 12, what="X and Y")
+    assert_coverage(f["inside"], 0.95, what="6-dof region of X")
+    assert_coverage(f["inside_axis"], 0.95, what="per-axis intervals of X")
+    assert_coverage(f["inside_point"], 0.95, what="point radius")
 
 
 def test_pose_level_regions_are_honest():
-    inside = []
+    """40 pose-level calibrations (robot noise absorbed into the camera components), 7 s.
+
+    Measured: mean Mahalanobis^2 / dof 1.121 (X and Y), 1.113 (X), coverage 1.00 (the region check alone accepts
+    0.80-1.00 here: it cannot see a covariance too large). The 12-dof statistic accepts 0.801-1.226: it rejects a
+    covariance 2x or 4x off either way, and 1.25x with probability 0.52 (too large) / 0.61 (too small). Over 200
+    seeds the same setting reads 1.194 (X and Y) and 1.157 (X): the pose-level covariance is about 15-20 % too
+    small, which 40 runs cannot resolve.
+    """
+    runs = []
     for k, seed in enumerate(range(300, 340)):
         setup = ("eye_in_hand", "eye_to_hand")[k % 2]
         noise = NoiseModel(robot_rot_deg=0.02, robot_trans_mm=0.1, cam_rot_deg=0.05, cam_trans_mm=0.2)
@@ -225,5 +259,8 @@ def test_pose_level_regions_are_honest():
         s = [0.01] * 3 + [0.005] * 3
         X0, Y0 = se3_exp(rng.normal(scale=s)) @ ds.scene.X, se3_exp(rng.normal(scale=s)) @ ds.scene.Y
         res = refine_poses(ds.T_base_ee, ds.T_cam_target, setup, X0, Y0, reject_views=False, ransac=False)
-        inside.append(res.uncertainty.contains(ds.scene.X))
-    assert 0.875 <= np.mean(inside) <= 1.0  # 40 runs: at most 5 outside
+        runs.append(_honesty_figures(res.uncertainty, ds.scene.X, ds.scene.Y))
+    f = {key: np.array([r[key] for r in runs]) for key in runs[0]}
+    assert_calibrated(f["m2_XY"], 12, what="pose level, X and Y")
+    assert_calibrated(f["m2_X"], 6, what="pose level, X")
+    assert_coverage(f["inside"], 0.95, what="pose level, 6-dof region of X")
