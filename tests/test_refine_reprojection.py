@@ -179,6 +179,18 @@ def test_noise_scales_are_estimated_and_error_is_within_the_reported_uncertainty
     # alpha = 1e-3 per view; in the eye-in-hand seed one flange pose is a genuine 4-sigma draw of the simulator
     assert len(res.views.excluded) <= 1
     assert res.redundancy["corners"] > 1500
+    # two-sided: the reported covariance is within a factor 2.2 of the Cramer-Rao bound at the true noise (on the
+    # views used), in every direction of (X, Y); measured generalized eigenvalues 0.57-1.40 (the robot noise is
+    # estimated from a few dozen residuals: 0.020-0.023 deg for 0.03). Twice or half the covariance fails.
+    from scipy.linalg import eigh
+
+    keep = res.views.used[obs.view]
+    renum = np.cumsum(res.views.used) - 1
+    used_obs = CornerObservations(renum[obs.view[keep]], obs.xyz_target[keep], obs.uv[keep])
+    crlb = crlb_reprojection(used_obs, scene.T_base_ee[res.views.used], CAM, setup, scene.X, scene.Y, 0.4,
+                             (np.deg2rad(0.03), 0.15e-3))
+    ratio = eigh(res.uncertainty.cov, crlb, eigvals_only=True)
+    assert 0.45 < ratio.min() and ratio.max() < 2.2, ratio
 
 
 @pytest.mark.parametrize("setup", SETUPS)
