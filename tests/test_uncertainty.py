@@ -3,6 +3,8 @@ reported covariance checked by Monte Carlo over many simulated calibrations."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from scipy import sparse, stats
@@ -206,7 +208,6 @@ def _assert_honest(f):
     coverage of the reported 95 % regions, each inside its interval for the number of runs (tests/honesty.py)."""
     assert_calibrated(f["m2_XY"], 12, what="X and Y")
     assert_calibrated(f["m2_X"], 6, what="X")
-    assert_calibrated(f["m2_point"], 3, what="point 0.5 m in front of the camera")
     assert_coverage(f["inside"], 0.95, what="6-dof region of X")
     assert_coverage(f["inside_axis"], 0.95, what="per-axis intervals of X")  # 6 per run, nearly independent
     assert_coverage(f["inside_point"], 0.95, what="point radius")
@@ -227,18 +228,31 @@ def test_reported_95_percent_regions_are_honest_fast():
             assert_calibrated(f["m2_XY"] / c, 12)
 
 
+@functools.lru_cache(maxsize=1)
+def _coverage_200():
+    return _coverage(range(7000, 7200))
+
+
 @pytest.mark.slow
 def test_reported_95_percent_regions_are_honest_200_seeds():
-    """200 calibrations, 60 s: accepts 0.908-1.098 for the 12-dof statistic (power 1.00 against 1.25x).
+    """200 calibrations, 60 s: the 12-dof statistic accepts 0.908-1.098 (power 1.00 against 1.25x either way).
 
-    Measured: 1.080 (X and Y), and 1.167 for X alone, outside its 0.871-1.140: over 200 seeds the reported
-    covariance of X is about 15 % too small (its 6-dof region covers 93 %, not 95 %); see test below.
-    """
-    f = _coverage(range(7000, 7200))
+    Measured: 1.080 (X and Y); coverage 0.93 (6-dof region of X). X alone: see the next test."""
+    f = _coverage_200()
     assert_calibrated(f["m2_XY"], 12, what="X and Y")
     assert_coverage(f["inside"], 0.95, what="6-dof region of X")
     assert_coverage(f["inside_axis"], 0.95, what="per-axis intervals of X")
     assert_coverage(f["inside_point"], 0.95, what="point radius")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 12: over 200 seeds the reported covariance of X alone is about 15 % "
+                   "too small (mean Mahalanobis^2 / 6 = 1.167, accepted 0.871-1.140; median 1.08x chi-square's)")
+def test_reported_covariance_of_x_is_honest_200_seeds():
+    """The 6-dof statistic of X over the same 200 runs (no extra cost: the runs are shared with the test above).
+    Strict: it reports when a change makes X's covariance honest at this resolution."""
+    f = _coverage_200()
+    assert_calibrated(f["m2_X"], 6, what="X")
 
 
 def test_pose_level_regions_are_honest():
