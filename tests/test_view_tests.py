@@ -10,13 +10,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from handeyecal.refine import refine_poses, refine_reprojection
-from handeyecal.se3 import se3_exp
-from handeyecal.simulate import NoiseModel, simulate_poses
+from handeyecal.camera import CameraModel
+from handeyecal.refine import CornerObservations, refine_poses, refine_reprojection
+from handeyecal.se3 import se3_exp, transform_points
+from handeyecal.simulate import NoiseModel, make_scene, simulate_poses
+from handeyecal.simulate.poses import perturb_robot
+from handeyecal.targets import TargetSpec
 from honesty import assert_calibrated
-from test_refine_reprojection import CAM, simulate
 
 SETUPS = ("eye_in_hand", "eye_to_hand")
+CAM = CameraModel(K=np.array([[1100.0, 0.0, 960.0], [0.0, 1100.0, 600.0], [0.0, 0.0, 1.0]]),
+                  dist=np.array([-0.12, 0.08, 4e-4, -3e-4, -0.01]), width=1920, height=1200)
+BOARD = TargetSpec("chessboard", 9, 6, 0.025).object_points()
+
+
+def simulate(setup, n_views, sigma_px, seed, robot=(0.02, 0.1)):
+    """A scene, its corners (exact projection plus Gaussian pixel noise) and the recorded (noisy) flange poses
+    (as in tests/test_refine_reprojection.py, written out so that this file only uses the public API)."""
+    rng = np.random.default_rng(seed)
+    scene = make_scene(setup, n_views, rng=rng)
+    uv = CAM.project(transform_points(scene.T_cam_target, BOARD[None]))
+    uv = uv + rng.normal(scale=sigma_px, size=uv.shape)
+    obs = CornerObservations(np.repeat(np.arange(n_views), len(BOARD)), np.tile(BOARD, (n_views, 1)),
+                             uv.reshape(-1, 2))
+    return scene, obs, perturb_robot(scene.T_base_ee, robot[0], robot[1], rng)
 
 
 def test_image_level_views_out_of_the_fit_are_tested_against_a_prediction():
