@@ -68,7 +68,7 @@ from .uncertainty import Uncertainty
 
 Array = NDArray[np.float64]
 
-__all__ = ["decoupled_covariance", "left_covariance", "pnp_covariance", "refine_poses"]
+__all__ = ["crlb_poses", "decoupled_covariance", "left_covariance", "pnp_covariance", "refine_poses"]
 
 
 def decoupled_covariance(cov_left: ArrayLike, T_cam_target: ArrayLike) -> Array:
@@ -293,6 +293,21 @@ class _PoseModel:
         return x
 
 
+def _psd(V: Array) -> Array:
+    """The nearest symmetric positive semi-definite matrix (eigenvalues clipped at 0).
+
+    The covariance of the log variance components is the inverse of their Fisher information; where two
+    components explain nearly the same residuals (robot and camera noise at the pose level, whose split rests
+    on how the adjoints vary over the views) that information is near-singular and its inverse can come out
+    indefinite by round-off, which the predictive regions cannot use.
+    """
+    V = 0.5 * (V + V.T)
+    if not V.size:
+        return V
+    ev, Q = np.linalg.eigh(V)
+    return (Q * np.clip(ev, 0.0, None)) @ Q.T
+
+
 def _pose_view_tests(model: _PoseModel, scales: Array, alpha: float, cov_xy: Array,
                      in_fit: NDArray[np.bool_]) -> dict[str, Array]:
     """Per-view innovation: the view's camera error (flange poses as recorded) under its predicted covariance,
@@ -467,32 +482,38 @@ def refine_poses(
     X = as_transforms(X0, "X0", single=True)
     Y = as_transforms(Y0, "Y0", single=True)
 
-    # Noise model. Poses alone cannot tell the camera's translation noise from the robot's (both move the target
-    # origin; measured: their variance components are not identifiable with 20 views, and estimating all eight
-    # gave 62% coverage of the 95% regions). So without cov_cam and sigma_robot, the robot noise is absorbed
-    # into six per-axis camera-frame components (95% coverage, same accuracy, measured); the flange nuisance is
-    # kept whenever the split is pinned down (cov_cam given, or sigma_robot given).
-    robot_free = L_inv_all is not None or s_rob is not None
-    # six per-axis components need data: below 10 views, four (x and y pooled, as PnP's noise is symmetric)
+    # Noise model: errors in variables, the flange poses always nuisance parameters with their prior. Without
+    # cov_cam the camera noise is six per-axis components (four below 10 views), and with it one variance factor;
+    # the robot's rotation and translation are estimated with them unless sigma_robot gives them. Eye-in-hand,
+    # the flange translation noise moves the target origin by -R_X^T v in every view: exactly an isotropic part
+    # of the per-axis camera translation noise, so the two are not separable there (the camera components
+    # absorb it, which changes neither X nor its covariance) and it is held at its floor, reported NaN.
     pooled = L_inv_all is None and int(active.sum()) < 10
     probe = _PoseModel(setup, E_rep[active], C_meas[active], X, Y, None, robot_free=False)
     e0, _ = probe.camera_error(X, Y, E_rep[active])
     rms = np.sqrt(np.median(e0**2, axis=0) / 0.455) + 1e-12  # median of chi2(1) = 0.455
     floors_cam = np.array([SIGMA_FLOORS["rot"]] * 3 + [SIGMA_FLOORS["trans"]] * 3)
+    rob0 = np.array([np.deg2rad(0.05), 2e-4])
     if pooled:
         rms = np.sqrt(np.bincount(POOLED_GROUPS, weights=rms**2) / np.bincount(POOLED_GROUPS))
         floors_cam = floors_cam[[0, 2, 3, 5]]
     if L_inv_all is None:
-        scales = rms / (np.sqrt(2.0) if robot_free else 1.0)
-        floors = floors_cam
-        estimate = np.full(rms.size, estimate_noise)
+        # start: half of each axis's spread to the camera, the other half to the robot
+        scales, floors, estimate = rms / np.sqrt(2.0), floors_cam, np.full(rms.size, estimate_noise)
+        half = rms.size // 2
+        rob0 = np.array([np.mean(rms[:half]), np.mean(rms[half:])]) / np.sqrt(2.0)
     else:
         scales, floors, estimate = np.array([1.0]), np.array([1e-6]), np.array([estimate_noise])
-    if robot_free:
-        rob0 = np.array(s_rob) if s_rob is not None else np.array([np.deg2rad(0.05), 2e-4])
-        scales = np.concatenate([scales, rob0])
-        floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
-        estimate = np.concatenate([estimate, [s_rob is None and estimate_noise] * 2])
+    est_rob = np.array([s_rob is None and estimate_noise] * 2)
+    trans_absorbed = s_rob is None and L_inv_all is None and setup == "eye_in_hand"
+    if s_rob is not None:
+        rob0 = np.array(s_rob)
+    elif trans_absorbed:
+        rob0[1], est_rob[1] = SIGMA_FLOORS["trans"], False
+    robot_free = True
+    scales = np.concatenate([scales, rob0])
+    floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
+    estimate = np.concatenate([estimate, est_rob])
     n_cam = (4 if pooled else 6) if L_inv_all is None else 1
     if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
         scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
@@ -542,8 +563,9 @@ def refine_poses(
         tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"])
     reasons = _pose_reasons(tests, active, alpha)
     views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha)
-    rob_rot, rob_trans = (float(scales[n_cam]), float(scales[n_cam + 1])) if robot_free else (np.nan, np.nan)
+    rob_rot, rob_trans = float(scales[n_cam]), (np.nan if trans_absorbed else float(scales[n_cam + 1]))
     shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
+    log_scale_cov = _psd(log_scale_cov)
     unc = Uncertainty(setup=setup, X=X, Y=Y, cov=state.cov.gg[:12, :12], sigma_robot_rotation_rad=rob_rot,
                       sigma_robot_translation_m=rob_trans, cov_shares=shares, log_scale_cov=log_scale_cov)
     E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
@@ -561,9 +583,11 @@ def refine_poses(
     if L_inv_all is None:
         cam = scales[POOLED_GROUPS] if pooled else scales[:6]
         extra = {"sigma_cam_rotation_deg": np.rad2deg(cam[:3]), "sigma_cam_translation_mm": 1e3 * cam[3:6],
-                 "robot_noise_absorbed": not robot_free, "camera_components": "pooled" if pooled else "per_axis"}
+                 "robot_noise_absorbed": False, "robot_translation_absorbed": trans_absorbed,
+                 "camera_components": "pooled" if pooled else "per_axis"}
     else:
-        extra = {"cam_variance_factor": float(scales[0] ** 2), "robot_noise_absorbed": False}
+        extra = {"cam_variance_factor": float(scales[0] ** 2), "robot_noise_absorbed": False,
+                 "robot_translation_absorbed": False}
     return RefinementResult(
         setup=setup, X=X, Y=Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views, sigma_px=float("nan"),
         sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans,
@@ -573,3 +597,68 @@ def refine_poses(
         ransac=ransac_res, extra=extra, joint_offsets=offsets, joint_offsets_sigma=offsets_sigma,
         robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool,
     )
+
+
+def crlb_poses(
+    T_base_ee_true: ArrayLike,
+    T_cam_target_true: ArrayLike,
+    setup: str,
+    X_true: ArrayLike,
+    Y_true: ArrayLike,
+    sigma_robot: tuple[float, float] | None,
+    *,
+    sigma_cam: ArrayLike | None = None,
+    cov_cam: ArrayLike | None = None,
+) -> Array:
+    """Cramér-Rao lower bound of (X, Y) for the pose-level errors-in-variables model.
+
+    Each view measures its target pose with error ``eps_i ~ N(0, S_cam_i)`` (the decoupled error of the module
+    notes: rotation about the target origin and origin translation, camera axes), and its flange pose with error
+    ``d_i ~ N(0, diag(s_rot² I3, s_trans² I3))`` (right perturbation, flange frame), a nuisance. Linearised at the
+    truth, the camera error is ``e_i = J_i xi + J_d,i d_i + eps_i``; marginalising ``d_i`` gives
+    ``e_i ~ N(J_i xi, S_i)``, ``S_i = S_cam_i + J_d,i S_robot J_d,i^T``, and the bound is
+    ``(sum_i J_i^T S_i^-1 J_i)^-1`` (the same as keeping ``d_i`` as parameters with their prior and taking the
+    Schur complement, as :func:`handeyecal.refine.crlb_reprojection` does).
+
+    Parameters
+    ----------
+    T_base_ee_true : array_like, shape (N, 4, 4)
+        True flange poses, metres.
+    T_cam_target_true : array_like, shape (N, 4, 4)
+        True target poses in the camera frame, metres.
+    setup : {"eye_in_hand", "eye_to_hand"}
+    X_true, Y_true : array_like, shape (4, 4)
+    sigma_robot : (float, float) or None
+        Flange noise per axis ``(rotation_rad, translation_m)``; None for exact flange poses.
+    sigma_cam : array_like, shape (6,), optional
+        Per-axis sigmas of the decoupled camera error (rotation about camera x, y, z in rad, then translation
+        along camera x, y, z in m), the same for every view.
+    cov_cam : array_like, shape (N, 6, 6), optional
+        Instead of ``sigma_cam``: each target pose's covariance in the left tangent of ``T_cam_target``.
+
+    Returns
+    -------
+    ndarray, shape (12, 12)
+        Lower bound on the covariance of ``(xi_X, xi_Y)`` (left tangent, rotation first).
+    """
+    _check_setup(setup)
+    E = as_transforms(T_base_ee_true, "T_base_ee_true")
+    C = as_transforms(T_cam_target_true, "T_cam_target_true")
+    X = as_transforms(X_true, "X_true", single=True)
+    Y = as_transforms(Y_true, "Y_true", single=True)
+    n = E.shape[0]
+    if (sigma_cam is None) == (cov_cam is None):
+        raise InvalidInputError("crlb_poses: give exactly one of sigma_cam and cov_cam")
+    if cov_cam is not None:
+        S = decoupled_covariance(cov_cam, C)
+    else:
+        S = np.broadcast_to(np.diag(np.asarray(sigma_cam, dtype=float) ** 2), (n, 6, 6)).copy()
+    model = _PoseModel(setup, E, C, X, Y, None, robot_free=True)
+    _, Jg, Jl = model.evaluate(np.zeros(model.n_params))
+    Jg = Jg[: 6 * n].reshape(n, 6, model.ng)[:, :, :12]
+    if sigma_robot is not None:
+        Jd = Jl[: 6 * n].reshape(n, 6, 6)
+        s2 = np.r_[[sigma_robot[0] ** 2] * 3, [sigma_robot[1] ** 2] * 3]
+        S = S + Jd @ (s2[:, None] * np.swapaxes(Jd, 1, 2))
+    info = np.einsum("vai,vab,vbj->ij", Jg, np.linalg.inv(S), Jg)
+    return np.linalg.inv(info)

@@ -40,7 +40,7 @@ from scipy.optimize import least_squares
 
 from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
-from ..problem import SETUPS, frame_names
+from ..formulation import SETUPS, frame_names
 from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian
 from .robust import (
     RansacResult,
@@ -1189,7 +1189,7 @@ def _kinematics(joints: ArrayLike | None, robot: Any, which: bool | Sequence[int
             raise InvalidInputError(f"joint_offsets: joint indices must be 0..{J - 1}, got {list(which)}")
     if not (np.isfinite(prior_deg) and prior_deg > 0):
         raise InvalidInputError(f"joint_offset_prior_deg: expected a positive number, got {prior_deg!r}")
-    from ..problem import chordal_mean
+    from ..formulation import chordal_mean
 
     F0 = arm.fk(q)
     tools = invert(F0) @ E_rep

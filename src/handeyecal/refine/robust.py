@@ -10,8 +10,8 @@ Three layers, from fine to coarse:
    excluded, and reported with the evidence (the statistic, its p-value, the flange correction the image asks
    for). Views that fail are tested again after each re-fit and come back if they fit;
 3. RANSAC over views (:func:`ransac_views`) for heavy contamination: minimal sets of 3 views solved by a closed
-   form (``handeyecal.problem.calibrate_poses``), scored by the least median of the per-view residuals, so that
-   up to half the views may be wrong without moving the start point of the refinement.
+   form (``handeyecal.formulation.calibrate_closed_form``), scored by the least median of the per-view residuals,
+   so that up to half the views may be wrong without moving the start point of the refinement.
 
 This module is part of the math core and never imports OpenCV. Conventions: ``docs/conventions.md``.
 """
@@ -341,7 +341,7 @@ class RansacResult:
         ``T_base_cam``, Y is ``T_base_target`` or ``T_ee_target``).
     inliers : ndarray of bool, shape (N,)
     rotation_deg, translation_mm : ndarray, shape (N,)
-        Per-view discrepancy of ``A_i X = Y B_i`` under (X, Y) (``handeyecal.problem.view_residuals``).
+        Per-view discrepancy of ``A_i X = Y B_i`` under (X, Y) (``handeyecal.formulation.view_residuals``).
     sigma_rotation_deg, sigma_translation_mm : float
         Robust per-axis scale of the inlier discrepancies.
     n_samples : int
@@ -362,20 +362,11 @@ class RansacResult:
 
 
 def best_closed_form(T_base_ee: Array, T_cam_target: Array, setup: str):
-    """The best of several closed forms (``calibrate_poses(method="closed_form")``), never the ML refinement.
+    """The best of several closed forms (:func:`handeyecal.formulation.calibrate_closed_form`), never the ML
+    refinement (which starts from this function's result)."""
+    from ..formulation import calibrate_closed_form
 
-    ``calibrate_poses(method="auto")`` runs the maximum-likelihood refinement, which starts from this function's
-    result: asking it for the start would recurse. Versions of ``handeyecal.problem`` whose ``"auto"`` is still the
-    closed-form selection have no ``"closed_form"``; there ``"auto"`` is used.
-    """
-    from ..problem import calibrate_poses
-
-    try:
-        return calibrate_poses(T_base_ee, T_cam_target, setup=setup, method="closed_form")
-    except InvalidInputError as exc:
-        if "closed_form" not in str(exc) and "method" not in str(exc):
-            raise
-        return calibrate_poses(T_base_ee, T_cam_target, setup=setup, method="auto")
+    return calibrate_closed_form(T_base_ee, T_cam_target, setup=setup, method="closed_form")
 
 
 #: Median of the chi distribution with 3 degrees of freedom (the length of a 3-vector of unit Gaussians).
@@ -383,8 +374,8 @@ _CHI3_MEDIAN = float(np.sqrt(stats.chi2.ppf(0.5, 3)))
 
 
 def _view_discrepancy(A: Array, B: Array, X: Array, Y: Array) -> tuple[Array, Array]:
-    """Rotation (deg) and translation (mm) of ``inv(Y B_i) A_i X`` per view (``problem.view_residuals``)."""
-    from ..problem import view_residuals
+    """Rotation (deg) and translation (mm) of ``inv(Y B_i) A_i X`` per view (``formulation.view_residuals``)."""
+    from ..formulation import view_residuals
 
     r, t = view_residuals(A, B, X, Y)
     return r, 1e3 * t
@@ -410,13 +401,13 @@ def ransac_views(
     """RANSAC over views: the consensus of closed-form solutions of minimal sets of 3 views.
 
     Each sample of 3 views is solved by ``handeyecal.solvers.solve_axyb`` (``method``) on the setup's absolute
-    form (``handeyecal.problem.absolute_form``); its score is the least median of the per-view discrepancies over
+    form (``handeyecal.formulation.absolute_form``); its score is the least median of the per-view discrepancies over
     all views (rotation and translation each divided by their median over the first samples, so neither unit
     dominates), which needs no threshold and tolerates up to half the views being wrong. Sampling stops when
     ``confidence`` that an all-inlier sample was drawn is reached for the inlier fraction of the best sample so
     far (at least 30 samples, at most ``max_samples``, every one of the ``C(N, 3)`` sets when there are fewer).
     The views of the best sample whose discrepancy is inside the chi-square (6 dof) ``1 - alpha`` region of the
-    robust scale are the inliers; X and Y are then solved on the inliers (``calibrate_poses``, ``final_method``)
+    robust scale are the inliers; X and Y are then solved on the inliers (``calibrate_closed_form``, ``final_method``)
     and the inliers re-selected with scales re-estimated from them, up to three times.
 
     Parameters
@@ -452,7 +443,7 @@ def ransac_views(
     """
     from itertools import combinations
 
-    from ..problem import absolute_form, calibrate_poses
+    from ..formulation import absolute_form, calibrate_closed_form
     from ..solvers import solve_axyb
 
     E = as_transforms(T_base_ee, "T_base_ee")
@@ -530,7 +521,7 @@ def ransac_views(
                 value=float(inl.sum()),
             )
         res = (best_closed_form(E[inl], C[inl], setup) if final_method in ("auto", "closed_form")
-               else calibrate_poses(E[inl], C[inl], setup=setup, method=final_method))
+               else calibrate_closed_form(E[inl], C[inl], setup=setup, method=final_method))
         X, Y = res.X, res.Y
         r, t = _view_discrepancy(A, B, X, Y)
         # robust scale from the inliers (an RMS would tighten itself round by round)
