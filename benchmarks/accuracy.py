@@ -12,6 +12,14 @@ projected by ``CameraModel.project`` with Gaussian pixel noise, flange poses per
 - the Cramér-Rao lower bound: the inverse Fisher information of the same model (corner pixels and flange poses)
   at the true parameters, marginalised to X (``handeyecal.refine.crlb_reprojection``).
 
+Pose-level regimes (``--levels pose``): target poses measured directly (a tracker, or PnP treated as a black box),
+simulated by ``handeyecal.simulate.simulate_poses`` with the robot noise only, the camera noise only, or both
+(0.02-0.1 deg / 0.1-1 mm; the camera's anisotropic as PnP's, roll 0.3x and depth 4x, and once isotropic). Ours is
+``calibrate_poses(method="auto")`` (the errors-in-variables refinement, every noise scale estimated), against our
+best closed form, OpenCV's seven methods and the pose-level Cramér-Rao bound (``handeyecal.refine.crlb_poses``:
+flange poses as nuisance, marginalised). Also measured: the coverage of the reported 95 % region of X, two-sided
+against a binomial interval for the number of runs.
+
 Errors are those of X (``T_ee_cam`` eye-in-hand, ``T_base_cam`` eye-to-hand): the rotation angle (degrees) and the
 error of the translation part (millimetres; the CRLB is mapped to the same quantity). Sweeps: pixel noise, number of
 views, rotation spread (``tilt_max_deg``) and robot noise, both setups. Prints a table (RMS error over seeds / RMS
@@ -22,6 +30,7 @@ Usage::
 
     python benchmarks/accuracy.py --out bench_out            # full run (40 seeds per regime)
     python benchmarks/accuracy.py --out bench_out --quick    # 8 seeds, fewer sweep values (about 1-2 minutes)
+    python benchmarks/accuracy.py --out bench_out --levels pose --seeds 40   # the pose-level regimes only
 """
 
 from __future__ import annotations
@@ -270,6 +279,174 @@ def run_regime(setup: str, reg: Regime, seeds: range, cam, board) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# pose level: target poses given (tracker), robot and camera noise in every combination
+# ----------------------------------------------------------------------------------------------------------------
+GOAL_COVERAGE = (0.93, 0.97)  # the reported 95 % region of X, pooled over the pose-level runs
+
+
+@dataclass(frozen=True)
+class PoseRegime:
+    """One pose-level condition: robot noise (flange frame, isotropic) and camera noise (camera axes)."""
+
+    sweep: str
+    robot_rot_deg: float
+    robot_trans_mm: float
+    cam_rot_deg: float
+    cam_trans_mm: float
+    cam_roll_factor: float = 0.3
+    cam_depth_factor: float = 4.0
+    n_views: int = 15
+
+    def noise(self):
+        from handeyecal.simulate import NoiseModel
+
+        return NoiseModel(robot_rot_deg=self.robot_rot_deg, robot_trans_mm=self.robot_trans_mm,
+                          cam_rot_deg=self.cam_rot_deg, cam_trans_mm=self.cam_trans_mm,
+                          cam_roll_factor=self.cam_roll_factor, cam_depth_factor=self.cam_depth_factor)
+
+    @property
+    def label(self) -> str:
+        cam = f"cam={self.cam_rot_deg:g}deg/{self.cam_trans_mm:g}mm"
+        if self.cam_roll_factor == 1.0 and self.cam_depth_factor == 1.0:
+            cam += " iso"
+        return f"{self.sweep}: N={self.n_views} robot={self.robot_rot_deg:g}deg/{self.robot_trans_mm:g}mm {cam}"
+
+
+def pose_regimes(quick: bool) -> list[PoseRegime]:
+    """Robot noise only, camera noise only, both (0.02-0.1 deg / 0.1-1 mm); 'both' also with isotropic camera
+    noise (the issue's regime: 0.05 deg / 0.5 mm on both)."""
+    levels = ((0.05, 0.5),) if quick else ((0.02, 0.1), (0.05, 0.5), (0.1, 1.0))
+    out = [PoseRegime("robot_only", r, t, 0.0, 0.0) for r, t in levels]
+    out += [PoseRegime("camera_only", 0.0, 0.0, r, t) for r, t in levels]
+    out += [PoseRegime("both", r, t, r, t) for r, t in levels]
+    out += [PoseRegime("both_iso", 0.05, 0.5, 0.05, 0.5, 1.0, 1.0)]
+    return out
+
+
+def _binomial_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Clopper-Pearson interval of a binomial proportion."""
+    from scipy import stats
+
+    lo = 0.0 if k == 0 else float(stats.beta.ppf(0.5 - level / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(stats.beta.ppf(0.5 + level / 2, k + 1, n - k))
+    return lo, hi
+
+
+def _median_ratio_sd(a: np.ndarray, b: np.ndarray, n_boot: int = 400) -> float:
+    """Bootstrap sd (over seeds, paired) of median(a) / median(b)."""
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, a.size, (n_boot, a.size))
+    return float(np.std(np.nanmedian(a[idx], axis=1) / np.nanmedian(b[idx], axis=1)))
+
+
+def run_pose_regime(setup: str, reg: PoseRegime, seeds: range) -> dict:
+    import handeyecal
+    from handeyecal.refine import crlb_poses, point_covariance
+    from handeyecal.simulate import simulate_poses
+
+    noise = reg.noise()
+    s_cam = np.r_[np.deg2rad(reg.cam_rot_deg) * np.array([1.0, 1.0, reg.cam_roll_factor]),
+                  1e-3 * reg.cam_trans_mm * np.array([1.0, 1.0, reg.cam_depth_factor])]
+    s_rob = (np.deg2rad(reg.robot_rot_deg), 1e-3 * reg.robot_trans_mm) if reg.robot_rot_deg + reg.robot_trans_mm \
+        else None
+    rows: dict[str, list] = {"ours": [], "closed_form": [], "crlb_rot_deg2": [], "crlb_trans_mm2": [], "time_s": [],
+                             "inside": [], "excluded": []}
+    cv_rows: dict[str, list] = {}
+    for seed in seeds:
+        ds = simulate_poses(setup, reg.n_views, noise, rng=seed)
+        E, C, X_true = ds.T_base_ee, ds.T_cam_target, ds.scene.X
+        for name, X in opencv_methods(setup, E, C).items():
+            cv_rows.setdefault(name, []).append(x_errors(X, X_true))
+        cf = handeyecal.calibrate_poses(E, C, setup, method="closed_form")
+        rows["closed_form"].append(x_errors(cf.X, X_true))
+        t0 = time.perf_counter()
+        res = handeyecal.calibrate_poses(E, C, setup)
+        rows["time_s"].append(time.perf_counter() - t0)
+        rows["ours"].append(x_errors(res.X, X_true))
+        rows["inside"].append(bool(res.uncertainty.contains(X_true)))
+        rows["excluded"].append(len(res.refinement["excluded_views"]))
+        # the bound; a noise source that is off gets 1e-6 of the other's size (the bound is continuous there)
+        sc = np.maximum(s_cam, 1e-6 * np.r_[[s_rob[0]] * 3, [s_rob[1]] * 3]) if s_rob is not None else s_cam
+        crlb = crlb_poses(ds.scene.T_base_ee, ds.scene.T_cam_target, setup, X_true, ds.scene.Y, s_rob,
+                          sigma_cam=sc)[:6, :6]
+        rows["crlb_rot_deg2"].append(float(np.rad2deg(1.0) ** 2 * np.trace(crlb[:3, :3])))
+        c_t, _ = point_covariance(crlb, X_true, np.zeros(3), "b")
+        rows["crlb_trans_mm2"].append(float(1e6 * np.trace(c_t)))
+    ours, cfe = np.array(rows["ours"]), np.array(rows["closed_form"])
+    rms = lambda a: float(np.sqrt(np.nanmean(np.asarray(a) ** 2)))  # noqa: E731
+    cv = {k: np.array(v) for k, v in cv_rows.items()}
+    out = {"setup": setup, "regime": asdict(reg), "label": reg.label, "n_seeds": len(seeds),
+           "ours_rms_rot_deg": rms(ours[:, 0]), "ours_rms_trans_mm": rms(ours[:, 1]),
+           "crlb_rms_rot_deg": float(np.sqrt(np.mean(rows["crlb_rot_deg2"]))),
+           "crlb_rms_trans_mm": float(np.sqrt(np.mean(rows["crlb_trans_mm2"]))),
+           "ours_median_rot_deg": float(np.median(ours[:, 0])), "ours_median_trans_mm": float(np.median(ours[:, 1])),
+           "closed_form_median_rot_deg": float(np.median(cfe[:, 0])),
+           "closed_form_median_trans_mm": float(np.median(cfe[:, 1])),
+           "time_median_s": float(np.median(rows["time_s"])), "n_inside": int(np.sum(rows["inside"])),
+           "views_excluded_total": int(np.sum(rows["excluded"])),
+           "opencv": {k: {"median_rot_deg": float(np.nanmedian(v[:, 0])),
+                          "median_trans_mm": float(np.nanmedian(v[:, 1])), "rms_rot_deg": rms(v[:, 0]),
+                          "rms_trans_mm": rms(v[:, 1])} for k, v in cv.items()}}
+    # the best closed form, per column: ours or any of OpenCV's
+    every = {"closed_form": cfe, **cv}
+    for q, col in (("rot", 0), ("trans", 1)):
+        best = min(every, key=lambda k: float(np.nanmedian(every[k][:, col])))
+        out[f"best_cf_{q}"] = best
+        out[f"ratio_cf_{q}"] = out[f"ours_median_{q}_{'deg' if q == 'rot' else 'mm'}"] / float(
+            np.nanmedian(every[best][:, col]))
+        out[f"ratio_cf_{q}_sd"] = _median_ratio_sd(ours[:, col], every[best][:, col])
+        out[f"ratio_crlb_{q}"] = out[f"ours_rms_{q}_{'deg' if q == 'rot' else 'mm'}"] / out[
+            f"crlb_rms_{q}_{'deg' if q == 'rot' else 'mm'}"]
+        e2 = ours[:, col] ** 2
+        out[f"ratio_crlb_{q}_sd"] = float(out[f"ratio_crlb_{q}"] * 0.5 * np.std(e2) / (np.mean(e2) * np.sqrt(e2.size)))
+    out["coverage"] = out["n_inside"] / len(seeds)
+    out["goals"] = {
+        "never_worse_than_closed_forms": max(out["ratio_cf_rot"], out["ratio_cf_trans"]) <= 1.0,
+        "crlb": max(out["ratio_crlb_rot"], out["ratio_crlb_trans"]) <= GOAL_CRLB,
+    }
+    out["within_noise"] = {
+        "never_worse_than_closed_forms": all(out[f"ratio_cf_{q}"] - 2 * out[f"ratio_cf_{q}_sd"] <= 1.0
+                                             for q in ("rot", "trans")),
+        "crlb": all(out[f"ratio_crlb_{q}"] - 2 * out[f"ratio_crlb_{q}_sd"] <= GOAL_CRLB for q in ("rot", "trans")),
+    }
+    return out
+
+
+def print_pose_table(results: list[dict]) -> dict:
+    """The pose-level table; returns the pooled coverage figures."""
+    head = (f"{'setup':<11} {'regime':<60} | {'rot RMS/CRLB':>13} {'trans RMS/CRLB':>14} | "
+            f"{'med rot ours/bestCF':>24} {'med trans ours/bestCF':>24} | {'cover':>5} | {'ms':>4}")
+    print(head)
+    print("-" * len(head))
+    for r in results:
+        def fl(k, g=r["goals"], wn=r["within_noise"]):
+            return " ok" if g[k] else (" ~ " if wn[k] else " !!")
+
+        print(f"{r['setup']:<11} {r['label']:<60} | "
+              f"{r['ratio_crlb_rot']:>6.3f}+-{r['ratio_crlb_rot_sd']:.2f}{fl('crlb')} "
+              f"{r['ratio_crlb_trans']:>6.3f}+-{r['ratio_crlb_trans_sd']:.2f}{fl('crlb')} | "
+              f"{r['ours_median_rot_deg']:.4f}/{r['ours_median_rot_deg'] / r['ratio_cf_rot']:.4f}"
+              f"={r['ratio_cf_rot']:.2f}+-{r['ratio_cf_rot_sd']:.2f}{fl('never_worse_than_closed_forms')} "
+              f"{r['ours_median_trans_mm']:.3f}/{r['ours_median_trans_mm'] / r['ratio_cf_trans']:.3f}"
+              f"={r['ratio_cf_trans']:.2f}+-{r['ratio_cf_trans_sd']:.2f}{fl('never_worse_than_closed_forms')} | "
+              f"{r['coverage']:>5.2f} | {1e3 * r['time_median_s']:>4.0f}")
+    k = sum(r["n_inside"] for r in results)
+    n = sum(r["n_seeds"] for r in results)
+    lo, hi = _binomial_interval(k, n)
+    pooled = {"inside": k, "runs": n, "coverage": k / max(n, 1), "interval95": (lo, hi),
+              "goal": GOAL_COVERAGE, "ok": GOAL_COVERAGE[0] <= k / max(n, 1) <= GOAL_COVERAGE[1],
+              "consistent": lo <= GOAL_COVERAGE[1] and hi >= GOAL_COVERAGE[0]}
+    print()
+    print(f"bestCF: the best of our closed form and OpenCV's 7 methods for that column (median over seeds; goal: ours "
+          f"<= 1, '~': above by less than two bootstrap sds). RMS/CRLB: the pose-level bound (crlb_poses), goal <= "
+          f"{GOAL_CRLB}. cover: truth inside the reported 95 % region of X.")
+    print(f"pooled coverage of the 95 % region: {k}/{n} = {k / max(n, 1):.3f} (95 % binomial interval "
+          f"{lo:.3f}-{hi:.3f}; goal {GOAL_COVERAGE[0]}-{GOAL_COVERAGE[1]}: "
+          f"{'ok' if pooled['ok'] else ('consistent' if pooled['consistent'] else 'MISSED')})")
+    return pooled
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # report
 # ----------------------------------------------------------------------------------------------------------------
 def print_table(results: list[dict]) -> None:
@@ -349,6 +526,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=None, help="seeds per regime (default 40, quick 8)")
     ap.add_argument("--setups", nargs="+", default=["eye_in_hand", "eye_to_hand"],
                     choices=["eye_in_hand", "eye_to_hand"])
+    ap.add_argument("--levels", nargs="+", default=["image", "pose"], choices=["image", "pose"],
+                    help="image-level regimes (corners, refine_reprojection), pose-level ones (calibrate_poses)")
     args = ap.parse_args(argv)
 
     from handeyecal.targets import TargetSpec
@@ -359,23 +538,38 @@ def main(argv: list[str] | None = None) -> int:
     verify_opencv_mappings()
     cam = camera()
     board = TargetSpec("chessboard", 9, 6, 0.025).object_points()
-    results = []
+    results, pose_results = [], []
     for setup in args.setups:
-        for k, reg in enumerate(regimes(args.quick)):
-            seeds = range(10000 * (k + 1), 10000 * (k + 1) + n_seeds)
-            results.append(run_regime(setup, reg, seeds, cam, board))
-            print(f"  {setup} {reg.label}: done ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr)
-    print()
-    print_table(results)
-    paths = figures(results, args.out)
-    goals = [v for r in results for v in r["goals"].values() if v is not None]
-    noise = sum(1 for r in results if not r["goals"]["crlb"] and r["crlb_within_noise"])
+        if "image" in args.levels:
+            for k, reg in enumerate(regimes(args.quick)):
+                seeds = range(10000 * (k + 1), 10000 * (k + 1) + n_seeds)
+                results.append(run_regime(setup, reg, seeds, cam, board))
+                print(f"  {setup} {reg.label}: done ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr)
+        if "pose" in args.levels:
+            for k, preg in enumerate(pose_regimes(args.quick)):
+                seeds = range(500000 + 1000 * k, 500000 + 1000 * k + n_seeds)
+                pose_results.append(run_pose_regime(setup, preg, seeds))
+                print(f"  {setup} {preg.label}: done ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr)
+    goals, noise, paths, pooled = [], 0, [], None
+    if results:
+        print()
+        print_table(results)
+        paths = figures(results, args.out)
+        goals = [v for r in results for v in r["goals"].values() if v is not None]
+        noise = sum(1 for r in results if not r["goals"]["crlb"] and r["crlb_within_noise"])
+    if pose_results:
+        print()
+        pooled = print_pose_table(pose_results)
+        goals += [v for r in pose_results for v in r["goals"].values()] + [pooled["ok"]]
+        noise += sum(1 for r in pose_results for k, v in r["goals"].items() if not v and r["within_noise"][k])
     meta = {"command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
             "seeds_per_regime": n_seeds, "elapsed_s": time.perf_counter() - t_start,
-            "goals_met": int(sum(goals)), "goals_total": len(goals), "crlb_within_sampling_noise": noise}
-    (args.out / "results.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1))
-    print(f"\ngoals met: {sum(goals)}/{len(goals)} ({noise} of the CRLB misses within two sampling sds); figures: "
-          f"{', '.join(str(p) for p in paths)}; {meta['elapsed_s']:.0f} s")
+            "goals_met": int(sum(goals)), "goals_total": len(goals), "within_sampling_noise": noise,
+            "pose_coverage": pooled}
+    (args.out / "results.json").write_text(json.dumps({"meta": meta, "results": results,
+                                                       "pose_results": pose_results}, indent=1))
+    print(f"\ngoals met: {sum(goals)}/{len(goals)} ({noise} of the misses within two sampling sds); figures: "
+          f"{', '.join(str(p) for p in paths) or '-'}; {meta['elapsed_s']:.0f} s")
     return 0
 
 

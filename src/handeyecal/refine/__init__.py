@@ -3,7 +3,8 @@
 - :func:`refine_reprojection`: joint adjustment on corner reprojection error, robot pose error modelled, noise
   scales estimated from the data, robust to bad corners and bad views;
 - :func:`refine_poses`: the same at the pose level (AX = YB on SE(3)) for users who have target poses, not images
-  (:func:`pnp_covariance`: a PnP pose's covariance from its corners, for its ``cov_cam``);
+  (:func:`pnp_covariance`: a PnP pose's covariance from its corners, for its ``cov_cam``; :func:`crlb_poses`: its
+  Cramér-Rao bound);
 - :class:`Uncertainty`: covariance of X and Y, per-axis sigmas, predicted position errors;
 - :func:`ransac_views`: RANSAC over views on closed forms.
 
@@ -12,7 +13,7 @@ The math core: never imports OpenCV. Conventions: ``docs/conventions.md``.
 
 from __future__ import annotations
 
-from .posegraph import pnp_covariance, refine_poses
+from .posegraph import crlb_poses, pnp_covariance, refine_poses
 from .reprojection import CornerObservations, RefinementResult, crlb_reprojection, refine_reprojection
 from .robust import RansacResult, RobustLoss, ViewDiagnostics, ransac_views
 from .uncertainty import PositionError, Uncertainty, point_covariance, quadratic_form_quantile, tangent_error
@@ -25,6 +26,7 @@ __all__ = [
     "RobustLoss",
     "Uncertainty",
     "ViewDiagnostics",
+    "crlb_poses",
     "crlb_reprojection",
     "pnp_covariance",
     "point_covariance",

@@ -484,10 +484,15 @@ def refine_poses(
 
     # Noise model: errors in variables, the flange poses always nuisance parameters with their prior. Without
     # cov_cam the camera noise is six per-axis components (four below 10 views), and with it one variance factor;
-    # the robot's rotation and translation are estimated with them unless sigma_robot gives them. Eye-in-hand,
-    # the flange translation noise moves the target origin by -R_X^T v in every view: exactly an isotropic part
-    # of the per-axis camera translation noise, so the two are not separable there (the camera components
-    # absorb it, which changes neither X nor its covariance) and it is held at its floor, reported NaN.
+    # the robot's rotation and translation are estimated with them unless sigma_robot gives them. A flange
+    # translation error v moves the target origin by R v (R = R_X^T eye-in-hand, R_X^T R_E eye-to-hand) and does
+    # not turn it: isotropic noise stays isotropic under any rotation, so it is exactly an isotropic part of the
+    # per-axis camera translation noise, in every view, whatever the adjoints. The two are not separable
+    # without cov_cam (measured: their log variances correlate -1), and the camera components absorb it, which
+    # changes neither X nor its covariance; it is held at its floor and reported NaN. The flange rotation noise
+    # is separable through its lever arm (it moves the target origin by w x (lever), which turns with the views),
+    # well eye-in-hand (the camera-to-target distance), weakly eye-to-hand (flange to target, centimetres);
+    # where the data starve it the engine freezes it, and the camera rotation components absorb the rest.
     pooled = L_inv_all is None and int(active.sum()) < 10
     probe = _PoseModel(setup, E_rep[active], C_meas[active], X, Y, None, robot_free=False)
     e0, _ = probe.camera_error(X, Y, E_rep[active])
@@ -505,7 +510,7 @@ def refine_poses(
     else:
         scales, floors, estimate = np.array([1.0]), np.array([1e-6]), np.array([estimate_noise])
     est_rob = np.array([s_rob is None and estimate_noise] * 2)
-    trans_absorbed = s_rob is None and L_inv_all is None and setup == "eye_in_hand"
+    trans_absorbed = s_rob is None and L_inv_all is None
     if s_rob is not None:
         rob0 = np.array(s_rob)
     elif trans_absorbed:

@@ -656,6 +656,9 @@ class _Engine:
         # along the ridge where two groups explain the same residuals), each step capped at a factor e in s².
         # Where the scoring step disagrees in sign with Förstner's (robust weights and trimming make the score
         # jump when an outlier crosses the trim), Förstner's own step is taken: it is the safe fixed-point update.
+        # A group already at its fixed point (Förstner's step below 2 % in s²) has a sign that is round-off: it
+        # does not veto the scoring step (measured at the pose level, where robot and camera rotation noise share
+        # a ridge: vetoed, Förstner crawled along it for 100 iterations; with this, 13-16).
         forstner = np.log(np.maximum(num[idx], 1e-30) / red[idx])
         score = 0.5 * (num[idx] - red[idx])
         info = variance_component_information(cov, wh.blocks, self.n_per_group)[np.ix_(idx, idx)]
@@ -663,7 +666,7 @@ class _Engine:
             step = np.linalg.solve(info, score)
         except np.linalg.LinAlgError:
             step = forstner
-        if not (np.all(np.isfinite(step)) and np.all(np.sign(step) == np.sign(forstner))):
+        if not (np.all(np.isfinite(step)) and np.all((np.sign(step) == np.sign(forstner)) | (abs(forstner) < 0.02))):
             step = forstner
         step = np.clip(step, -1.0, 1.0)
         new[idx] = np.maximum(scales[idx] * np.exp(0.5 * step), floors[idx])
