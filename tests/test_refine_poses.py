@@ -97,10 +97,12 @@ def test_per_axis_camera_noise_is_estimated(setup):
     ds = simulate_poses(setup, 30, NOISE, rng=6)
     X0, Y0 = start(ds, 6)
     res = refine_poses(ds.T_base_ee, ds.T_cam_target, setup, X0, Y0, ransac=False)
-    assert res.extra["robot_noise_absorbed"]
+    # the robot noise is modelled (errors in variables); only its translation part, which is not separable from
+    # the camera's (isotropic in every view), is absorbed into the camera translation components
+    assert not res.extra["robot_noise_absorbed"] and res.extra["robot_translation_absorbed"]
     cam_t = res.extra["sigma_cam_translation_mm"]
-    # depth is the worst-determined axis (simulated 0.8 mm against 0.2 mm lateral; the absorbed robot noise adds
-    # to every axis)
+    # depth is the worst-determined axis (simulated 0.8 mm against 0.2 mm lateral; the absorbed robot
+    # translation noise, 0.1 mm, adds to every axis)
     assert cam_t[2] > 1.5 * max(cam_t[0], cam_t[1])
     assert cam_t[2] == pytest.approx(0.8, rel=0.35)
     assert res.extra["sigma_cam_rotation_deg"][2] < 0.6 * res.extra["sigma_cam_rotation_deg"][0]  # roll: 0.3x
@@ -151,9 +153,9 @@ def test_ransac_and_view_tests_remove_wrong_poses(setup, fraction):
         assert "robot pose disagrees" in res.views.reason[i]
     e = tangent_error(res.X, ds.scene.X)
     assert np.all(np.abs(e) < 4.0 * np.sqrt(np.diag(res.uncertainty.cov_X)))
-    # the closed forms on the same data are far off
+    # the closed forms on the same data are far off: 20 of the refinement's sigmas
     cf = best_closed_form(ds.T_base_ee, ds.T_cam_target, setup)
-    assert translation_distance(cf.X, ds.scene.X) > 20 * translation_distance(res.X, ds.scene.X)
+    assert translation_distance(cf.X, ds.scene.X) > 20e-3 * np.linalg.norm(res.uncertainty.sigma_translation_mm())
 
 
 def test_ransac_result_and_errors():

@@ -163,7 +163,9 @@ def test_tracker_config_with_covariances_end_to_end(tmp_path, setup):
     # the report's refinement table says which camera noise model was used, and what became of the robot's
     page = {k: (tmp_path / k / "out" / "report.html").read_text(encoding="utf-8") for k in res}
     assert "variance factor of the given covariances" in page["cov"] and "absorbed into" not in page["cov"]
-    assert "estimated per camera axis" in page["plain"] and "absorbed into the target pose noise" in page["plain"]
+    # without covariances the robot noise is modelled too (errors in variables), not absorbed
+    assert "estimated per camera axis" in page["plain"] and "absorbed into" not in page["plain"]
+    assert "robot noise [deg / mm]" in page["plain"]
     assert "corner noise" not in page["cov"] + page["plain"]
     r = res["cov"]
     assert r["method"] == "ml_poses"
@@ -203,12 +205,14 @@ def test_cli_names_the_bad_covariance_row(tmp_path, capsys):
 
 def test_covariances_pay_off_when_views_differ_in_noise():
     """Each view's noise also scaled by 0.5-3x (near and far views): weighting by the given covariances makes X
-    more accurate than one per-axis noise for all views and keeps the 95 % region honest
+    more accurate than one per-axis noise for all views and keeps the 50 % and 95 % regions honest
     (``benchmarks/tracker_covariance.py``, 30 seeds, eye-in-hand: median 0.25 against 0.33 mm, truth inside the
     region 100 % against 80 %)."""
     from handeyecal.refine import refine_poses
 
-    err, inside = {"cov": [], "plain": []}, []
+    from test_pose_eiv import binomial_bounds, check_coverage, coverage_counts
+
+    err, runs = {"cov": [], "plain": []}, []
     for seed in range(16):
         rng = np.random.default_rng(500 + seed)
         ds = simulate_poses("eye_in_hand", 20, NoiseModel(robot_rot_deg=0.01, robot_trans_mm=0.05), rng=seed)
@@ -218,6 +222,12 @@ def test_covariances_pay_off_when_views_differ_in_noise():
             r = refine_poses(ds.T_base_ee, C, "eye_in_hand", reject_views=False, **kw)
             err[name].append(np.linalg.norm(tangent_error(r.X, ds.scene.X)[3:]))
             if name == "cov":
-                inside.append(r.uncertainty.contains(ds.scene.X))
+                u = r.uncertainty
+                runs.append((u.mahalanobis2(ds.scene.X), [u.region_threshold(0.5), u.region_threshold(0.95)]))
     assert np.median(err["cov"]) < 0.8 * np.median(err["plain"]), err
-    assert np.mean(inside) >= 13 / 16, inside  # 95 % region: binomial sd over 16 runs 5 %
+    # the 50 % and 95 % regions, each count within its two-sided binomial range for 16 runs (a covariance 4x too
+    # large or too small fails it: checked on the same runs)
+    counts = coverage_counts(runs)
+    assert check_coverage(counts, len(runs)), (counts, [binomial_bounds(len(runs), p) for p in (0.5, 0.95)])
+    assert not check_coverage(coverage_counts(runs, factor=4.0), len(runs))
+    assert not check_coverage(coverage_counts(runs, factor=0.25), len(runs))
