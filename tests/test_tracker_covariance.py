@@ -209,7 +209,6 @@ def test_covariances_pay_off_when_views_differ_in_noise():
     (``benchmarks/tracker_covariance.py``, 30 seeds, eye-in-hand: median 0.25 against 0.33 mm, truth inside the
     region 100 % against 80 %)."""
     from handeyecal.refine import refine_poses
-
     from test_pose_eiv import binomial_bounds, check_coverage, coverage_counts
 
     err, runs = {"cov": [], "plain": []}, []

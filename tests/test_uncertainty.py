@@ -216,7 +216,12 @@ def test_reported_95_percent_regions_are_honest_200_seeds():
 
 
 def test_pose_level_regions_are_honest():
-    inside = []
+    """40 runs with the noise estimated: the truth inside the 50 % and the 95 % region, each count within its
+    two-sided binomial range (``test_pose_eiv.binomial_bounds``; the 95 % level alone cannot see a covariance
+    that is too large with 40 runs, the 50 % level can)."""
+    from test_pose_eiv import binomial_bounds, check_coverage, coverage_counts
+
+    runs = []
     for k, seed in enumerate(range(300, 340)):
         setup = ("eye_in_hand", "eye_to_hand")[k % 2]
         noise = NoiseModel(robot_rot_deg=0.02, robot_trans_mm=0.1, cam_rot_deg=0.05, cam_trans_mm=0.2)
@@ -225,5 +230,9 @@ def test_pose_level_regions_are_honest():
         s = [0.01] * 3 + [0.005] * 3
         X0, Y0 = se3_exp(rng.normal(scale=s)) @ ds.scene.X, se3_exp(rng.normal(scale=s)) @ ds.scene.Y
         res = refine_poses(ds.T_base_ee, ds.T_cam_target, setup, X0, Y0, reject_views=False, ransac=False)
-        inside.append(res.uncertainty.contains(ds.scene.X))
-    assert 0.875 <= np.mean(inside) <= 1.0  # 40 runs: at most 5 outside
+        u = res.uncertainty
+        runs.append((u.mahalanobis2(ds.scene.X), [u.region_threshold(0.5), u.region_threshold(0.95)]))
+    counts = coverage_counts(runs)
+    assert check_coverage(counts, len(runs)), (counts, [binomial_bounds(len(runs), p) for p in (0.5, 0.95)])
+    assert not check_coverage(coverage_counts(runs, factor=4.0), len(runs))
+    assert not check_coverage(coverage_counts(runs, factor=0.25), len(runs))
