@@ -178,3 +178,18 @@ def test_the_coverage_check_rejects_a_covariance_4x_too_large_or_too_small(defau
     assert not check_coverage(coverage_counts(default_runs, factor=4.0), n)
     assert not check_coverage(coverage_counts(default_runs, factor=0.25), n)
     assert check_coverage(coverage_counts(default_runs, factor=1.0), n)
+
+
+def test_refine_and_the_formulation_do_not_import_problem():
+    """The dependency runs one way: problem -> refine -> formulation (no module below imports one above)."""
+    import ast
+    from pathlib import Path
+
+    import handeyecal
+
+    root = Path(handeyecal.__file__).parent
+    for path in [root / "formulation.py", *sorted((root / "refine").glob("*.py"))]:
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom):
+                mod = (node.module or "").split(".")
+                assert "problem" not in mod and (path.name != "formulation.py" or "refine" not in mod), (path, mod)

@@ -139,8 +139,9 @@ def refinement_summary(ref: Any, start: str) -> dict[str, Any]:
     """JSON-ready account of a :class:`handeyecal.refine.RefinementResult`: noise estimates, excluded views, and
     the arm's joint offsets when they were estimated (``kinematics``).
 
-    Noise scales that the model did not determine (for example the robot's, at the pose level without camera
-    covariances) are None.
+    Noise scales that the model did not determine (the robot's translation at the pose level without camera
+    covariances, which the camera's translation components absorb: ``camera_noise.robot_translation_absorbed``)
+    are None.
     """
     views = ref.views
     out = {
@@ -163,6 +164,7 @@ def refinement_summary(ref: Any, start: str) -> dict[str, Any]:
                                "variance_factor": float(extra["cam_variance_factor"])}
     elif "sigma_cam_rotation_deg" in extra:  # pose level, camera noise per axis estimated
         out["camera_noise"] = {"model": "estimated per camera axis", "components": extra["camera_components"],
+                               "robot_translation_absorbed": bool(extra.get("robot_translation_absorbed", False)),
                                "sigma_rotation_deg": np.asarray(extra["sigma_cam_rotation_deg"]).tolist(),
                                "sigma_translation_mm": np.asarray(extra["sigma_cam_translation_mm"]).tolist()}
     if getattr(ref, "joint_offsets", None) is not None:  # the arm and its estimated joint offsets

@@ -18,12 +18,20 @@ Noise models, by what the user gives:
   (``docs/conventions.md``; :func:`pnp_covariance` computes them from the corner geometry): one common variance
   factor of them is estimated, and the robot's rotation and translation variances (or they are given);
 - ``sigma_robot`` only: the robot noise is held at it, and six per-axis camera variances are estimated;
-- neither: poses alone cannot separate the camera's translation noise from the robot's (measured: with 20
-  views those variance components are not identifiable, and estimating all eight made the 95% regions cover
-  only 62% of the time). The robot noise is then absorbed into six per-axis camera-frame variance components
-  (the flange poses are not nuisance parameters): 95% coverage and the same accuracy in simulation, 20x faster.
-  Below 10 views, four components are estimated instead of six (tilt about x and y, roll, lateral x and y,
-  depth: PnP's noise is symmetric in x and y).
+- neither (the default): errors in variables, both noise sources estimated. Six per-axis camera components (four
+  below 10 views: tilt about x and y, roll, lateral x and y, depth; PnP's noise is symmetric in x and y) and the
+  robot's rotation noise, the flange poses nuisance parameters with their prior, so that the robot noise enters
+  each view through its own adjoint (the lever arm of a flange rotation turns with the views) instead of being
+  taken for camera noise. The flange translation noise is not separable from the camera's: it moves the target
+  origin by ``R v`` (R a rotation) and leaves its orientation, so isotropic noise stays isotropic in every view,
+  exactly a part of the per-axis camera translation noise; it is absorbed there (X and its covariance do not
+  change), and ``sigma_robot_translation_m`` is NaN. The split of the rotation noise rests on the lever arm:
+  well determined eye-in-hand (camera to target), weakly eye-to-hand (flange to target, centimetres), not at all
+  for roll about the optical axis; where the data starve a component the engine freezes it and the others absorb
+  its share, which leaves X and the covariance of X as they are (measured, ``benchmarks/accuracy.py``: within
+  the pose-level Cramér-Rao bound, :func:`crlb_poses`, and covering 95 % regions). The model it replaces absorbed
+  all robot noise into per-view-constant camera components, which ignores how the robot noise turns with the
+  views (worse than the closed forms with equal robot and camera noise, issue 12).
 
 Everything else (the Schur-complement solver, variance-component estimation, robust losses, RANSAC, per-view tests,
 uncertainty) is shared with :mod:`handeyecal.refine.reprojection`.
@@ -394,8 +402,9 @@ def refine_poses(
         six per-axis variances of the camera error (rotation about the target origin and translation, camera axes)
         are estimated (see the module notes for what happens to the robot noise then).
     sigma_robot : (float, float), optional
-        Flange noise per axis ``(rotation_rad, translation_m)``: held fixed when given; estimated when
-        ``cov_cam`` is given and this is not; absorbed into the camera components when neither is given.
+        Flange noise per axis ``(rotation_rad, translation_m)``: held fixed when given; estimated when not (with
+        ``cov_cam`` both parts; without it the rotation, the translation being absorbed into the camera's
+        translation components, see the module notes).
     estimate_noise : bool
         Estimate the noise scales (with ``False``: ``cov_cam`` taken as it is, ``sigma_robot`` required).
     robust_loss : {"huber", "cauchy"} or RobustLoss or None
@@ -418,8 +427,10 @@ def refine_poses(
     -------
     RefinementResult
         ``camera`` is None and the image fields are NaN; ``extra`` holds the camera noise estimates
-        (``sigma_cam_rotation_deg``, ``sigma_cam_translation_mm`` per camera axis, or ``cam_variance_factor``) and
-        ``robot_noise_absorbed``; the robot sigmas are NaN when the robot noise was absorbed.
+        (``sigma_cam_rotation_deg``, ``sigma_cam_translation_mm`` per camera axis, or ``cam_variance_factor``),
+        ``robot_noise_absorbed`` (False: the robot noise is always modelled) and ``robot_translation_absorbed``
+        (True when the flange translation noise is in the camera translation components, and
+        ``sigma_robot_translation_m`` NaN).
 
     Raises
     ------
