@@ -526,7 +526,6 @@ def refine_poses(
         rob0 = np.array(s_rob)
     elif trans_absorbed:
         rob0[1], est_rob[1] = SIGMA_FLOORS["trans"], False
-    robot_free = True
     scales = np.concatenate([scales, rob0])
     floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
     estimate = np.concatenate([estimate, est_rob])
@@ -549,10 +548,10 @@ def refine_poses(
             raise _too_few_views(active, _pose_reasons(tests, active, alpha), fixed)
         idx = np.flatnonzero(active)
         model = _PoseModel(setup, E_rep[idx], C_meas[idx], X, Y, None if L_inv_all is None else L_inv_all[idx],
-                           robot_free, pooled, None if kin is None else kin.subset(idx), dq_est)
+                           True, pooled, None if kin is None else kin.subset(idx), dq_est)
         robust_rows = np.full(model.m, loss is not None)
         robust_rows[6 * (model.n + model.nv) :] = False  # not the joint-offset prior
-        x0 = np.concatenate([np.zeros(model.ng), d_all[idx].ravel() if robot_free else np.zeros(0)])
+        x0 = np.concatenate([np.zeros(model.ng), d_all[idx].ravel()])
         names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
                  *((f"joint{j + 1}.offset" for j in kin.free) if kin is not None else ()))
         state = _adjust(model, x0, scales, estimate, floors, loss, robust_rows, param_names=names)
@@ -560,12 +559,11 @@ def refine_poses(
         total_ev += state.nfev
         X, Y, d, _ = model.unpack(state.x)
         dq_est = model.joint_offsets(state.x)
-        if robot_free:
-            d_all[idx] = d
+        d_all[idx] = d
         scales = state.scales
         if not reject_views:
             break
-        full = _PoseModel(setup, E_rep, C_meas, X, Y, L_inv_all, robot_free, pooled, kin, dq_est)
+        full = _PoseModel(setup, E_rep, C_meas, X, Y, L_inv_all, True, pooled, kin, dq_est)
         tests = _pose_view_tests(full, scales, alpha, state.cov.gg[:12, :12], active)
         passed = ~tests["fail"]
         key = frozenset(np.flatnonzero(passed).tolist())
@@ -586,16 +584,14 @@ def refine_poses(
                       sigma_robot_translation_m=rob_trans, cov_shares=shares, log_scale_cov=log_scale_cov)
     E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
     E_est = E_kin.copy()
-    if robot_free:
-        E_est[active] = E_kin[active] @ se3_exp(d_all[active])
+    E_est[active] = E_kin[active] @ se3_exp(d_all[active])
     offsets = offsets_sigma = None
     if kin is not None:
         offsets, offsets_sigma = np.zeros(kin.q.shape[1]), np.full(kin.q.shape[1], np.nan)
         offsets[kin.free] = dq_est
         offsets_sigma[kin.free] = np.sqrt(np.diag(state.cov.gg)[12 : 12 + kin.free.size])
     red = {"camera": float(state.redundancy[:n_cam].sum())}
-    if robot_free:
-        red.update(robot_rotation=float(state.redundancy[n_cam]), robot_translation=float(state.redundancy[n_cam + 1]))
+    red.update(robot_rotation=float(state.redundancy[n_cam]), robot_translation=float(state.redundancy[n_cam + 1]))
     if L_inv_all is None:
         cam = scales[POOLED_GROUPS] if pooled else scales[:6]
         extra = {"sigma_cam_rotation_deg": np.rad2deg(cam[:3]), "sigma_cam_translation_mm": 1e3 * cam[3:6],
@@ -607,7 +603,7 @@ def refine_poses(
     return RefinementResult(
         setup=setup, X=X, Y=Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views, sigma_px=float("nan"),
         sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans,
-        noise_estimated={"camera": bool(estimate[0]), "robot": bool(robot_free and s_rob is None and estimate_noise)},
+        noise_estimated={"camera": bool(estimate[0]), "robot": bool(s_rob is None and estimate_noise)},
         redundancy=red, reprojection_rms_px=float("nan"), converged=state.converged, n_rounds=rounds,
         n_vce_iterations=total_it, n_evaluations=total_ev, elapsed_s=time.perf_counter() - t_start,
         ransac=ransac_res, extra=extra, joint_offsets=offsets, joint_offsets_sigma=offsets_sigma,
