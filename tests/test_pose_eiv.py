@@ -193,3 +193,16 @@ def test_refine_and_the_formulation_do_not_import_problem():
             if isinstance(node, ast.ImportFrom):
                 mod = (node.module or "").split(".")
                 assert "problem" not in mod and (path.name != "formulation.py" or "refine" not in mod), (path, mod)
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+@pytest.mark.parametrize("n_views", [4, 12])
+def test_exact_poses_through_the_default_are_recovered_exactly(setup, n_views):
+    """Noise-free poses through calibrate_poses (RANSAC start, every scale estimated, all at their floors): X
+    exact. (The flange prior held at its floor against camera rows started at round-off made the information
+    matrix singular.)"""
+    import handeyecal
+
+    ds = simulate_poses(setup, n_views, rng=n_views)
+    res = handeyecal.calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup)
+    assert np.abs(tangent_error(res.X, ds.scene.X)).max() < 1e-9

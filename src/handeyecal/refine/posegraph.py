@@ -529,6 +529,9 @@ def refine_poses(
     scales = np.concatenate([scales, rob0])
     floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
     estimate = np.concatenate([estimate, est_rob])
+    # no start below the floors: on exact data the spreads are round-off (1e-12), and the flange prior held at
+    # its floor against camera rows weighted 1e8 times more made the Schur complement singular
+    scales = np.maximum(scales, floors)
     n_cam = (4 if pooled else 6) if L_inv_all is None else 1
     if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
         scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
