@@ -256,15 +256,14 @@ def test_reported_covariance_of_x_is_honest_200_seeds():
 
 
 def test_pose_level_regions_are_honest():
-    """40 pose-level calibrations (robot noise absorbed into the camera components), 7 s.
+    """40 pose-level calibrations with the noise estimated (errors-in-variables), both halves' checks: the pooled
+    Mahalanobis statistic of X and Y and of X (``tests/honesty.py``: rejects a covariance 2x or 4x off either way)
+    and the truth inside the 50 % and the 95 % region, each count within its two-sided binomial range
+    (``test_pose_eiv.binomial_bounds``; the 95 % level alone cannot see a covariance that is too large with 40
+    runs, the 50 % level can)."""
+    from test_pose_eiv import binomial_bounds, check_coverage, coverage_counts
 
-    Measured: mean Mahalanobis^2 / dof 1.121 (X and Y), 1.113 (X), coverage 1.00 (the region check alone accepts
-    0.80-1.00 here: it cannot see a covariance too large). The 12-dof statistic accepts 0.801-1.226: it rejects a
-    covariance 2x or 4x off either way, and 1.25x with probability 0.52 (too large) / 0.61 (too small). Over 200
-    seeds the same setting reads 1.194 (X and Y) and 1.157 (X): the pose-level covariance is about 15-20 % too
-    small, which 40 runs cannot resolve.
-    """
-    runs = []
+    runs, regions = [], []
     for k, seed in enumerate(range(300, 340)):
         setup = ("eye_in_hand", "eye_to_hand")[k % 2]
         noise = NoiseModel(robot_rot_deg=0.02, robot_trans_mm=0.1, cam_rot_deg=0.05, cam_trans_mm=0.2)
@@ -273,8 +272,13 @@ def test_pose_level_regions_are_honest():
         s = [0.01] * 3 + [0.005] * 3
         X0, Y0 = se3_exp(rng.normal(scale=s)) @ ds.scene.X, se3_exp(rng.normal(scale=s)) @ ds.scene.Y
         res = refine_poses(ds.T_base_ee, ds.T_cam_target, setup, X0, Y0, reject_views=False, ransac=False)
-        runs.append(_honesty_figures(res.uncertainty, ds.scene.X, ds.scene.Y))
+        u = res.uncertainty
+        runs.append(_honesty_figures(u, ds.scene.X, ds.scene.Y))
+        regions.append((u.mahalanobis2(ds.scene.X), [u.region_threshold(0.5), u.region_threshold(0.95)]))
     f = {key: np.array([r[key] for r in runs]) for key in runs[0]}
     assert_calibrated(f["m2_XY"], 12, what="pose level, X and Y")
     assert_calibrated(f["m2_X"], 6, what="pose level, X")
-    assert_coverage(f["inside"], 0.95, what="pose level, 6-dof region of X")
+    counts = coverage_counts(regions)
+    assert check_coverage(counts, len(regions)), (counts, [binomial_bounds(len(regions), p) for p in (0.5, 0.95)])
+    assert not check_coverage(coverage_counts(regions, factor=4.0), len(regions))
+    assert not check_coverage(coverage_counts(regions, factor=0.25), len(regions))

@@ -416,7 +416,7 @@ def _kinematics(joints: ArrayLike | None, robot: Any, which: bool | Sequence[int
         offsets = np.unique(np.asarray(list(which), dtype=np.intp))
         if offsets.size and (offsets.min() < 0 or offsets.max() >= J):
             raise InvalidInputError(f"joint_offsets: joint indices must be 0..{J - 1}, got {list(which)}")
-    from ..problem import chordal_mean
+    from ..formulation import chordal_mean
 
     F0 = arm.fk(q)
     tools = invert(F0) @ E_rep

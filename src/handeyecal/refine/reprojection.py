@@ -40,7 +40,7 @@ from scipy.optimize import least_squares
 
 from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
-from ..problem import SETUPS, frame_names
+from ..formulation import SETUPS, frame_names
 from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian
 from .kinematic_model import KinematicCalibration, KinematicOptions, _Kinematics, _kinematics
 from .robust import (
@@ -650,6 +650,9 @@ class _Engine:
         # along the ridge where two groups explain the same residuals), each step capped at a factor e in s².
         # Where the scoring step disagrees in sign with Förstner's (robust weights and trimming make the score
         # jump when an outlier crosses the trim), Förstner's own step is taken: it is the safe fixed-point update.
+        # A group already at its fixed point (Förstner's step below 2 % in s²) has a sign that is round-off: it
+        # does not veto the scoring step (measured at the pose level, where robot and camera rotation noise share
+        # a ridge: vetoed, Förstner crawled along it for 100 iterations; with this, 13-16).
         forstner = np.log(np.maximum(num[idx], 1e-30) / red[idx])
         score = 0.5 * (num[idx] - red[idx])
         info = variance_component_information(cov, wh.blocks, self.n_per_group)[np.ix_(idx, idx)]
@@ -657,7 +660,7 @@ class _Engine:
             step = np.linalg.solve(info, score)
         except np.linalg.LinAlgError:
             step = forstner
-        if not (np.all(np.isfinite(step)) and np.all(np.sign(step) == np.sign(forstner))):
+        if not (np.all(np.isfinite(step)) and np.all((np.sign(step) == np.sign(forstner)) | (abs(forstner) < 0.02))):
             step = forstner
         # Student-t groups: their weights move with the scale, which the score above ignores (it cycles between
         # two values where the group is weakly determined); the EM step is the monotone fixed-point update
@@ -1582,8 +1585,9 @@ def refine_reprojection(
     )
     n_out = np.bincount(obs.view[~corner_ok], minlength=n)[:n].astype(np.intp)
     weight = active.astype(float)
-    if state.view_weight is not None:
-        weight[active] = np.minimum(state.view_weight, 1.0)  # relative to a view that fits as the noise says
+    if state.view_weight is not None:  # relative to a view that fits as the noise says; 0 for views left out
+        weight[idx] = np.minimum(state.view_weight, 1.0)
+        weight[~active] = 0.0
     views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons), alpha, n_out,
                             weight)
 
