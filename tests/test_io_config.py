@@ -187,6 +187,16 @@ def test_camera_options(tmp_path):
         load_config(write_config(tmp_path, file_cam.replace("  model: fisheye\n", "")))
 
 
+def test_view_dof_number_or_gaussian(tmp_path):
+    make_dataset(tmp_path)
+    for value, parsed in (("4", 4.0), ("2.5", 2.5), ("gaussian", None), ("Gaussian", None)):
+        cfg = load_config(write_config(tmp_path, BASE + f"refine: {{view_dof: {value}}}\n"))
+        assert cfg.refine["view_dof"] == parsed
+    for bad in ("0", "-1", "true", "many", ".inf"):
+        with pytest.raises(ConfigError, match=r"refine\.view_dof: expected a positive number of degrees of freedom"):
+            load_config(write_config(tmp_path, BASE + f"refine: {{view_dof: {bad}}}\n"))
+
+
 def test_refined_intrinsics_all_none_or_named(tmp_path):
     make_dataset(tmp_path)
     for value, parsed in [("true", True), ("false", False), ("[k1, k2]", ("k1", "k2")), ("k1", ("k1",)),

@@ -14,7 +14,7 @@ import pytest
 from handeyecal.camera import CameraModel
 from handeyecal.errors import DegenerateDataError, InvalidInputError
 from handeyecal.refine import CornerObservations, crlb_reprojection, refine_reprojection, tangent_error
-from handeyecal.refine.reprojection import _Intrinsics, _ReprojectionModel, se3_left_jacobian
+from handeyecal.refine.reprojection import VIEW_DOF, _Intrinsics, _ReprojectionModel, se3_left_jacobian
 from handeyecal.se3 import rotation_distance, se3_exp, transform_points, translation_distance
 from handeyecal.simulate import make_scene
 from handeyecal.simulate.poses import perturb_robot
@@ -336,8 +336,8 @@ def test_views_with_wrong_robot_poses_are_excluded_or_down_weighted_with_evidenc
         axis /= np.linalg.norm(axis)
         E_bad[i] = E_bad[i] @ se3_exp(np.r_[np.deg2rad(rot) * axis, 1e-3 * trans * axis[::-1]])
     X0, Y0 = start(scene, 13)
-    clean = refine_reprojection(obs, E, CAM, setup, X0, Y0)
-    res = refine_reprojection(obs, E_bad, CAM, setup, X0, Y0)
+    clean = refine_reprojection(obs, E, CAM, setup, X0, Y0, view_dof=VIEW_DOF)
+    res = refine_reprojection(obs, E_bad, CAM, setup, X0, Y0, view_dof=VIEW_DOF)
     assert res.views.excluded == tuple(gross)
     for i in gross:
         assert "robot pose disagrees with the image" in res.views.reason[i]
@@ -353,8 +353,8 @@ def test_views_with_wrong_robot_poses_are_excluded_or_down_weighted_with_evidenc
     sig = np.sqrt(np.diag(clean.uncertainty.cov_X))
     assert np.all(np.abs(tangent_error(res.X, scene.X)) < 5.0 * sig)
     assert len(res.views.summary()) == 2
-    # the Gaussian model with the hard test (view_dof=None) excludes all four
-    hard = refine_reprojection(obs, E_bad, CAM, setup, X0, Y0, view_dof=None)
+    # the Gaussian model with the hard test (view_dof=None, the API's default) excludes all four
+    hard = refine_reprojection(obs, E_bad, CAM, setup, X0, Y0)
     assert hard.views.excluded == tuple(bad)
 
 

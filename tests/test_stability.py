@@ -15,6 +15,7 @@ from handeyecal.diagnose import verdict
 from handeyecal.diagnose.validation import stability_report
 from handeyecal.errors import InvalidInputError
 from handeyecal.refine import Uncertainty, refine_reprojection, tangent_error
+from handeyecal.refine.reprojection import VIEW_DOF
 from handeyecal.refine.robust import StudentBlocks
 from handeyecal.refine.uncertainty import jackknife_stability
 from handeyecal.se3 import se3_exp
@@ -137,11 +138,11 @@ def test_a_view_a_little_off_moves_the_result_a_little():
     for rot_deg in (0.06, 0.08, 0.10, 0.12):  # robot noise 0.02 deg: 3-6 sigma per axis
         E_off = E.copy()
         E_off[3] = E_off[3] @ se3_exp(np.r_[np.deg2rad(rot_deg), 0.0, 0.0, 0.0, 0.0, 0.0])
-        res = refine_reprojection(obs, E_off, CAM, setup, X0, Y0)
+        res = refine_reprojection(obs, E_off, CAM, setup, X0, Y0, view_dof=VIEW_DOF)
         assert res.views.used[3]
         moves.append(res.X)
         assert 0.0 < res.views.weight[3] <= 1.0
-    res = refine_reprojection(obs, E, CAM, setup, X0, Y0)
+    res = refine_reprojection(obs, E, CAM, setup, X0, Y0, view_dof=VIEW_DOF)
     sig = np.sqrt(np.diag(res.uncertainty.cov_X))
     steps = [np.max(np.abs(tangent_error(a, b)) / sig) for a, b in itertools.pairwise(moves)]
     assert max(steps) < 0.5, steps  # no jump between neighbouring sizes of the error
@@ -160,3 +161,31 @@ def test_verdict_grades_x_on_its_uncertainty_not_on_the_held_out_noise():
     assert any("held-out views' own noise" in r for r in v.reasons)
     v = verdict(None, Loo())  # without an uncertainty the held-out error still grades
     assert v.level == "do_not_use"
+
+
+def test_the_t_models_covariance_errs_on_the_safe_side_with_gaussian_noise():
+    """The pipeline's Student-t view model on data whose noise is Gaussian (the noise model's own case): its
+    covariance is somewhat larger than the true one, never smaller. Measured over 200 seeds: mean Mahalanobis^2 / 12
+    = 0.84 (covariance about 1.2x the true one); 40 seeds here, 40 s. Without the cap on the t's IRLS weights (they
+    exceed 1 for views that fit better than typical) it was optimistic: the 95 % region covered 87 % of 60 seeds."""
+    import test_uncertainty as U
+    from honesty import mahalanobis_bounds
+
+    runs = []
+    for k, seed in enumerate(range(5000, 5040)):
+        setup = ("eye_in_hand", "eye_to_hand")[k % 2]
+        rng = np.random.default_rng(seed)
+        scene = U.make_scene(setup, 20, rng=rng)
+        uv = U.CAM.project(U.transform_points(scene.T_cam_target, U.BOARD[None]))
+        uv = uv + rng.normal(scale=0.3, size=uv.shape)
+        obs = U.CornerObservations(np.repeat(np.arange(20), len(U.BOARD)), np.tile(U.BOARD, (20, 1)),
+                                   uv.reshape(-1, 2))
+        E = U.perturb_robot(scene.T_base_ee, 0.02, 0.1, rng)
+        s = [0.01] * 3 + [0.005] * 3
+        X0, Y0 = se3_exp(rng.normal(scale=s)) @ scene.X, se3_exp(rng.normal(scale=s)) @ scene.Y
+        res = refine_reprojection(obs, E, U.CAM, setup, X0, Y0, reject_views=False, view_dof=VIEW_DOF)
+        runs.append(res.uncertainty.mahalanobis2(scene.X, scene.Y))
+    ratio = float(np.mean(runs) / 12)
+    lo_honest, hi_honest = mahalanobis_bounds(len(runs), 12)
+    assert ratio <= hi_honest, ratio  # not optimistic: an honest covariance passes this, a 1.25x small one rarely
+    assert ratio >= 0.6 * lo_honest, ratio  # and not much more than 1.2x conservative

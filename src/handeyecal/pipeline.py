@@ -351,7 +351,8 @@ def refine_views(
 
     RANSAC over views and the best closed form on its inliers, then the joint reprojection adjustment
     (:func:`handeyecal.refine.refine_reprojection`) with the robot poses as nuisance parameters, the noise scales
-    estimated unless the config's ``refine:`` block fixes them, the per-view test at ``VIEW_TEST_ALPHA``, and the
+    estimated unless the config's ``refine:`` block fixes them, each view's robot pose error Student-t
+    (``VIEW_DOF``: views that are off weighed down, only gross errors excluded by the test at ``VIEW_TEST_ALPHA``), the
     target's size estimated when ``refine.target_scale`` says so (:func:`_target_scale_start`), and, given the
     views' joint angles (``joints`` block) and unless ``refine.joint_offsets: false``, the arm's joint offsets.
 
@@ -372,6 +373,7 @@ def refine_views(
     """
     from .problem import VIEW_TEST_ALPHA
     from .refine import refine_reprojection
+    from .refine.reprojection import VIEW_DOF
 
     opts = config.refine
     sigma_robot = None
@@ -380,6 +382,7 @@ def refine_views(
     s0, estimate_scale = _target_scale_start(config, T_base_ee, T_cam_target)
     return refine_reprojection(_observations(config, list(detections)), T_base_ee, camera, config.setup,
                                T_cam_target=T_cam_target, ransac=True, alpha=VIEW_TEST_ALPHA,
+                               view_dof=opts.get("view_dof", VIEW_DOF),
                                refine_intrinsics=opts.get("intrinsics", False), sigma_px=opts.get("sigma_px"),
                                sigma_robot=sigma_robot, target_scale=s0, estimate_target_scale=estimate_scale,
                                **_kinematics_args(config, joints))
@@ -505,6 +508,7 @@ def _reprojection_fold_fit(
     not a RANSAC and a variance-component estimation); the target's scale estimated again when the run estimated
     it."""
     from .refine import refine_reprojection
+    from .refine.reprojection import VIEW_DOF
 
     noise = result.refinement["noise"]
     scale = result.refinement.get("target", {})
@@ -516,6 +520,7 @@ def _reprojection_fold_fit(
     def reprojection_refinement(keep: NDArray[np.bool_]) -> Any:
         obs = _observations(config, [d for d, k in zip(detections, keep, strict=True) if k])
         return refine_reprojection(obs, T_base_ee[keep], camera, config.setup, result.X, result.Y, ransac=False,
+                                   view_dof=config.refine.get("view_dof", VIEW_DOF),
                                    sigma_px=noise["sigma_px"], sigma_robot=sigma_robot, reject_views=False,
                                    refine_intrinsics=config.refine.get("intrinsics", False),
                                    target_scale=scale.get("scale", 1.0),

@@ -11,6 +11,7 @@ Paths in the config are relative to the config file's folder.
 from __future__ import annotations
 
 import copy
+import math
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -59,7 +60,7 @@ CONFIG_KEYS = (
 )
 #: Keys of the ``refine:`` block (the maximum-likelihood refinement of ``method: auto``).
 REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale",
-               "joint_offsets", "kinematics")
+               "joint_offsets", "kinematics", "view_dof")
 #: Values of ``refine.kinematics`` (with a joints block): the joint zero offsets, or every identifiable DH
 #: parameter (``handeyecal.refine.kinematic_model``); and the keys of its mapping form.
 KINEMATICS_MODELS = ("offsets", "dh")
@@ -262,6 +263,15 @@ def parse_config(
             refine["joint_offsets"] = _bool_value(block["joint_offsets"], "refine.joint_offsets")
         if "kinematics" in block:
             refine["kinematics"] = _kinematics_value(block["kinematics"])
+        if "view_dof" in block:  # the Student-t model of each view's robot pose error; "gaussian" turns it off
+            v = block["view_dof"]
+            if isinstance(v, str) and v.lower() == "gaussian":
+                refine["view_dof"] = None
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"refine.view_dof: expected a positive number of degrees of freedom or "
+                                  f"'gaussian', got {v!r}")
+            else:
+                refine["view_dof"] = float(v)
         if "target_scale" in block:
             mode = block["target_scale"]
             if mode not in TARGET_SCALE_MODES:

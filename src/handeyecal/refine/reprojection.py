@@ -804,7 +804,9 @@ def _adjust(
         # The reported covariance counts a view's robot pose for at most what the Gaussian model with the same
         # scale would: the t's IRLS weights exceed 1 for views that fit better than typical ((nu + p) / nu at a
         # perfect fit), which is not information (with Gaussian noise the 95 % region covered 87 % of 60 seeds
-        # with them, 93 % with this cap; tests/test_uncertainty.py).
+        # with them). With the cap the t model errs on the safe side on Gaussian data: mean Mahalanobis^2 / dof
+        # 0.84 over 200 seeds (covariance about 1.2x the true one; tests/test_stability.py). A sandwich (the t's
+        # expected Fisher information as bread, the blocks' observed scores as meat) gave the same figure.
         wc = _Whitened(eng, r, Jg, Jl, scales, cap_t=True)
         cov, blocks = marginal_covariance(wc.N, param_names), wc.blocks
     return _AdjustState(x, scales, cov, red, wh.w, wh.rs, it + 1, nfev, converged, blocks, estimate.copy(),
@@ -1315,7 +1317,7 @@ def refine_reprojection(
     ransac: bool | str = "auto",
     max_rounds: int = 6,
     rng: np.random.Generator | int | None = 0,
-    view_dof: float | None = VIEW_DOF,
+    view_dof: float | None = None,
 ) -> RefinementResult:
     """Joint maximum-likelihood refinement of X and Y on corner reprojection error, with robot pose error modelled.
 
@@ -1394,12 +1396,14 @@ def refine_reprojection(
     rng : numpy.random.Generator or int or None
         Randomness of RANSAC.
     view_dof : float or None
-        Degrees of freedom of the Student-t model of each view's robot pose error (its 6 prior components as
-        one block, :class:`~handeyecal.refine.robust.StudentBlocks`): a view whose image disagrees with its robot
-        pose is down-weighted smoothly (``views.weight``), and the view test only excludes gross errors (a flange
-        correction of ``GROSS_ROBOT_ERROR`` or more, 1 deg / 10 mm, with a failed innovation test). ``None`` (and
-        ``robust_loss=None``, the plain Gaussian model): Gaussian prior (with ``robust_loss`` on its components)
-        and views excluded by the test at ``alpha``.
+        Degrees of freedom of a Student-t model of each view's robot pose error (its 6 prior components as one
+        block, :class:`~handeyecal.refine.robust.StudentBlocks`; the pipeline uses ``VIEW_DOF`` = 4, for real
+        arms): a view whose image disagrees with its robot pose is down-weighted smoothly (``views.weight``), and
+        the view test only excludes gross errors (a flange correction of ``GROSS_ROBOT_ERROR`` or more, 1 deg /
+        10 mm, with a failed innovation test); needs ``robust_loss``. Its covariance errs on the safe side when the
+        noise is Gaussian (about 1.2x in variance). ``None`` (default): the Gaussian prior (with ``robust_loss``
+        on its components), at the Cramer-Rao bound when the noise is Gaussian, and views excluded by the test at
+        ``alpha``.
 
     Returns
     -------
