@@ -24,7 +24,7 @@ Figures (frames and units: ``docs/conventions.md``; X is ``T_ee_cam`` eye-in-han
 
 - the deviation of an estimate X_i from a reference X is ``e = (omega, dt)``: ``omega = log(R_i R^T)`` (rad, the
   left tangent's rotation, in X's parent frame) and ``dt = t_i - t`` (m, the error of X's origin; what
-  ``Uncertainty.sigma_X_translation_mm`` quotes and the verdict compares, ``pipeline._sigmas_X``);
+  ``Uncertainty.sigma_X_translation_mm`` quotes and the verdict compares, ``handeyecal.diagnose.validation.sigmas_X``);
 - the reported covariance of the same quantities, from the full run's ``result.uncertainty.cov_X`` (6x6 left
   tangent ``(omega, v)``): rotation block ``cov_X[:3, :3]``, origin block ``J cov_X J^T`` with
   ``J = [-skew(t), I]`` (``handeyecal.refine.point_covariance`` of the origin);
