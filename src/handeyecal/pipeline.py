@@ -376,9 +376,7 @@ def refine_views(
     from .refine.reprojection import VIEW_DOF
 
     opts = config.refine
-    sigma_robot = None
-    if "sigma_robot_rotation_deg" in opts:
-        sigma_robot = (float(np.deg2rad(opts["sigma_robot_rotation_deg"])), opts["sigma_robot_translation_mm"] * 1e-3)
+    sigma_robot = _fixed_robot_noise(opts)
     s0, estimate_scale = _target_scale_start(config, T_base_ee, T_cam_target)
     return refine_reprojection(_observations(config, list(detections)), T_base_ee, camera, config.setup,
                                T_cam_target=T_cam_target, ransac=True, alpha=VIEW_TEST_ALPHA,
@@ -386,6 +384,13 @@ def refine_views(
                                refine_intrinsics=opts.get("intrinsics", False), sigma_px=opts.get("sigma_px"),
                                sigma_robot=sigma_robot, target_scale=s0, estimate_target_scale=estimate_scale,
                                **_kinematics_args(config, joints))
+
+
+def _fixed_robot_noise(opts: dict[str, Any]) -> tuple[float, float] | None:
+    """The robot noise the config's ``refine`` block fixes, ``(rotation_rad, translation_m)`` per axis, or None."""
+    if "sigma_robot_rotation_deg" not in opts:
+        return None
+    return float(np.deg2rad(opts["sigma_robot_rotation_deg"])), opts["sigma_robot_translation_mm"] * 1e-3
 
 
 def _kinematics_args(config: CalibrationConfig, joints: Array | None) -> dict[str, Any]:
@@ -504,25 +509,22 @@ def _reprojection_fold_fit(
     joints: Array | None = None,
 ) -> Any:
     """Leave-one-out folds of the reprojection refinement: the same estimator as the result, on the kept views'
-    corners, started from the full solution with the noise scales of the full run (so a fold costs one adjustment,
-    not a RANSAC and a variance-component estimation); the target's scale estimated again when the run estimated
-    it."""
+    corners, started from the full solution (no RANSAC), with the noise scales estimated again (unless the config
+    fixes them) and the target's scale too when the run estimated it. The folds are the jackknife's input: with
+    the full run's noise scales held, they moved less than the whole estimator does (pumpkin's jackknife over
+    re-runs of ``calibrate`` was 1.53x the reported sigma then, 1.26x now; ``benchmarks/stability.py``)."""
     from .refine import refine_reprojection
     from .refine.reprojection import VIEW_DOF
 
-    noise = result.refinement["noise"]
     scale = result.refinement.get("target", {})
-    sigma_robot = (
-        float(np.deg2rad(noise["sigma_robot_rotation_deg"] or 0.0)),
-        (noise["sigma_robot_translation_mm"] or 0.0) * 1e-3,
-    )
+    opts = config.refine
 
     def reprojection_refinement(keep: NDArray[np.bool_]) -> Any:
         obs = _observations(config, [d for d, k in zip(detections, keep, strict=True) if k])
         return refine_reprojection(obs, T_base_ee[keep], camera, config.setup, result.X, result.Y, ransac=False,
-                                   view_dof=config.refine.get("view_dof", VIEW_DOF),
-                                   sigma_px=noise["sigma_px"], sigma_robot=sigma_robot, reject_views=False,
-                                   refine_intrinsics=config.refine.get("intrinsics", False),
+                                   view_dof=opts.get("view_dof", VIEW_DOF), sigma_px=opts.get("sigma_px"),
+                                   sigma_robot=_fixed_robot_noise(opts), reject_views=False,
+                                   refine_intrinsics=opts.get("intrinsics", False),
                                    target_scale=scale.get("scale", 1.0),
                                    estimate_target_scale=bool(scale.get("estimated")),
                                    **_kinematics_args(config, None if joints is None else joints[keep]))
