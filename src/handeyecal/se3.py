@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from .errors import InvalidInputError
 
 __all__ = [
+    "adjoint",
     "as_transforms",
     "dual_quaternion_from_transform",
     "invert",
@@ -414,3 +415,15 @@ def transform_from_dual_quaternion(qr: ArrayLike, qd: ArrayLike) -> Array:
     t = 2.0 * _qmul(qd, conj)[..., 1:]
     R = Rotation.from_quat(qr.reshape(-1, 4), scalar_first=True).as_matrix().reshape(*qr.shape[:-1], 3, 3)
     return make_transform(R, t)
+
+
+def adjoint(T: ArrayLike) -> Array:
+    """Adjoints (..., 6, 6) of transforms (..., 4, 4) for twists ``(omega, v)``, rotation first:
+    ``T exp(xi) inv(T) = exp(Ad(T) xi)``, ``Ad = [[R, 0], [skew(t) R, R]]`` (t in metres)."""
+    T = np.asarray(T, dtype=np.float64)
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    out = np.zeros((*T.shape[:-2], 6, 6))
+    out[..., :3, :3] = R
+    out[..., 3:, 3:] = R
+    out[..., 3:, :3] = skew(t) @ R
+    return out

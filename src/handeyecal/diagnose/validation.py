@@ -855,7 +855,8 @@ def stability_report(stab: Stability, view_names: Sequence[str] | None = None) -
     """Findings of the jackknife: model error beyond the noise model (``"model_error"``, info: the reported
     uncertainty is scaled to cover it) and a result that rests on one view (``"rests_on_one_view"``, warning: one
     fold carries more than ``REST_SHARE`` of a spread ``REST_FACTOR`` times the noise model's or more)."""
-    names = _names(view_names, int(stab.views.max()) + 1)
+    # the folds are the views the result used: their indices reach into all N names, not only max(views) + 1
+    names = list(view_names) if view_names is not None else _names(None, int(stab.views.max()) + 1)
     found: list[Finding] = []
     if stab.factor > 1.0:
         found.append(Finding(

@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InvalidInputError
 from ..kinematics import DHRobot, offset_flange_poses
-from ..se3 import invert, se3_log, skew
+from ..se3 import adjoint, invert, se3_log
 
 Array = NDArray[np.float64]
 
@@ -155,7 +155,7 @@ class _Kinematics:
         arm = self.robot.with_dh_delta(self.delta(p)) if self.free.size else self.robot
         if want_twists:
             F, K = arm.dh_twists(self.q)
-            Kr = _adjoint(invert(self.tool)) @ (K[:, :, self.free] * self.units)
+            Kr = adjoint(invert(self.tool)) @ (K[:, :, self.free] * self.units)
             return offset_flange_poses(E_rep, self.tool, self.F0, F), Kr
         return offset_flange_poses(E_rep, self.tool, self.F0, arm.fk(self.q)), None
 
@@ -296,16 +296,6 @@ class KinematicCalibration:
                 "dh_delta": [float(v) for v in self.delta]}
 
 
-def _adjoint(T: Array) -> Array:
-    """Adjoints (..., 6, 6) of transforms (..., 4, 4) for twists ``(omega, v)``: ``Ad = [[R, 0], [skew(t) R, R]]``."""
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    out = np.zeros((*T.shape[:-2], 6, 6))
-    out[..., :3, :3] = R
-    out[..., 3:, 3:] = R
-    out[..., 3:, :3] = skew(t) @ R
-    return out
-
-
 def identifiability(arm: DHRobot, q: Array, tool: Array, candidates: NDArray[np.intp],
                     scale: Array) -> tuple[NDArray[np.bool_], dict[int, str], Array]:
     """Which candidate DH parameters the views' configurations determine beyond what X and Y absorb.
@@ -339,9 +329,9 @@ def identifiability(arm: DHRobot, q: Array, tool: Array, candidates: NDArray[np.
     """
     n, J = q.shape
     F, K = arm.dh_twists(q)
-    Ad_tool_inv = _adjoint(invert(tool))
+    Ad_tool_inv = adjoint(invert(tool))
     A = (Ad_tool_inv @ K[:, :, candidates]) * scale  # (n, 6, k) recorded frame
-    base = _adjoint(invert(F @ tool))  # left perturbation of E_i seen at E_i
+    base = adjoint(invert(F @ tool))  # left perturbation of E_i seen at E_i
     nuis = np.concatenate([base, np.broadcast_to(np.eye(6), (n, 6, 6))], axis=2)  # (n, 6, 12)
     reach = float(np.sum(np.abs(arm.a)) + np.sum(np.abs(arm.d)) + abs(arm.flange_d)) or 1.0
     w = np.r_[[reach] * 3, [1.0] * 3][None, :, None]

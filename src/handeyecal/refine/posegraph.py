@@ -51,12 +51,11 @@ from scipy import stats
 
 from ..camera import CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
-from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian, so3_log
+from ..se3 import adjoint, as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian, so3_log
 from .kinematic_model import KinematicOptions, _Kinematics, _kinematics
 from .reprojection import (
     SIGMA_FLOORS,
     RefinementResult,
-    _adjoint,
     _adjust,
     _chain,
     _chain_jacobians,
@@ -266,7 +265,7 @@ class _PoseModel:
         Jl[:, 3:] = -Jd_t
         if self.nq:
             # E_kin exp(h K) exp(d) = E exp(h Ad(exp(-d)) K): the joint twist seen at the corrected pose
-            Kd = _adjoint(se3_exp(-d)) @ K if self.nv else K
+            Kd = adjoint(se3_exp(-d)) @ K if self.nv else K
             Jg[:, :, 12:] = Jl @ Kd
         Jl = Jl @ se3_left_jacobian(-d)
         if not recentred:

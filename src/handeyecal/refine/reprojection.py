@@ -41,7 +41,7 @@ from scipy.optimize import least_squares
 from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
 from ..formulation import SETUPS, frame_names
-from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian
+from ..se3 import adjoint, as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian
 from .kinematic_model import KinematicCalibration, KinematicOptions, _Kinematics, _kinematics
 from .robust import (
     RansacResult,
@@ -502,7 +502,7 @@ class _ReprojectionModel:
             Jg[:, -1] = np.einsum("mkj,mj->mk", Jb[:, :, 3:], c.q_y - Y[:3, 3]).ravel()
         if self.nq:
             # E_kin exp(h K) exp(d) = E exp(h Ad(exp(-d)) K): the joint twist seen at the corrected pose
-            Kd = _adjoint(se3_exp(-d)) @ K if self.nv else K
+            Kd = adjoint(se3_exp(-d)) @ K if self.nv else K
             Jg[:, self.iq : self.iq + self.nq] = np.einsum("mki,mij->mkj", Jd, Kd[self.view]).reshape(-1, self.nq)
         if np.any(x[:6]) and not recentred:  # off the reference: chain rule through exp
             Jg[:, :6] = Jg[:, :6] @ se3_left_jacobian(x[:6])
@@ -588,7 +588,7 @@ class _Whitened:
             tb = eng.t_blocks
             q = tb.mahalanobis2(self.rs)
             self.view_weight = tb.weights(q)
-            self.w[tb.rows] = (np.minimum(self.view_weight, 1.0) if cap_t else self.view_weight)[tb.view]
+            self.w[tb.rows] = (tb.relative_weights(q) if cap_t else self.view_weight)[tb.view]
             rho[tb.rows] = 0.0
             self.cost = float(np.sum(rho) + np.sum(tb.rho(q)))
         else:
@@ -887,17 +887,6 @@ def _implied_T_base_ee(setup: str, X: Array, Y: Array, C: Array) -> Array:
     return Y @ invert(C) @ invert(X) if setup == "eye_in_hand" else X @ C @ invert(Y)
 
 
-def _adjoint(T: Array) -> Array:
-    """Adjoints (..., 6, 6) of transforms (..., 4, 4) for twists ``(omega, v)``: ``T exp(xi) inv(T) =
-    exp(Ad(T) xi)``, ``Ad = [[R, 0], [skew(t) R, R]]``."""
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    out = np.zeros((*T.shape[:-2], 6, 6))
-    out[..., :3, :3] = R
-    out[..., 3:, 3:] = R
-    out[..., 3:, :3] = skew(t) @ R
-    return out
-
-
 def _pose_sensitivities(setup: str, X: Array, E: Array) -> tuple[Array, Array, Array]:
     """Left perturbations of the chain-predicted ``T_cam_target`` (nv, 6, 6) caused by ``X <- exp(a) X``,
     ``Y <- exp(b) Y`` and ``E <- E exp(d)``.
@@ -906,12 +895,12 @@ def _pose_sensitivities(setup: str, X: Array, E: Array) -> tuple[Array, Array, A
     ``C = inv(X) E Y``: ``-Ad(inv X)``, ``Ad(inv(X) E)``, ``Ad(inv(X) E)``.
     """
     Xi = invert(X)
-    Ja = np.broadcast_to(-_adjoint(Xi), (E.shape[0], 6, 6))
+    Ja = np.broadcast_to(-adjoint(Xi), (E.shape[0], 6, 6))
     if setup == "eye_in_hand":
-        Jb = _adjoint(Xi @ invert(E))
+        Jb = adjoint(Xi @ invert(E))
         Jd = Ja
     else:
-        Jb = _adjoint(Xi @ E)
+        Jb = adjoint(Xi @ E)
         Jd = Jb
     return Ja, Jb, Jd
 
