@@ -699,10 +699,8 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
         "frames": frames,
         "n_views": len(run.views),
         "n_used": run.n_used,
-        "residuals": {
-            "rms_rotation_deg": float(np.sqrt(np.mean(res.residual_rotation_deg**2))),
-            "rms_translation_mm": float(np.sqrt(np.mean(res.residual_translation_mm**2))),
-        },
+        "residuals": _rms_residuals([v for v in run.views if v.used]),
+        "residuals_all_views": _rms_residuals(run.views),
         "candidates": d["candidates"],
         "uncertainty": _uncertainty_dict(run),
         "refinement": d["refinement"],
@@ -727,6 +725,17 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
             "config": str(run.config.config_path) if run.config.config_path is not None else None,
             "inputs_sha256": inputs_digest(run.config),
         },
+    }
+
+
+def _rms_residuals(views: Sequence[ViewRecord]) -> dict[str, float | int | None]:
+    """RMS of the views' residuals (rotation deg, translation mm) over those that have one, and their count."""
+    r = np.array([v.residual_rotation_deg for v in views if v.residual_rotation_deg is not None], dtype=float)
+    t = np.array([v.residual_translation_mm for v in views if v.residual_translation_mm is not None], dtype=float)
+    return {
+        "rms_rotation_deg": float(np.sqrt(np.mean(r**2))) if r.size else None,
+        "rms_translation_mm": float(np.sqrt(np.mean(t**2))) if t.size else None,
+        "n_views": int(r.size),
     }
 
 

@@ -76,10 +76,14 @@ GOOD_DEG = 0.2
 USABLE_MM = 5.0
 USABLE_DEG = 0.5
 
-#: A view's leave-one-out error is an outlier beyond median + this many robust sigmas (and twice the median).
-LOO_K_SIGMA = 5.0
+#: A used view's leave-one-out error is an outlier when it exceeds, over the other used views, their median + this
+#: many robust sigmas (1.4826 MAD), twice their median and a floor, and LOO_GAP times the largest of those that are
+#: not outliers themselves (see :func:`_outlier_views`).
+LOO_K_SIGMA = 3.0
+LOO_GAP = 2.0
 LOO_FLOOR_MM = 1.0
 LOO_FLOOR_DEG = 0.1
+LOO_FLOOR_PX = 1.0
 
 #: Solver agreement without an uncertainty: spreads below these are never reported.
 AGREEMENT_DEG = 0.5
@@ -180,6 +184,10 @@ class LooReport:
     X_folds, Y_folds : ndarray, shape (N, 4, 4)
         Each fold's estimate of X and Y, metres (NaN where the fold failed): the jackknife's input
         (:func:`handeyecal.refine.uncertainty.jackknife_stability`).
+    used : ndarray of bool, shape (N,)
+        The views the calibration used (False: excluded by the refinement). The summary and the outlier rule are
+        over the used views; the per-view arrays cover all N (an excluded view's fold predicts it from the views
+        the result rests on).
     """
 
     translation_mm: Array
@@ -193,6 +201,12 @@ class LooReport:
     findings: tuple[Finding, ...] = ()
     X_folds: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
     Y_folds: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    used: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+    def __post_init__(self) -> None:
+        n = self.translation_mm.shape[0]
+        used = np.ones(n, dtype=bool) if self.used.shape != (n,) else np.asarray(self.used, dtype=bool)
+        object.__setattr__(self, "used", used)
 
     @property
     def n_views(self) -> int:
@@ -200,7 +214,7 @@ class LooReport:
         return int(self.translation_mm.shape[0])
 
     def summary(self) -> dict[str, float | None]:
-        """Median and maximum of each error over the views that could be fitted."""
+        """Median and maximum of each error over the used views that could be fitted."""
         out: dict[str, float | None] = {}
         for name, a in (
             ("translation_mm", self.translation_mm),
@@ -210,8 +224,8 @@ class LooReport:
         ):
             if a is None:
                 continue
-            out[f"median_{name}"] = _nan_stat(np.median, a)
-            out[f"max_{name}"] = _nan_stat(np.max, a)
+            out[f"median_{name}"] = _nan_stat(np.median, a[self.used])
+            out[f"max_{name}"] = _nan_stat(np.max, a[self.used])
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -227,6 +241,7 @@ class LooReport:
             if self.reprojection_rms_px is None
             else _float_list(self.reprojection_rms_px),
             "failed": {str(k): v for k, v in self.failed.items()},
+            "used": self.used.tolist(),
             "findings": [f.to_dict() for f in self.findings],
         }
 
@@ -252,15 +267,34 @@ def _check_corners(corners: Corners, n: int) -> list[tuple[Array, Array] | None]
     return out
 
 
-def _outlier_views(err: Array, floor: float) -> tuple[NDArray[np.intp], float]:
-    """Views whose error exceeds median + k robust sigmas, twice the median and ``floor``; and that threshold."""
-    ok = np.isfinite(err)
-    if ok.sum() < 5:
-        return np.zeros(0, dtype=np.intp), math.inf
-    med = float(np.median(err[ok]))
-    mad = 1.4826 * float(np.median(np.abs(err[ok] - med)))
-    thr = max(med + LOO_K_SIGMA * mad, 2.0 * med, floor)
-    return np.flatnonzero(ok & (err > thr)), thr
+def _outlier_views(err: Array, floor: float, used: NDArray[np.bool_] | None = None
+                   ) -> tuple[NDArray[np.intp], float, float]:
+    """The used views predicted much worse than the others; the threshold the least clear of them exceeded
+    (without outliers: the one the largest error stayed below); the largest error of the rest.
+
+    With the used views' errors sorted, largest first, the m largest are outliers when the m-th exceeds, over the
+    rest, ``max(median + LOO_K_SIGMA * 1.4826 MAD, 2 * median, floor)`` (so that it is not measured against a spread
+    it inflates itself) and ``LOO_GAP`` times the largest of the rest (a clear gap: the tail of a smooth
+    distribution is not an outlier); m is the largest such count, at most half the used views. With fewer than
+    five used views nothing is an outlier.
+    """
+    ok = np.isfinite(err) & (np.ones(err.shape, bool) if used is None else used)
+    n = int(ok.sum())
+    if n < 5:
+        return np.zeros(0, dtype=np.intp), math.inf, math.nan
+    order = np.flatnonzero(ok)[np.argsort(-err[ok], kind="stable")]
+    e = err[order]
+    best, limit = 0, math.inf
+    for m in range(1, n // 2 + 1):
+        rest = e[m:]
+        med = float(np.median(rest))
+        mad = 1.4826 * float(np.median(np.abs(rest - med)))
+        thr = max(med + LOO_K_SIGMA * mad, 2.0 * med, floor, LOO_GAP * float(rest[0]))
+        if m == 1:
+            limit = thr
+        if e[m - 1] > thr:
+            best, limit = m, thr
+    return np.sort(order[:best]).astype(np.intp), limit, float(e[best])
 
 
 def loo_validation(
@@ -275,6 +309,7 @@ def loo_validation(
     target_center_m: ArrayLike | None = None,
     view_names: Sequence[str] | None = None,
     joints: ArrayLike | None = None,
+    excluded_views: Sequence[int] = (),
 ) -> LooReport:
     """Leave-one-view-out prediction error of a calibration.
 
@@ -315,6 +350,9 @@ def loo_validation(
         Joint angles of the views. A fold result with ``kinematic_flange_poses`` (a refinement that estimated the
         arm's joint offsets) predicts the held-out view from its recorded pose corrected by the fold's offsets
         (its joint angles are known; the offsets come from the other views).
+    excluded_views : sequence of int
+        Positions of the views the calibration excluded: their folds are fitted and reported, but the summary and
+        the outlier rule (``"loo_outlier"``, :func:`_outlier_views`) are over the used views.
 
     Returns
     -------
@@ -382,30 +420,11 @@ def loo_validation(
             px[k] = float(np.sqrt(np.mean(d2))) if np.isfinite(d2).all() else math.inf
 
     findings: list[Finding] = []
-    out_t, thr_t = _outlier_views(cen, LOO_FLOOR_MM)
-    out_r, thr_r = _outlier_views(rot, LOO_FLOOR_DEG)
-    out = np.union1d(out_t, out_r)
-    if out.size:
-        worst = int(out[np.argmax(np.maximum(cen[out] / thr_t, rot[out] / thr_r))])
-        parts = []
-        if out_t.size:
-            parts.append(f"up to {_fmt(float(np.max(cen[out_t])), 3)} mm where the others stay below "
-                         f"{_fmt(thr_t, 2)} mm")
-        if out_r.size:
-            parts.append(f"up to {_fmt(float(np.max(rot[out_r])), 3)} deg where the others stay below "
-                         f"{_fmt(thr_r, 2)} deg")
-        findings.append(
-            Finding(
-                "loo_outlier",
-                "warning",
-                f"{_list_views(out.tolist(), names)} ({out.size} of {N} views) are predicted much worse than the "
-                f"others when left out ({'; '.join(parts)})",
-                "check these views' robot poses and target detections; remove them if they are wrong",
-                value=float(cen[worst]),
-                unit="mm",
-                views=tuple(out.tolist()),
-            )
-        )
+    used_mask = np.ones(N, dtype=bool)
+    used_mask[np.asarray(list(excluded_views), dtype=np.intp)] = False
+    finding = _loo_outlier_finding(cen, rot, px, used_mask, names)
+    if finding is not None:
+        findings.append(finding)
     if failed:
         findings.append(
             Finding(
@@ -419,7 +438,47 @@ def loo_validation(
                 views=tuple(sorted(failed)),
             )
         )
-    return LooReport(trans, cen, rot, px, center, C_pred_all, failed, fit_name, tuple(findings), X_all, Y_all)
+    return LooReport(trans, cen, rot, px, center, C_pred_all, failed, fit_name, tuple(findings), X_all, Y_all,
+                     used_mask)
+
+
+def _loo_outlier_finding(cen: Array, rot: Array, px: Array | None, used: NDArray[np.bool_],
+                         names: Sequence[str]) -> Finding | None:
+    """The ``"loo_outlier"`` warning: used views whose held-out error (target centre mm, rotation deg, corner RMS
+    px) is an outlier among the used views (:func:`_outlier_views`), each with its figure, the rest's largest and
+    the threshold (how close the decision was)."""
+    parts: list[str] = []
+    views: set[int] = set()
+    worst = (0.0, math.nan, "")  # (error / threshold, error, unit) of the clearest outlier
+    for err, floor, unit, digits in ((cen, LOO_FLOOR_MM, "mm", 3), (rot, LOO_FLOOR_DEG, "deg", 3),
+                                     (px, LOO_FLOOR_PX, "px", 2)):
+        if err is None:
+            continue
+        out, thr, rest_max = _outlier_views(err, floor, used)
+        if not out.size:
+            continue
+        views.update(out.tolist())
+        each = ", ".join(f"{names[k]} {_fmt(float(err[k]), digits)} {unit}" for k in out)
+        parts.append(f"{each}, where the other used views reach {_fmt(rest_max, digits)} {unit} "
+                     f"(outlier limit {_fmt(thr, digits)} {unit})")
+        k = int(out[np.argmax(err[out])])
+        if err[k] / thr > worst[0]:
+            worst = (float(err[k] / thr), float(err[k]), unit)
+    if not views:
+        return None
+    v = sorted(views)
+    return Finding(
+        "loo_outlier",
+        "warning",
+        f"{_list_views(v, names)} ({len(v)} of {int(used.sum())} used views) "
+        f"{'is' if len(v) == 1 else 'are'} predicted much worse than the others when left out: "
+        + "; ".join(parts),
+        "check these views' robot poses (recorded while the arm was still moving? the right pose for the image?) "
+        "and their target detections; remove a view that is wrong",
+        value=worst[1],
+        unit=worst[2],
+        views=tuple(v),
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -437,32 +496,41 @@ class Consistency:
         Chordal mean of the per-view ``Y_i = A_i @ X @ inv(B_i)``, metres.
     rotation_deviation_deg, translation_deviation_mm : ndarray, shape (N,)
         Each ``Y_i``'s rotation angle (degrees) and translation distance (millimetres) from ``Y_mean``.
+    used : ndarray of bool, shape (N,)
+        The views the calibration used: ``Y_mean`` and the statistics (RMS, largest, worst view) are over these;
+        the deviations are given for every view.
     """
 
     name: str
     Y_mean: Array
     rotation_deviation_deg: Array
     translation_deviation_mm: Array
+    used: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+    def __post_init__(self) -> None:
+        n = self.rotation_deviation_deg.shape[0]
+        used = np.ones(n, dtype=bool) if self.used.shape != (n,) else np.asarray(self.used, dtype=bool)
+        object.__setattr__(self, "used", used)
 
     @property
     def std_rotation_deg(self) -> float:
-        """RMS rotation deviation, degrees."""
-        return float(np.sqrt(np.mean(self.rotation_deviation_deg**2)))
+        """RMS rotation deviation over the used views, degrees."""
+        return float(np.sqrt(np.mean(self.rotation_deviation_deg[self.used] ** 2)))
 
     @property
     def std_translation_mm(self) -> float:
-        """RMS translation deviation, millimetres."""
-        return float(np.sqrt(np.mean(self.translation_deviation_mm**2)))
+        """RMS translation deviation over the used views, millimetres."""
+        return float(np.sqrt(np.mean(self.translation_deviation_mm[self.used] ** 2)))
 
     @property
     def max_rotation_deg(self) -> float:
-        """Largest rotation deviation, degrees."""
-        return float(np.max(self.rotation_deviation_deg))
+        """Largest rotation deviation over the used views, degrees."""
+        return float(np.max(self.rotation_deviation_deg[self.used]))
 
     @property
     def max_translation_mm(self) -> float:
-        """Largest translation deviation, millimetres."""
-        return float(np.max(self.translation_deviation_mm))
+        """Largest translation deviation over the used views, millimetres."""
+        return float(np.max(self.translation_deviation_mm[self.used]))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary."""
@@ -472,14 +540,17 @@ class Consistency:
             "std_translation_mm": self.std_translation_mm,
             "max_rotation_deg": self.max_rotation_deg,
             "max_translation_mm": self.max_translation_mm,
-            "worst_view_rotation": int(np.argmax(self.rotation_deviation_deg)),
-            "worst_view_translation": int(np.argmax(self.translation_deviation_mm)),
+            "worst_view_rotation": int(np.flatnonzero(self.used)[np.argmax(self.rotation_deviation_deg[self.used])]),
+            "worst_view_translation": int(
+                np.flatnonzero(self.used)[np.argmax(self.translation_deviation_mm[self.used])]),
             "rotation_deviation_deg": _float_list(self.rotation_deviation_deg),
             "translation_deviation_mm": _float_list(self.translation_deviation_mm),
+            "used": self.used.tolist(),
         }
 
 
-def transform_consistency(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, X: ArrayLike) -> Consistency:
+def transform_consistency(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, X: ArrayLike,
+                          used: ArrayLike | None = None) -> Consistency:
     """Spread of the fixed transform Y over the views, given the hand-eye transform X.
 
     ``Y_i = A_i @ X @ inv(B_i)`` (``docs/conventions.md``): eye-in-hand ``T_base_ee_i @ T_ee_cam @
@@ -493,6 +564,8 @@ def transform_consistency(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: 
     setup : {"eye_in_hand", "eye_to_hand"}
     X : array_like, shape (4, 4)
         The hand-eye transform (``T_ee_cam`` or ``T_base_cam``).
+    used : array_like of bool, shape (N,), optional
+        The views the calibration used (default all): the mean and the statistics are over these.
 
     Returns
     -------
@@ -500,14 +573,19 @@ def transform_consistency(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: 
     """
     E, C = _inputs(T_base_ee, T_cam_target, setup)
     X = as_transforms(X, "X", single=True)
+    n = E.shape[0]
+    mask = np.ones(n, dtype=bool) if used is None else np.asarray(used, dtype=bool).reshape(-1)
+    if mask.shape != (n,) or not mask.any():
+        raise InvalidInputError(f"used: expected {n} flags with at least one True, got shape {mask.shape}")
     A, B = absolute_form(setup, E, C)
     Yi = A @ X @ invert(B)
-    Ym = chordal_mean(Yi)
+    Ym = chordal_mean(Yi[mask])
     return Consistency(
         name=frame_names(setup)[1],
         Y_mean=Ym,
         rotation_deviation_deg=np.rad2deg(rotation_distance(Ym, Yi)),
         translation_deviation_mm=1e3 * np.linalg.norm(Yi[:, :3, 3] - Ym[:3, 3], axis=1),
+        used=mask,
     )
 
 
@@ -665,6 +743,79 @@ def solver_agreement(
 # ----------------------------------------------------------------------------------------------------------------
 # verdict
 # ----------------------------------------------------------------------------------------------------------------
+#: What a finding that decides the verdict usually means, by code (the finding's message has the evidence and its
+#: advice what to do).
+CAUSES: dict[str, str] = {
+    "pair_inconsistency": "robot and camera motions that do not match: a wrong robot pose for an image, a pose read "
+                          "while the arm was moving, or a camera or target that moved",
+    "inverted_robot_poses": "the robot poses are given the other way round (T_ee_base instead of T_base_ee)",
+    "inverted_target_poses": "the target poses are given the other way round (T_target_cam instead of T_cam_target)",
+    "inverted_robot_and_target_poses": "both pose sets are given the other way round",
+    "swapped_setup": "the config's setup (eye_in_hand / eye_to_hand) is the wrong one",
+    "negative_target_depth": "target poses behind the camera: inverted target poses or a wrong PnP solution",
+    "scale_mismatch": "a wrong square size in the config, or robot translations in another unit than declared",
+    "too_few_views": "too few views to determine the transform",
+    "insufficient_rotation": "the robot rotated too little between views to determine the rotation",
+    "degenerate_axis": "every motion rotates about nearly the same axis, which leaves a translation undetermined",
+    "weak_axis_spread": "the motions' rotation axes span a narrow cone, so one direction is poorly determined",
+    "small_rotations": "small rotations between views: the rotation and the translation along the axes are weak",
+    "time_offset": "robot poses and images recorded at different times",
+    "time_skew": "robot poses and images recorded at different times",
+    "distortion_mismatch": "the given intrinsics lack the lens distortion the corners show",
+    "loo_outlier": "these views' robot poses or detections do not agree with the rest",
+    "loo_fold_failed": "some views carry the only information about a direction",
+    "solver_disagreement": "data that do not fit one rigid hand-eye model",
+    "rests_on_one_view": "one view decides the result: the others do not constrain what it does",
+    "model_error": "systematic errors the noise model lacks (robot kinematics, intrinsics, target flatness)",
+}
+
+
+@dataclass(frozen=True)
+class Reason:
+    """One reason of a verdict, with the figure and the limit it was graded against.
+
+    Attributes
+    ----------
+    grade : {"good", "usable", "do_not_use", "info"}
+        The level this reason alone allows; ``"info"``: quoted as evidence, it did not decide.
+    code : str
+        ``"uncertainty"``, ``"loo_median"``, ``"consistency"``, ``"no_validation"``, ``"no_fold"`` or the code of
+        the finding it quotes.
+    what : str
+        What was measured.
+    value : str or None
+        The figure with its unit.
+    limit : str or None
+        What it was graded against.
+    cause : str or None
+        The likely cause (for every reason that lowered the level).
+    advice : str or None
+        What to do.
+    views : tuple of int
+        The views it names.
+    """
+
+    grade: str
+    code: str
+    what: str
+    value: str | None = None
+    limit: str | None = None
+    cause: str | None = None
+    advice: str | None = None
+    views: tuple[int, ...] = ()
+
+    @property
+    def text(self) -> str:
+        """One line: ``what: value (limit)``."""
+        out = self.what if self.value is None else f"{self.what}: {self.value}"
+        return out if self.limit is None else f"{out} ({self.limit})"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        return {"grade": self.grade, "code": self.code, "what": self.what, "value": self.value,
+                "limit": self.limit, "cause": self.cause, "advice": self.advice, "views": list(self.views)}
+
+
 @dataclass(frozen=True)
 class Verdict:
     """Whether to use the calibration.
@@ -673,20 +824,67 @@ class Verdict:
     ----------
     level : {"good", "usable", "do_not_use"}
     reasons : tuple of str
-        Why, most serious first; never empty.
+        Why, most serious first; never empty (``details[i].text``).
+    details : tuple of Reason
+        The same reasons with their figure, limit, likely cause and advice.
     """
 
     level: str
     reasons: tuple[str, ...]
+    details: tuple[Reason, ...] = ()
 
     def __post_init__(self) -> None:
         if self.level not in LEVELS:
             raise InvalidInputError(f"level: expected one of {', '.join(LEVELS)}, got {self.level!r}")
         object.__setattr__(self, "reasons", tuple(self.reasons))
+        object.__setattr__(self, "details", tuple(self.details))
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"level": ..., "reasons": [...]}``."""
-        return {"level": self.level, "reasons": list(self.reasons)}
+        """``{"level": ..., "reasons": [...], "details": [...]}``."""
+        return {"level": self.level, "reasons": list(self.reasons), "details": [d.to_dict() for d in self.details]}
+
+
+_AXES = ("x", "y", "z")
+
+
+def _uncertainty_cause(
+    sig_axes: Array, limits: tuple[float, float, float, float], stability: StabilityReport | None,
+    loo_report: LooReport | None, pnp_rms_px: float | None, frame: str | None,
+) -> tuple[str, str, tuple[int, ...]]:
+    """Likely cause, advice and views for an uncertainty of X above the "good" limits: model error (the views
+    disagree: scaled by the jackknife) or the noise over the motions given (the least determined axis)."""
+    tol_mm, tol_deg, _, _ = limits
+    r_deg, t_mm = np.rad2deg(sig_axes[:3]), 1e3 * sig_axes[3:]
+    rot_bad = float(np.linalg.norm(r_deg)) / tol_deg >= float(np.linalg.norm(t_mm)) / tol_mm
+    axis = int(np.argmax(r_deg if rot_bad else t_mm))
+    of = f" of {frame}" if frame else ""
+    weak = (f"rotation about the {_AXES[axis]} axis{of} ({_fmt(float(r_deg[axis]), 3)} deg)" if rot_bad else
+            f"translation along the {_AXES[axis]} axis{of} ({_fmt(float(t_mm[axis]), 3)} mm)")
+    views: tuple[int, ...] = ()
+    outliers = [f for f in (loo_report.findings if loo_report is not None else ()) if f.code == "loo_outlier"]
+    if outliers:
+        views = outliers[0].views
+    stab = stability.stability if stability is not None else None
+    if stab is not None and stab.factor > 1.5:
+        cause = (f"the views disagree with each other: left out one at a time they move the transform "
+                 f"{_fmt(stab.ratio_translation, 2)}x (translation) and {_fmt(stab.ratio_rotation, 2)}x (rotation) "
+                 f"as far as the noise model allows, so the uncertainty was scaled by {_fmt(np.sqrt(stab.factor), 3)}; "
+                 f"the least determined is the {weak}")
+        px = None if loo_report is None else loo_report.summary().get("median_reprojection_rms_px")
+        if px is not None and pnp_rms_px is not None and pnp_rms_px > 0 and px > 5 * pnp_rms_px:
+            cause += (f". Held-out views are predicted at {_fmt(px, 2)} px (median) where each image fits its own "
+                      f"target pose to {_fmt(pnp_rms_px, 2)} px: the robot poses or the rig, not the camera, carry "
+                      f"the error")
+        advice = ("check that each robot pose was recorded with the arm at rest for its image and that camera and "
+                  "target are rigidly mounted; give the joint angles (joints block) so the arm's kinematic errors "
+                  "are estimated")
+        if views:
+            advice += "; look first at the views the validation names"
+        return cause, advice, views
+    cause = f"the measurement noise over the motions given: the least determined is the {weak}"
+    advice = ("add views with larger rotations between them (30 deg or more, about different axes), with the "
+              "target closer and filling more of the image")
+    return cause, advice, views
 
 
 def verdict(
@@ -701,6 +899,9 @@ def verdict(
     usable_mm: float = USABLE_MM,
     usable_deg: float = USABLE_DEG,
     uncertainty_source: str = "noise model",
+    stability: StabilityReport | None = None,
+    pnp_rms_px: float | None = None,
+    frame: str | None = None,
 ) -> Verdict:
     """Say whether the calibration is good, usable or not to be used, and why.
 
@@ -719,7 +920,8 @@ def verdict(
     - any finding of severity ``"warning"``: at best ``"usable"``.
 
     The spread of the fixed transform over the views (``consistency``) is quoted among the reasons but does not
-    decide: it is the fit's residual, which the leave-one-out error already contains.
+    decide: it is the fit's residual, which the leave-one-out error already contains. Every reason that lowered
+    the level carries its likely cause and advice (:class:`Reason`).
 
     Parameters
     ----------
@@ -738,6 +940,13 @@ def verdict(
         "usable" thresholds.
     uncertainty_source : str
         What the uncertainty's size rests on, for the reason's text (``Uncertainty.source``).
+    stability : StabilityReport, optional
+        The jackknife over views (:func:`stability_report`), to tell model error from noise in the cause.
+    pnp_rms_px : float, optional
+        Median RMS reprojection error of the views' own target poses, pixels, against which the held-out
+        prediction's pixel error is read.
+    frame : str, optional
+        The frame X's per-axis sigmas are about (its parent frame), for the cause's text.
 
     Returns
     -------
@@ -748,28 +957,16 @@ def verdict(
             "verdict thresholds: expected 0 < tolerance_mm <= usable_mm and 0 < tolerance_deg <= usable_deg, got "
             f"{tolerance_mm}, {usable_mm}, {tolerance_deg}, {usable_deg}"
         )
-    level = 0
-    reasons: list[tuple[int, str]] = []
+    reasons: list[tuple[int, Reason]] = []
+    limits = (
+        f"good below {_fmt(tolerance_mm, 2)} mm and {_fmt(tolerance_deg, 2)} deg, usable below "
+        f"{_fmt(usable_mm, 2)} mm and {_fmt(usable_deg, 2)} deg"
+    )
 
-    def grade(what: str, mm: float | None, deg: float | None, decides: bool = True) -> None:
-        nonlocal level
-        if mm is None or deg is None:
-            return
+    def grade_of(mm: float, deg: float) -> int:
         if mm > usable_mm or deg > usable_deg:
-            g = 2
-        elif mm > tolerance_mm or deg > tolerance_deg:
-            g = 1
-        else:
-            g = 0
-        limits = (
-            f"good below {_fmt(tolerance_mm, 2)} mm and {_fmt(tolerance_deg, 2)} deg, usable below "
-            f"{_fmt(usable_mm, 2)} mm and {_fmt(usable_deg, 2)} deg"
-        )
-        if not decides:
-            reasons.append((-1, f"{what}: {_fmt(mm, 3)} mm and {_fmt(deg, 3)} deg"))
-            return
-        reasons.append((g, f"{what}: {_fmt(mm, 3)} mm and {_fmt(deg, 3)} deg ({limits})"))
-        level = max(level, g)
+            return 2
+        return 1 if mm > tolerance_mm or deg > tolerance_deg else 0
 
     findings: list[Finding] = []
     for src in (check_report, loo_report, agreement):
@@ -777,38 +974,61 @@ def verdict(
             findings += list(src.findings)
     for f in findings:
         if f.severity == "error":
-            reasons.append((2, f"{f.code}: {f.message}"))
-            level = 2
+            reasons.append((2, Reason("do_not_use", f.code, f.code, f.message, None, CAUSES.get(f.code),
+                                      f.advice, f.views)))
     sig = _sigma_norms(uncertainty)
     if loo_report is not None:
         s = loo_report.summary()
-        # With an uncertainty of X the held-out error is evidence, not the grade: it contains the held-out view's
-        # own measurement noise, so a noisy camera would read "do not use" even when X is good.
-        grade("median leave-one-view-out prediction error" + (" (includes the held-out views' own noise)"
-                                                             if sig is not None else ""),
-              s.get("median_center_mm"), s.get("median_rotation_deg"), decides=sig is None)
-        if s.get("median_center_mm") is None:
-            reasons.append((2, "no fold of the leave-one-out validation could be fitted"))
-            level = 2
+        mm, deg = s.get("median_center_mm"), s.get("median_rotation_deg")
+        if mm is None or deg is None:
+            reasons.append((2, Reason("do_not_use", "no_fold", "no fold of the leave-one-out validation could be "
+                                      "fitted", cause="too few views, or views that carry the only information "
+                                      "about a direction", advice="add views rotated about other axes")))
+        elif sig is not None:
+            # With an uncertainty of X the held-out error is evidence, not the grade: it contains the held-out
+            # view's own measurement noise, so a noisy camera would read "do not use" even when X is good.
+            reasons.append((-1, Reason("info", "loo_median", "median leave-one-view-out prediction error (includes "
+                                       "the held-out views' own noise)", f"{_fmt(mm, 3)} mm and {_fmt(deg, 3)} deg")))
+        else:
+            g = grade_of(mm, deg)
+            cause = advice = None
+            if g:
+                cause = "views predicted from the others land far from where the camera saw the target"
+                advice = "look at the per-view leave-one-out errors and the checks for the views at fault"
+            reasons.append((g, Reason(LEVELS[g], "loo_median", "median leave-one-view-out prediction error",
+                                      f"{_fmt(mm, 3)} mm and {_fmt(deg, 3)} deg", limits, cause, advice)))
     else:
-        reasons.append((1, "no leave-one-out validation: nothing was predicted from data the fit had not seen"))
-        level = max(level, 1)
+        reasons.append((1, Reason("usable", "no_validation", "no leave-one-out validation: nothing was predicted "
+                                  "from data the fit had not seen", cause="fewer than 4 views",
+                                  advice="add views so that each can be predicted from the others")))
     if consistency is not None:
-        grade(f"spread of {consistency.name} over the views (RMS)", consistency.std_translation_mm,
-              consistency.std_rotation_deg, decides=False)
+        reasons.append((-1, Reason("info", "consistency", f"spread of {consistency.name} over the used views (RMS)",
+                                   f"{_fmt(consistency.std_translation_mm, 3)} mm and "
+                                   f"{_fmt(consistency.std_rotation_deg, 3)} deg")))
     if sig is not None:
-        grade(f"uncertainty of the hand-eye transform (norm of the per-axis sigmas; {uncertainty_source})", sig[1],
-              sig[0])
+        g = grade_of(sig[1], sig[0])
+        cause = advice = None
+        views: tuple[int, ...] = ()
+        if g:
+            u = np.asarray(uncertainty, dtype=np.float64)
+            axes = np.sqrt(np.diag(u)) if u.shape == (6, 6) else u
+            cause, advice, views = _uncertainty_cause(axes, (tolerance_mm, tolerance_deg, usable_mm, usable_deg),
+                                                      stability, loo_report, pnp_rms_px, frame)
+        reasons.append((g, Reason(LEVELS[g], "uncertainty", f"uncertainty of the hand-eye transform (norm of the "
+                                  f"per-axis sigmas; {uncertainty_source})", f"{_fmt(sig[1], 3)} mm and "
+                                  f"{_fmt(sig[0], 3)} deg", limits, cause, advice, views)))
     for f in findings:
         if f.severity == "warning":
-            reasons.append((1, f"{f.code}: {f.message}"))
-            level = max(level, 1)
-    # the reasons that decided the level first, then the rest
+            reasons.append((1, Reason("usable", f.code, f.code, f.message, None, CAUSES.get(f.code), f.advice,
+                                      f.views)))
+    level = max([g for g, _ in reasons], default=0)
+    level = max(level, 0)
+    # the reasons that decided the level first, then the rest (most serious first)
     reasons.sort(key=lambda r: -r[0])
-    text = tuple(r for g, r in reasons if g == level) + tuple(r for g, r in reasons if g != level)
-    if not text:
-        text = ("no findings",)
-    return Verdict(LEVELS[level], text)
+    ordered = [r for g, r in reasons if g == level] + [r for g, r in reasons if g != level]
+    if not ordered:
+        ordered = [Reason("good", "none", "no findings")]
+    return Verdict(LEVELS[level], tuple(r.text for r in ordered), tuple(ordered))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -923,6 +1143,23 @@ class Diagnosis:
         return worst_severity(f)
 
 
+def _median_pnp_rms_px(camera: CameraModel | None, corners: Corners | None, T_cam_target: Array,
+                       used: NDArray[np.bool_]) -> float | None:
+    """Median over the used views of the RMS reprojection error of each view's corners under its own measured
+    target pose, pixels (None without a camera and corners)."""
+    if camera is None or corners is None:
+        return None
+    rms = []
+    for k, c in enumerate(corners):
+        if c is None or not used[k]:
+            continue
+        p, uv = np.asarray(c[0], dtype=np.float64), np.asarray(c[1], dtype=np.float64)
+        d2 = np.sum((camera.project(transform_points(T_cam_target[k], p)) - uv) ** 2, axis=1)
+        if np.isfinite(d2).all():
+            rms.append(float(np.sqrt(np.mean(d2))))
+    return float(np.median(rms)) if rms else None
+
+
 def sigmas_X(unc: Uncertainty) -> Array:
     """Per-axis one-sigma of X (6,): rotation (rad) and the translation of its origin (m), the quantities the
     solver agreement and the verdict compare (the tangent's ``v`` would add the rotation's lever arm about the
@@ -1016,10 +1253,12 @@ def diagnose(
         C_s = C.copy()
         C_s[:, :3, 3] *= measured_scale[0]
     loo = cons = agree = None
+    used_views = np.ones(E.shape[0], dtype=bool)
+    used_views[np.asarray(list(excluded_views), dtype=np.intp)] = False
     try:
         loo = loo_validation(
             E, C, setup, fit=fit, fold_fit=fold_fit, camera=camera, corners=corners, target_center_m=target_center_m,
-            view_names=view_names, joints=joints,
+            view_names=view_names, joints=joints, excluded_views=excluded_views,
         )
     except DataError:
         loo = None
@@ -1028,9 +1267,7 @@ def diagnose(
     if model_uncertainty is not None:
         uncertainty = sigmas_X(model_uncertainty)
     if loo is not None and model_uncertainty is not None and fold_fit is not None:
-        used = np.ones(E.shape[0], bool)
-        used[np.asarray(list(excluded_views), dtype=np.intp)] = False
-        ok = used & np.isfinite(loo.X_folds).all(axis=(1, 2))
+        ok = used_views & np.isfinite(loo.X_folds).all(axis=(1, 2))
         if ok.sum() >= 3:
             honest, s = jackknife_stability(model_uncertainty, loo.X_folds[ok], loo.Y_folds[ok], np.flatnonzero(ok))
             stab = stability_report(s, view_names)
@@ -1041,7 +1278,7 @@ def diagnose(
         else:
             X_full = _as_xy((fit or _default_fit)(E, C_s, setup))[0]
         E_c = E if T_base_ee_model is None else as_transforms(T_base_ee_model, "T_base_ee_model")
-        cons = transform_consistency(E_c, C_s, setup, X_full)
+        cons = transform_consistency(E_c, C_s, setup, X_full, used=used_views)
     except DataError:
         cons = None
     agree = solver_agreement(E, C_s, setup, uncertainty=uncertainty)
@@ -1050,5 +1287,7 @@ def diagnose(
         CheckReport(_by_severity(checks.findings + extra), checks.figures), loo, cons, agree,
         uncertainty=uncertainty, tolerance_mm=tolerance_mm, tolerance_deg=tolerance_deg, usable_mm=usable_mm,
         usable_deg=usable_deg, uncertainty_source="noise model" if honest is None else honest.source,
+        stability=stab, pnp_rms_px=_median_pnp_rms_px(camera, corners, C, used_views),
+        frame=frame_names(setup)[0].split("_")[1],
     )
     return Diagnosis(checks, loo, cons, agree, v, stab, honest)
