@@ -492,7 +492,8 @@ def _diagnose(
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
-        target_center_m=center, view_names=[images[i] for i in idx], square_m=square, fold_fit=fold_fit,
+        target_center_m=center, view_names=_view_names([images[i] for i in idx]), square_m=square,
+        fold_fit=fold_fit,
         measured_scale=(scale["scale"], scale["scale_sigma"]) if scale.get("estimated") else None,
         joints=joints if "kinematics" in result.refinement else None,
         model_uncertainty=result.uncertainty,
@@ -502,6 +503,18 @@ def _diagnose(
         excluded_views=excluded,
     )
     return _remap_views(d.to_dict(), idx), d.uncertainty
+
+
+def _view_names(images: list[str]) -> list[str]:
+    """Names of the views for the findings' messages: the images as shown (relative to the config's folder), or,
+    where they lie outside it, relative to the folder they share (the file name is never lost)."""
+    if not any(os.path.isabs(i) for i in images):
+        return images
+    try:
+        common = os.path.commonpath([os.path.dirname(i) for i in images])
+    except ValueError:  # mixed drives or relative and absolute paths
+        return images
+    return [os.path.relpath(i, common) if common else i for i in images]
 
 
 def _reprojection_fold_fit(

@@ -847,9 +847,31 @@ class Verdict:
 _AXES = ("x", "y", "z")
 
 
+def _worst_held_out(loo_report: LooReport | None, names: Sequence[str] | None) -> tuple[str, tuple[int, ...]]:
+    """The used views with the largest held-out error in position (mm), rotation (deg) and pixels, with their
+    figures (``"view 1 (3.10 deg), view 7 (19.6 px)"``), and their indices."""
+    if loo_report is None or not hasattr(loo_report, "used"):
+        return "", ()
+    used = loo_report.used
+    label = _names(list(names) if names is not None else None, loo_report.n_views)
+    picks: dict[int, list[str]] = {}
+    for err, unit, digits in ((loo_report.center_mm, "mm", 3), (loo_report.rotation_deg, "deg", 3),
+                              (loo_report.reprojection_rms_px, "px", 2)):
+        if err is None:
+            continue
+        e = np.where(used & np.isfinite(err), err, -np.inf)
+        if np.isfinite(e).any():
+            k = int(np.argmax(e))
+            med = float(np.median(err[used & np.isfinite(err)]))
+            picks.setdefault(k, []).append(f"{_fmt(float(err[k]), digits)} {unit}, median {_fmt(med, digits)}")
+    views = tuple(sorted(picks))
+    return ", ".join(f"{label[k]} ({'; '.join(picks[k])})" for k in views), views
+
+
 def _uncertainty_cause(
     sig_axes: Array, limits: tuple[float, float, float, float], stability: StabilityReport | None,
     loo_report: LooReport | None, pnp_rms_px: float | None, frame: str | None,
+    names: Sequence[str] | None = None,
 ) -> tuple[str, str, tuple[int, ...]]:
     """Likely cause, advice and views for an uncertainty of X above the "good" limits: model error (the views
     disagree: scaled by the jackknife) or the noise over the motions given (the least determined axis)."""
@@ -875,11 +897,14 @@ def _uncertainty_cause(
             cause += (f". Held-out views are predicted at {_fmt(px, 2)} px (median) where each image fits its own "
                       f"target pose to {_fmt(pnp_rms_px, 2)} px: the robot poses or the rig, not the camera, carry "
                       f"the error")
+        worst, views = _worst_held_out(loo_report, names)
+        if worst:
+            cause += f". Worst predicted when left out: {worst}"
         advice = ("check that each robot pose was recorded with the arm at rest for its image and that camera and "
                   "target are rigidly mounted; give the joint angles (joints block) so the arm's kinematic errors "
                   "are estimated")
         if views:
-            advice += "; look first at the views the validation names"
+            advice += "; look first at the views named"
         return cause, advice, views
     cause = f"the measurement noise over the motions given: the least determined is the {weak}"
     advice = ("add views with larger rotations between them (30 deg or more, about different axes), with the "
@@ -902,6 +927,7 @@ def verdict(
     stability: StabilityReport | None = None,
     pnp_rms_px: float | None = None,
     frame: str | None = None,
+    view_names: Sequence[str] | None = None,
 ) -> Verdict:
     """Say whether the calibration is good, usable or not to be used, and why.
 
@@ -947,6 +973,8 @@ def verdict(
         prediction's pixel error is read.
     frame : str, optional
         The frame X's per-axis sigmas are about (its parent frame), for the cause's text.
+    view_names : sequence of str, optional
+        Names of the views (as for :func:`loo_validation`), for the cause's text.
 
     Returns
     -------
@@ -1013,7 +1041,8 @@ def verdict(
             u = np.asarray(uncertainty, dtype=np.float64)
             axes = np.sqrt(np.diag(u)) if u.shape == (6, 6) else u
             cause, advice, views = _uncertainty_cause(axes, (tolerance_mm, tolerance_deg, usable_mm, usable_deg),
-                                                      stability, loo_report, pnp_rms_px, frame)
+                                                      stability, loo_report, pnp_rms_px, frame,
+                                                      view_names)
         reasons.append((g, Reason(LEVELS[g], "uncertainty", f"uncertainty of the hand-eye transform (norm of the "
                                   f"per-axis sigmas; {uncertainty_source})", f"{_fmt(sig[1], 3)} mm and "
                                   f"{_fmt(sig[0], 3)} deg", limits, cause, advice, views)))
@@ -1288,6 +1317,6 @@ def diagnose(
         uncertainty=uncertainty, tolerance_mm=tolerance_mm, tolerance_deg=tolerance_deg, usable_mm=usable_mm,
         usable_deg=usable_deg, uncertainty_source="noise model" if honest is None else honest.source,
         stability=stab, pnp_rms_px=_median_pnp_rms_px(camera, corners, C, used_views),
-        frame=frame_names(setup)[0].split("_")[1],
+        frame=frame_names(setup)[0].split("_")[1], view_names=view_names,
     )
     return Diagnosis(checks, loo, cons, agree, v, stab, honest)
