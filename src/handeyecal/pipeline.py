@@ -229,6 +229,7 @@ def run_calibration(
             result.refinement["excluded_views"].index(k)
         ]
 
+    result = _with_systematic(config, result, E_used, C_used)
     kin = result.refinement.get("kinematics")
     E_model = None
     if kin is not None and joints is not None:
@@ -263,6 +264,26 @@ def run_calibration(
         for i in range(n)
     )
     return CalibrationRun(config, result, views, camera, source, intr_rms, tuple(detections), diagnosis)
+
+
+def _with_systematic(config: CalibrationConfig, result: HandEyeResult, T_base_ee: Array, T_cam_target: Array
+                     ) -> HandEyeResult:
+    """The result with the correlated robot pose error in its uncertainty (``refine.systematic``, default on): for
+    the maximum-likelihood results whose arm errors were not estimated (no ``joints`` block), from the used views'
+    flange corrections (:func:`handeyecal.refine.systematic.systematic_robot_error`)."""
+    from .refine.systematic import systematic_robot_error
+
+    unc = result.uncertainty
+    if (unc is None or not config.refine.get("systematic", True) or "kinematics" in result.refinement
+            or result.method not in ("ml_reprojection", "ml_poses")):
+        return result
+    keep = np.setdiff1d(np.arange(len(T_base_ee)), result.refinement.get("excluded_views", []))
+    if keep.size < 4:
+        return result
+    C = T_cam_target[keep].copy()
+    C[:, :3, 3] *= float(result.refinement.get("target", {}).get("scale", 1.0))  # PnP poses of the fitted size
+    err = systematic_robot_error(config.setup, result.X, result.Y, T_base_ee[keep], C)
+    return replace(result, uncertainty=unc.with_systematic(err))
 
 
 def _observations(config: CalibrationConfig, detections: list[Any]) -> Any:

@@ -60,7 +60,7 @@ CONFIG_KEYS = (
 )
 #: Keys of the ``refine:`` block (the maximum-likelihood refinement of ``method: auto``).
 REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale",
-               "joint_offsets", "kinematics", "view_dof")
+               "joint_offsets", "kinematics", "view_dof", "systematic")
 #: Values of ``refine.kinematics`` (with a joints block): the joint zero offsets, or every identifiable DH
 #: parameter (``handeyecal.refine.kinematic_model``); and the keys of its mapping form.
 KINEMATICS_MODELS = ("offsets", "dh")
@@ -263,6 +263,8 @@ def parse_config(
             refine["joint_offsets"] = _bool_value(block["joint_offsets"], "refine.joint_offsets")
         if "kinematics" in block:
             refine["kinematics"] = _kinematics_value(block["kinematics"])
+        if "systematic" in block:  # the correlated robot pose error's share of the uncertainty (no joints block)
+            refine["systematic"] = _bool_value(block["systematic"], "refine.systematic")
         if "view_dof" in block:  # the Student-t model of each view's robot pose error; "gaussian" turns it off
             v = block["view_dof"]
             if isinstance(v, str) and v.lower() == "gaussian":

@@ -20,6 +20,7 @@ This module is part of the math core and never imports OpenCV.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -405,6 +406,9 @@ class Uncertainty:
     model_error_dof : float
         Degrees of freedom of that factor's estimate (the regions then widen as for a variance estimated with
         them); infinite when no factor was applied.
+    systematic : dict or None
+        The correlated robot pose error whose effect ``cov`` includes (:meth:`with_systematic`,
+        ``SystematicRobotError.to_dict``); None when it is not included.
     """
 
     setup: str
@@ -420,6 +424,7 @@ class Uncertainty:
     log_scale_cov: Array = field(default_factory=lambda: np.zeros((0, 0)))
     model_error_factor: float = 1.0
     model_error_dof: float = float("inf")
+    systematic: dict | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -468,8 +473,28 @@ class Uncertainty:
 
     @property
     def source(self) -> str:
-        """``"noise model"`` or ``"jackknife over views"``: what the reported covariance's size rests on."""
-        return "jackknife over views" if self.inflated else "noise model"
+        """What the reported covariance's size rests on: ``"noise model"`` or ``"jackknife over views"``, with
+        ``" + correlated robot error"`` when :meth:`with_systematic` added one."""
+        base = "jackknife over views" if self.inflated else "noise model"
+        return base + (" + correlated robot error" if self.systematic is not None else "")
+
+    def with_systematic(self, error: Any) -> Uncertainty:
+        """This uncertainty with the effect of a correlated robot pose error added
+        (:func:`handeyecal.refine.systematic.systematic_robot_error`): its covariance joins ``cov`` as two more
+        shares whose scales were estimated (``log_scale_cov``), so the regions account for their estimation."""
+        if self.inflated:
+            raise InvalidInputError("with_systematic: add the correlated robot error before the jackknife's factor")
+        if not getattr(error, "present", False):
+            return self
+        shares, log_cov = self.cov_shares, self.log_scale_cov
+        if shares.shape[0] == 0:  # no noise shares: the noise model's covariance as one share of given scale
+            shares, log_cov = self.cov[None], np.zeros((1, 1))
+        k = log_cov.shape[0]
+        lc = np.zeros((k + 2, k + 2))
+        lc[:k, :k] = log_cov
+        lc[k:, k:] = error.log_scale_cov
+        return replace(self, cov=self.cov + error.cov, cov_shares=np.concatenate([shares, error.shares]),
+                       log_scale_cov=lc, systematic=error.to_dict(), _cache={})
 
     def with_model_error(self, factor: float, dof: float) -> Uncertainty:
         """This uncertainty with every covariance scaled by ``factor`` (>= 1), estimated with ``dof`` degrees of
@@ -680,6 +705,7 @@ class Uncertainty:
         out["source"] = self.source
         out["model_error_factor"] = self.model_error_factor
         out["model_error_dof"] = self.model_error_dof if np.isfinite(self.model_error_dof) else None
+        out["systematic_robot_error"] = self.systematic
         out["region95_mahalanobis2"] = {fr[w][0]: self.region_threshold(0.95, w) for w in ("X", "Y")}
         out["noise"] = {
             "sigma_px": self.sigma_px,
