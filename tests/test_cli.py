@@ -294,3 +294,54 @@ def test_intrinsics_for_another_resolution_are_refused(demo_copy, tmp_path, caps
     assert code == 3
     line = _error_line(err)
     assert "view_00.png: image is 640x480 pixels but the intrinsics are for 1280x960" in line, line
+
+
+def _export_heads(folder: Path) -> dict[str, str]:
+    """The first comment lines of every export file, comment markers kept."""
+    names = ["hand_eye_static_tf.sh", "hand_eye.launch.py", "hand_eye.urdf", "hand_eye.yaml", "hand_eye_matrix.txt",
+             "camera_info.yaml"]
+    return {n: "\n".join((folder / n).read_text().splitlines()[:3]) for n in names}
+
+
+def test_a_do_not_use_run_keeps_the_previous_result_unless_forced(demo_copy, tmp_path, capsys):
+    """A good result in --out, then a run that ends in "do not use" (the square size configured 10 % wrong and held
+    fixed): the good result.json and exports stay byte for byte, the new run goes to OUT/rejected/, every one of its
+    export files starts with the verdict in its own comment syntax, and the terminal says where each one is;
+    --force replaces the previous result."""
+    cfg = demo_copy / "config.yaml"
+    out = tmp_path / "out"
+    assert main(["calibrate", str(cfg), "--out", str(out), "--quiet", "--no-report"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert "WARNING" not in "".join(_export_heads(out).values())  # a good run's exports carry no warning
+    cfg.write_text(cfg.read_text().replace("square: 0.025", "square: 0.0225") + "refine: {target_scale: fixed}\n")
+    capsys.readouterr()
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(out), "--no-report"], capsys)
+    assert code == 3
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    rejected = json.loads((out / "rejected" / "result.json").read_text())
+    assert rejected["verdict"]["level"] == "do_not_use"
+    assert rejected["provenance"]["previous_result_kept"] == str(out / "result.json")
+    assert f"{out / 'result.json'} and its exports are kept" in err and str(out / "rejected") in err
+    heads = _export_heads(out / "rejected")
+    marker = {"hand_eye_static_tf.sh": "# WARNING", "hand_eye.launch.py": "# WARNING", "hand_eye.urdf": "  WARNING",
+              "hand_eye.yaml": "# WARNING", "hand_eye_matrix.txt": "# WARNING", "camera_info.yaml": "# WARNING"}
+    for name, head in heads.items():
+        lines = head.splitlines()
+        first = lines[1] if name.endswith((".sh", ".urdf")) else lines[0]  # after #!/bin/sh and <!--
+        assert first.startswith(marker[name] + ": handeyecal verdict DO NOT USE"), (name, head)
+        assert "scale_mismatch" in head, (name, head)  # the main reason follows
+    # the files still parse as what they are
+    import ast
+    import xml.etree.ElementTree as ET
+
+    import yaml
+
+    ast.parse((out / "rejected" / "hand_eye.launch.py").read_text())
+    ET.fromstring("<r>" + (out / "rejected" / "hand_eye.urdf").read_text() + "</r>")
+    yaml.safe_load((out / "rejected" / "hand_eye.yaml").read_text())
+    assert np.loadtxt(out / "rejected" / "hand_eye_matrix.txt").shape == (8, 4)
+    # --force: the "do not use" result replaces the previous one
+    assert main(["calibrate", str(cfg), "--out", str(out), "--quiet", "--no-report", "--force"]) == 3
+    forced = json.loads((out / "result.json").read_text())
+    assert forced["verdict"]["level"] == "do_not_use" and "previous_result_kept" not in forced["provenance"]
+    assert (out / "hand_eye_matrix.txt").read_text().startswith("# WARNING: handeyecal verdict DO NOT USE")

@@ -243,3 +243,36 @@ def test_atomic_output_dir_replaces_only_on_success(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["other.txt"]  # replaced as a whole
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary or backup directories left
     assert Path(out).stat().st_mode & 0o777 == 0o777 & ~_umask()
+
+
+def test_verdict_warning_heads_every_export_file_in_its_comment_syntax(tmp_path):
+    from handeyecal.export import verdict_reasons, verdict_warning
+
+    assert verdict_warning({"level": "good", "reasons": ["all fine"]}) == "" and verdict_warning(None) == ""
+    verdict = {"level": "usable", "reasons": ["old text"], "details": [
+        {"grade": "good", "code": "loo", "what": "held-out error", "value": "0.3 mm", "limit": "2 mm"},
+        {"grade": "usable", "code": "sigma", "what": "uncertainty of X", "value": "3.1 mm", "limit": "2 mm",
+         "cause": "few views", "advice": "add views", "views": [3]},
+    ]}
+    # the details of the verdict's grade first, with value, limit, views, cause and advice
+    assert verdict_reasons(verdict)[0] == ("uncertainty of X: 3.1 mm (limit 2 mm) (views 3); likely cause: few "
+                                           "views; add views")
+    assert verdict_reasons({"level": "usable", "reasons": ["a  b", "c"]}, 1) == ["a b"]
+    warning = verdict_warning(verdict)
+    assert warning.splitlines()[0].startswith("WARNING: handeyecal verdict USABLE (not good)")
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.2, 0.3]
+    paths = write_exports(tmp_path, T, "tool0", "camera", other=(np.eye(4), "base", "target"), warning=warning)
+    texts = {p.suffix if p.name != "hand_eye.launch.py" else ".launch.py": p.read_text() for p in paths}
+    assert texts[".sh"].splitlines()[1].startswith("# WARNING: handeyecal verdict USABLE")
+    assert texts[".launch.py"].startswith("# WARNING: handeyecal verdict USABLE")
+    assert texts[".urdf"].splitlines()[1].startswith("  WARNING: handeyecal verdict USABLE")
+    assert texts[".yaml"].startswith("# WARNING") and texts[".txt"].startswith("# WARNING")
+    for text in texts.values():
+        assert "uncertainty of X: 3.1 mm (limit 2 mm)" in text
+    # the script tells whoever runs it, on stderr, and each file still reads back as its consumer reads it
+    assert "echo 'handeyecal: WARNING: handeyecal verdict USABLE" in texts[".sh"] and ">&2" in texts[".sh"]
+    ast.parse(texts[".launch.py"])
+    ET.fromstring("<r>" + texts[".urdf"] + "</r>")
+    assert yaml.safe_load(texts[".yaml"])["translation_m"] == [0.1, 0.2, 0.3]
+    np.testing.assert_array_equal(np.loadtxt(tmp_path / "hand_eye_matrix.txt")[:4], T)

@@ -35,6 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=None, help="detection processes (default: one per core)")
     c.add_argument("--no-cache", action="store_true", help="detect again even where cached detections exist")
     c.add_argument("--no-report", action="store_true", help="do not write report.html")
+    c.add_argument("--force", action="store_true",
+                   help="write into --out even when the verdict is 'do not use' and --out holds a previous result "
+                   "that was not (by default that previous result is kept and the new run goes to OUT/rejected/)")
 
     r = sub.add_parser("report", help="rebuild DIR/report.html from DIR/result.json and the cached detections")
     r.add_argument("dir", help="an output folder of 'handeyecal calibrate'")
@@ -192,11 +195,16 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         progress=not (args.quiet or args.json),
         workers=args.workers,
     )
-    data = write_outputs(run, out, command=["handeyecal", *args.argv], report=not args.no_report)
+    data = write_outputs(run, out, command=["handeyecal", *args.argv], report=not args.no_report, force=args.force)
+    written = data["provenance"]["output_dir"]
     if args.json:
         print(json.dumps(data, indent=2))
     elif not args.quiet:
-        _print_summary(data, str(out))
+        _print_summary(data, written)
+    kept = data["provenance"].get("previous_result_kept")
+    if kept:
+        print(f"handeyecal: verdict DO NOT USE: the previous result {kept} and its exports are kept; this run is "
+              f"in {written}/ (--force replaces the previous one)", file=sys.stderr)
     # The result is written either way (the report says why); the exit code tells scripts not to use it.
     return EXIT_DATA if (data.get("verdict") or {}).get("level") == "do_not_use" else EXIT_OK
 

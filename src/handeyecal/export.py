@@ -15,6 +15,10 @@ that header. Translations are in metres and angles in radians. Numbers are writt
   extrinsic ``"xyz"`` (URDF XML spec, ``<joint>/<origin>``);
 - ``<stem>.yaml``: matrix, translation, both quaternion orders (labelled), rotation vector, rpy, frames;
 - ``<stem>_matrix.txt``: the 4x4 matrix (``numpy.loadtxt`` reads it) under a comment header.
+
+When the run's verdict is not "good", every file starts (after the shell script's ``#!`` line) with comment lines
+saying so, with the level and its main reasons (:func:`verdict_warning`); the shell script also prints the first
+of them to stderr when it runs.
 """
 
 from __future__ import annotations
@@ -49,6 +53,8 @@ __all__ = [
     "transform_yaml",
     "urdf_joint",
     "urdf_rpy",
+    "verdict_reasons",
+    "verdict_warning",
     "write_exports",
 ]
 
@@ -101,11 +107,82 @@ def _provenance(provenance: Mapping[str, Any] | None) -> dict[str, Any]:
     return out
 
 
+_LEVEL_TEXT = {"good": "GOOD", "usable": "USABLE (not good)", "do_not_use": "DO NOT USE"}
+
+
+def verdict_reasons(verdict: Mapping[str, Any] | None, limit: int | None = None) -> list[str]:
+    """The verdict's reasons as one line of text each, those that decided the level first.
+
+    Reads ``verdict["details"]`` (a list of ``{grade, code, what, value, limit, cause, advice, views}``) where
+    present: each detail becomes ``what: value (limit ...); likely cause: ...; advice`` with the details of the
+    verdict's own grade first; else ``verdict["reasons"]`` (strings) as they are.
+
+    Parameters
+    ----------
+    verdict : mapping or None
+        ``result.json``'s ``verdict``.
+    limit : int, optional
+        At most this many reasons.
+
+    Returns
+    -------
+    list of str
+    """
+    if not verdict:
+        return []
+    details = verdict.get("details")
+    if details:
+        level = verdict.get("level")
+        ordered = [d for d in details if d.get("grade") == level] + [d for d in details if d.get("grade") != level]
+        lines = []
+        for d in ordered:
+            text = str(d.get("what") or d.get("code") or "")
+            if d.get("value") not in (None, ""):
+                text += f": {d['value']}"
+            if d.get("limit") not in (None, ""):
+                text += f" (limit {d['limit']})"
+            if d.get("views"):
+                text += f" (views {', '.join(map(str, d['views']))})"
+            if d.get("cause"):
+                text += f"; likely cause: {d['cause']}"
+            if d.get("advice"):
+                text += f"; {d['advice']}"
+            lines.append(" ".join(text.split()))
+    else:
+        lines = [" ".join(str(r).split()) for r in verdict.get("reasons") or []]
+    return lines[:limit] if limit is not None else lines
+
+
+def verdict_warning(verdict: Mapping[str, Any] | None, *, n_reasons: int = 3) -> str:
+    """Warning text for the head of an export file when the verdict is not "good" (empty when it is, or absent).
+
+    One line naming the level and what it means for the transform, then the main reasons (``n_reasons`` at most,
+    :func:`verdict_reasons`), one per line, without comment markers: each format adds its own.
+    """
+    if not verdict or verdict.get("level") in (None, "good"):
+        return ""
+    level = verdict["level"]
+    what = ("do not put this transform on a robot" if level == "do_not_use"
+            else "check the reasons before relying on this transform")
+    lines = [f"WARNING: handeyecal verdict {_LEVEL_TEXT.get(level, level.upper())}: {what} "
+             "(result.json and report.html say more). Main reasons:"]
+    lines += [f"- {r}" for r in verdict_reasons(verdict, n_reasons)]
+    return "\n".join(lines)
+
+
 def _header(
-    parent: str, child: str, comment: str, provenance: Mapping[str, Any] | None, *, with_provenance: bool = True
+    parent: str,
+    child: str,
+    comment: str,
+    provenance: Mapping[str, Any] | None,
+    *,
+    with_provenance: bool = True,
+    warning: str = "",
 ) -> list[str]:
-    """Comment lines (``# ...``) naming the transform, its frames and units, then the provenance."""
+    """Comment lines (``# ...``): the verdict's ``warning`` if any, then the transform, its frames and units,
+    then the provenance."""
     lines = [
+        *(warning.splitlines() if warning else []),
         f"T_{parent}_{child}: the pose of frame '{child}' in frame '{parent}' (maps points {child} -> {parent}).",
         "Translation in metres, angles in radians.",
     ]
@@ -136,6 +213,7 @@ def ros2_static_tf_command(
     *,
     comment: str = "",
     provenance: Mapping[str, Any] | None = None,
+    warning: str = "",
 ) -> str:
     """A POSIX shell script running ``ros2 run tf2_ros static_transform_publisher`` for the transform.
 
@@ -150,11 +228,16 @@ def ros2_static_tf_command(
         Extra comment lines for the header.
     provenance : mapping, optional
         Key-value pairs written into the header (command line, time, input hash, ...).
+    warning : str
+        Lines written first, as comments (:func:`verdict_warning`); the script also prints the first to stderr.
     """
     T = _validated(T_parent_child, f"T_{parent}_{child}")
     parent, child = _check_frame(parent, "parent"), _check_frame(child, "child")
     args = ["ros2", "run", "tf2_ros", "static_transform_publisher", *_static_tf_args(T, parent, child)]
-    lines = ["#!/bin/sh", *_header(parent, child, comment, provenance), "exec " + " ".join(map(shlex.quote, args))]
+    lines = ["#!/bin/sh", *_header(parent, child, comment, provenance, warning=warning)]
+    if warning:
+        lines.append("echo " + shlex.quote("handeyecal: " + warning.splitlines()[0]) + " >&2")
+    lines.append("exec " + " ".join(map(shlex.quote, args)))
     return "\n".join(lines) + ' "$@"\n'
 
 
@@ -166,10 +249,12 @@ def ros2_launch_file(
     node_name: str | None = None,
     comment: str = "",
     provenance: Mapping[str, Any] | None = None,
+    warning: str = "",
 ) -> str:
     """A ROS 2 Python launch file publishing the transform with ``tf2_ros static_transform_publisher``.
 
-    Parameters are as in :func:`ros2_static_tf_command`; ``node_name`` defaults to
+    Parameters are as in :func:`ros2_static_tf_command` (the ``warning`` comes first, above the docstring);
+    ``node_name`` defaults to
     ``<parent>_to_<child>_static_tf`` with characters that ROS names do not allow replaced by ``_``.
     """
     T = _validated(T_parent_child, f"T_{parent}_{child}")
@@ -186,7 +271,9 @@ def ros2_launch_file(
         f"                    {json.dumps(args[k])}, {json.dumps(args[k + 1])},\n" for k in range(0, len(args), 2)
     )
     header = "\n".join(_header(parent, child, comment, provenance))
+    first = "".join(f"# {line}\n" for line in warning.splitlines()) if warning else ""
     return (
+        f"{first}"
         f'"""Static transform from handeyecal: {parent} -> {child}."""\n'
         f"{header}\n"
         "from launch import LaunchDescription\n"
@@ -217,6 +304,7 @@ def urdf_joint(
     joint_name: str | None = None,
     comment: str = "",
     provenance: Mapping[str, Any] | None = None,
+    warning: str = "",
 ) -> str:
     """A URDF fixed ``<joint>`` placing link ``child`` in link ``parent`` (paste into the robot description).
 
@@ -229,7 +317,7 @@ def urdf_joint(
     joint_name = joint_name or f"{parent}_to_{child}".replace("/", "_")
     xyz = " ".join(_f(v) for v in T[:3, 3])
     rpy = " ".join(_f(v) for v in urdf_rpy(T))
-    header = "\n".join(f"  {line[2:]}" for line in _header(parent, child, comment, provenance))
+    header = "\n".join(f"  {line[2:]}" for line in _header(parent, child, comment, provenance, warning=warning))
     header = header.replace("--", "- -")  # "--" is not allowed inside an XML comment
     return (
         f"<!--\n{header}\n  rpy: roll, pitch, yaw about the fixed x, y, z axes: R = Rz(yaw) Ry(pitch) Rx(roll)\n-->\n"
@@ -265,6 +353,7 @@ def transform_yaml(
     other: tuple[ArrayLike, str, str] | None = None,
     comment: str = "",
     provenance: Mapping[str, Any] | None = None,
+    warning: str = "",
 ) -> str:
     """YAML with the transform in every common form, each labelled with its convention and unit.
 
@@ -282,7 +371,7 @@ def transform_yaml(
             _validated(T_o, f"T_{p_o}_{c_o}"), _check_frame(p_o, "other parent"), _check_frame(c_o, "other child")
         )
     doc["provenance"] = _provenance(provenance)
-    header = "\n".join(_header(parent, child, comment, None, with_provenance=False))
+    header = "\n".join(_header(parent, child, comment, None, with_provenance=False, warning=warning))
     body = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=120, allow_unicode=True)
     return f"{header}\n# rpy_rad: URDF roll, pitch, yaw about fixed x, y, z: R = Rz(yaw) Ry(pitch) Rx(roll)\n{body}"
 
@@ -295,6 +384,7 @@ def matrix_text(
     other: tuple[ArrayLike, str, str] | None = None,
     comment: str = "",
     provenance: Mapping[str, Any] | None = None,
+    warning: str = "",
 ) -> str:
     """The 4x4 matrix as text, one row per line, under ``#`` comments naming the frames and units.
 
@@ -303,7 +393,7 @@ def matrix_text(
     """
     T = _validated(T_parent_child, f"T_{parent}_{child}")
     parent, child = _check_frame(parent, "parent"), _check_frame(child, "child")
-    lines = _header(parent, child, comment, provenance)
+    lines = _header(parent, child, comment, provenance, warning=warning)
     lines += ["# 4x4 homogeneous matrix, row-major: [R t; 0 0 0 1]"]
     lines += [" ".join(f"{v: .17g}" for v in row) for row in T]
     if other is not None:
@@ -328,6 +418,7 @@ def write_exports(
     formats: Sequence[str] = EXPORT_FORMATS,
     comment: str = "",
     provenance: Mapping[str, Any] | None = None,
+    warning: str = "",
 ) -> list[Path]:
     """Write the transform in every export format, each file atomically.
 
@@ -349,6 +440,8 @@ def write_exports(
         Extra comment lines for every file.
     provenance : mapping, optional
         Written into every file (defaults add the handeyecal version and the UTC time).
+    warning : str
+        The verdict's warning (:func:`verdict_warning`), written as the first comment lines of every file.
 
     Returns
     -------
@@ -367,27 +460,32 @@ def write_exports(
     writers = {
         "sh": (
             f"{stem}_static_tf.sh",
-            lambda: ros2_static_tf_command(T_parent_child, parent, child, comment=comment, provenance=prov),
+            lambda: ros2_static_tf_command(T_parent_child, parent, child, comment=comment, provenance=prov,
+                                           warning=warning),
             0o755,
         ),
         "launch": (
             f"{stem}.launch.py",
-            lambda: ros2_launch_file(T_parent_child, parent, child, comment=comment, provenance=prov),
+            lambda: ros2_launch_file(T_parent_child, parent, child, comment=comment, provenance=prov,
+                                     warning=warning),
             None,
         ),
         "urdf": (
             f"{stem}.urdf",
-            lambda: urdf_joint(T_parent_child, parent, child, comment=comment, provenance=prov),
+            lambda: urdf_joint(T_parent_child, parent, child, comment=comment, provenance=prov,
+                               warning=warning),
             None,
         ),
         "yaml": (
             f"{stem}.yaml",
-            lambda: transform_yaml(T_parent_child, parent, child, other=other, comment=comment, provenance=prov),
+            lambda: transform_yaml(T_parent_child, parent, child, other=other, comment=comment,
+                                   provenance=prov, warning=warning),
             None,
         ),
         "txt": (
             f"{stem}_matrix.txt",
-            lambda: matrix_text(T_parent_child, parent, child, other=other, comment=comment, provenance=prov),
+            lambda: matrix_text(T_parent_child, parent, child, other=other, comment=comment,
+                                provenance=prov, warning=warning),
             None,
         ),
     }

@@ -39,8 +39,8 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-__all__ = ["CalibrationRun", "ViewRecord", "image_views", "inputs_digest", "refine_views", "run_calibration",
-           "write_outputs"]
+__all__ = ["REJECTED_DIR", "CalibrationRun", "ViewRecord", "image_views", "inputs_digest", "output_destination",
+           "previous_result", "refine_views", "run_calibration", "write_outputs"]
 
 @dataclass(frozen=True)
 class ViewRecord:
@@ -756,27 +756,67 @@ def _uncertainty_dict(run: CalibrationRun) -> dict[str, Any] | None:
     return out
 
 
+#: Sub-folder of ``--out`` that receives a "do not use" run when the folder holds a previous result that was not.
+REJECTED_DIR = "rejected"
+
+
+def previous_result(out_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The ``result.json`` already in ``out_dir``, or None when there is none (or it cannot be read as one)."""
+    path = Path(out_dir) / "result.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and "hand_eye" in data else None
+
+
+def output_destination(out_dir: str | os.PathLike[str], level: str | None, *, force: bool = False) -> Path:
+    """Where a run with verdict ``level`` writes its outputs when asked for ``out_dir``.
+
+    The rule: a run whose verdict is "do_not_use" does not replace a previous result in ``out_dir`` whose verdict
+    was not (good, usable, or a result without a verdict); it goes to ``out_dir/rejected/`` instead, and the
+    previous result and its exports stay where they were. ``force`` writes to ``out_dir`` regardless. Every
+    other run writes to ``out_dir``.
+    """
+    out = Path(out_dir)
+    if force or level != "do_not_use":
+        return out
+    prev = previous_result(out)
+    if prev is None or (prev.get("verdict") or {}).get("level") == "do_not_use":
+        return out
+    return out / REJECTED_DIR
+
+
 def write_outputs(
     run: CalibrationRun,
     out_dir: str | os.PathLike[str],
     command: Sequence[str] | None = None,
     *,
     report: bool = True,
+    force: bool = False,
 ) -> dict:
     """Write ``result.json``, the exports, the view thumbnails and ``report.html`` into ``out_dir``.
 
     Every file is written atomically, and only after the calibration succeeded, so a failed run never replaces a
-    previous result; ``result.json`` is written after the exports it describes, and the report last.
+    previous result; ``result.json`` is written after the exports it describes, and the report last. A run whose
+    verdict is "do_not_use" does not replace a previous result that was not either: it is written to
+    ``out_dir/rejected/`` (:func:`output_destination`) unless ``force``. ``provenance.output_dir`` says where the
+    files went, and ``provenance.previous_result_kept`` names the result left in place, if any. When the verdict
+    is not "good", every export file starts with a warning saying so (:func:`handeyecal.export.verdict_warning`).
 
     Returns the ``result.json`` content.
     """
-    from .export import write_exports
+    from .export import verdict_warning, write_exports
     from .io.atomic import atomic_write_text
     from .report import build_report, write_thumbnails
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     data = result_dict(run, command)
+    out = output_destination(out_dir, (data.get("verdict") or {}).get("level"), force=force)
+    prov = data["provenance"]
+    prov["output_dir"] = str(out)
+    if out != Path(out_dir):
+        prov["previous_result_kept"] = str(Path(out_dir) / "result.json")
+    out.mkdir(parents=True, exist_ok=True)
     frames = data["frames"]
     res = run.result
     if res.setup == "eye_in_hand":
@@ -785,8 +825,8 @@ def write_outputs(
     else:
         parent, child = frames["base"], frames["camera"]
         other = (res.Y, frames["ee"], frames["target"])
-    prov = data["provenance"]
-    write_exports(out, res.X, parent, child, other=other, provenance=prov)
+    warning = verdict_warning(data.get("verdict"))
+    write_exports(out, res.X, parent, child, other=other, provenance=prov, warning=warning)
     if data["intrinsics"] is not None:  # the camera the result was computed with (refined, calibrated or given)
         from .io.intrinsics import camera_info_yaml_text
 
@@ -794,8 +834,8 @@ def write_outputs(
         cam = CameraModel(K=np.asarray(intr["K"]), dist=np.asarray(intr["dist"]), width=intr["width"],
                           height=intr["height"], model=intr["model"])
         atomic_write_text(out / "camera_info.yaml", camera_info_yaml_text(
-            cam, frames["camera"], f"ROS camera_info of the intrinsics used ({intr['source']}); handeyecal "
-            f"{prov['version']}, {prov['created']}"))
+            cam, frames["camera"], (warning + "\n" if warning else "") + "ROS camera_info of the intrinsics used "
+            f"({intr['source']}); handeyecal {prov['version']}, {prov['created']}"))
     if run.detections:
         write_thumbnails(data, run.detections, run.config.image_paths, out)
     atomic_write_text(out / "result.json", json.dumps(data, indent=2) + "\n")
