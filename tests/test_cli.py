@@ -70,6 +70,9 @@ def test_demo_command_reports_error_against_truth(tmp_path, capsys):
     code, stdout, _ = _run(["demo", "--out", str(tmp_path / "demo")], capsys)
     assert code == 0
     assert "error vs truth" in stdout and (tmp_path / "demo" / "result.json").is_file()
+    # the view the simulator blurred on purpose is named as such (ground_truth.json records it)
+    assert ("deliberate fault  view 2 (images/view_02.png) was spoiled on purpose by the simulator: the robot was "
+            "still moving during the exposure") in stdout and "linear motion blur; the calibration: not used" in stdout
 
 
 def _error_line(err: str) -> str:
@@ -345,3 +348,48 @@ def test_a_do_not_use_run_keeps_the_previous_result_unless_forced(demo_copy, tmp
     forced = json.loads((out / "result.json").read_text())
     assert forced["verdict"]["level"] == "do_not_use" and "previous_result_kept" not in forced["provenance"]
     assert (out / "hand_eye_matrix.txt").read_text().startswith("# WARNING: handeyecal verdict DO NOT USE")
+
+
+def test_the_summary_piped_has_stage_lines_whole_lines_and_each_finding_once(demo_copy, tmp_path, capsys):
+    """Piped (capsys is no terminal): stage lines on stderr for solve, checks and every leave-one-out count; the
+    summary on stdout not wrapped at 80 columns, image names whole and relative to the config's folder, each
+    finding printed once (the verdict's reason that restates it is not printed again), the quaternion in both
+    orders and the point-error line saying what the point is."""
+    long_dir = "images_of_the_calibration_session_on_the_second_cell_with_the_new_camera_mount_and_lens"
+    (demo_copy / "images").rename(demo_copy / long_dir)
+    cfg = demo_copy / "config.yaml"
+    cfg.write_text(cfg.read_text().replace("images: images/*.png", f"images: {long_dir}/*.png"))
+    poses = demo_copy / "robot_poses.csv"  # one pose 36 mm off: a pair_inconsistency warning, verdict usable
+    lines = poses.read_text().splitlines()
+    row = [float(v) for v in lines[6].split(",")]
+    row[0] += 0.03
+    row[2] -= 0.02
+    lines[6] = ",".join(repr(v) for v in row)
+    poses.write_text("\n".join(lines) + "\n")
+    code, out, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o"), "--no-report", "--workers", "1"],
+                          capsys)
+    assert code == 0, err
+    assert "handeyecal: solving over 13 views" in err and "handeyecal: checking the data" in err
+    assert "handeyecal: leave-one-view-out fold 1/13" in err and "handeyecal: leave-one-view-out fold 13/13" in err
+    assert "handeyecal: done in" in err
+    data = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert any(r.startswith("pair_inconsistency:") for r in data["verdict"]["reasons"])
+    assert out.count("pair_inconsistency") == 1, out
+    assert any(len(line) > 100 for line in out.splitlines())  # not hard-wrapped at 80 columns
+    # the unused view's image name whole, on one line with its view number, relative to the config's folder
+    assert any(f"view 2   {long_dir}/view_02.png  not used: no detection" in line for line in out.splitlines()), out
+    q = data["hand_eye"]["quaternion_wxyz"]
+    wxyz = " ".join(f"{v: .6f}" for v in q)
+    xyzw = " ".join(f"{v: .6f}" for v in [*q[1:], q[0]])
+    assert f"wxyz {wxyz};  xyzw (ROS) {xyzw}" in out
+    point = next(line for line in out.splitlines() if "point error" in line)
+    assert "on the camera's optical axis at the median target distance" in point and "position error in ee" in point
+
+
+def test_shown_paths_are_normalised_and_relative_to_the_config_folder(tmp_path):
+    from handeyecal.pipeline import _display
+
+    base = (tmp_path / "cfg").resolve()
+    assert _display(base / "sub" / ".." / "images" / "a.png", base) == "images/a.png"
+    outside = _display(base / ".." / "other" / "b.png", base)
+    assert outside == str(tmp_path.resolve() / "other" / "b.png") and ".." not in outside

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -84,100 +85,146 @@ def _run_demo(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"handeyecal demo: simulated {truth.setup} dataset with exact ground truth ({data_dir})")
         _print_summary(data, str(out))
+        for i, fail in sorted(truth.failures.items()):  # the views the simulator spoiled on purpose
+            view = next((v for v in data["views"] if v["index"] == i), None)
+            found = ("not used" if not view["used"] else "used anyway") if view is not None else "absent"
+            print(f"  deliberate fault  view {i} ({truth.images[i]}) was spoiled on purpose by the simulator: "
+                  f"{fail.get('detail') or fail['reason']}; the calibration: {found}")
         t_true = truth.X[:3, 3]
         print(f"  ground truth      {t_true[0]: .5f} {t_true[1]: .5f} {t_true[2]: .5f}  ({truth.X_name}, metres)")
         print(f"  error vs truth    rotation {err['rotation_deg']:.4f} deg, translation {err['translation_mm']:.3f} mm")
     return EXIT_OK
 
 
+def _shown_path(path: str | Path) -> str:
+    """A path for the terminal: relative to the working folder when under it, else absolute; normalised (no
+    ``..``) either way, and never shortened."""
+    import os
+
+    plain = os.path.normpath(os.path.abspath(path))
+    rel = os.path.relpath(plain)
+    return plain if rel == ".." or rel.startswith(".." + os.sep) else rel
+
+
+def _summary_findings(data: dict) -> list[dict]:
+    """The errors and warnings of the checks, the leave-one-out validation, the agreement and the stability
+    report, each once (the same code and message from two sources is one finding)."""
+    val = data.get("validation") or {}
+    seen: set[tuple[str, str]] = set()
+    out = []
+    for src in (data.get("checks") or {}, val.get("loo") or {}, val.get("agreement") or {}, val.get("stability") or {}):
+        for f in src.get("findings", []):
+            key = (f["code"], " ".join(f["message"].split()))
+            if f["severity"] in ("error", "warning") and key not in seen:
+                seen.add(key)
+                out.append(f)
+    return out
+
+
+def _point_label(pt: dict) -> str:
+    """What an ``uncertainty.points`` entry is, in words."""
+    xyz = ", ".join(f"{v:.4g}" for v in pt["point_m"])
+    frame = pt["given_frame"]
+    what = pt.get("what")
+    return f"({xyz}) m in {frame}" + (f" ({what})" if what else "")
+
+
 def _print_summary(data: dict, out_dir: str | None = None) -> None:
-    """Compact human summary of a result.json dictionary (rich tables on a terminal, plain text otherwise)."""
-    from pathlib import Path
+    """Human summary of a result.json dictionary on stdout.
 
+    Plain lines, never wrapped or cut at the console's width (``soft_wrap``: a piped run is not hard-wrapped at 80
+    columns, and no file name is shortened); colour on a terminal only. Each finding is printed once: the
+    verdict's reasons that restate a finding are shown with the finding, with its advice.
+    """
     from rich.console import Console
-    from rich.table import Table
+    from rich.markup import escape
 
-    con = Console(highlight=False)
+    from .export import verdict_reasons
+
+    con = Console(highlight=False, soft_wrap=True)
+
+    def say(text: str) -> None:
+        con.print(text, soft_wrap=True)
+
     he = data["hand_eye"]
-    con.print(f"[bold]{he['name']}[/bold] ({data['setup']}, method {data['method']}, "
-              f"{data['n_used']} of {data['n_views']} views used)")
+    say(f"[bold]{he['name']}[/bold] ({data['setup']}, method {data['method']}, "
+        f"{data['n_used']} of {data['n_views']} views used)")
+    if data.get("description"):
+        say(f"  description       {escape(str(data['description']))}")
+    findings = _summary_findings(data)
+    codes = {f["code"] for f in findings}
     verdict = data.get("verdict")
     if verdict:
         colour = {"good": "green", "usable": "yellow", "do_not_use": "red"}.get(verdict["level"], "white")
-        con.print(f"  verdict           [bold {colour}]{verdict['level'].upper().replace('_', ' ')}[/]")
-        for reason in verdict.get("reasons", [])[:3]:
-            con.print(f"                    - {reason}")
-    findings = [f for f in (data.get("checks") or {}).get("findings", []) if f["severity"] in ("error", "warning")]
-    val = data.get("validation") or {}
-    for src in (val.get("loo") or {}, val.get("agreement") or {}, val.get("stability") or {}):
-        findings += [f for f in src.get("findings", []) if f["severity"] in ("error", "warning")]
+        say(f"  verdict           [bold {colour}]{verdict['level'].upper().replace('_', ' ')}[/]")
+        reasons = verdict_reasons(verdict, skip_codes=codes)
+        for reason in reasons[:4]:
+            say(f"                    - {escape(reason)}")
     for f in findings:
         views = f" (views {', '.join(map(str, f['views']))})" if f.get("views") else ""
-        con.print(f"  [yellow]! {f['code']}{views}[/]: {f['message']} -> {f['advice']}")
+        mark = "red" if f["severity"] == "error" else "yellow"
+        say(f"  [{mark}]! {f['code']}{views}[/]: {escape(f['message'])} -> {escape(f['advice'])}")
     t = he["translation_m"]
     q = he["quaternion_wxyz"]
-    con.print(f"  translation \\[m]   {t[0]: .5f} {t[1]: .5f} {t[2]: .5f}")
-    con.print(f"  quaternion wxyz   {q[0]: .6f} {q[1]: .6f} {q[2]: .6f} {q[3]: .6f}")
+    say(f"  translation \\[m]   {t[0]: .5f} {t[1]: .5f} {t[2]: .5f}")
+    say(f"  quaternion        wxyz {q[0]: .6f} {q[1]: .6f} {q[2]: .6f} {q[3]: .6f};  "
+        f"xyzw (ROS) {q[1]: .6f} {q[2]: .6f} {q[3]: .6f} {q[0]: .6f}")
     r = data["residuals"]
-    con.print(
-        f"  residuals (RMS)   rotation {r['rms_rotation_deg']:.3f} deg, translation {r['rms_translation_mm']:.2f} mm"
-    )
-    loo = ((data.get("validation") or {}).get("loo") or {}).get("summary")
+    say(f"  residuals (RMS)   rotation {r['rms_rotation_deg']:.3f} deg, translation {r['rms_translation_mm']:.2f} mm")
+    val = data.get("validation") or {}
+    loo = (val.get("loo") or {}).get("summary")
     if loo:
-        con.print(f"  held-out views    median {loo['median_center_mm']:.2f} mm, {loo['median_rotation_deg']:.3f} deg "
-                  "(leave-one-view-out prediction error)")
+        say(f"  held-out views    median {loo['median_center_mm']:.2f} mm, {loo['median_rotation_deg']:.3f} deg "
+            "(leave-one-view-out prediction error)")
     unc = (data.get("uncertainty") or {}).get(he["name"])
     if unc:
         st, sr = unc["sigma_translation_mm"], unc["sigma_rotation_deg"]
         src = (data.get("uncertainty") or {}).get("source", "noise model")
-        con.print(f"  1-sigma           rotation {sr[0]:.3f} {sr[1]:.3f} {sr[2]:.3f} deg, "
-                  f"translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (per axis; {src})")
+        say(f"  1-sigma           rotation {sr[0]:.3f} {sr[1]:.3f} {sr[2]:.3f} deg, "
+            f"translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (per axis; {src})")
     stab = val.get("stability")
     if stab:
         mv = stab["largest_move"]
         name = next((v["image"] for v in data["views"] if v["index"] == mv["view"]), f"view {mv['view']}")
-        con.print(f"  stability         one view left out moves it at most {mv['translation_mm']:.2f} mm / "
-                  f"{mv['rotation_deg']:.3f} deg ({mv['sigma']:.2f} sigma, without {name}); jackknife "
-                  f"{stab['jackknife_over_model_sigma']['translation']:.2f}x the noise model's sigma")
+        say(f"  stability         one view left out moves it at most {mv['translation_mm']:.2f} mm / "
+            f"{mv['rotation_deg']:.3f} deg ({mv['sigma']:.2f} sigma, without {escape(name)}); jackknife "
+            f"{stab['jackknife_over_model_sigma']['translation']:.2f}x the noise model's sigma")
     for pt in (data.get("uncertainty") or {}).get("points", []):
-        xyz = " ".join(f"{v:g}" for v in pt["point_m"])
-        con.print(f"  point error       ({xyz}) m in {pt['given_frame']}: {pt['sigma_radial_mm']:.2f} mm RMS, "
-                  f"{pt['radius95_mm']:.2f} mm at 95% (in {pt['error_frame']})")
+        say(f"  point error       {pt['sigma_radial_mm']:.2f} mm RMS, {pt['radius95_mm']:.2f} mm at 95%: the "
+            f"position error in {pt['error_frame']} of a point at {_point_label(pt)}, from the uncertainty of "
+            f"{he['name']}")
     size = (data.get("refinement") or {}).get("target") or {}
     if size.get("estimated") and size.get("measured_size_mm") is not None:
-        con.print(f"  target size       measured {size['measured_size_mm']:.3f} +- "
-                  f"{size['measured_size_sigma_mm']:.3f} mm (configured {size['configured_size_mm']:.3f} mm; "
-                  f"refine.target_scale: {size['mode']})")
+        say(f"  target size       measured {size['measured_size_mm']:.3f} +- "
+            f"{size['measured_size_sigma_mm']:.3f} mm (configured {size['configured_size_mm']:.3f} mm; "
+            f"refine.target_scale: {size['mode']})")
     kin = (data.get("refinement") or {}).get("kinematics")
     if kin:
         parts = [f"j{j} {kin['joint_offsets_deg'][j - 1]:+.3f}+-{kin['joint_offsets_sigma_deg'][j - 1]:.3f}"
                  for j in kin["joints_estimated"]]
-        con.print(f"  joint offsets     {', '.join(parts)} deg ({kin['model']}; estimated from the joint angles)")
+        say(f"  joint offsets     {', '.join(parts)} deg ({kin['model']}; estimated from the joint angles)")
         if kin.get("kinematic_model") == "dh":
             links = [p for p in kin["parameters"] if not p["name"].endswith(".offset")]
             big = sorted(links, key=lambda p: -abs(p["estimate"]) / p["sigma"])[:3]
-            con.print(f"  DH parameters     {len(kin['parameters'])} estimated, {len(kin['held'])} held (absorbed by "
-                      f"X and Y or redundant), {kin['n_determined']} combinations determined by the data; largest: "
-                      + ", ".join(f"{p['name']} {p['estimate']:+.3f}+-{p['sigma']:.3f} {p['unit']}" for p in big))
+            say(f"  DH parameters     {len(kin['parameters'])} estimated, {len(kin['held'])} held (absorbed by "
+                f"X and Y or redundant), {kin['n_determined']} combinations determined by the data; largest: "
+                + ", ".join(f"{p['name']} {p['estimate']:+.3f}+-{p['sigma']:.3f} {p['unit']}" for p in big))
     intr = data.get("intrinsics")
     if intr:
         rms = f", RMS {intr['rms_px']:.3f} px" if intr.get("rms_px") is not None else ""
-        con.print(f"  intrinsics        {intr['source']} ({intr['model']}{rms})")
+        say(f"  intrinsics        {intr['source']} ({intr['model']}{rms})")
     failed = [v for v in data["views"] if not v["used"] or v["reason"]]
     if failed:
-        tab = Table(title="views not used or with warnings", show_edge=False)
-        tab.add_column("view")
-        tab.add_column("image")
-        tab.add_column("used")
-        tab.add_column("reason")
+        say("  views not used or with warnings (view, image relative to the config's folder, why):")
         for v in failed:
-            tab.add_row(str(v["index"]), v["image"], "yes" if v["used"] else "no", v["reason"])
-        con.print(tab)
+            state = "used, warning" if v["used"] else "not used"
+            say(f"    view {v['index']:<3} {escape(v['image'])}  {state}: {escape(v['reason'])}")
     if out_dir:
-        con.print(f"  written to        {out_dir}/result.json (+ exports)")
+        shown = _shown_path(out_dir)
+        say(f"  written to        {escape(str(Path(shown) / 'result.json'))} (+ exports)")
         report = Path(out_dir) / "report.html"
         if report.is_file():
-            con.print(f"  report            {report}")
+            say(f"  report            {escape(_shown_path(report))}")
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:

@@ -29,7 +29,7 @@ import os
 import re
 import shlex
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import quoteattr
@@ -110,7 +110,9 @@ def _provenance(provenance: Mapping[str, Any] | None) -> dict[str, Any]:
 _LEVEL_TEXT = {"good": "GOOD", "usable": "USABLE (not good)", "do_not_use": "DO NOT USE"}
 
 
-def verdict_reasons(verdict: Mapping[str, Any] | None, limit: int | None = None) -> list[str]:
+def verdict_reasons(
+    verdict: Mapping[str, Any] | None, limit: int | None = None, *, skip_codes: Collection[str] = ()
+) -> list[str]:
     """The verdict's reasons as one line of text each, those that decided the level first.
 
     Reads ``verdict["details"]`` (a list of ``{grade, code, what, value, limit, cause, advice, views}``) where
@@ -123,6 +125,9 @@ def verdict_reasons(verdict: Mapping[str, Any] | None, limit: int | None = None)
         ``result.json``'s ``verdict``.
     limit : int, optional
         At most this many reasons.
+    skip_codes : collection of str
+        Leave out the reasons that restate these findings (a detail with that ``code``, a reason text starting
+        ``code:``), for a caller that prints the findings themselves.
 
     Returns
     -------
@@ -136,6 +141,8 @@ def verdict_reasons(verdict: Mapping[str, Any] | None, limit: int | None = None)
         ordered = [d for d in details if d.get("grade") == level] + [d for d in details if d.get("grade") != level]
         lines = []
         for d in ordered:
+            if d.get("code") in skip_codes:
+                continue
             text = str(d.get("what") or d.get("code") or "")
             if d.get("value") not in (None, ""):
                 text += f": {d['value']}"
@@ -149,7 +156,8 @@ def verdict_reasons(verdict: Mapping[str, Any] | None, limit: int | None = None)
                 text += f"; {d['advice']}"
             lines.append(" ".join(text.split()))
     else:
-        lines = [" ".join(str(r).split()) for r in verdict.get("reasons") or []]
+        lines = [" ".join(str(r).split()) for r in verdict.get("reasons") or []
+                 if str(r).split(":", 1)[0] not in skip_codes]
     return lines[:limit] if limit is not None else lines
 
 

@@ -13,7 +13,8 @@ import hashlib
 import json
 import os
 import sys
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -139,15 +140,71 @@ class CalibrationRun:
         return sum(v.used for v in self.views)
 
 
+class _Stages:
+    """Stage lines on stderr for the steps that take time (``handeyecal: ...``), on a terminal and when piped.
+
+    A counted step (the leave-one-view-out folds) updates one line in place on a terminal; piped, it prints its
+    first and last count and one line at most every ``every_s`` seconds in between.
+    """
+
+    def __init__(self, enabled: bool, every_s: float = 5.0) -> None:
+        self.enabled = enabled
+        self.tty = enabled and sys.stderr.isatty()
+        self.every_s = every_s
+        self.t0 = time.monotonic()
+        self._open = False  # a counter line on the terminal not yet ended
+
+    def line(self, text: str) -> None:
+        """Print one stage line."""
+        if not self.enabled:
+            return
+        self._close()
+        print(f"handeyecal: {text}", file=sys.stderr, flush=True)
+
+    def counter(self, what: str, n: int) -> Callable[[], None]:
+        """A function to call once per item of a step of ``n`` items; it prints ``what k/n``."""
+        state = {"k": 0, "last": -np.inf}
+
+        def tick() -> None:
+            if not self.enabled:
+                return
+            state["k"] += 1
+            k, now = state["k"], time.monotonic()
+            if self.tty:
+                print(f"\rhandeyecal: {what} {k}/{n}", end="", file=sys.stderr, flush=True)
+                self._open = True
+                if k >= n:
+                    self._close()
+            elif k == 1 or k >= n or now - state["last"] >= self.every_s:
+                print(f"handeyecal: {what} {k}/{n}", file=sys.stderr, flush=True)
+                state["last"] = now
+
+        return tick
+
+    def elapsed(self) -> float:
+        """Seconds since the run started."""
+        return time.monotonic() - self.t0
+
+    def _close(self) -> None:
+        if self._open:
+            print(file=sys.stderr, flush=True)
+            self._open = False
+
+
 def _config_dir(config: CalibrationConfig) -> Path:
     return config.config_path.resolve().parent if config.config_path is not None else Path.cwd()
 
 
 def _display(path: Path, base: Path) -> str:
-    try:
-        return str(path.resolve().relative_to(base))
-    except ValueError:
-        return str(path)
+    """A path as shown to the user: relative to ``base`` (the config's folder) when it lies under it, else the
+    absolute path, normalised either way (no ``..``), never shortened."""
+    plain = Path(os.path.normpath(os.path.abspath(path)))
+    for p in (plain, path.resolve()):
+        try:
+            return str(p.relative_to(base))
+        except ValueError:
+            pass
+    return str(plain)
 
 
 def run_calibration(
@@ -166,7 +223,8 @@ def run_calibration(
     cache_dir : path-like, optional
         Where detections are cached (a re-run with other solver settings does not detect again).
     progress : bool
-        Show a progress bar for detection (on a terminal only).
+        Show a progress bar for detection (on a terminal only) and stage lines on stderr for the steps after it
+        (solve and refine, checks, leave-one-view-out k/n), on a terminal and when piped.
     workers : int, optional
         Detection worker processes (default: one per core).
 
@@ -183,6 +241,7 @@ def run_calibration(
     DegenerateDataError
         The usable views do not determine the transform.
     """
+    stages = _Stages(progress)
     robot, tracker = load_pose_tables(config)
     base = _config_dir(config)
     n = len(robot)
@@ -203,6 +262,7 @@ def run_calibration(
         npts = [0] * n
         camera, source, intr_rms, detections = None, "none", None, ()
     else:
+        stages.line(f"detecting the {config.target.type} in {n} images")
         camera, source, intr_rms, detections, poses = image_views(config, robot.T, cache_dir, progress, workers)
         images = [_display(p, base) for p in config.image_paths]
         T_cam_target = [p.T_cam_target if p.ok else None for p in poses]
@@ -213,10 +273,14 @@ def run_calibration(
     used = [T is not None for T in T_cam_target]
     idx = [i for i in range(n) if used[i]]
     if len(idx) < 3:
-        failed = "; ".join(f"{images[i]}: {reasons[i]}" for i in range(n) if not used[i])
+        failed = _grouped_reasons([(images[i], reasons[i]) for i in range(n) if not used[i]])
         raise DataError(f"only {len(idx)} of {n} views are usable (need at least 3): {failed}")
     E_used = robot.T[idx]
     C_used = np.stack([T_cam_target[i] for i in idx])
+    t_solve = stages.elapsed()
+    stages.line(f"solving over {len(idx)} views: closed forms, then "
+                + ("RANSAC over views and the maximum-likelihood refinement" if config.method == "auto"
+                   else f"the {config.method} solver"))
     try:
         result = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None,
                         None if joints is None else joints[idx], None if cov_cam is None else cov_cam[idx])
@@ -229,6 +293,8 @@ def run_calibration(
             result.refinement["excluded_views"].index(k)
         ]
 
+    t_check = stages.elapsed()
+    stages.line(f"checking the data and the result over {len(idx)} views (checks, leave-one-view-out validation)")
     kin = result.refinement.get("kinematics")
     E_model = None
     if kin is not None and joints is not None:
@@ -239,7 +305,11 @@ def run_calibration(
                           None if joints is None else joints[idx],
                           check_distortion=source == "given" and not config.refine.get("intrinsics", False),
                           T_base_ee_model=None if E_model is None else E_model[idx],
-                          cov_cam=None if cov_cam is None else cov_cam[idx])
+                          cov_cam=None if cov_cam is None else cov_cam[idx],
+                          on_fold=stages.counter("leave-one-view-out fold", len(idx)))
+    t_end = stages.elapsed()
+    stages.line(f"done in {t_end:.1f} s (detection and poses {t_solve:.1f} s, solve {t_check - t_solve:.1f} s, "
+                f"checks and validation {t_end - t_check:.1f} s)")
     if honest is not None:  # the uncertainty with the model error the jackknife over views measured
         result = replace(result, uncertainty=honest)
 
@@ -263,6 +333,20 @@ def run_calibration(
         for i in range(n)
     )
     return CalibrationRun(config, result, views, camera, source, intr_rms, tuple(detections), diagnosis)
+
+
+def _grouped_reasons(failed: Sequence[tuple[str, str]], names_shown: int = 3) -> str:
+    """Failed views as ``reason (k views: a, b, c and m more)``, one entry per distinct reason, most frequent
+    first: a reason shared by every image is said once, not once per image."""
+    groups: dict[str, list[str]] = {}
+    for name, reason in failed:
+        groups.setdefault(reason or "no reason given", []).append(name)
+    parts = []
+    for reason, names in sorted(groups.items(), key=lambda g: -len(g[1])):
+        shown = ", ".join(names[:names_shown]) + (f" and {len(names) - names_shown} more"
+                                                    if len(names) > names_shown else "")
+        parts.append(f"{reason} ({len(names)} view{'s' if len(names) > 1 else ''}: {shown})")
+    return "; ".join(parts)
 
 
 def _observations(config: CalibrationConfig, detections: list[Any]) -> Any:
@@ -454,11 +538,12 @@ def _diagnose(
     check_distortion: bool = False,
     T_base_ee_model: Array | None = None,
     cov_cam: Array | None = None,
+    on_fold: Callable[[], None] | None = None,
 ) -> tuple[dict[str, Any], Uncertainty | None]:
     """Checks, leave-one-out validation, jackknife and verdict over the used views, with view indices of the
     dataset (``check_distortion``, ``T_base_ee_model``: as for :func:`handeyecal.diagnose.diagnose`; ``cov_cam``:
-    the tracker poses' covariances, for the pose-level folds); and the result's uncertainty with model error
-    included (None without one).
+    the tracker poses' covariances, for the pose-level folds; ``on_fold``: called after each leave-one-out fold,
+    for the progress line); and the result's uncertainty with model error included (None without one).
 
     The folds refit the result's estimator without each view, on the views the result used: views the refinement
     excluded stay out of every fold (a fold never re-admits what the full fit rejected)."""
@@ -489,6 +574,16 @@ def _diagnose(
             return inner(keep & ~out)
 
         fold_fit.__name__ = getattr(inner, "__name__", "fold_fit")
+    if fold_fit is not None and on_fold is not None:
+        counted = fold_fit
+
+        def fold_fit(keep: NDArray[np.bool_]) -> Any:
+            try:
+                return counted(keep)
+            finally:
+                on_fold()
+
+        fold_fit.__name__ = getattr(counted, "__name__", "fold_fit")
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
@@ -692,6 +787,7 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
         cam = CameraModel.from_dict(res.refinement["camera"])
         source = f"refined (start: {source})"
     return {
+        "description": run.config.raw.get("description"),
         "setup": res.setup,
         "method": res.method,
         "hand_eye": d["hand_eye"],
@@ -738,13 +834,16 @@ def _uncertainty_dict(run: CalibrationRun) -> dict[str, Any] | None:
         return None
     out = unc.to_dict()
     points = list(run.config.uncertainty_points)
+    what = "from the config's uncertainty_points"
     if not points:
         depths = [v.T_cam_target[2, 3] for v in run.views if v.used and v.T_cam_target is not None]
         points = [("cam", (0.0, 0.0, float(np.median(depths))))]
+        what = "on the camera's optical axis at the median target distance; uncertainty_points sets others"
     out["points"] = []
     for frame, xyz in points:
         pe = unc.position_error(np.array(xyz), frame=frame)
         out["points"].append({
+            "what": what,
             "point_m": list(xyz),
             "given_frame": pe.given_frame,
             "error_frame": pe.error_frame,
