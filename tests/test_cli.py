@@ -125,7 +125,7 @@ def test_translation_in_wrong_unit_is_caught(demo_copy, tmp_path, capsys):
     poses.write_text("\n".join(scaled) + "\n")  # millimetres, while the config says m
     code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o")], capsys)
     line = _error_line(err)
-    assert code == 3
+    assert code == 2  # a configuration error (the unit the config declares), not a data error
     assert "length_unit" in line and "mm" in line
 
 

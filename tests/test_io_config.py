@@ -4,6 +4,7 @@ with the key named, pose counts checked against the images, and real dataset lay
 from __future__ import annotations
 
 import dataclasses
+import re
 import textwrap
 from pathlib import Path
 
@@ -86,8 +87,16 @@ def test_typos_are_caught_with_the_key_and_the_valid_keys(tmp_path):
     msg = str(e.value)
     assert "target: unknown key 'sqaure' (did you mean 'square'?)" in msg
     assert "valid keys: type, cols, rows, square, marker, spacing, dictionary" in msg
-    with pytest.raises(ConfigError, match=r"config: unknown key 'robot_pose' \(did you mean 'robot_poses'\?\)"):
-        load_config(write_config(tmp_path, BASE.replace("robot_poses:", "robot_pose:")))
+    # the message names the config file and the typo's line
+    cfg = write_config(tmp_path, BASE.replace("robot_poses:", "robot_pose:"))
+    line = next(k + 1 for k, ln in enumerate(cfg.read_text().splitlines()) if ln.startswith("robot_pose:"))
+    with pytest.raises(ConfigError) as e:
+        load_config(cfg)
+    assert str(e.value).startswith(f"{cfg} line {line}: unknown key 'robot_pose' (did you mean 'robot_poses'?)")
+    nested = write_config(tmp_path, BASE.replace("square:", "sqaure:"))
+    line = next(k + 1 for k, ln in enumerate(nested.read_text().splitlines()) if "sqaure:" in ln)
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(nested))} line {line}: target: unknown key 'sqaure'"):
+        load_config(nested)
     with pytest.raises(ConfigError, match=r"robot_poses: unknown key 'fromat' \(did you mean 'format'\?\)"):
         load_config(write_config(tmp_path, BASE.replace("  format: xyz_quat", "  fromat: xyz_quat")))
     with pytest.raises(ConfigError, match=r"camera: unknown key 'distortion'"):

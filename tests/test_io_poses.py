@@ -422,20 +422,20 @@ def test_not_a_number_and_header_mismatch(tmp_path):
 
 def test_translation_unit_checks(tmp_path):
     f = write(tmp_path / "poses.txt", "0.4 0 0.2 0 0 0\n0.5 0 0.2 0 0 0\n412.0 0 0 0 0 0\n")
-    with pytest.raises(DataError) as e:
+    with pytest.raises(ConfigError) as e:  # the unit is the config's: exit 2, not a data error
         load_poses({"file": str(f), "format": "xyz_rotvec"})
     assert "poses.txt line 3: translation 412.0 m is implausible for a robot; is robot_poses.length_unit mm?" in str(
         e.value
     ) or "poses.txt line 3: translation 412.0 m is implausible for a robot; is poses.length_unit mm?" in str(e.value)
     small = write(tmp_path / "metres.txt", "0.4 0 0.2 0 0 0\n0.5 0.1 0.2 0 0 0\n")
-    with pytest.raises(DataError, match=r"every translation is below 5 mm .*length_unit mm.*length_unit m\)\?"):
+    with pytest.raises(ConfigError, match=r"every translation is below 5 mm .*length_unit mm.*length_unit m\)\?"):
         load_poses({"file": str(small), "format": "xyz_rotvec", "length_unit": "mm"})
 
 
 def test_degrees_read_as_radians_is_caught(tmp_path):
     f = write(tmp_path / "poses.txt", "0.4 0 0.2 178.0 -2.0 90.0\n")
     with pytest.raises(
-        DataError,
+        ConfigError,
         match=r"poses\.txt line 1: angle 178 exceeds 2 pi with angle_unit rad; "
         r"is poses\.angle_unit deg\?",
     ):

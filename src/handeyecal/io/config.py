@@ -26,7 +26,7 @@ from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import ConfigError, DataError
 from ..problem import SETUPS
 from ..targets import TARGET_TYPES, TargetSpec
-from . import expand_paths, parse_yaml, read_text, to_float
+from . import expand_paths, parse_yaml, read_text, to_float, yaml_line_numbers
 from .covariance import CovarianceSpec, load_pose_covariances
 from .intrinsics import load_intrinsics
 from .joints import JointSpec, JointTable, load_joints
@@ -166,7 +166,8 @@ def load_config(path: str | os.PathLike[str]) -> CalibrationConfig:
     ------
     ConfigError
         The file is missing or invalid YAML, a key is unknown or missing, a value is out of range, a file it names
-        does not exist, a glob matches nothing.
+        does not exist, a glob matches nothing. The message starts with the config file's path and, where it can
+        be told, the line of the key at fault (``config.yaml line 4: target: unknown key 'sqaure' ...``).
     DataError
         The intrinsics file it names holds values that are not a valid camera.
     """
@@ -175,7 +176,26 @@ def load_config(path: str | os.PathLike[str]) -> CalibrationConfig:
     raw = parse_yaml(text, p.name)
     if raw is None:
         raise ConfigError(f"{p}: the config file is empty")
-    return parse_config(raw, base_dir=p.resolve().parent, config_path=p)
+    try:
+        return parse_config(raw, base_dir=p.resolve().parent, config_path=p)
+    except ConfigError as exc:
+        raise ConfigError(_in_config_file(str(exc), p, text)) from None
+
+
+def _in_config_file(message: str, path: Path, text: str) -> str:
+    """``message`` of a config error prefixed with the config file and the line of the key at fault: the unknown
+    key's own line for a typo, else the line of the top-level key the message starts with."""
+    line = None
+    typo = re.search(r"unknown key '([^']+)'", message)
+    if typo:
+        key = re.compile(r"(^|[\s{,])" + re.escape(typo.group(1)) + r"\s*:")
+        line = next((k + 1 for k, ln in enumerate(text.splitlines()) if key.search(ln.split("#", 1)[0])), None)
+    if line is None:
+        top = re.match(r"([A-Za-z_]+)", message)
+        line = yaml_line_numbers(text).get(top.group(1)) if top else None
+    if message.startswith("config: "):
+        message = message[len("config: "):]
+    return f"{path}{f' line {line}' if line else ''}: {message}"
 
 
 def parse_config(

@@ -358,10 +358,12 @@ def load_poses(
     ------
     ConfigError
         The layout is ambiguous or contradicts the file (for example 7 numbers without ``quaternion_order``, or
-        ``length_unit: m`` for a file that declares ``distance_unit: mm``), a key is missing from a JSON/YAML file.
+        ``length_unit: m`` for a file that declares ``distance_unit: mm``), a key is missing from a JSON/YAML file,
+        the declared unit does not fit the values (a translation implausibly long in metres, every translation
+        below 5 mm with ``length_unit: mm``, a rotation beyond 2 pi with ``angle_unit: rad``).
     DataError
         A pose cannot be used: wrong count of numbers, a non-number, a non-unit quaternion, a matrix that is not a
-        rotation, an implausible translation (probable unit error). The message names the file and line.
+        rotation. The message names the file and line.
     """
     if not isinstance(spec, PoseSpec):
         spec = PoseSpec.from_config(spec, base_dir, what)
@@ -1012,32 +1014,35 @@ def _check_radians(r: Array, fmt: str, rec: _Record, spec: PoseSpec) -> None:
     size = float(np.linalg.norm(r)) if fmt != "xyz_euler" else float(np.abs(r).max())
     if size > limit:
         what = "rotation vector length" if fmt != "xyz_euler" else "angle"
-        raise DataError(
+        raise ConfigError(
             f"{rec.where}: {what} {size:.4g} exceeds 2 pi with angle_unit rad; is {spec.what}.angle_unit deg?"
         )
 
 
 def _check_translation(T: Array, rec: _Record, spec: PoseSpec, length_unit: str) -> None:
+    """A translation too long for the declared unit: the config's unit is wrong (a :class:`ConfigError`, exit 2:
+    the data are fine, the config misreads them)."""
     t_m = float(np.linalg.norm(T[:3, 3]))
     if t_m > spec.max_translation_m:
         noun = "a camera-to-target pose" if "target" in spec.what else "a robot"
         if length_unit == "m":
-            raise DataError(
+            raise ConfigError(
                 f"{rec.where}: translation {t_m:.1f} m is implausible for {noun}; is {spec.what}.length_unit mm?"
             )
-        raise DataError(
+        raise ConfigError(
             f"{rec.where}: translation {t_m / LENGTH_UNITS[length_unit]:.1f} {length_unit} ({t_m:.1f} m) is "
             f"implausible for {noun}; check {spec.what}.length_unit"
         )
 
 
 def _check_table_units(T: Array, records: Sequence[_Record], spec: PoseSpec) -> None:
+    """Every translation tiny under ``length_unit: mm``: the values are metres (a :class:`ConfigError`)."""
     units = {spec.length_unit or r.length_unit or "m" for r in records}
     if units != {"mm"}:
         return
     t = np.linalg.norm(T[:, :3, 3], axis=1)
     if t.max() < MIN_LARGEST_TRANSLATION_MM_UNIT_M:
-        raise DataError(
+        raise ConfigError(
             f"{spec.what}: every translation is below {MIN_LARGEST_TRANSLATION_MM_UNIT_M * 1e3:g} mm (largest "
             f"{t.max() * 1e3:.3g} mm, in {records[int(np.argmax(t))].where}) with length_unit mm; are the values "
             "in metres (length_unit m)?"
