@@ -76,7 +76,9 @@ def test_demo_command_reports_error_against_truth(tmp_path, capsys):
 
 
 def _error_line(err: str) -> str:
-    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    # the stage lines ("handeyecal: detecting ...") may precede it; the error is one line, no traceback
+    lines = [ln for ln in err.strip().splitlines()
+             if ln.strip() and not (ln.startswith("handeyecal: ") and not ln.startswith("handeyecal: error: "))]
     assert len(lines) == 1, err  # one line, no traceback
     assert "Traceback" not in err
     return lines[0]
@@ -114,6 +116,19 @@ def test_board_size_matching_nothing_suggests_the_inner_corner_count(demo_copy, 
     line = _error_line(err)
     assert code == 3
     assert "found in none of the 14 images" in line and "inner-corner count" in line
+    # one summary naming the count the images do show, not the same reason once per image
+    assert "images/view_00.png shows a 9x6 chessboard: set target: {cols: 9, rows: 6}" in line, line
+    assert line.count("no chessboard") <= 1 and len(line) < 400, line
+
+
+def test_a_reason_shared_by_many_views_is_said_once():
+    from handeyecal.pipeline import _grouped_reasons
+
+    failed = [(f"images/view_{i:02d}.png", "no chessboard 10x7 found") for i in range(14)]
+    failed.append(("images/view_14.png", "image unreadable"))
+    text = _grouped_reasons(failed)
+    assert text == ("no chessboard 10x7 found (14 views: images/view_00.png, images/view_01.png, images/view_02.png "
+                    "and 11 more); image unreadable (1 view: images/view_14.png)")
 
 
 def test_translation_in_wrong_unit_is_caught(demo_copy, tmp_path, capsys):

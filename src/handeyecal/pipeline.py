@@ -708,10 +708,7 @@ def image_views(
     detections = detect_images(config.image_paths, target, progress=progress, cache_dir=cache_dir, workers=workers,
                                camera=config.camera)
     if not any(d.ok for d in detections):
-        first = next((d.reason for d in detections), "no images")
-        raise DetectionError(
-            f"the {target.type} target was found in none of the {len(detections)} images (first: {first})"
-        )
+        raise DetectionError(_nothing_found(config, detections))
     if config.camera is not None:
         camera, source, intr_rms = _camera_for_images(config.camera, detections), "given", None
     else:
@@ -727,6 +724,37 @@ def image_views(
     detections = resolve_flips(detections, target, camera=camera, T_base_ee=T_base_ee)
     poses = estimate_target_poses(detections, target, camera)
     return camera, source, intr_rms, list(detections), poses
+
+
+def _nothing_found(config: CalibrationConfig, detections: Sequence[Any]) -> str:
+    """One line for a target found in no image: for a grid target, the size the images do show (neighbouring
+    counts tried on a failed image, :func:`handeyecal.detect.suggest_grid_size`); otherwise each distinct reason
+    once, with how many images gave it."""
+    from .detect import suggest_grid_size
+
+    target = config.target
+    assert target is not None
+    n = len(detections)
+    if n == 0:
+        return f"the {target.type} target: no images"
+    base = _config_dir(config)
+    head = f"the {target.type} target was found in none of the {n} images"
+    if target.type in ("chessboard", "circles"):
+        head = (f"the {target.type} {target.cols}x{target.rows} (cols x rows"
+                f"{', inner corners' if target.type == 'chessboard' else ''}) was found in none of the {n} images")
+    found = suggest_grid_size(config.image_paths, target, camera=config.camera)
+    if found is not None:
+        cols, rows, path = found
+        hint = (f"; check the inner-corner count (a board of {target.cols}x{target.rows} squares has "
+                f"{target.cols - 1}x{target.rows - 1} inner corners)"
+                if target.type == "chessboard" and (cols, rows) == (target.cols - 1, target.rows - 1) else "")
+        return (f"{head}; {_display(Path(path), base)} shows a {cols}x{rows} {target.type}: set target: "
+                f"{{cols: {cols}, rows: {rows}}}{hint}")
+    tried = (f"; neighbouring counts tried on {_display(config.image_paths[0], base)} found nothing either"
+             if target.type in ("chessboard", "circles") else "")
+    reasons = _grouped_reasons([(_display(p, base), d.reason)
+                                for p, d in zip(config.image_paths, detections, strict=True)])
+    return f"{head}{tried}: {reasons}"
 
 
 def _camera_for_images(camera: CameraModel, detections: Sequence[Any]) -> CameraModel:

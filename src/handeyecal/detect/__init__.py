@@ -10,7 +10,7 @@ and in :mod:`handeyecal.vision`.
 
 from __future__ import annotations
 
-from .batch import detect_file, detect_images
+from .batch import detect_file, detect_images, suggest_grid_size
 from .cache import DetectionCache, file_digest
 from .detectors import (
     DETECTOR_VERSION,
@@ -37,4 +37,5 @@ __all__ = [
     "grid_symmetries",
     "relabel",
     "resolve_flips",
+    "suggest_grid_size",
 ]

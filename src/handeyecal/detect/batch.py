@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
@@ -17,7 +19,7 @@ from ..targets import TAG_TYPES, TargetSpec
 from .cache import DetectionCache, file_digest
 from .detectors import Detection, detect_target, failed_detection
 
-__all__ = ["detect_file", "detect_images"]
+__all__ = ["detect_file", "detect_images", "suggest_grid_size"]
 
 
 def detect_file(path: str, target: TargetSpec, camera: CameraModel | None = None) -> Detection:
@@ -161,3 +163,65 @@ def detect_images(
             if digest is not None and det is not None:
                 cache.store(cache.key(digest, target, camera), det, target, digest)
     return [r for r in results if r is not None]
+
+
+#: Grid targets whose detectors need the exact point count: a wrong ``cols`` x ``rows`` finds nothing.
+EXACT_COUNT_TYPES = ("chessboard", "circles")
+
+
+def _neighbour_sizes(cols: int, rows: int, reach: int = 2) -> list[tuple[int, int]]:
+    """Grid sizes near ``cols`` x ``rows``, the likeliest mistakes first: squares counted instead of inner corners
+    (one fewer each way), one more each way, one off in one direction, then the rest within ``reach``."""
+    first = [(-1, -1), (1, 1), (-1, 0), (0, -1), (1, 0), (0, 1), (-1, 1), (1, -1)]
+    rest = sorted(((dc, dr) for dc in range(-reach, reach + 1) for dr in range(-reach, reach + 1)
+                   if (dc, dr) != (0, 0) and (dc, dr) not in first), key=lambda d: (abs(d[0]) + abs(d[1]), d))
+    return [(cols + dc, rows + dr) for dc, dr in first + rest if cols + dc >= 3 and rows + dr >= 3]
+
+
+def suggest_grid_size(
+    paths: Sequence[str | os.PathLike[str]],
+    target: TargetSpec,
+    *,
+    camera: CameraModel | None = None,
+    max_images: int = 2,
+    budget_s: float = 10.0,
+) -> tuple[int, int, str] | None:
+    """The ``cols`` x ``rows`` a grid target (chessboard, circles) shows in images where the configured size was
+    found nowhere: the neighbouring counts (:func:`_neighbour_sizes`) are tried on up to ``max_images`` images
+    (the first and the middle one) until one is found or ``budget_s`` seconds have passed.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        The images (in which the configured size was found in none).
+    target : TargetSpec
+        The configured target.
+    camera : CameraModel, optional
+        As for :func:`detect_file`.
+    max_images : int
+        Images to try.
+    budget_s : float
+        Time limit, seconds (a failed search of a wrong size can take a second or more per image).
+
+    Returns
+    -------
+    (cols, rows, path) or None
+        The size found and the image it was found in; None for targets of other types, or when no neighbouring
+        size is found.
+    """
+    if target.type not in EXACT_COUNT_TYPES or not paths:
+        return None
+    names = [os.fspath(p) for p in paths]
+    picks = list(dict.fromkeys([names[0], names[len(names) // 2]]))[:max_images]
+    start = time.monotonic()
+    for path in picks:
+        for cols, rows in _neighbour_sizes(int(target.cols), int(target.rows)):
+            if time.monotonic() - start > budget_s:
+                return None
+            try:
+                trial = dataclasses.replace(target, cols=cols, rows=rows)
+            except ValueError:  # a size the target type does not allow (an even row count of asymmetric circles)
+                continue
+            if detect_file(path, trial, camera).ok:
+                return cols, rows, path
+    return None
