@@ -408,3 +408,39 @@ def test_shown_paths_are_normalised_and_relative_to_the_config_folder(tmp_path):
     assert _display(base / "sub" / ".." / "images" / "a.png", base) == "images/a.png"
     outside = _display(base / ".." / "other" / "b.png", base)
     assert outside == str(tmp_path.resolve() / "other" / "b.png") and ".." not in outside
+
+
+def test_config_help_prints_the_shipped_reference_and_calibrate_help_points_to_it(capsys):
+    from importlib.resources import files
+
+    shipped = files("handeyecal").joinpath("data", "config.md").read_text(encoding="utf-8")
+    code, out, _ = _run(["config-help"], capsys)
+    assert code == 0 and out == shipped and "## `robot_poses` and `target_poses`" in out
+    # single source: docs/config.md points at the shipped file instead of repeating it
+    docs = Path(__file__).resolve().parents[1] / "docs" / "config.md"
+    assert "src/handeyecal/data/config.md" in docs.read_text() and len(docs.read_text()) < 400
+    with pytest.raises(SystemExit):
+        main(["calibrate", "--help"])
+    assert "handeyecal config-help" in capsys.readouterr().out
+
+
+def test_simulate_options_have_help_with_defaults_and_its_hint_is_a_working_command(tmp_path, capsys):
+    import shlex
+
+    from handeyecal.cli import _parser
+
+    sim = next(a for a in _parser()._subparsers._group_actions[0].choices.items() if a[0] == "simulate")[1]
+    for action in sim._actions:
+        if action.dest in ("help",):
+            continue
+        assert action.help and ("default" in action.help or action.required), action.option_strings
+    out = tmp_path / "ds"
+    code, stdout, _ = _run(["simulate", "--out", str(out), "--views", "6", "--width", "640", "--height", "480",
+                            "--failures", "0", "--seed", "1", "--clean-images"], capsys)
+    assert code == 0
+    hint = next(line for line in stdout.splitlines() if "calibrate with:" in line).split("calibrate with:")[1]
+    argv = shlex.split(hint)
+    assert argv[:2] == ["handeyecal", "calibrate"] and "--out" in argv
+    code, _, err = _run([*argv[1:], "--quiet", "--no-report"], capsys)
+    assert code in (0, 3), err  # it runs (the verdict of 6 views is its business)
+    assert (Path(argv[argv.index("--out") + 1]) / "result.json").is_file()

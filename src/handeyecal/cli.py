@@ -1,4 +1,4 @@
-"""Command line: ``handeyecal demo | calibrate | simulate``.
+"""Command line: ``handeyecal demo | calibrate | report | simulate | config-help``.
 
 A thin layer: it parses arguments, calls library functions and maps typed errors to exit codes and one clear line
 (0 success, 2 usage or configuration error, 3 data not usable). Heavy imports happen after argument parsing so that
@@ -28,7 +28,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"handeyecal {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    c = sub.add_parser("calibrate", help="calibrate from a dataset config (docs/config.md)")
+    c = sub.add_parser(
+        "calibrate", help="calibrate from a dataset config (reference: handeyecal config-help)",
+        description="Calibrate from a dataset config YAML file. The config's keys, pose file formats and units: "
+        "'handeyecal config-help' prints the reference (shipped with the package as handeyecal/data/config.md).",
+    )
     c.add_argument("config", help="dataset config YAML")
     c.add_argument("--out", required=True, help="output folder for result.json and the exports")
     c.add_argument("--json", action="store_true", help="print result.json to stdout instead of the summary")
@@ -39,6 +43,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true",
                    help="write into --out even when the verdict is 'do not use' and --out holds a previous result "
                    "that was not (by default that previous result is kept and the new run goes to OUT/rejected/)")
+
+    sub.add_parser("config-help", help="print the dataset config reference (every key, pose format and unit)",
+                   description="Print the dataset config reference (Markdown), shipped with the package.")
 
     r = sub.add_parser("report", help="rebuild DIR/report.html from DIR/result.json and the cached detections")
     r.add_argument("dir", help="an output folder of 'handeyecal calibrate'")
@@ -54,6 +61,13 @@ def _parser() -> argparse.ArgumentParser:
         sub.add_parser("simulate", help="render a simulated dataset with exact ground truth (images, poses, config)")
     )
     return p
+
+
+def config_reference() -> str:
+    """The dataset config reference (Markdown), as shipped in the package (``handeyecal/data/config.md``)."""
+    from importlib.resources import files
+
+    return files("handeyecal").joinpath("data", "config.md").read_text(encoding="utf-8")
 
 
 def _run_demo(args: argparse.Namespace) -> int:
@@ -273,6 +287,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             path = build_report(args.dir)
             print(f"report: {path}")
+            return EXIT_OK
+        if args.command == "config-help":
+            sys.stdout.write(config_reference())
             return EXIT_OK
         if args.command == "simulate":
             from .simulate.dataset import run_simulate

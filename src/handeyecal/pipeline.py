@@ -805,7 +805,7 @@ def inputs_digest(config: CalibrationConfig) -> str:
 
 
 def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> dict[str, Any]:
-    """The content of ``result.json`` (see ``docs/config.md``)."""
+    """The content of ``result.json`` (see ``handeyecal config-help``)."""
     res = run.result
     d = res.to_dict()
     frames = run.config.frames

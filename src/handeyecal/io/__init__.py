@@ -6,7 +6,7 @@ Every reader converts to the library's conventions once, here (``docs/convention
 
 - :mod:`handeyecal.io.poses`: :func:`load_poses` reads pose files in every common layout into a :class:`PoseTable`.
 - :mod:`handeyecal.io.intrinsics`: :func:`load_intrinsics` / :func:`save_intrinsics_yaml`.
-- :mod:`handeyecal.io.config`: :func:`load_config` parses the dataset config (``docs/config.md``).
+- :mod:`handeyecal.io.config`: :func:`load_config` parses the dataset config (``handeyecal config-help``).
 - :mod:`handeyecal.io.atomic`: atomic file and directory writes.
 """
 

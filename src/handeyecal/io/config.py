@@ -1,4 +1,5 @@
-"""The dataset config file: one YAML file that says what was measured and how (documented in ``docs/config.md``).
+"""The dataset config file: one YAML file that says what was measured and how (the reference:
+``src/handeyecal/data/config.md``, printed by ``handeyecal config-help``).
 
 :func:`load_config` checks the whole file before anything runs: unknown keys (typos such as ``sqaure``), missing
 files, globs that match nothing and contradictory settings are :class:`~handeyecal.errors.ConfigError` (exit
@@ -151,7 +152,7 @@ class CalibrationConfig:
 
 
 def load_config(path: str | os.PathLike[str]) -> CalibrationConfig:
-    """Read and check a dataset config YAML file (``docs/config.md``).
+    """Read and check a dataset config YAML file (``handeyecal config-help``).
 
     Parameters
     ----------
@@ -233,7 +234,9 @@ def parse_config(
     camera, camera_model = _parse_camera(raw.get("camera"), base)
 
     if raw.get("robot_poses") is None:
-        raise ConfigError("robot_poses: missing; where the T_base_ee of each view is read from (docs/config.md)")
+        raise ConfigError(
+            "robot_poses: missing; where the T_base_ee of each view is read from (handeyecal config-help)"
+        )
     robot_poses = PoseSpec.from_config(raw["robot_poses"], base, "robot_poses")
     target_poses = PoseSpec.from_config(raw["target_poses"], base, "target_poses") if has_target_poses else None
 

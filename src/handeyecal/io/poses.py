@@ -224,7 +224,7 @@ class PoseSpec:
     def from_config(
         cls, block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".", what: str = "robot_poses"
     ) -> PoseSpec:
-        """Build a spec from a config block (``docs/config.md``), resolving paths relative to ``base_dir``.
+        """Build a spec from a config block (``handeyecal config-help``), resolving paths relative to ``base_dir``.
 
         Raises
         ------
@@ -343,7 +343,7 @@ def load_poses(
     ----------
     spec : PoseSpec or mapping
         A :class:`PoseSpec`, or a config block such as ``{"file": "poses.csv", "format": "xyz_quat",
-        "quaternion_order": "wxyz", "length_unit": "mm"}`` (see ``docs/config.md``).
+        "quaternion_order": "wxyz", "length_unit": "mm"}`` (see ``handeyecal config-help``).
     base_dir : path
         Directory relative paths in a mapping refer to.
     what : str

@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import shutil
 import tempfile
 from dataclasses import asdict, dataclass, field, replace
@@ -1016,36 +1017,51 @@ def ensure_demo_dataset(cache_dir: str | os.PathLike[str] | None = None) -> Path
 # command line: handeyecal simulate
 # ----------------------------------------------------------------------------------------------------------------
 def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the options of ``handeyecal simulate`` to ``parser`` (a subparser); returns it."""
+    """Add the options of ``handeyecal simulate`` to ``parser`` (a subparser); returns it. Every option's help
+    names its default."""
     p = parser
-    p.add_argument("--out", required=True, help="output folder (created; must be empty unless --overwrite)")
+    p.add_argument("--out", required=True, help="output folder (created; must be empty unless --overwrite); required")
     p.add_argument("--preset", choices=["demo"], default=None,
                    help="render a named dataset (demo: the dataset shipped for 'handeyecal demo'); "
-                        "other options are then ignored")
-    p.add_argument("--setup", choices=["eye_in_hand", "eye_to_hand"], default="eye_in_hand")
+                        "other options are then ignored (default: none, the options below)")
+    p.add_argument("--setup", choices=["eye_in_hand", "eye_to_hand"], default="eye_in_hand",
+                   help="camera on the flange (eye_in_hand) or fixed with the target on the flange (eye_to_hand) "
+                        "(default: %(default)s)")
     p.add_argument("--target", choices=TARGET_CHOICES, default="chessboard",
-                   help="target type with a common print size (see handeyecal.simulate.default_target)")
-    p.add_argument("--views", type=int, default=15, help="number of images, failures included (default 15)")
-    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same bytes")
+                   help="target type with a common print size (see handeyecal.simulate.default_target) "
+                        "(default: %(default)s)")
+    p.add_argument("--views", type=int, default=15, help="number of images, failures included (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="random seed; the same seed gives the same bytes (default: %(default)s)")
     p.add_argument("--noise", choices=NOISE_PRESETS, default="realistic",
                    help="robot pose noise: none, low (0.01 deg, 0.05 mm), realistic (0.02 deg, 0.15 mm), "
-                        "high (0.1 deg, 1 mm, 10%% outliers)")
+                        "high (0.1 deg, 1 mm, 10%% outliers) (default: %(default)s)")
     p.add_argument("--robot", choices=["none", "ur5e", "ur10e"], default="none",
-                   help="reach the views with this arm's kinematics (default: free look-at poses)")
-    p.add_argument("--joint-noise-deg", type=float, default=0.0, help="joint encoder noise, deg (needs --robot)")
-    p.add_argument("--failures", type=int, default=1, help="views made realistic failures (default 1)")
+                   help="reach the views with this arm's kinematics and write its joint angles (default: none, "
+                        "free look-at poses)")
+    p.add_argument("--joint-noise-deg", type=float, default=0.0,
+                   help="joint encoder noise, deg (needs --robot) (default: %(default)s)")
+    p.add_argument("--failures", type=int, default=1,
+                   help="views made realistic failures (default: %(default)s)")
     p.add_argument("--failure-kinds", default="motion_blur,out_of_frame",
-                   help=f"comma-separated, cycled: {', '.join(FAILURE_KINDS)}")
-    p.add_argument("--width", type=int, default=1280)
-    p.add_argument("--height", type=int, default=960)
-    p.add_argument("--distortion", choices=DISTORTIONS, default="modest")
+                   help=f"comma-separated, cycled: {', '.join(FAILURE_KINDS)} (default: %(default)s)")
+    p.add_argument("--width", type=int, default=1280, help="image width, pixels (default: %(default)s)")
+    p.add_argument("--height", type=int, default=960, help="image height, pixels (default: %(default)s)")
+    p.add_argument("--distortion", choices=DISTORTIONS, default="modest",
+                   help="lens distortion of the simulated camera (default: %(default)s)")
     p.add_argument("--clean-images", action="store_true",
-                   help="no sensor noise, blur, vignetting or uneven light (only 8-bit quantisation)")
-    p.add_argument("--supersample", type=int, default=1, help="sub-pixel rays per axis (default 1)")
-    p.add_argument("--pose-format", choices=POSE_FORMATS, default="xyz_quat")
-    p.add_argument("--length-unit", choices=["m", "mm"], default="m")
-    p.add_argument("--angle-unit", choices=["rad", "deg"], default=None)
-    p.add_argument("--overwrite", action="store_true", help="replace an earlier dataset in --out")
+                   help="no sensor noise, blur, vignetting or uneven light, only 8-bit quantisation (default: off, "
+                        "realistic images)")
+    p.add_argument("--supersample", type=int, default=1,
+                   help="sub-pixel rays per axis (default: %(default)s)")
+    p.add_argument("--pose-format", choices=POSE_FORMATS, default="xyz_quat",
+                   help="layout of the robot pose file (handeyecal config-help) (default: %(default)s)")
+    p.add_argument("--length-unit", choices=["m", "mm"], default="m",
+                   help="unit of the pose file's translations (default: %(default)s)")
+    p.add_argument("--angle-unit", choices=["rad", "deg"], default=None,
+                   help="unit of the pose file's angles (default: deg for xyz_euler, else rad)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier dataset in --out (default: off, refuse a non-empty folder)")
     return p
 
 
@@ -1086,5 +1102,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     for i, f in sorted(data.failures.items()):
         print(f"  view {i}: {f['reason']} ({f['detail']})")
     print(f"  ground truth {data.scene.X_name} and {data.scene.Y_name}: {data.path / 'ground_truth.json'}")
-    print(f"  calibrate with: handeyecal calibrate {data.path / 'config.yaml'}")
+    config = shlex.quote(str(data.path / "config.yaml"))
+    results = shlex.quote(str(data.path.parent / f"{data.path.name}-results"))
+    print(f"  calibrate with: handeyecal calibrate {config} --out {results}")
     return 0

@@ -1,0 +1,7 @@
+"""``python -m handeyecal``: the ``handeyecal`` command."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
