@@ -444,3 +444,83 @@ def test_simulate_options_have_help_with_defaults_and_its_hint_is_a_working_comm
     code, _, err = _run([*argv[1:], "--quiet", "--no-report"], capsys)
     assert code in (0, 3), err  # it runs (the verdict of 6 views is its business)
     assert (Path(argv[argv.index("--out") + 1]) / "result.json").is_file()
+
+
+def test_a_single_apriltag_without_tag_id_uses_the_one_id_seen_and_says_so(tmp_path, capsys):
+    import yaml
+
+    from handeyecal.simulate import ImageModel, simulate_dataset
+    from handeyecal.simulate.dataset import default_camera
+    from handeyecal.targets import TargetSpec
+
+    data = simulate_dataset(tmp_path / "ds", target=TargetSpec("apriltag", marker=0.08, dictionary="tag36h11",
+                                                               tag_id=5),
+                            n_views=8, camera=default_camera(640, 480, "none"), seed=3, n_failures=0,
+                            image=ImageModel.clean())
+    cfg = data.path / "config.yaml"
+    doc = yaml.safe_load(cfg.read_text())
+    assert doc["target"].pop("tag_id") == 5
+    cfg.write_text(yaml.safe_dump(doc))
+    code, out, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o"), "--no-report"], capsys)
+    assert code in (0, 3), err  # the verdict of 8 views is not the point here
+    note = "target.tag_id not given: using tag 5, the only tag36h11 id in the images (seen in 8 of 8)"
+    assert note in err and note in out
+    result = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert result["target"]["tag_id"] == 5 and result["notes"] == [note] and result["n_used"] >= 6
+
+
+def test_the_inversion_fix_is_one_line_to_paste(demo_copy, tmp_path, capsys):
+    """Robot poses exported inverted: the summary prints the config's robot_poses line with invert: true, and
+    pasting it over the config's own line gives the ground truth back."""
+    from scipy.spatial.transform import Rotation
+
+    from handeyecal.io.poses import load_poses
+    from handeyecal.se3 import invert
+
+    cfg = demo_copy / "config.yaml"
+    poses = load_poses({"file": str(demo_copy / "robot_poses.csv"), "format": "xyz_quat", "quaternion_order": "wxyz"})
+    Ti = invert(poses.T)
+    q = Rotation.from_matrix(Ti[:, :3, :3]).as_quat(scalar_first=True)
+    rows = ["x,y,z,qw,qx,qy,qz"] + [",".join(f"{v:.12g}" for v in (*t, *qq))
+                                    for t, qq in zip(Ti[:, :3, 3], q, strict=True)]
+    (demo_copy / "robot_poses.csv").write_text("\n".join(rows) + "\n")
+    code, out, _ = _run(["calibrate", str(cfg), "--out", str(tmp_path / "bad"), "--no-report"], capsys)
+    assert code == 3
+    lines = out.splitlines()
+    k = next(i for i, line in enumerate(lines) if line.strip().startswith("fix "))
+    assert str(cfg.name) in lines[k]
+    fix = lines[k + 1].strip()
+    assert fix.startswith("robot_poses: {") and fix.endswith("invert: true}"), fix
+    text = "\n".join(fix if line.startswith("robot_poses:") else line for line in cfg.read_text().splitlines())
+    cfg.write_text(text + "\n")
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "good"), "--quiet", "--no-report"], capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "good" / "result.json").read_text())
+    truth = read_ground_truth(demo_copy)
+    assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0
+
+
+def test_target_poses_invert_key_reads_camera_in_target_poses(demo_copy, tmp_path, capsys):
+    """A tracker that gives the camera in the target frame (T_target_cam): the check names target_poses:
+    {invert: true}, the summary prints the config's line with it to paste, and that gives the ground truth back."""
+    truth = read_ground_truth(demo_copy)
+    from handeyecal.se3 import invert
+
+    Tt = invert(truth.T_cam_target_true)
+    (demo_copy / "tracker.txt").write_text("\n".join(" ".join(f"{v:.15g}" for v in T.ravel()) for T in Tt) + "\n")
+    cfg = demo_copy / "tracker.yaml"
+    base = ("setup: eye_in_hand\nrobot_poses: {file: robot_poses.csv, format: xyz_quat, quaternion_order: wxyz}\n"
+            "target_poses: {file: tracker.txt, format: matrix%s}\n")
+    cfg.write_text(base % "")
+    code, out, _ = _run(["calibrate", str(cfg), "--out", str(tmp_path / "bad"), "--no-report"], capsys)
+    data = json.loads((tmp_path / "bad" / "result.json").read_text())
+    finding = next(f for f in data["checks"]["findings"] if f["code"] == "inverted_target_poses")
+    assert code == 3 and "target_poses: {invert: true}" in finding["advice"]
+    # the summary prints the whole line to paste, and it is the key the advice names
+    fix = "target_poses: {file: tracker.txt, format: matrix, invert: true}"
+    assert f"\n                    {fix}\n" in out, out
+    cfg.write_text(cfg.read_text().replace("target_poses: {file: tracker.txt, format: matrix}", fix))
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "good"), "--quiet", "--no-report"], capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "good" / "result.json").read_text())
+    assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0

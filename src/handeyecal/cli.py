@@ -143,6 +143,34 @@ def _point_label(pt: dict) -> str:
     return f"({xyz}) m in {frame}" + (f" ({what})" if what else "")
 
 
+def _pasteable_fixes(data: dict) -> tuple[str | None, list[str]]:
+    """The config lines that apply the inversion check's correction (``checks.figures.inversion.corrected``), each
+    a whole line to paste over the config's own: the config's ``robot_poses`` / ``target_poses`` block in flow
+    style with ``invert`` toggled, and ``setup`` when the check found the other one. Returns the config file and
+    the lines (none when the check corrected nothing, or the config cannot be read)."""
+    import yaml
+
+    corr = (((data.get("checks") or {}).get("figures") or {}).get("inversion") or {}).get("corrected") or {}
+    path = (data.get("provenance") or {}).get("config")
+    if not corr or not path:
+        return None, []
+    try:
+        raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return path, []
+    if not isinstance(raw, dict):
+        return path, []
+    lines = []
+    for key, flag in (("robot_poses", "invert_robot"), ("target_poses", "invert_target")):
+        if corr.get(flag) and isinstance(raw.get(key), dict):
+            block = {**raw[key], "invert": not raw[key].get("invert", False)}
+            lines.append(f"{key}: " + yaml.safe_dump(block, default_flow_style=True, width=1 << 20,
+                                                     sort_keys=False).strip())
+    if corr.get("setup") and corr["setup"] != raw.get("setup"):
+        lines.append(f"setup: {corr['setup']}")
+    return path, lines
+
+
 def _print_summary(data: dict, out_dir: str | None = None) -> None:
     """Human summary of a result.json dictionary on stdout.
 
@@ -165,6 +193,8 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         f"{data['n_used']} of {data['n_views']} views used)")
     if data.get("description"):
         say(f"  description       {escape(str(data['description']))}")
+    for note in data.get("notes") or []:
+        say(f"  note              {escape(note)}")
     findings = _summary_findings(data)
     codes = {f["code"] for f in findings}
     verdict = data.get("verdict")
@@ -178,6 +208,12 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         views = f" (views {', '.join(map(str, f['views']))})" if f.get("views") else ""
         mark = "red" if f["severity"] == "error" else "yellow"
         say(f"  [{mark}]! {f['code']}{views}[/]: {escape(f['message'])} -> {escape(f['advice'])}")
+    config, fixes = _pasteable_fixes(data)
+    if fixes:
+        say(f"  fix               in {escape(_shown_path(config))}, replace the line{'s' if len(fixes) > 1 else ''} "
+            "of the same key with:")
+        for line in fixes:
+            say(f"                    {escape(line)}")
     t = he["translation_m"]
     q = he["quaternion_wxyz"]
     say(f"  translation \\[m]   {t[0]: .5f} {t[1]: .5f} {t[2]: .5f}")

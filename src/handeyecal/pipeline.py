@@ -123,6 +123,10 @@ class CalibrationRun:
         RMS reprojection error of the intrinsics calibration, pixels (calibrated intrinsics only).
     detections : tuple
         The detections (``handeyecal.detect.Detection``), one per image; empty for ``target_poses`` configs.
+    diagnosis : dict or None
+        Checks, validation and verdict (``result.json``'s keys).
+    notes : tuple of str
+        What the run decided for the user and says so (a single tag's id taken from the images).
     """
 
     config: CalibrationConfig
@@ -133,6 +137,7 @@ class CalibrationRun:
     intrinsics_rms_px: float | None
     detections: tuple[Any, ...] = field(default=(), repr=False)
     diagnosis: dict[str, Any] | None = field(default=None, repr=False)
+    notes: tuple[str, ...] = ()
 
     @property
     def n_used(self) -> int:
@@ -242,6 +247,9 @@ def run_calibration(
         The usable views do not determine the transform.
     """
     stages = _Stages(progress)
+    config, notes = _single_tag_id(config)
+    for note in notes:
+        stages.line(note)
     robot, tracker = load_pose_tables(config)
     base = _config_dir(config)
     n = len(robot)
@@ -332,7 +340,31 @@ def run_calibration(
         )
         for i in range(n)
     )
-    return CalibrationRun(config, result, views, camera, source, intr_rms, tuple(detections), diagnosis)
+    return CalibrationRun(config, result, views, camera, source, intr_rms, tuple(detections), diagnosis, notes)
+
+
+def _single_tag_id(config: CalibrationConfig) -> tuple[CalibrationConfig, tuple[str, ...]]:
+    """A single-tag target (``apriltag``) configured without ``tag_id``: the one id the images show, and a note
+    saying so; several ids are a :class:`~handeyecal.errors.ConfigError` naming them (the config must choose)."""
+    target = config.target
+    raw_target = config.raw.get("target")
+    if (target is None or target.type != "apriltag" or not config.image_paths
+            or not isinstance(raw_target, dict) or "tag_id" in raw_target):
+        return config, ()
+    from .detect import tag_ids_seen
+    from .errors import ConfigError
+
+    seen = tag_ids_seen(config.image_paths, target.dictionary)
+    if len(seen) > 1:
+        listed = ", ".join(f"{i} (in {k} images)" for i, k in sorted(seen.items(), key=lambda s: -s[1]))
+        raise ConfigError(f"target.tag_id: not given, and the images show several {target.dictionary} tags: "
+                          f"{listed}; set target.tag_id to the tag on the target")
+    if not seen:
+        return config, ()  # detection says that no tag was found
+    (tid, k), = seen.items()
+    note = (f"target.tag_id not given: using tag {tid}, the only {target.dictionary} id in the images (seen in {k} "
+            f"of {len(config.image_paths)})")
+    return replace(config, target=replace(target, tag_id=tid)), (note,)
 
 
 def _grouped_reasons(failed: Sequence[tuple[str, str]], names_shown: int = 3) -> str:
@@ -816,6 +848,7 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
         source = f"refined (start: {source})"
     return {
         "description": run.config.raw.get("description"),
+        "notes": list(run.notes),
         "setup": res.setup,
         "method": res.method,
         "hand_eye": d["hand_eye"],

@@ -10,7 +10,7 @@ and in :mod:`handeyecal.vision`.
 
 from __future__ import annotations
 
-from .batch import detect_file, detect_images, suggest_grid_size
+from .batch import detect_file, detect_images, suggest_grid_size, tag_ids_seen
 from .cache import DetectionCache, file_digest
 from .detectors import (
     DETECTOR_VERSION,
@@ -38,4 +38,5 @@ __all__ = [
     "relabel",
     "resolve_flips",
     "suggest_grid_size",
+    "tag_ids_seen",
 ]

@@ -17,9 +17,9 @@ from ..camera import CameraModel
 from ..errors import InvalidInputError
 from ..targets import TAG_TYPES, TargetSpec
 from .cache import DetectionCache, file_digest
-from .detectors import Detection, detect_target, failed_detection
+from .detectors import Detection, aruco_dictionary, detect_target, failed_detection
 
-__all__ = ["detect_file", "detect_images", "suggest_grid_size"]
+__all__ = ["detect_file", "detect_images", "suggest_grid_size", "tag_ids_seen"]
 
 
 def detect_file(path: str, target: TargetSpec, camera: CameraModel | None = None) -> Detection:
@@ -225,3 +225,20 @@ def suggest_grid_size(
             if detect_file(path, trial, camera).ok:
                 return cols, rows, path
     return None
+
+
+def tag_ids_seen(paths: Sequence[str | os.PathLike[str]], dictionary: str) -> dict[int, int]:
+    """In how many of the images each tag id of ``dictionary`` (an AprilTag family such as ``tag36h11`` or an
+    ArUco dictionary) is seen: ``{id: number of images}``, for a single-tag target configured without
+    ``tag_id``. Unreadable images are skipped (detection reports them)."""
+    detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), cv2.aruco.DetectorParameters())
+    seen: dict[int, int] = {}
+    for path in paths:
+        data = np.fromfile(os.fspath(path), dtype=np.uint8)
+        gray = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
+        if gray is None:
+            continue
+        _, ids, _ = detector.detectMarkers(gray)
+        for i in set() if ids is None else {int(v) for v in ids.ravel()}:
+            seen[i] = seen.get(i, 0) + 1
+    return dict(sorted(seen.items()))
