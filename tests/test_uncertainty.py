@@ -282,3 +282,33 @@ def test_pose_level_regions_are_honest():
     assert check_coverage(counts, len(regions)), (counts, [binomial_bounds(len(regions), p) for p in (0.5, 0.95)])
     assert not check_coverage(coverage_counts(regions, factor=4.0), len(regions))
     assert not check_coverage(coverage_counts(regions, factor=0.25), len(regions))
+
+
+def test_printing_an_uncertainty_is_a_short_summary_not_its_arrays():
+    import handeyecal
+    from handeyecal.simulate import NoiseModel, simulate_poses
+
+    data = simulate_poses("eye_in_hand", n_views=15, rng=1,
+                          noise=NoiseModel(robot_rot_deg=0.02, robot_trans_mm=0.1, cam_rot_deg=0.05, cam_trans_mm=0.3))
+    unc = handeyecal.calibrate_poses(data.T_base_ee, data.T_cam_target, setup="eye_in_hand").uncertainty
+    text = str(unc)
+    lines = text.splitlines()
+    assert len(text) < 800 and 3 <= len(lines) <= 6, text
+    assert lines[0].startswith("Uncertainty of T_ee_cam and T_base_target (eye_in_hand; source: noise model")
+    r = " ".join(f"{v:.3g}" for v in unc.sigma_X_rotation_deg)
+    t = " ".join(f"{v:.3g}" for v in unc.sigma_X_translation_mm)
+    assert f"T_ee_cam       1-sigma per axis of ee: rotation {r} deg, translation {t} mm" in text
+    assert "nan" not in text and "[[" not in text
+    rep = repr(unc)
+    assert rep.startswith("Uncertainty(eye_in_hand, T_ee_cam: ") and len(rep) < 250 and "\n" not in rep
+
+
+def test_the_readme_pose_level_example_runs():
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("## Pose-level API"):]
+    start = section.index("```python\n") + len("```python\n")
+    code = section[start:section.index("```\n", start)]
+    assert "absolute_form" in code and "simulate_poses" in code and "print(res.uncertainty)" in code
+    exec(compile(code, "README.md (pose-level API)", "exec"), {})

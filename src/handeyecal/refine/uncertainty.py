@@ -456,6 +456,39 @@ class Uncertainty:
             return self.cov_Y, self.Y
         raise InvalidInputError(f"which: expected 'X' or 'Y', got {which!r}")
 
+    # text -------------------------------------------------------------------------------------------------------
+    def __str__(self) -> str:
+        """A few lines: what the size rests on, then X's and Y's one-sigma errors per axis (deg, mm) in their parent
+        frames, and the noise scales; ``to_dict`` and the arrays hold the rest."""
+        fr = _frames(self.setup)
+        lines = [f"Uncertainty of {fr['X'][0]} and {fr['Y'][0]} ({self.setup}; source: {self.source}"
+                 + (f", model error factor {self.model_error_factor:.3g}" if self.inflated else "") + ")"]
+        for which in ("X", "Y"):
+            name, parent, _ = fr[which]
+            r = " ".join(f"{v:.3g}" for v in self.sigma_rotation_deg(which))
+            t = " ".join(f"{v:.3g}" for v in self.sigma_translation_mm(which))
+            lines.append(f"  {name:<14} 1-sigma per axis of {parent}: rotation {r} deg, translation {t} mm")
+        noise = []
+        if np.isfinite(self.sigma_px):
+            noise.append(f"corners {self.sigma_px:.3g} px")
+        robot = [f"{v:.3g} {unit}" for v, unit in ((np.rad2deg(self.sigma_robot_rotation_rad), "deg"),
+                                                    (1e3 * self.sigma_robot_translation_m, "mm")) if np.isfinite(v)]
+        if robot:
+            noise.append(f"robot {' / '.join(robot)} per axis")
+        if noise:
+            lines.append("  noise scales: " + ", ".join(noise)
+                         + (" (estimated from the data)" if self.noise_estimated else " (given)"))
+        if self.intrinsics_names:
+            lines.append(f"  intrinsics refined with it: {', '.join(self.intrinsics_names)}")
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        """One line: the transforms' one-sigma norms and the source (not the arrays)."""
+        fr = _frames(self.setup)
+        parts = [f"{fr[w][0]}: {float(np.linalg.norm(self.sigma_rotation_deg(w))):.3g} deg, "
+                 f"{float(np.linalg.norm(self.sigma_translation_mm(w))):.3g} mm" for w in ("X", "Y")]
+        return f"Uncertainty({self.setup}, {'; '.join(parts)} (norm of the per-axis sigmas), source={self.source!r})"
+
     @property
     def noise_estimated(self) -> bool:
         """Whether any noise scale the covariance depends on was estimated from the data."""
