@@ -250,13 +250,13 @@ def test_verdict_warning_heads_every_export_file_in_its_comment_syntax(tmp_path)
 
     assert verdict_warning({"level": "good", "reasons": ["all fine"]}) == "" and verdict_warning(None) == ""
     verdict = {"level": "usable", "reasons": ["old text"], "details": [
-        {"grade": "good", "code": "loo", "what": "held-out error", "value": "0.3 mm", "limit": "2 mm"},
-        {"grade": "usable", "code": "sigma", "what": "uncertainty of X", "value": "3.1 mm", "limit": "2 mm",
+        {"grade": "good", "code": "loo", "what": "held-out error", "value": "0.3 mm", "limit": "good below 2 mm"},
+        {"grade": "usable", "code": "sigma", "what": "uncertainty of X", "value": "3.1 mm", "limit": "good below 2 mm",
          "cause": "few views", "advice": "add views", "views": [3]},
     ]}
     # the details of the verdict's grade first, with value, limit, views, cause and advice
-    assert verdict_reasons(verdict)[0] == ("uncertainty of X: 3.1 mm (limit 2 mm) (views 3); likely cause: few "
-                                           "views; add views")
+    assert verdict_reasons(verdict)[0] == ("uncertainty of X: 3.1 mm (good below 2 mm) (views 3); likely cause: "
+                                           "few views; add views")
     assert verdict_reasons({"level": "usable", "reasons": ["a  b", "c"]}, 1) == ["a b"]
     warning = verdict_warning(verdict)
     assert warning.splitlines()[0].startswith("WARNING: handeyecal verdict USABLE (not good)")
@@ -269,7 +269,7 @@ def test_verdict_warning_heads_every_export_file_in_its_comment_syntax(tmp_path)
     assert texts[".urdf"].splitlines()[1].startswith("  WARNING: handeyecal verdict USABLE")
     assert texts[".yaml"].startswith("# WARNING") and texts[".txt"].startswith("# WARNING")
     for text in texts.values():
-        assert "uncertainty of X: 3.1 mm (limit 2 mm)" in text
+        assert "uncertainty of X: 3.1 mm (good below 2 mm)" in text
     # the script tells whoever runs it, on stderr, and each file still reads back as its consumer reads it
     assert "echo 'handeyecal: WARNING: handeyecal verdict USABLE" in texts[".sh"] and ">&2" in texts[".sh"]
     ast.parse(texts[".launch.py"])

@@ -220,7 +220,10 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
     say(f"  quaternion        wxyz {q[0]: .6f} {q[1]: .6f} {q[2]: .6f} {q[3]: .6f};  "
         f"xyzw (ROS) {q[1]: .6f} {q[2]: .6f} {q[3]: .6f} {q[0]: .6f}")
     r = data["residuals"]
-    say(f"  residuals (RMS)   rotation {r['rms_rotation_deg']:.3f} deg, translation {r['rms_translation_mm']:.2f} mm")
+    if r.get("rms_rotation_deg") is not None:
+        over = f" (over the {r['n_views']} used views)" if r.get("n_views") is not None else ""
+        say(f"  residuals (RMS)   rotation {r['rms_rotation_deg']:.3f} deg, "
+            f"translation {r['rms_translation_mm']:.2f} mm{over}")
     val = data.get("validation") or {}
     loo = (val.get("loo") or {}).get("summary")
     if loo:

@@ -116,7 +116,7 @@ def verdict_reasons(
     """The verdict's reasons as one line of text each, those that decided the level first.
 
     Reads ``verdict["details"]`` (a list of ``{grade, code, what, value, limit, cause, advice, views}``) where
-    present: each detail becomes ``what: value (limit ...); likely cause: ...; advice`` with the details of the
+    present: each detail becomes ``what: value (limit); likely cause: ...; advice`` with the details of the
     verdict's own grade first; else ``verdict["reasons"]`` (strings) as they are.
 
     Parameters
@@ -147,7 +147,7 @@ def verdict_reasons(
             if d.get("value") not in (None, ""):
                 text += f": {d['value']}"
             if d.get("limit") not in (None, ""):
-                text += f" (limit {d['limit']})"
+                text += f" ({d['limit']})"
             if d.get("views"):
                 text += f" (views {', '.join(map(str, d['views']))})"
             if d.get("cause"):
