@@ -892,7 +892,8 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
             "version": __version__,
             "command": " ".join(command) if command is not None else " ".join(sys.argv),
             "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "config": str(run.config.config_path) if run.config.config_path is not None else None,
+            "config": None if run.config.config_path is None
+            else os.path.normpath(os.path.abspath(run.config.config_path)),  # absolute, no ".."
             "inputs_sha256": inputs_digest(run.config),
         },
     }
