@@ -524,3 +524,24 @@ def test_target_poses_invert_key_reads_camera_in_target_poses(demo_copy, tmp_pat
     assert code == 0, err
     data = json.loads((tmp_path / "good" / "result.json").read_text())
     assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0
+
+
+def test_images_outside_the_config_folder_are_shown_without_dotdot(demo_copy, tmp_path, capsys):
+    """A config in a sub-folder naming ../images: result.json's image names are absolute and normalised (no ..),
+    and the summary names the images' folder once and each image relative to it."""
+    sub = demo_copy / "configs"
+    sub.mkdir()
+    text = (demo_copy / "config.yaml").read_text()
+    for name in ("images/", "intrinsics.yaml", "robot_poses.csv"):
+        text = text.replace(name, "../" + name)
+    (sub / "config.yaml").write_text(text)
+    code, out, err = _run(["calibrate", str(sub / "config.yaml"), "--out", str(tmp_path / "o"), "--no-report"],
+                          capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "o" / "result.json").read_text())
+    images = [v["image"] for v in data["views"]]
+    assert all(".." not in i and Path(i).is_absolute() for i in images), images[:2]
+    assert images[2] == str((demo_copy / "images" / "view_02.png").resolve())
+    assert ".." not in data["provenance"]["config"]
+    assert f"  images            in {(demo_copy / 'images').resolve()} (outside the config's folder" in out
+    assert "    view 2   view_02.png  not used: no detection" in out and "/../" not in out

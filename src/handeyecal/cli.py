@@ -135,6 +135,22 @@ def _summary_findings(data: dict) -> list[dict]:
     return out
 
 
+def _image_names(views: list[dict]) -> tuple[dict[int, str], str | None]:
+    """Each view's image name for the summary: as in result.json (relative to the config's folder) when the images
+    lie under it; else relative to the folder they share, which is returned too (None when not needed). The names
+    are those the findings use (:func:`handeyecal.pipeline._view_names`)."""
+    import os
+
+    from .pipeline import _view_names
+
+    raw = [v["image"] for v in views]
+    names = _view_names(raw)
+    folder = None
+    if names != raw:
+        folder = os.path.commonpath([os.path.dirname(i) for i in raw if os.path.isabs(i)])
+    return {v["index"]: n for v, n in zip(views, names, strict=True)}, folder
+
+
 def _point_label(pt: dict) -> str:
     """What an ``uncertainty.points`` entry is, in words."""
     xyz = ", ".join(f"{v:.4g}" for v in pt["point_m"])
@@ -181,7 +197,7 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
     from rich.console import Console
     from rich.markup import escape
 
-    from .export import verdict_reasons
+    from .export import verdict_details
 
     con = Console(highlight=False, soft_wrap=True)
 
@@ -195,15 +211,21 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         say(f"  description       {escape(str(data['description']))}")
     for note in data.get("notes") or []:
         say(f"  note              {escape(note)}")
+    images, folder = _image_names(data["views"])
+    if folder:
+        say(f"  images            in {escape(folder)} (outside the config's folder; names below relative to it)")
     findings = _summary_findings(data)
     codes = {f["code"] for f in findings}
     verdict = data.get("verdict")
     if verdict:
         colour = {"good": "green", "usable": "yellow", "do_not_use": "red"}.get(verdict["level"], "white")
         say(f"  verdict           [bold {colour}]{verdict['level'].upper().replace('_', ' ')}[/]")
-        reasons = verdict_reasons(verdict, skip_codes=codes)
-        for reason in reasons[:4]:
-            say(f"                    - {escape(reason)}")
+        for text, cause, advice in verdict_details(verdict, skip_codes=codes)[:4]:
+            say(f"                    - {escape(text)}")
+            if cause:
+                say(f"                      likely cause: {escape(cause)}")
+            if advice:
+                say(f"                      what to do: {escape(advice)}")
     for f in findings:
         views = f" (views {', '.join(map(str, f['views']))})" if f.get("views") else ""
         mark = "red" if f["severity"] == "error" else "yellow"
@@ -238,7 +260,7 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
     stab = val.get("stability")
     if stab:
         mv = stab["largest_move"]
-        name = next((v["image"] for v in data["views"] if v["index"] == mv["view"]), f"view {mv['view']}")
+        name = images.get(mv["view"], f"view {mv['view']}")
         say(f"  stability         one view left out moves it at most {mv['translation_mm']:.2f} mm / "
             f"{mv['rotation_deg']:.3f} deg ({mv['sigma']:.2f} sigma, without {escape(name)}); jackknife "
             f"{stab['jackknife_over_model_sigma']['translation']:.2f}x the noise model's sigma")
@@ -268,10 +290,10 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         say(f"  intrinsics        {intr['source']} ({intr['model']}{rms})")
     failed = [v for v in data["views"] if not v["used"] or v["reason"]]
     if failed:
-        say("  views not used or with warnings (view, image relative to the config's folder, why):")
+        say("  views not used or with warnings (view, image, why):")
         for v in failed:
             state = "used, warning" if v["used"] else "not used"
-            say(f"    view {v['index']:<3} {escape(v['image'])}  {state}: {escape(v['reason'])}")
+            say(f"    view {v['index']:<3} {escape(images[v['index']])}  {state}: {escape(v['reason'])}")
     if out_dir:
         shown = _shown_path(out_dir)
         say(f"  written to        {escape(str(Path(shown) / 'result.json'))} (+ exports)")

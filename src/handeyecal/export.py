@@ -53,6 +53,7 @@ __all__ = [
     "transform_yaml",
     "urdf_joint",
     "urdf_rpy",
+    "verdict_details",
     "verdict_reasons",
     "verdict_warning",
     "write_exports",
@@ -133,32 +134,47 @@ def verdict_reasons(
     -------
     list of str
     """
+    lines = []
+    for text, cause, advice in verdict_details(verdict, skip_codes=skip_codes):
+        if cause:
+            text += f"; likely cause: {cause}"
+        if advice:
+            text += f"; {advice}"
+        lines.append(text)
+    return lines[:limit] if limit is not None else lines
+
+
+def verdict_details(
+    verdict: Mapping[str, Any] | None, *, skip_codes: Collection[str] = ()
+) -> list[tuple[str, str | None, str | None]]:
+    """The verdict's reasons as ``(text, likely cause, advice)``, those of the verdict's own grade first.
+
+    ``text`` is ``what: value (limit) (views ...)`` of a ``verdict["details"]`` entry; without details (an older
+    ``result.json``), each of ``verdict["reasons"]`` with no cause or advice. ``skip_codes``: as for
+    :func:`verdict_reasons`.
+    """
     if not verdict:
         return []
     details = verdict.get("details")
-    if details:
-        level = verdict.get("level")
-        ordered = [d for d in details if d.get("grade") == level] + [d for d in details if d.get("grade") != level]
-        lines = []
-        for d in ordered:
-            if d.get("code") in skip_codes:
-                continue
-            text = str(d.get("what") or d.get("code") or "")
-            if d.get("value") not in (None, ""):
-                text += f": {d['value']}"
-            if d.get("limit") not in (None, ""):
-                text += f" ({d['limit']})"
-            if d.get("views"):
-                text += f" (views {', '.join(map(str, d['views']))})"
-            if d.get("cause"):
-                text += f"; likely cause: {d['cause']}"
-            if d.get("advice"):
-                text += f"; {d['advice']}"
-            lines.append(" ".join(text.split()))
-    else:
-        lines = [" ".join(str(r).split()) for r in verdict.get("reasons") or []
-                 if str(r).split(":", 1)[0] not in skip_codes]
-    return lines[:limit] if limit is not None else lines
+    if not details:
+        return [(" ".join(str(r).split()), None, None) for r in verdict.get("reasons") or []
+                if str(r).split(":", 1)[0] not in skip_codes]
+    level = verdict.get("level")
+    ordered = [d for d in details if d.get("grade") == level] + [d for d in details if d.get("grade") != level]
+    out = []
+    for d in ordered:
+        if d.get("code") in skip_codes:
+            continue
+        text = str(d.get("what") or d.get("code") or "")
+        if d.get("value") not in (None, ""):
+            text += f": {d['value']}"
+        if d.get("limit") not in (None, ""):
+            text += f" ({d['limit']})"
+        if d.get("views"):
+            text += f" (views {', '.join(map(str, d['views']))})"
+        clean = [" ".join(str(v).split()) if v else None for v in (d.get("cause"), d.get("advice"))]
+        out.append((" ".join(text.split()), clean[0], clean[1]))
+    return out
 
 
 def verdict_warning(verdict: Mapping[str, Any] | None, *, n_reasons: int = 3) -> str:
