@@ -467,6 +467,18 @@ def test_a_single_apriltag_without_tag_id_uses_the_one_id_seen_and_says_so(tmp_p
     assert note in err and note in out
     result = json.loads((tmp_path / "o" / "result.json").read_text())
     assert result["target"]["tag_id"] == 5 and result["notes"] == [note] and result["n_used"] >= 6
+    # a second tag in some images: the config must choose, and the error names the ids it could choose from
+    other = simulate_dataset(tmp_path / "ds6", target=TargetSpec("apriltag", marker=0.08, dictionary="tag36h11",
+                                                                 tag_id=6),
+                             n_views=3, camera=default_camera(640, 480, "none"), seed=4, n_failures=0,
+                             image=ImageModel.clean())
+    images = sorted((data.path / "images").iterdir())
+    for k, src in enumerate(sorted((other.path / "images").iterdir())):
+        shutil.copyfile(src, images[k])
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o2"), "--no-report"], capsys)
+    assert code == 2
+    assert ("target.tag_id: not given, and the images show several tag36h11 tags: 5 (in 5 images), 6 (in 3 images); "
+            "set target.tag_id") in _error_line(err)
 
 
 def test_the_inversion_fix_is_one_line_to_paste(demo_copy, tmp_path, capsys):
