@@ -271,7 +271,10 @@ def test_verdict_warning_heads_every_export_file_in_its_comment_syntax(tmp_path)
     for text in texts.values():
         assert "uncertainty of X: 3.1 mm (good below 2 mm)" in text
     # the script tells whoever runs it, on stderr, and each file still reads back as its consumer reads it
-    assert "echo 'handeyecal: WARNING: handeyecal verdict USABLE" in texts[".sh"] and ">&2" in texts[".sh"]
+    echo = next(line for line in texts[".sh"].splitlines() if line.startswith("echo "))
+    assert shlex.split(echo) == ["echo", "handeyecal: WARNING: handeyecal verdict USABLE (not good): check the "
+                                 "reasons before relying on this transform (the reasons are at the top of this "
+                                 "script)", ">&2"]
     ast.parse(texts[".launch.py"])
     ET.fromstring("<r>" + texts[".urdf"] + "</r>")
     assert yaml.safe_load(texts[".yaml"])["translation_m"] == [0.1, 0.2, 0.3]

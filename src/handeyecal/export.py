@@ -188,8 +188,8 @@ def verdict_warning(verdict: Mapping[str, Any] | None, *, n_reasons: int = 3) ->
     level = verdict["level"]
     what = ("do not put this transform on a robot" if level == "do_not_use"
             else "check the reasons before relying on this transform")
-    lines = [f"WARNING: handeyecal verdict {_LEVEL_TEXT.get(level, level.upper())}: {what} "
-             "(result.json and report.html say more). Main reasons:"]
+    lines = [f"WARNING: handeyecal verdict {_LEVEL_TEXT.get(level, level.upper())}: {what}. "
+             "Main reasons (result.json and report.html say more):"]
     lines += [f"- {r}" for r in verdict_reasons(verdict, n_reasons)]
     return "\n".join(lines)
 
@@ -253,14 +253,16 @@ def ros2_static_tf_command(
     provenance : mapping, optional
         Key-value pairs written into the header (command line, time, input hash, ...).
     warning : str
-        Lines written first, as comments (:func:`verdict_warning`); the script also prints the first to stderr.
+        Lines written first, as comments (:func:`verdict_warning`); the script also prints the verdict to stderr
+        when it runs.
     """
     T = _validated(T_parent_child, f"T_{parent}_{child}")
     parent, child = _check_frame(parent, "parent"), _check_frame(child, "child")
     args = ["ros2", "run", "tf2_ros", "static_transform_publisher", *_static_tf_args(T, parent, child)]
     lines = ["#!/bin/sh", *_header(parent, child, comment, provenance, warning=warning)]
     if warning:
-        lines.append("echo " + shlex.quote("handeyecal: " + warning.splitlines()[0]) + " >&2")
+        first = warning.splitlines()[0].split(". ")[0]
+        lines.append("echo " + shlex.quote(f"handeyecal: {first} (the reasons are at the top of this script)") + " >&2")
     lines.append("exec " + " ".join(map(shlex.quote, args)))
     return "\n".join(lines) + ' "$@"\n'
 
