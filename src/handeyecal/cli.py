@@ -1,4 +1,4 @@
-"""Command line: ``handeyecal demo | calibrate | simulate``.
+"""Command line: ``handeyecal demo | calibrate | report | simulate | config-help``.
 
 A thin layer: it parses arguments, calls library functions and maps typed errors to exit codes and one clear line
 (0 success, 2 usage or configuration error, 3 data not usable). Heavy imports happen after argument parsing so that
@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -27,7 +28,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"handeyecal {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    c = sub.add_parser("calibrate", help="calibrate from a dataset config (docs/config.md)")
+    c = sub.add_parser(
+        "calibrate", help="calibrate from a dataset config (reference: handeyecal config-help)",
+        description="Calibrate from a dataset config YAML file. The config's keys, pose file formats and units: "
+        "'handeyecal config-help' prints the reference (shipped with the package as handeyecal/data/config.md).",
+    )
     c.add_argument("config", help="dataset config YAML")
     c.add_argument("--out", required=True, help="output folder for result.json and the exports")
     c.add_argument("--json", action="store_true", help="print result.json to stdout instead of the summary")
@@ -35,6 +40,12 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=None, help="detection processes (default: one per core)")
     c.add_argument("--no-cache", action="store_true", help="detect again even where cached detections exist")
     c.add_argument("--no-report", action="store_true", help="do not write report.html")
+    c.add_argument("--force", action="store_true",
+                   help="write into --out even when the verdict is 'do not use' and --out holds a previous result "
+                   "that was not (by default that previous result is kept and the new run goes to OUT/rejected/)")
+
+    sub.add_parser("config-help", help="print the dataset config reference (every key, pose format and unit)",
+                   description="Print the dataset config reference (Markdown), shipped with the package.")
 
     r = sub.add_parser("report", help="rebuild DIR/report.html from DIR/result.json and the cached detections")
     r.add_argument("dir", help="an output folder of 'handeyecal calibrate'")
@@ -50,6 +61,13 @@ def _parser() -> argparse.ArgumentParser:
         sub.add_parser("simulate", help="render a simulated dataset with exact ground truth (images, poses, config)")
     )
     return p
+
+
+def config_reference() -> str:
+    """The dataset config reference (Markdown), as shipped in the package (``handeyecal/data/config.md``)."""
+    from importlib.resources import files
+
+    return files("handeyecal").joinpath("data", "config.md").read_text(encoding="utf-8")
 
 
 def _run_demo(args: argparse.Namespace) -> int:
@@ -81,100 +99,207 @@ def _run_demo(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"handeyecal demo: simulated {truth.setup} dataset with exact ground truth ({data_dir})")
         _print_summary(data, str(out))
+        for i, fail in sorted(truth.failures.items()):  # the views the simulator spoiled on purpose
+            view = next((v for v in data["views"] if v["index"] == i), None)
+            found = ("not used" if not view["used"] else "used anyway") if view is not None else "absent"
+            print(f"  deliberate fault  view {i} ({truth.images[i]}) was spoiled on purpose by the simulator: "
+                  f"{fail.get('detail') or fail['reason']}; the calibration: {found}")
         t_true = truth.X[:3, 3]
         print(f"  ground truth      {t_true[0]: .5f} {t_true[1]: .5f} {t_true[2]: .5f}  ({truth.X_name}, metres)")
         print(f"  error vs truth    rotation {err['rotation_deg']:.4f} deg, translation {err['translation_mm']:.3f} mm")
     return EXIT_OK
 
 
+def _shown_path(path: str | Path) -> str:
+    """A path for the terminal: relative to the working folder when under it, else absolute; normalised (no
+    ``..``) either way, and never shortened."""
+    import os
+
+    plain = os.path.normpath(os.path.abspath(path))
+    rel = os.path.relpath(plain)
+    return plain if rel == ".." or rel.startswith(".." + os.sep) else rel
+
+
+def _summary_findings(data: dict) -> list[dict]:
+    """The errors and warnings of the checks, the leave-one-out validation, the agreement and the stability
+    report, each once (the same code and message from two sources is one finding)."""
+    val = data.get("validation") or {}
+    seen: set[tuple[str, str]] = set()
+    out = []
+    for src in (data.get("checks") or {}, val.get("loo") or {}, val.get("agreement") or {}, val.get("stability") or {}):
+        for f in src.get("findings", []):
+            key = (f["code"], " ".join(f["message"].split()))
+            if f["severity"] in ("error", "warning") and key not in seen:
+                seen.add(key)
+                out.append(f)
+    return out
+
+
+def _image_names(views: list[dict]) -> tuple[dict[int, str], str | None]:
+    """Each view's image name for the summary: as in result.json (relative to the config's folder) when the images
+    lie under it; else relative to the folder they share, which is returned too (None when not needed). The names
+    are those the findings use (:func:`handeyecal.pipeline._view_names`)."""
+    import os
+
+    from .pipeline import _view_names
+
+    raw = [v["image"] for v in views]
+    names = _view_names(raw)
+    folder = None
+    if names != raw:
+        folder = os.path.commonpath([os.path.dirname(i) for i in raw if os.path.isabs(i)])
+    return {v["index"]: n for v, n in zip(views, names, strict=True)}, folder
+
+
+def _point_label(pt: dict) -> str:
+    """What an ``uncertainty.points`` entry is, in words."""
+    xyz = ", ".join(f"{v:.4g}" for v in pt["point_m"])
+    frame = pt["given_frame"]
+    what = pt.get("what")
+    return f"({xyz}) m in {frame}" + (f" ({what})" if what else "")
+
+
+def _pasteable_fixes(data: dict) -> tuple[str | None, list[str]]:
+    """The config lines that apply the inversion check's correction (``checks.figures.inversion.corrected``), each
+    a whole line to paste over the config's own: the config's ``robot_poses`` / ``target_poses`` block in flow
+    style with ``invert`` toggled, and ``setup`` when the check found the other one. Returns the config file and
+    the lines (none when the check corrected nothing, or the config cannot be read)."""
+    import yaml
+
+    corr = (((data.get("checks") or {}).get("figures") or {}).get("inversion") or {}).get("corrected") or {}
+    path = (data.get("provenance") or {}).get("config")
+    if not corr or not path:
+        return None, []
+    try:
+        raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return path, []
+    if not isinstance(raw, dict):
+        return path, []
+    lines = []
+    for key, flag in (("robot_poses", "invert_robot"), ("target_poses", "invert_target")):
+        if corr.get(flag) and isinstance(raw.get(key), dict):
+            block = {**raw[key], "invert": not raw[key].get("invert", False)}
+            lines.append(f"{key}: " + yaml.safe_dump(block, default_flow_style=True, width=1 << 20,
+                                                     sort_keys=False).strip())
+    if corr.get("setup") and corr["setup"] != raw.get("setup"):
+        lines.append(f"setup: {corr['setup']}")
+    return path, lines
+
+
 def _print_summary(data: dict, out_dir: str | None = None) -> None:
-    """Compact human summary of a result.json dictionary (rich tables on a terminal, plain text otherwise)."""
-    from pathlib import Path
+    """Human summary of a result.json dictionary on stdout.
 
+    Plain lines, never wrapped or cut at the console's width (``soft_wrap``: a piped run is not hard-wrapped at 80
+    columns, and no file name is shortened); colour on a terminal only. Each finding is printed once: the
+    verdict's reasons that restate a finding are shown with the finding, with its advice.
+    """
     from rich.console import Console
-    from rich.table import Table
+    from rich.markup import escape
 
-    con = Console(highlight=False)
+    from .export import verdict_details
+
+    con = Console(highlight=False, soft_wrap=True)
+
+    def say(text: str) -> None:
+        con.print(text, soft_wrap=True)
+
     he = data["hand_eye"]
-    con.print(f"[bold]{he['name']}[/bold] ({data['setup']}, method {data['method']}, "
-              f"{data['n_used']} of {data['n_views']} views used)")
+    say(f"[bold]{he['name']}[/bold] ({data['setup']}, method {data['method']}, "
+        f"{data['n_used']} of {data['n_views']} views used)")
+    if data.get("description"):
+        say(f"  description       {escape(str(data['description']))}")
+    for note in data.get("notes") or []:
+        say(f"  note              {escape(note)}")
+    images, folder = _image_names(data["views"])
+    if folder:
+        say(f"  images            in {escape(folder)} (outside the config's folder; names below relative to it)")
+    findings = _summary_findings(data)
+    codes = {f["code"] for f in findings}
     verdict = data.get("verdict")
     if verdict:
         colour = {"good": "green", "usable": "yellow", "do_not_use": "red"}.get(verdict["level"], "white")
-        con.print(f"  verdict           [bold {colour}]{verdict['level'].upper().replace('_', ' ')}[/]")
-        for reason in verdict.get("reasons", [])[:3]:
-            con.print(f"                    - {reason}")
-    findings = [f for f in (data.get("checks") or {}).get("findings", []) if f["severity"] in ("error", "warning")]
-    val = data.get("validation") or {}
-    for src in (val.get("loo") or {}, val.get("agreement") or {}, val.get("stability") or {}):
-        findings += [f for f in src.get("findings", []) if f["severity"] in ("error", "warning")]
+        say(f"  verdict           [bold {colour}]{verdict['level'].upper().replace('_', ' ')}[/]")
+        for text, cause, advice in verdict_details(verdict, skip_codes=codes)[:4]:
+            say(f"                    - {escape(text)}")
+            if cause:
+                say(f"                      likely cause: {escape(cause)}")
+            if advice:
+                say(f"                      what to do: {escape(advice)}")
     for f in findings:
         views = f" (views {', '.join(map(str, f['views']))})" if f.get("views") else ""
-        con.print(f"  [yellow]! {f['code']}{views}[/]: {f['message']} -> {f['advice']}")
+        mark = "red" if f["severity"] == "error" else "yellow"
+        say(f"  [{mark}]! {f['code']}{views}[/]: {escape(f['message'])} -> {escape(f['advice'])}")
+    config, fixes = _pasteable_fixes(data)
+    if fixes:
+        say(f"  fix               in {escape(_shown_path(config))}, replace the line{'s' if len(fixes) > 1 else ''} "
+            "of the same key with:")
+        for line in fixes:
+            say(f"                    {escape(line)}")
     t = he["translation_m"]
     q = he["quaternion_wxyz"]
-    con.print(f"  translation \\[m]   {t[0]: .5f} {t[1]: .5f} {t[2]: .5f}")
-    con.print(f"  quaternion wxyz   {q[0]: .6f} {q[1]: .6f} {q[2]: .6f} {q[3]: .6f}")
+    say(f"  translation \\[m]   {t[0]: .5f} {t[1]: .5f} {t[2]: .5f}")
+    say(f"  quaternion        wxyz {q[0]: .6f} {q[1]: .6f} {q[2]: .6f} {q[3]: .6f};  "
+        f"xyzw (ROS) {q[1]: .6f} {q[2]: .6f} {q[3]: .6f} {q[0]: .6f}")
     r = data["residuals"]
-    con.print(
-        f"  residuals (RMS)   rotation {r['rms_rotation_deg']:.3f} deg, translation {r['rms_translation_mm']:.2f} mm"
-    )
-    loo = ((data.get("validation") or {}).get("loo") or {}).get("summary")
+    if r.get("rms_rotation_deg") is not None:
+        over = f" (over the {r['n_views']} used views)" if r.get("n_views") is not None else ""
+        say(f"  residuals (RMS)   rotation {r['rms_rotation_deg']:.3f} deg, "
+            f"translation {r['rms_translation_mm']:.2f} mm{over}")
+    val = data.get("validation") or {}
+    loo = (val.get("loo") or {}).get("summary")
     if loo:
-        con.print(f"  held-out views    median {loo['median_center_mm']:.2f} mm, {loo['median_rotation_deg']:.3f} deg "
-                  "(leave-one-view-out prediction error)")
+        say(f"  held-out views    median {loo['median_center_mm']:.2f} mm, {loo['median_rotation_deg']:.3f} deg "
+            "(leave-one-view-out prediction error)")
     unc = (data.get("uncertainty") or {}).get(he["name"])
     if unc:
         st, sr = unc["sigma_translation_mm"], unc["sigma_rotation_deg"]
         src = (data.get("uncertainty") or {}).get("source", "noise model")
-        con.print(f"  1-sigma           rotation {sr[0]:.3f} {sr[1]:.3f} {sr[2]:.3f} deg, "
-                  f"translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (per axis; {src})")
+        say(f"  1-sigma           rotation {sr[0]:.3f} {sr[1]:.3f} {sr[2]:.3f} deg, "
+            f"translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (per axis; {src})")
     stab = val.get("stability")
     if stab:
         mv = stab["largest_move"]
-        name = next((v["image"] for v in data["views"] if v["index"] == mv["view"]), f"view {mv['view']}")
-        con.print(f"  stability         one view left out moves it at most {mv['translation_mm']:.2f} mm / "
-                  f"{mv['rotation_deg']:.3f} deg ({mv['sigma']:.2f} sigma, without {name}); jackknife "
-                  f"{stab['jackknife_over_model_sigma']['translation']:.2f}x the noise model's sigma")
+        name = images.get(mv["view"], f"view {mv['view']}")
+        say(f"  stability         one view left out moves it at most {mv['translation_mm']:.2f} mm / "
+            f"{mv['rotation_deg']:.3f} deg ({mv['sigma']:.2f} sigma, without {escape(name)}); jackknife "
+            f"{stab['jackknife_over_model_sigma']['translation']:.2f}x the noise model's sigma")
     for pt in (data.get("uncertainty") or {}).get("points", []):
-        xyz = " ".join(f"{v:g}" for v in pt["point_m"])
-        con.print(f"  point error       ({xyz}) m in {pt['given_frame']}: {pt['sigma_radial_mm']:.2f} mm RMS, "
-                  f"{pt['radius95_mm']:.2f} mm at 95% (in {pt['error_frame']})")
+        say(f"  point error       {pt['sigma_radial_mm']:.2f} mm RMS, {pt['radius95_mm']:.2f} mm at 95%: the "
+            f"position error in {pt['error_frame']} of a point at {_point_label(pt)}, from the uncertainty of "
+            f"{he['name']}")
     size = (data.get("refinement") or {}).get("target") or {}
     if size.get("estimated") and size.get("measured_size_mm") is not None:
-        con.print(f"  target size       measured {size['measured_size_mm']:.3f} +- "
-                  f"{size['measured_size_sigma_mm']:.3f} mm (configured {size['configured_size_mm']:.3f} mm; "
-                  f"refine.target_scale: {size['mode']})")
+        say(f"  target size       measured {size['measured_size_mm']:.3f} +- "
+            f"{size['measured_size_sigma_mm']:.3f} mm (configured {size['configured_size_mm']:.3f} mm; "
+            f"refine.target_scale: {size['mode']})")
     kin = (data.get("refinement") or {}).get("kinematics")
     if kin:
         parts = [f"j{j} {kin['joint_offsets_deg'][j - 1]:+.3f}+-{kin['joint_offsets_sigma_deg'][j - 1]:.3f}"
                  for j in kin["joints_estimated"]]
-        con.print(f"  joint offsets     {', '.join(parts)} deg ({kin['model']}; estimated from the joint angles)")
+        say(f"  joint offsets     {', '.join(parts)} deg ({kin['model']}; estimated from the joint angles)")
         if kin.get("kinematic_model") == "dh":
             links = [p for p in kin["parameters"] if not p["name"].endswith(".offset")]
             big = sorted(links, key=lambda p: -abs(p["estimate"]) / p["sigma"])[:3]
-            con.print(f"  DH parameters     {len(kin['parameters'])} estimated, {len(kin['held'])} held (absorbed by "
-                      f"X and Y or redundant), {kin['n_determined']} combinations determined by the data; largest: "
-                      + ", ".join(f"{p['name']} {p['estimate']:+.3f}+-{p['sigma']:.3f} {p['unit']}" for p in big))
+            say(f"  DH parameters     {len(kin['parameters'])} estimated, {len(kin['held'])} held (absorbed by "
+                f"X and Y or redundant), {kin['n_determined']} combinations determined by the data; largest: "
+                + ", ".join(f"{p['name']} {p['estimate']:+.3f}+-{p['sigma']:.3f} {p['unit']}" for p in big))
     intr = data.get("intrinsics")
     if intr:
         rms = f", RMS {intr['rms_px']:.3f} px" if intr.get("rms_px") is not None else ""
-        con.print(f"  intrinsics        {intr['source']} ({intr['model']}{rms})")
+        say(f"  intrinsics        {intr['source']} ({intr['model']}{rms})")
     failed = [v for v in data["views"] if not v["used"] or v["reason"]]
     if failed:
-        tab = Table(title="views not used or with warnings", show_edge=False)
-        tab.add_column("view")
-        tab.add_column("image")
-        tab.add_column("used")
-        tab.add_column("reason")
+        say("  views not used or with warnings (view, image, why):")
         for v in failed:
-            tab.add_row(str(v["index"]), v["image"], "yes" if v["used"] else "no", v["reason"])
-        con.print(tab)
+            state = "used, warning" if v["used"] else "not used"
+            say(f"    view {v['index']:<3} {escape(images[v['index']])}  {state}: {escape(v['reason'])}")
     if out_dir:
-        con.print(f"  written to        {out_dir}/result.json (+ exports)")
+        shown = _shown_path(out_dir)
+        say(f"  written to        {escape(str(Path(shown) / 'result.json'))} (+ exports)")
         report = Path(out_dir) / "report.html"
         if report.is_file():
-            con.print(f"  report            {report}")
+            say(f"  report            {escape(_shown_path(report))}")
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
@@ -192,11 +317,16 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         progress=not (args.quiet or args.json),
         workers=args.workers,
     )
-    data = write_outputs(run, out, command=["handeyecal", *args.argv], report=not args.no_report)
+    data = write_outputs(run, out, command=["handeyecal", *args.argv], report=not args.no_report, force=args.force)
+    written = data["provenance"]["output_dir"]
     if args.json:
         print(json.dumps(data, indent=2))
     elif not args.quiet:
-        _print_summary(data, str(out))
+        _print_summary(data, written)
+    kept = data["provenance"].get("previous_result_kept")
+    if kept:
+        print(f"handeyecal: verdict DO NOT USE: the previous result {kept} and its exports are kept; this run is "
+              f"in {written}/ (--force replaces the previous one)", file=sys.stderr)
     # The result is written either way (the report says why); the exit code tells scripts not to use it.
     return EXIT_DATA if (data.get("verdict") or {}).get("level") == "do_not_use" else EXIT_OK
 
@@ -218,6 +348,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             path = build_report(args.dir)
             print(f"report: {path}")
+            return EXIT_OK
+        if args.command == "config-help":
+            sys.stdout.write(config_reference())
             return EXIT_OK
         if args.command == "simulate":
             from .simulate.dataset import run_simulate
