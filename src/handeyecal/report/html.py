@@ -222,6 +222,113 @@ def _level_text(status: str) -> str:
     return status.replace("_", " ").upper()
 
 
+#: What each verdict level tells the reader to do, shown next to it at the top of the page.
+_LEVEL_MEANING = {
+    "good": "within the good limits below: fit to put on the robot",
+    "usable": "usable with care: read the reasons below before you put it on the robot",
+    "do_not_use": "do not put this transform on a robot: read the reasons below",
+}
+
+
+def _verdict_level(result: Mapping[str, Any]) -> str | None:
+    """The verdict's level (``good``, ``usable``, ``do_not_use`` or another string), or None without a verdict."""
+    head = _verdict_head(result.get("verdict"))
+    return None if head is None else head[0]
+
+
+def _verdict_reasons(verdict: Any) -> list[dict[str, Any]]:
+    """The verdict's reasons as dicts with ``grade, code, what, value, limit, cause, advice, views``.
+
+    ``verdict["details"]`` (one dict per reason, same order as ``reasons``) when present; a result.json written
+    before ``details`` existed gives each reason as ``what`` only, graded as the verdict itself.
+    """
+    head = _verdict_head(verdict)
+    if head is None:
+        return []
+    _, texts, advice = head
+    details = verdict.get("details") if isinstance(verdict, Mapping) else None
+    if isinstance(details, Sequence) and not isinstance(details, str) and details:
+        out = []
+        for d in details:
+            if not isinstance(d, Mapping):
+                continue
+            views = d.get("views") or []
+            out.append({
+                "grade": str(d.get("grade") or "info"), "code": d.get("code"), "what": str(d.get("what") or ""),
+                "value": d.get("value"), "limit": d.get("limit"), "cause": d.get("cause"),
+                "advice": d.get("advice"), "views": [int(v) for v in views if isinstance(v, (int, np.integer))],
+            })
+        return out
+    out = [{"grade": "", "code": None, "what": t, "value": None, "limit": None, "cause": None, "advice": None,
+            "views": []} for t in texts]
+    if advice and out:
+        out[-1]["advice"] = advice
+    return out
+
+
+def _view_links(views: Iterable[int]) -> str:
+    return ", ".join(f'<a href="#view-{int(v)}">view {int(v)}</a>' for v in views)
+
+
+def _verdict_top(result: Mapping[str, Any]) -> str:
+    """The verdict banner: level, what it means, and each reason with its value, limit, likely cause and advice."""
+    verdict = result.get("verdict")
+    head = _verdict_head(verdict)
+    parts = ['<section id="verdict"><h2>Verdict</h2>']
+    if head is None:
+        has_diag = any(result.get(k) is not None for k in ("checks", "validation"))
+        parts.append(
+            '<p class="muted" id="no-verdict">No verdict in result.json'
+            + ("" if has_diag else " (no verdict, checks or validation: no diagnostics in result.json)")
+            + ": judge the result from the residuals, the reprojection of the predicted corners and the views below."
+            "</p></section>"
+        )
+        return "\n".join(parts)
+    status = head[0]
+    cls = _severity_class(status)
+    items = []
+    for r in _verdict_reasons(verdict):
+        g = _severity_class(r["grade"])
+        rows = []
+        if r["value"] is not None:
+            rows.append(f"<div><span class='k'>value</span> {_e(r['value'])}</div>")
+        if r["limit"] is not None:
+            rows.append(f"<div><span class='k'>limit</span> {_e(r['limit'])}</div>")
+        if r["cause"]:
+            rows.append(f"<div><span class='k'>likely cause</span> {_e(r['cause'])}</div>")
+        if r["advice"]:
+            rows.append(f"<div class='advice'><span class='k'>what to do</span> {_e(r['advice'])}</div>")
+        if r["views"]:
+            rows.append(f"<div><span class='k'>views</span> {_view_links(r['views'])}</div>")
+        grade = str(r["grade"]).replace("_", " ")
+        badge = f'<span class="badge {g}">{_e(grade)}</span> ' if grade else ""
+        items.append(
+            f'<li class="reason {g}">{badge}<b>{_e(r["what"])}</b>'
+            f"{''.join(rows)}</li>"
+        )
+    meaning = _LEVEL_MEANING.get(status, "")
+    parts.append(
+        f'<div class="banner {cls}" id="verdict-banner"><span class="status">{_e(_level_text(status))}</span> '
+        f"{_e(meaning)}" + (f'<ul class="reasons">{"".join(items)}</ul>' if items else "") + "</div>"
+    )
+    parts.append("</section>")
+    return "\n".join(parts)
+
+
+def _not_good_warning(result: Mapping[str, Any]) -> str:
+    """A warning to show above the copy-paste blocks when the verdict is not ``good`` ("" when it is)."""
+    level = _verdict_level(result)
+    if level is None or level == "good":
+        return ""
+    cls = _severity_class(level)
+    return (
+        f'<div class="banner {cls} export-warning" role="alert"><span class="status">Verdict: '
+        f"{_e(_level_text(level))}</span> {_e(_LEVEL_MEANING.get(level, ''))} "
+        '(<a href="#verdict">the reasons</a>). The blocks below are the transform as estimated, not a '
+        "recommendation to use it.</div>"
+    )
+
+
 def _loo_per_view(result: Mapping[str, Any]) -> dict[int, dict[str, float | None]]:
     """Leave-one-out figures by view index from ``validation.loo`` (arrays over the used views, or over all)."""
     val = result.get("validation")
@@ -306,7 +413,7 @@ def _transform_rows(T: np.ndarray, sig_r: list[float] | None, sig_t: list[float]
         ("rpy [deg]", "roll pitch yaw, same convention", _vec(np.rad2deg(rpy), 4)),
     ]
     body = "".join(f"<tr><th>{a}</th><td class='conv'>{b}</td><td class='num'>{c}</td></tr>" for a, b, c in rows)
-    return f'<table class="repr">{body}</table>'
+    return f'<div class="scroll"><table class="repr">{body}</table></div>'
 
 
 def _result_section(result: Mapping[str, Any]) -> str:
@@ -339,6 +446,7 @@ def _result_section(result: Mapping[str, Any]) -> str:
         f'<div><h3>4×4 matrix (translation in metres)</h3>{_matrix_table(T)}</div>',
         f"<div><h3>Every export form</h3>{_transform_rows(T, sig_r, sig_t)}</div>",
         "</div>",
+        _not_good_warning(result),
         '<h3>ROS 2 static transform</h3>',
         f'<pre class="code" id="ros2-cmd">{_e(cmd)}</pre>',
         "<h3>URDF joint</h3>",
@@ -378,13 +486,35 @@ def _uncertainty_block(unc: Any, x_name: str, y_name: str) -> str:
     parts = ['<h3>Uncertainty (one sigma)</h3>']
     if rows:
         parts.append(
-            '<table class="grid compact"><thead><tr><th>transform</th><th>rotation about parent x y z [deg]</th>'
-            "<th>child origin along parent x y z [mm]</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table>"
+            '<div class="scroll"><table class="grid compact"><thead><tr><th>transform</th><th>rotation about parent '
+            "x y z [deg]</th><th>child origin along parent x y z [mm]</th></tr></thead><tbody>" + "".join(rows)
+            + "</tbody></table></div>"
+        )
+    how = []
+    if unc.get("source"):
+        how.append(f"from the {_e(unc['source'])}")
+    if unc.get("model_error_factor") is not None:
+        dof = f" ({_e(unc['model_error_dof'])} degrees of freedom)" if unc.get("model_error_dof") is not None else ""
+        how.append(f"variance scaled by {_num(unc['model_error_factor'], 3, fixed=False)} for the model error the "
+                   f"views show{dof}")
+    if how:
+        parts.append(f'<p class="small">{"; ".join(how)}.</p>')
+    points = [p for p in unc.get("points") or [] if isinstance(p, Mapping)]
+    if points:
+        prow = "".join(
+            f"<tr><td class='num'>{_vec(p.get('point_m') or [], 4)}</td><td>{_e(p.get('given_frame'))}</td>"
+            f"<td>{_e(p.get('error_frame'))}</td><td class='num'>{_vec(p.get('sigma_mm') or [], 3)}</td>"
+            f"<td class='num'>{_num(p.get('sigma_radial_mm'), 3)}</td><td class='num'>{_num(p.get('radius95_mm'), 3)}"
+            "</td></tr>"
+            for p in points
+        )
+        parts.append(
+            "<h3>Predicted position error of a point</h3>"
+            '<div class="scroll"><table class="grid compact"><thead><tr><th>point [m]</th><th>given in</th>'
+            "<th>error in</th><th>one sigma x y z [mm]</th><th>radial one sigma [mm]</th><th>95 % radius [mm]</th>"
+            f"</tr></thead><tbody>{prow}</tbody></table></div>"
         )
     cov = unc.get("cov")
-    rest = {k: v for k, v in unc.items() if k not in (x_name, y_name, "cov", "setup")}
-    if rest:
-        parts.append(_generic_table(rest))
     if cov is not None:
         C = np.asarray(cov, dtype=float)
         if C.ndim == 2 and C.shape[0] >= 6 and C.shape[0] == C.shape[1]:
@@ -399,90 +529,177 @@ def _uncertainty_block(unc: Any, x_name: str, y_name: str) -> str:
             parts.append(
                 f"<details><summary>6×6 covariance of {_e(x_name)} (tangent xi = (ω [rad], v [m]), left "
                 "perturbation; rad², rad·m, m²)</summary>"
-                f'<table class="grid small"><thead><tr><th></th>{head}</tr></thead><tbody>{body}</tbody></table>'
-                "</details>"
+                f'<div class="scroll"><table class="grid small"><thead><tr><th></th>{head}</tr></thead><tbody>{body}'
+                "</tbody></table></div></details>"
             )
     return "\n".join(parts)
 
 
-_LOO_PER_VIEW = ("translation_mm", "center_mm", "rotation_deg", "reprojection_rms_px", "findings")
-_SKIP = {
-    "loo": _LOO_PER_VIEW,
-    "consistency": ("rotation_deviation_deg", "translation_deviation_mm"),
-    "agreement": ("X_by_method", "findings"),
-    "stability": ("move_sigma", "views", "findings"),
-}
+#: Finding codes of each check (``checks.figures`` or ``validation`` block): they decide its pass / warn / fail mark.
+_CHECK_CODES = {
+    "inversion": ("inverted_robot_poses", "inverted_target_poses", "inverted_robot_and_target_poses",
+                  "swapped_setup", "negative_target_depth"),
+    "scale": ("scale_mismatch",),
+    "pairs": ("pair_inconsistency",),
+    "degeneracy": ("too_few_views", "insufficient_rotation", "degenerate_axis", "weak_axis_spread",
+                   "small_rotations"),
+    "distortion": ("distortion_mismatch",),
+    "time_skew": ("time_skew",),
+    "loo": ("loo_outlier", "loo_fold_failed"),
+    "consistency": (),
+    "agreement": ("solver_disagreement",),
+    "stability": ("rests_on_one_view", "model_error"),
+}  # fmt: skip
+_MARK = {"ok": "✓ pass", "warn": "! warn", "bad": "✗ fail", "info": "i info"}
 
 
-def _verdict_section(result: Mapping[str, Any], findings: list[dict[str, Any]]) -> str:
-    head = _verdict_head(result.get("verdict"))
-    parts = ['<section id="verdict"><h2>Verdict and warnings</h2>']
-    has_diag = head is not None or any(result.get(k) is not None for k in ("checks", "validation"))
+def _f(x: Any, digits: int = 3) -> str:
+    """A number to ``digits`` significant digits (plain text, escaped later), "?" when absent."""
+    return "?" if x is None else _num(x, digits, fixed=False)
+
+
+def _check_rows(result: Mapping[str, Any]) -> list[tuple[str, str, str, str, tuple[str, ...]]]:
+    """(key, check, value, limit, codes) of every check result.json holds, in the order they ran.
+
+    The limits are the rules of :mod:`handeyecal.diagnose` (its constants, or the thresholds the check wrote).
+    """
+    from ..diagnose import checks as ck
+    from ..diagnose import validation as va
+
+    checks = result.get("checks")
+    fig = checks.get("figures") if isinstance(checks, Mapping) else None
+    fig = fig if isinstance(fig, Mapping) else {}
+    val = result.get("validation")
+    val = val if isinstance(val, Mapping) else {}
+    rows: list[tuple[str, str, str, str, tuple[str, ...]]] = []
+    inv = fig.get("inversion")
+    if isinstance(inv, Mapping) and isinstance(inv.get("given"), Mapping):
+        alt = [(k, b) for k, b in inv.items() if k.endswith("inverted") and isinstance(b, Mapping)]
+        value = f"rotation RMS {_f(inv['given'].get('rms_rotation_deg'))} deg as given" + "".join(
+            f"; {_f(b.get('rms_rotation_deg'))} deg with the {k.replace('_', ' ')}" for k, b in alt)
+        rows.append(("inversion", "pose conventions (inverted or swapped poses)", value,
+                     f"an alternative fits {_f(ck.INVERSION_RATIO, 2)}x better and below "
+                     f"{_f(ck.INVERSION_PLAUSIBLE_DEG, 2)} deg: the poses are given the other way",
+                     _CHECK_CODES["inversion"]))
+    sc = fig.get("scale")
+    if isinstance(sc, Mapping) and sc.get("ratio") is not None:
+        se = f" ± {_f(sc.get('ratio_se'), 2)}" if sc.get("ratio_se") is not None else ""
+        implied = (f" (implied target size {_f(sc['implied_square_mm'], 4)} mm)"
+                   if sc.get("implied_square_mm") is not None else "")
+        rows.append(("scale", "target size (camera motion / robot motion)",
+                     f"ratio {_f(sc['ratio'], 4)}{se}{implied}",
+                     f"pass within {_f(100 * ck.SCALE_TOLERANCE, 2)} % of 1, warn up to and fail beyond "
+                     f"{_f(100 * ck.SCALE_ERROR, 2)} %",
+                     _CHECK_CODES["scale"]))
+    pr = fig.get("pairs")
+    if isinstance(pr, Mapping) and pr.get("n_pairs") is not None:
+        rows.append(("pairs", "pairs of views consistent (rotation angle, screw pitch)",
+                     f"{_e(pr.get('n_inconsistent_pairs', 0))} of {_e(pr['n_pairs'])} pairs inconsistent",
+                     f"each pair within {_f(pr.get('k_sigma', ck.K_SIGMA), 2)} robust sigmas: "
+                     f"{_f(pr.get('threshold_angle_deg'))} deg, {_f(pr.get('threshold_pitch_mm_median'))} mm (median)",
+                     _CHECK_CODES["pairs"]))
+    dg = fig.get("degeneracy")
+    if isinstance(dg, Mapping) and dg.get("axis_spread_deg") is not None:
+        rows.append(("degeneracy", "motion diversity (rotation axes and angles)",
+                     f"axis spread {_f(dg['axis_spread_deg'])} deg, median rotation "
+                     f"{_f(dg.get('median_informative_rotation_deg', dg.get('median_rotation_deg')))} deg over "
+                     f"{_e(dg.get('n_informative', '?'))} of {_e(dg.get('n_motions', '?'))} motions",
+                     f"axis spread and median rotation at least {_f(ck.WEAK_AXIS_SPREAD_DEG, 2)} deg and "
+                     f"{_f(ck.WEAK_ROTATION_DEG, 2)} deg", _CHECK_CODES["degeneracy"]))
+    ds = fig.get("distortion")
+    if isinstance(ds, Mapping) and ds.get("shift_rms_px") is not None:
+        from ..diagnose.intrinsics import DISTORTION_ALPHA, DISTORTION_MIN_SHIFT_PX
+
+        rows.append(("distortion", "lens distortion the intrinsics lack",
+                     f"a fitted k1 moves the corners {_f(ds['shift_rms_px'])} px RMS (p = {_f(ds.get('p_value'), 2)})",
+                     f"flagged when p < {_f(DISTORTION_ALPHA, 2)} and the shift is at least "
+                     f"{_f(DISTORTION_MIN_SHIFT_PX, 2)} px", _CHECK_CODES["distortion"]))
+    ts = fig.get("time_skew")
+    if isinstance(ts, Mapping):
+        rows.append(("time_skew", "time skew between camera and robot", "see the warnings" , f"below "
+                     f"{_f(ck.MAX_SKEW_S, 2)} s", _CHECK_CODES["time_skew"]))
+    loo = val.get("loo")
+    summ = loo.get("summary") if isinstance(loo, Mapping) else None
+    if isinstance(summ, Mapping):
+        rows.append(("loo", "leave-one-view-out prediction (each view predicted by a fit without it)",
+                     f"median {_f(summ.get('median_center_mm'))} mm and {_f(summ.get('median_rotation_deg'))} deg, "
+                     f"worst {_f(summ.get('max_center_mm'))} mm and {_f(summ.get('max_rotation_deg'))} deg",
+                     "no view predicted much worse than the others (docs/config.md states the rule); the median is "
+                     "quoted in the verdict", _CHECK_CODES["loo"]))
+    cons = val.get("consistency")
+    if isinstance(cons, Mapping) and cons.get("std_rotation_deg") is not None:
+        rows.append(("consistency", f"spread of {_e(cons.get('name', 'the fixed transform'))} over the views",
+                     f"RMS {_f(cons.get('std_translation_mm'))} mm and {_f(cons.get('std_rotation_deg'))} deg, "
+                     f"worst {_f(cons.get('max_translation_mm'))} mm and {_f(cons.get('max_rotation_deg'))} deg",
+                     "none: evidence quoted in the verdict", ()))
+    ag = val.get("agreement")
+    if isinstance(ag, Mapping) and ag.get("spread_rotation_deg") is not None:
+        rows.append(("agreement", f"closed-form solvers agree ({len(ag.get('methods') or [])} solvers)",
+                     f"largest difference {_f(ag['spread_rotation_deg'])} deg and "
+                     f"{_f(ag.get('spread_translation_mm'))} mm",
+                     f"below {_f(ag.get('allowed_rotation_deg'))} deg and {_f(ag.get('allowed_translation_mm'))} mm "
+                     "(from the uncertainty)", _CHECK_CODES["agreement"]))
+    st = val.get("stability")
+    if isinstance(st, Mapping) and isinstance(st.get("largest_share"), Mapping):
+        ls = st["largest_share"]
+        jk = st.get("jackknife_over_model_sigma") or {}
+        rows.append(("stability", "no single view carries the result (jackknife)",
+                     f"view {_e(ls.get('view'))} carries {_num(100 * float(ls.get('share', 0)), 0)} % of the "
+                     f"variance; the views move the result {_f(jk.get('translation'))}x (translation) and "
+                     f"{_f(jk.get('rotation'))}x (rotation) its noise-model sigma",
+                     f"no view above {_num(100 * va.REST_SHARE, 0)} % while the spread is over "
+                     f"{_f(va.REST_FACTOR, 2)}x the noise model's", _CHECK_CODES["stability"]))
+    return rows
+
+
+def _checks_table(result: Mapping[str, Any], findings: list[dict[str, Any]]) -> str:
+    """Each check with its value, its limit and a pass / warn / fail mark (the worst of its findings)."""
+    rows = []
+    for _key, name, value, limit, codes in _check_rows(result):
+        mine = [f for f in findings if f["code"] in codes]
+        cls = min((_severity_class(f["severity"]) for f in mine), key=_SEVERITY_ORDER.__getitem__, default="ok")
+        link = "".join(f' <a href="#finding-{findings.index(f)}">{_e(f["code"])}</a>' for f in mine)
+        rows.append(
+            f'<tr class="{cls}"><td>{_e(name)}</td><td>{value}</td><td>{_e(limit)}</td>'
+            f'<td class="mark"><span class="badge {cls}">{_MARK[cls]}</span>{link}</td></tr>'
+        )
+    if not rows:
+        return ""
+    return (
+        '<div class="scroll"><table class="grid checks" id="checks-table"><thead><tr><th>check</th><th>value</th>'
+        "<th>limit</th><th>result</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table></div>"
+    )
+
+
+def _checks_section(result: Mapping[str, Any], findings: list[dict[str, Any]]) -> str:
+    """The warnings with their advice, then every check as a table."""
+    parts = ['<section id="checks"><h2>Checks and warnings</h2>']
+    has_diag = any(result.get(k) is not None for k in ("verdict", "checks", "validation"))
     if not has_diag:
-        parts.append(
-            '<p class="muted">No diagnostics in result.json (no verdict, checks or validation): judge the result '
-            "from the residuals, the reprojection of the predicted corners and the views below.</p></section>"
-        )
+        parts.append('<p class="muted">No diagnostics in result.json (no verdict, checks or validation).</p>'
+                     "</section>")
         return "\n".join(parts)
-    if head is not None:
-        status, texts, advice = head
-        cls = _severity_class(status)
-        first = _e(texts[0]) if texts else ""
-        more = "".join(f"<li>{_e(t)}</li>" for t in texts[1:])
-        parts.append(
-            f'<div class="banner {cls}" id="verdict-banner"><span class="status">{_e(_level_text(status))}</span> '
-            f"{first}{'<ul class=reasons>' + more + '</ul>' if more else ''}"
-            f"{'<div class=advice>' + _e(advice) + '</div>' if advice else ''}</div>"
-        )
     if findings:
         rows = []
-        for f in findings:
+        for k, f in enumerate(findings):
             cls = _severity_class(f["severity"])
             value = "" if f["value"] is None else f"{_generic_value(f['value'])} {_e(f['unit'])}"
-            views = ", ".join(str(v) for v in f["views"])
             rows.append(
-                f'<tr class="{cls}"><td><span class="badge {cls}">{_e(f["severity"])}</span></td>'
+                f'<tr class="{cls}" id="finding-{k}"><td><span class="badge {cls}">{_e(f["severity"])}</span></td>'
                 f"<td><code>{_e(f['code'])}</code></td><td>{_e(f['message'])}"
                 f"{'<div class=advice>→ ' + _e(f['advice']) + '</div>' if f['advice'] else ''}</td>"
-                f"<td class='num'>{value}</td><td>{_e(views)}</td></tr>"
+                f"<td class='num'>{value}</td><td>{_view_links(f['views'])}</td></tr>"
             )
         parts.append(
-            '<table class="grid findings"><thead><tr><th>severity</th><th>code</th><th>finding and advice</th>'
-            "<th>value</th><th>views</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table>"
+            '<div class="scroll"><table class="grid findings"><thead><tr><th>severity</th><th>code</th>'
+            "<th>finding and advice</th><th>value</th><th>views</th></tr></thead><tbody>" + "".join(rows)
+            + "</tbody></table></div>"
         )
-    elif head is not None:
-        parts.append('<p class="muted">No warnings.</p>')
-    val = result.get("validation")
-    if isinstance(val, Mapping):
-        blocks = []
-        for key, block in val.items():
-            if isinstance(block, Mapping):
-                body = _generic_table(block, skip=_SKIP.get(key, ("findings",)), flat=True)
-                if body:
-                    blocks.append(f"<div><h3>{_e(_VALIDATION_TITLES.get(key, key))}</h3>{body}</div>")
-            elif block is not None and key not in ("findings", "warnings", "issues"):
-                blocks.append(_generic_table({key: block}))
-        if blocks:
-            parts.append('<details open><summary>Validation</summary><div class="cols3">' + "".join(blocks)
-                         + "</div></details>")
-    elif val is not None and not _findings_in(val):
-        parts.append(f"<details open><summary>Validation</summary>{_generic_value(val)}</details>")
-    checks = result.get("checks")
-    if isinstance(checks, Mapping):
-        body = _generic_table(checks.get("figures") if isinstance(checks.get("figures"), Mapping) else
-                              {k: v for k, v in checks.items() if k not in ("findings", "warnings", "issues")})
-        if body:
-            parts.append(f"<details><summary>Checks before solving: measured figures</summary>{body}</details>")
+    else:
+        parts.append('<p class="muted">The checks found nothing to warn about.</p>')
+    parts.append(_checks_table(result, findings))
     parts.append("</section>")
     return "\n".join(parts)
-
-
-_VALIDATION_TITLES = {
-    "loo": "Leave-one-view-out prediction (per view: see the views)",
-    "consistency": "Consistency of the fixed transform over the views",
-    "agreement": "Agreement of the closed-form solvers",
-    "stability": "Stability over the views (jackknife: each view left out in turn)",
-}
 
 
 def _common_folder(images: list[str]) -> tuple[str, list[str]]:
@@ -497,6 +714,58 @@ def _common_folder(images: list[str]) -> tuple[str, list[str]]:
     if not folder or folder in (".", os.sep):
         return "", images
     return folder, [os.path.relpath(p, folder) for p in images]
+
+
+def _config_folder(result: Mapping[str, Any]) -> str:
+    """The config file's folder (normalised), "" when result.json does not name the config."""
+    cfg = (result.get("provenance") or {}).get("config")
+    return os.path.dirname(os.path.normpath(str(cfg))) if cfg else ""
+
+
+def _image_names(result: Mapping[str, Any]) -> tuple[str, str, list[str]]:
+    """(how the names are relative, folder, each view's image name), paths normalised (no ``..``).
+
+    Names are relative to the config's folder when every image lies in it, else to the images' common folder.
+    """
+    images = [os.path.normpath(str(v.get("image"))) if v.get("image") else "" for v in result.get("views", [])]
+    base = _config_folder(result)
+    if base and images and all(images):
+        rel = [os.path.relpath(p, base) if os.path.isabs(p) == os.path.isabs(base) else p for p in images]
+        if not any(r == ".." or r.startswith(".." + os.sep) for r in rel):
+            return "config", base, rel
+    folder, names = _common_folder(images)
+    return ("common" if folder else ""), folder, names
+
+
+def _unused_section(result: Mapping[str, Any], names: list[str]) -> str:
+    """The views not used, each with its image name and why, linked to its row."""
+    views = list(result.get("views", []))
+    unused = [(k, v) for k, v in enumerate(views) if not v.get("used")]
+    parts = ['<section id="unused"><h2>Views not used <span class="frames">'
+             f"{len(unused)} of {len(views)}</span></h2>"]
+    if not unused:
+        parts.append(f"<p>All {len(views)} views were used.</p></section>")
+        return "\n".join(parts)
+    rows = "".join(
+        f'<tr><td><a href="#view-{int(v["index"])}">view {int(v["index"])}</a></td>'
+        f"<td class='file'>{_e(names[k])}</td><td>{_e(v.get('reason') or 'no reason given')}</td></tr>"
+        for k, v in unused
+    )
+    parts.append('<div class="scroll"><table class="grid compact unused-views"><thead><tr><th>view</th>'
+                 f"<th>image</th><th>why not used</th></tr></thead><tbody>{rows}</tbody></table></div></section>")
+    return "\n".join(parts)
+
+
+#: (anchor, title) of the page's sections, in order.
+_SECTIONS = (
+    ("verdict", "Verdict"), ("unused", "Views not used"), ("result", "Result"), ("checks", "Checks and warnings"),
+    ("views", "Views"), ("figures", "Figures"), ("details", "Details"),
+)
+
+
+def _toc() -> str:
+    links = "".join(f'<li><a href="#{a}">{_e(t)}</a></li>' for a, t in _SECTIONS)
+    return f'<nav id="toc" aria-label="contents"><ol>{links}</ol></nav>'
 
 
 def _views_section(
@@ -524,8 +793,10 @@ def _views_section(
     elif corners:
         parts.append('<p class="muted">No thumbnails were written for this result (the images were not available '
                      "when it was written); the pixel figures come from the detection cache.</p>")
-    folder, names = _common_folder([str(v.get("image", "")) for v in views])
-    if folder:
+    how, folder, names = _image_names(result)
+    if how == "config":
+        parts.append(f'<p class="small">Image names relative to the config\'s folder <code>{_e(folder)}</code></p>')
+    elif folder:
         parts.append(f'<p class="small">Images in <code>{_e(folder)}</code></p>')
     loo = _loo_per_view(result)
     head = (
@@ -544,10 +815,10 @@ def _views_section(
         notes = []
         if v.get("reason"):
             notes.append(f"<div class='{'warn' if used else 'bad'}-text'>{_e(v['reason'])}</div>")
-        for f in by_view.get(i, []):
+        for f in by_view.get(i, []):  # said once, in the findings table: the row links to it
             sc = _severity_class(f["severity"])
-            notes.append(f"<div><span class='badge {sc}'>{_e(f['code'] or f['severity'])}</span> "
-                         f"{_e(f['message'])}</div>")
+            notes.append(f"<div><a class='badge {sc}' href='#finding-{findings.index(f)}'>"
+                         f"{_e(f['code'] or f['severity'])}</a></div>")
         pred = "—"
         if c is not None and c.n_points:
             pred = f"{_num(c.rms_pred_px, 2)} / {_num(c.max_pred_px, 2)}"
@@ -577,7 +848,8 @@ def _views_section(
             f"<td class='num'>{residual}</td>{held}"
             f"<td class='notes'>{''.join(notes)}</td></tr>"
         )
-    parts.append(f'<table class="grid views"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>')
+    parts.append(f'<div class="scroll"><table class="grid views"><thead><tr>{head}</tr></thead>'
+                 f'<tbody>{"".join(rows)}</tbody></table></div>')
     parts.append(
         '<p class="muted small">Residuals: discrepancy between the camera pose through the robot and through the '
         "target, rotation in degrees, translation in millimetres. PnP RMS: detected corners vs. the view's own target "
@@ -604,8 +876,8 @@ def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorner
     for fid, caption, fig in figs:
         if fig is None:
             continue
-        parts.append(f'<figure id="{fid}"><img src="{svg_data_uri(fig)}" alt="{_e(caption)}">'
-                     f"<figcaption>{_e(caption)}</figcaption></figure>")
+        parts.append(f'<figure id="{fid}"><div class="scroll"><img src="{svg_data_uri(fig)}" alt="{_e(caption)}">'
+                     f"</div><figcaption>{_e(caption)}</figcaption></figure>")
     parts.append("</section>")
     return "\n".join(parts)
 
@@ -668,28 +940,69 @@ def _refinement_block(ref: Mapping[str, Any]) -> str:
             f"</tr></thead><tbody>{''.join(rows)}</tbody></table>")
 
 
-def _details_section(result: Mapping[str, Any]) -> str:
-    parts = ['<section id="details"><h2>Details</h2><div class="two">']
-    res = result.get("residuals") or {}
+def _candidates_table(result: Mapping[str, Any]) -> str:
+    """Every closed-form solution and the refined result side by side: each one's own residuals (where the
+    closed-form step compared it) and how far its hand-eye transform lies from the result's."""
+    from ..se3 import rotation_distance
+
     cand = result.get("candidates") or {}
-    left = [
-        "<div><h3>Residuals (RMS over the used views)</h3>",
-        '<table class="kv">'
+    val = result.get("validation")
+    agree = val.get("agreement") if isinstance(val, Mapping) else None
+    by_method = (agree or {}).get("X_by_method") if isinstance(agree, Mapping) else None
+    by_method = by_method if isinstance(by_method, Mapping) else {}
+    methods = list(by_method) + [k for k in cand if k not in by_method]
+    if not methods:
+        return ""
+    X = np.asarray(result["hand_eye"]["matrix"], dtype=float)
+    start = (result.get("refinement") or {}).get("start")
+    chosen = result.get("method")
+    body = []
+    for k in methods:
+        c = cand.get(k) or {}
+        d_r = d_t = None
+        if by_method.get(k) is not None:
+            Xk = np.asarray(by_method[k], dtype=float)
+            d_r = float(np.rad2deg(rotation_distance(Xk[:3, :3], X[:3, :3])))
+            d_t = 1e3 * float(np.linalg.norm(Xk[:3, 3] - X[:3, 3]))
+        role = "the result" if k == chosen else "start of the refinement" if k == start else ""
+        body.append(
+            f"<tr{' class=chosen' if role else ''}><td>{_e(k)}</td><td>{_e(role)}</td>"
+            f"<td class='num'>{_num(c.get('rms_rotation_deg'), 4)}</td>"
+            f"<td class='num'>{_num(c.get('rms_translation_mm'), 3)}</td>"
+            f"<td class='num'>{_num(d_r, 4)}</td><td class='num'>{_num(d_t, 3)}</td></tr>"
+        )
+    if chosen not in methods:
+        res = result.get("residuals") or {}
+        body.insert(0, f"<tr class=chosen><td>{_e(chosen)}</td><td>the result (refined)</td>"
+                    f"<td class='num'>{_num(res.get('rms_rotation_deg'), 4)}</td>"
+                    f"<td class='num'>{_num(res.get('rms_translation_mm'), 3)}</td>"
+                    "<td class='num'>0</td><td class='num'>0</td></tr>")
+    return (
+        "<h3>Closed-form solutions and the result</h3>"
+        '<div class="scroll"><table class="grid small candidates"><thead><tr><th>method</th><th>role</th>'
+        "<th>own RMS residual rotation [deg]</th><th>own RMS residual translation [mm]</th>"
+        "<th>differs from the result: rotation [deg]</th><th>translation [mm]</th></tr></thead>"
+        f"<tbody>{''.join(body)}</tbody></table></div>"
+        '<p class="muted small">Own residual: each solver\'s fit to the views it was given, for the solvers the '
+        "closed-form step compares to pick the refinement's start (— for the others). Difference: the hand-eye "
+        "transform's rotation angle and translation distance from the result's.</p>"
+    )
+
+
+def _details_section(result: Mapping[str, Any]) -> str:
+    parts = ['<section id="details"><h2>Details</h2><div class="two even">']
+    res = result.get("residuals") or {}
+    over = "used views" if "residuals_all_views" in result else "all views"
+    rows = [
         f"<tr><th>rotation [deg]</th><td class='num'>{_num(res.get('rms_rotation_deg'), 4)}</td></tr>"
-        f"<tr><th>translation [mm]</th><td class='num'>{_num(res.get('rms_translation_mm'), 3)}</td></tr></table>",
+        f"<tr><th>translation [mm]</th><td class='num'>{_num(res.get('rms_translation_mm'), 3)}</td></tr>"
     ]
-    if cand:
-        rows = "".join(
-            f"<tr{' class=chosen' if k == result.get('method') else ''}><td>{_e(k)}"
-            f"{' (chosen)' if k == result.get('method') else ''}</td>"
-            f"<td class='num'>{_num((v or {}).get('rms_rotation_deg'), 4)}</td>"
-            f"<td class='num'>{_num((v or {}).get('rms_translation_mm'), 3)}</td></tr>"
-            for k, v in cand.items()
-        )
-        left.append(
-            "<h3>Closed-form candidates</h3><table class='grid small'><thead><tr><th>method</th>"
-            f"<th>RMS rotation [deg]</th><th>RMS translation [mm]</th></tr></thead><tbody>{rows}</tbody></table>"
-        )
+    res_all = result.get("residuals_all_views")
+    if isinstance(res_all, Mapping):
+        rows.append(f"<tr><th>over all views [deg / mm]</th><td class='num'>{_num(res_all.get('rms_rotation_deg'), 4)}"
+                    f" / {_num(res_all.get('rms_translation_mm'), 3)}</td></tr>")
+    left = [f"<div><h3>Residuals (RMS over the {over})</h3>", f'<table class="kv">{"".join(rows)}</table>',
+            _candidates_table(result)]
     left.append(_refinement_block(result.get("refinement") or {}))
     left.append("</div>")
     parts += left
@@ -713,8 +1026,10 @@ def _details_section(result: Mapping[str, Any]) -> str:
     if tgt:
         units = {"square": "square [m]", "marker": "marker [m]", "spacing": "spacing [marker sides]"}
         right.append(f"<h3>Target</h3>{_generic_table({units.get(k, k): v for k, v in tgt.items()})}")
-    prov = result.get("provenance") or {}
+    prov = dict(result.get("provenance") or {})
     if prov:
+        if prov.get("config"):
+            prov["config"] = os.path.normpath(str(prov["config"]))
         right.append(f"<h3>Provenance</h3>{_generic_table(prov)}")
     right.append("</div>")
     parts += right
@@ -743,6 +1058,16 @@ code,pre,.num,.matrix td{font-family:"DejaVu Sans Mono",Menlo,Consolas,"Liberati
 pre.code{background:#f3f4f6;border:1px solid var(--line);border-radius:6px;padding:10px 12px;
 white-space:pre-wrap;overflow-wrap:anywhere;margin:4px 0 10px}
 table{border-collapse:collapse}
+.scroll{overflow-x:auto;max-width:100%}
+nav#toc ol{display:flex;flex-wrap:wrap;gap:4px 16px;list-style:none;padding:0;margin:10px 0 0;font-size:13px}
+nav#toc a,.reasons a,.findings a{color:var(--info)}
+.description{font-size:15px;margin:2px 0 6px}
+.banner ul.reasons{list-style:none;padding-left:0}
+.banner li.reason{margin:8px 0 0;padding:6px 0 0;border-top:1px solid rgba(0,0,0,.08)}
+.banner li.reason div{margin:2px 0 0 4px}.banner li.reason .k{color:var(--muted);display:inline-block;min-width:6.5em}
+.export-warning{font-size:14px}
+.checks td.mark{white-space:nowrap}
+th{overflow-wrap:normal;word-break:normal;hyphens:none}
 .two{display:grid;grid-template-columns:minmax(0,auto) minmax(0,1fr);gap:28px;align-items:start}
 .matrix td{padding:3px 10px;text-align:right;border-left:1px solid var(--line)}
 .matrix td:first-child{border-left:2px solid #9ca3af}.matrix td:last-child{border-right:2px solid #9ca3af;
@@ -782,8 +1107,11 @@ figcaption{color:var(--muted);font-size:12.5px;margin-top:4px}
 details{margin:8px 0}summary{cursor:pointer;color:#374151;font-weight:600}
 footer{margin-top:40px;color:var(--muted);font-size:12px;border-top:1px solid var(--line);padding-top:10px}
 .cols3{display:grid;grid-template-columns:repeat(3,minmax(0,1fr));gap:24px;align-items:start}
-.cols3 .kv th{white-space:normal;overflow-wrap:anywhere}.cols3 .kv td{overflow-wrap:anywhere}
-@media (max-width:900px){.two,.cols3{grid-template-columns:1fr}}
+.kv td{overflow-wrap:anywhere}
+.two.even{grid-template-columns:minmax(0,1.3fr) minmax(0,1fr)}
+@media (max-width:900px){.two,.two.even{grid-template-columns:minmax(0,1fr)}}
+@media (max-width:600px){main{padding:14px 12px 40px}.views td.thumb img{width:200px;max-width:none}
+figure .scroll img{width:640px;max-width:none}h1{font-size:19px}}
 @media print{.views td.thumb img{width:220px}}
 """
 
@@ -834,20 +1162,29 @@ def render_report(
     chips += [
         f'<span class="chip">{_e(result.get("n_used"))} of {_e(result.get("n_views"))} views used</span>',
         f'<span class="chip">residuals RMS {_num(res.get("rms_rotation_deg"), 3)} deg, '
-        f'{_num(res.get("rms_translation_mm"), 2)} mm</span>',
+        f'{_num(res.get("rms_translation_mm"), 2)} mm '
+        f'({"used views" if "residuals_all_views" in result else "all views"})</span>',
         f'<span class="chip">method {_e(result.get("method"))}</span>',
     ]
     intr = result.get("intrinsics")
     if intr:
         chips.append(f'<span class="chip">intrinsics {_e(intr.get("source"))} ({_e(intr.get("model"))})</span>')
     title = f"{he.get('name', 'hand-eye')} {parent} → {child}"
+    level = head[0] if head is not None else None
+    if level is not None and level != "good":
+        title = f"{_level_text(level)}: {title}"
+    desc = result.get("description")
+    _, _, names = _image_names(result)
     body = [
         f"<header><h1>Hand-eye calibration: {_e(he.get('name', ''))}</h1>",
+        (f'<p class="description" id="description">{_e(desc)}</p>' if desc else ""),
         f'<p class="sub">{_e(setup)} · camera <b>{_e(child)}</b> in <b>{_e(parent)}</b> · created '
         f"{_e(prov.get('created', '?'))} · handeyecal {_e(prov.get('version', __version__))}</p>",
-        f'<div class="chips">{"".join(chips)}</div></header>',
+        f'<div class="chips">{"".join(chips)}</div>{_toc()}</header>',
+        _verdict_top(result),
+        _unused_section(result, names),
         _result_section(result),
-        _verdict_section(result, findings),
+        _checks_section(result, findings),
         _views_section(result, corners, thumbnails, findings),
         _figures_section(result, corners, findings),
         _details_section(result),
