@@ -317,11 +317,13 @@ def test_report_shows_diagnostics_and_uncertainty_and_escapes(sim_run, tmp_path)
     page = build_report(out).read_text(encoding="utf-8")
     assert "<script>" not in page and "&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt;&amp;" in page
     banner = page[page.index('id="verdict-banner"'):]
-    banner = banner[:banner.index("</div>")]
+    banner = banner[:banner.index("</section>")]
     assert "DO NOT USE" in banner and "median leave-one-view-out error: 6.26 mm" in banner
     assert 'class="chip bad" id="verdict-chip"' in page
     assert "measure the printed target" in page and "re-take that view or check its robot pose" in page
-    assert "0.1787" in page  # agreement figures
+    checks = page[page.index('id="checks-table"'):]
+    checks = checks[:checks.index("</table>")]
+    assert "largest difference 0.179 deg" in checks  # agreement figures, in the checks table
     # the leave-one-out arrays run over the used views: each lands in its view's row, the unused row has none
     for k, i in enumerate(used):
         row = page[page.index(f'id="view-{i}"'):]
@@ -445,3 +447,163 @@ def test_report_without_images(tmp_path):
     assert page.count('id="view-') == 6 and "tracker lost the target" in page
     assert "data:image/jpeg" not in page and page.count("data:image/svg+xml") == 2  # residuals and scene
     assert "Camera intrinsics" not in page
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# what a user sees first (issue 13): verdict on top, unused views, checks table, paths, one candidate table
+# ----------------------------------------------------------------------------------------------------------------
+def _with_result(src: Path, tmp_path: Path, edit) -> tuple[dict, str]:
+    """A copy of the run with ``edit(result)`` applied to its result.json, and the report rebuilt from it."""
+    out = tmp_path / "out"
+    shutil.copytree(src, out)
+    result = json.loads((out / "result.json").read_text())
+    edit(result)
+    (out / "result.json").write_text(json.dumps(result))
+    return result, build_report(out).read_text(encoding="utf-8")
+
+
+_DETAILS = [
+    {"grade": "do_not_use", "code": "uncertainty", "what": "uncertainty of the hand-eye transform",
+     "value": "7.12 mm and 0.912 deg", "limit": "good below 2.0 mm and 0.20 deg, usable below 5.0 mm and 0.50 deg",
+     "cause": "too few views with large rotations", "advice": "add 10 views tilted 20-40 deg", "views": []},
+    {"grade": "info", "code": "loo", "what": "median leave-one-view-out prediction error",
+     "value": "3.40 mm and 0.501 deg", "limit": None, "cause": "view 1's robot pose is off",
+     "advice": "check view 1's robot pose", "views": [1]},
+]
+
+
+def test_verdict_on_top_with_value_limit_cause_and_advice(sim_run, tmp_path):
+    def edit(r):
+        r["verdict"] = {"level": "do_not_use", "reasons": [d["what"] for d in _DETAILS], "details": _DETAILS}
+
+    _, page = _with_result(sim_run, tmp_path, edit)
+    banner = page.index('id="verdict-banner"')
+    first_export = page.index('<pre class="code"')
+    assert banner < first_export < page.index('id="views"')
+    reasons = page[banner:page.index("</section>", banner)]
+    for d in _DETAILS:
+        for k in ("what", "value", "limit", "cause", "advice"):
+            if d[k]:
+                assert _html_escape(d[k]) in reasons, k
+    assert '<a href="#view-1">view 1</a>' in reasons
+    # not good: a warning right above the copy-paste blocks, and in the title
+    warn = page.rindex("export-warning", 0, first_export)
+    assert "DO NOT USE" in page[warn:first_export]
+    assert page[page.index("<title>"):].startswith("<title>DO NOT USE:")
+
+    def good(r):
+        r["verdict"] = {"level": "good", "reasons": ["uncertainty 0.3 mm"], "details": [
+            {**_DETAILS[0], "grade": "good", "value": "0.3 mm and 0.01 deg", "cause": None, "advice": None}]}
+
+    _, page = _with_result(sim_run, tmp_path / "good", good)
+    assert "export-warning\" role" not in page and "<title>DO NOT USE" not in page and "<title>USABLE" not in page
+    assert "0.3 mm and 0.01 deg" in page[:page.index('<pre class="code"')]
+
+
+def test_verdict_without_details_falls_back_to_reasons(sim_run, tmp_path):
+    def edit(r):
+        r["verdict"] = {"level": "usable", "reasons": ["uncertainty 3.1 mm and 0.31 deg (usable below 5.0 mm)"]}
+
+    _, page = _with_result(sim_run, tmp_path, edit)
+    assert page.index("uncertainty 3.1 mm and 0.31 deg") < page.index('<pre class="code"')
+    assert page[page.index("<title>"):].startswith("<title>USABLE:")
+
+
+def test_unused_views_summary_toc_and_findings_said_once(sim_run, tmp_path):
+    message = "views 0, 1, 2 and 3 are predicted much worse than the others when left out (up to 9.1 mm)"
+
+    def edit(r):
+        r["checks"] = {"findings": [{"code": "loo_outlier", "severity": "warning", "message": message,
+                                     "advice": "check these views' robot poses", "views": [0, 1, 2, 3]}]}
+
+    result, page = _with_result(sim_run, tmp_path, edit)
+    doc = _parse(page)
+    ids = {a.get("id") for _, a in doc.tags}
+    toc = page[page.index('<nav id="toc"'):page.index("</nav>")]
+    hrefs = re.findall(r'href="#([^"]+)"', toc)
+    assert {"verdict", "unused", "result", "checks", "views", "figures", "details"} <= set(hrefs) <= ids
+    unused = [v for v in result["views"] if not v["used"]]
+    summary = page[page.index('id="unused"'):page.index("</section>", page.index('id="unused"'))]
+    for v in unused:
+        assert f'href="#view-{v["index"]}"' in summary
+        assert _html_escape(v["reason"]) in summary and Path(v["image"]).name in summary
+    assert page.index('id="unused"') < page.index('<pre class="code"')
+    assert page.count(_html_escape(message)) == 1  # in the findings table, not in each of the four rows
+    for i in (0, 1, 2, 3):
+        row = page[page.index(f'id="view-{i}"'):]
+        assert "href='#finding-0'" in row[:row.index("</tr>")]
+
+
+def _html_escape(s: str) -> str:
+    import html
+
+    return html.escape(s, quote=True)
+
+
+def test_checks_as_a_table_without_raw_dumps(sim_run, tmp_path):
+    def edit(r):
+        r["checks"]["findings"] = [{"code": "scale_mismatch", "severity": "error", "views": [], "value": 0.9,
+                                    "unit": "ratio", "message": "camera motions are 0.900x the robot's",
+                                    "advice": "measure the printed target"}]
+        r["checks"]["figures"]["scale"] = {"ratio": 0.9, "ratio_se": 0.004, "implied_square_mm": 27.0}
+
+    result, page = _with_result(sim_run, tmp_path, edit)
+    assert result["checks"]["figures"]["pairs"]["view_score"]  # the figures the page must not dump
+    for raw in ("region95_mahalanobis2", "cov_mm2", "view_score", "view_pairs", "X_by_method", "n_pairs_with_pitch"):
+        assert raw not in page, raw
+    table = page[page.index('id="checks-table"'):]
+    table = table[:table.index("</table>")]
+    rows = re.findall(r'<tr class="(\w+)">(.*?)</tr>', table)
+    assert len(rows) >= 5  # inversion, scale, pairs, degeneracy, leave-one-out, agreement, stability, ...
+    marks = {m for _, body in rows for m in re.findall(r"(✓ pass|! warn|✗ fail|i info)", body)}
+    assert marks and len(re.findall(r"(✓ pass|! warn|✗ fail|i info)", table)) == len(rows)
+    scale = next(body for _, body in rows if "target size" in body)
+    assert "✗ fail" in scale and "ratio 0.9" in scale and "fail beyond 3 %" in scale
+    assert "27 mm" in scale and 'href="#finding-' in scale
+    pairs = next(body for _, body in rows if "pairs of views" in body)
+    assert re.search(r"\d+ of \d+ pairs inconsistent", pairs)
+
+
+def test_description_and_normalised_image_names(sim_run, tmp_path):
+    def edit(r):
+        cfg = Path(r["provenance"]["config"])
+        r["description"] = "UR5e, wrist camera, 2025-03-02 <bench 3>"
+        r["provenance"]["config"] = str(cfg.parent / "sub" / ".." / cfg.name)
+        for v in r["views"]:
+            v["image"] = str(cfg.parent / "sub" / ".." / "images" / "deep" / Path(v["image"]).name)
+
+    result, page = _with_result(sim_run, tmp_path, edit)
+    head = page[:page.index('id="verdict"')]
+    assert "UR5e, wrist camera, 2025-03-02 &lt;bench 3&gt;" in head
+    assert "/../" not in page and "sub/.." not in page
+    for v in result["views"]:
+        row = page[page.index(f'id="view-{v["index"]}"'):]
+        assert f"images/deep/{Path(v['image']).name}" in row[:row.index("</td>")]
+    assert "relative to the config's folder" in page
+
+
+def test_description_reaches_result_json(tmp_path):
+    simulate = pytest.importorskip("handeyecal.simulate")
+    from handeyecal.io.config import load_config
+    from handeyecal.pipeline import result_dict, run_calibration
+
+    ds = tmp_path / "dataset"
+    simulate.simulate_dataset(ds, setup="eye_in_hand", n_views=5, camera=simulate.default_camera(320, 240), seed=4,
+                              n_failures=0)
+    cfg_path = ds / "config.yaml"
+    cfg_path.write_text('description: "bench 3, wrist camera"\n' + cfg_path.read_text())
+    run = run_calibration(load_config(cfg_path), cache_dir=tmp_path / "cache", progress=False, workers=1)
+    assert result_dict(run)["description"] == "bench 3, wrist camera"
+
+
+def test_one_table_of_closed_forms_and_the_result(sim_run):
+    page = build_report(sim_run).read_text(encoding="utf-8")
+    result = json.loads((sim_run / "result.json").read_text())
+    methods = list(result["validation"]["agreement"]["X_by_method"])
+    assert len(methods) == 10 and set(result["candidates"]) < set(methods)
+    assert page.count('class="grid small candidates"') == 1 and "Closed-form candidates" not in page
+    table = page[page.index('class="grid small candidates"'):]
+    table = table[:table.index("</table>")]
+    names = re.findall(r"<tr[^>]*><td>([^<]+)</td>", table)
+    assert sorted(names) == sorted(methods + [result["method"]])
+    assert "the result" in table and "start of the refinement" in table

@@ -692,6 +692,7 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
         cam = CameraModel.from_dict(res.refinement["camera"])
         source = f"refined (start: {source})"
     return {
+        "description": run.config.raw.get("description"),
         "setup": res.setup,
         "method": res.method,
         "hand_eye": d["hand_eye"],

@@ -838,9 +838,10 @@ def _views_section(
                 f"<td class='num'>{_num(e.get('center_mm', e.get('translation_mm')), 2)} / "
                 f"{_num(e.get('rotation_deg'), 3)} / {_num(e.get('reprojection_rms_px'), 2)}</td>"
             )
+        full = os.path.normpath(str(v["image"])) if v.get("image") else ""
         rows.append(
             f'<tr class="{cls}" id="view-{i}">'
-            f"<td class='file' title='{_e(v.get('image', ''))}'><b class='vi'>{i}</b> {_e(names[k])}"
+            f"<td class='file' title='{_e(full)}'><b class='vi'>{i}</b> {_e(names[k])}"
             f"<div class='muted'>{_e(v.get('pose_source', ''))}</div><div>{badge}</div></td>{thumb}"
             f"<td class='num'>{_e(v.get('n_points', ''))}</td>"
             f"<td class='num'>{_num(v.get('reprojection_rms_px'), 3)}</td>"
