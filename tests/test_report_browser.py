@@ -1,6 +1,8 @@
-"""The report in a real browser (headless Chromium): it renders with no console error and nothing blocked, every
-inline image decodes, the sections come in order without horizontal overflow, and a full-page screenshot is kept in
-``test-artifacts/report.png``.
+"""The report in a real browser (headless Chromium, driven over the DevTools pipe by ``tests/browser.py``): at a
+desktop 1400x900 and a phone 390x844 viewport it renders with no console error and nothing blocked, every inline
+image decodes, the verdict and its reasons come before the first copy-paste export block, the sections come in
+order, nothing scrolls sideways (wide tables scroll inside their own box) and no column header is broken
+mid-word. Full-page screenshots are kept in ``test-artifacts/report_<width>.png``.
 
 Skipped when Chromium is not installed (``.ci/chromium.sh`` installs it in CI).
 """
@@ -8,50 +10,19 @@ Skipped when Chromium is not installed (``.ci/chromium.sh`` installs it in CI).
 from __future__ import annotations
 
 import json
-import re
-import shutil
-import subprocess
-from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
 
+from browser import Browser, find_chromium
 from handeyecal.report import build_report, write_thumbnails
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"
-
-
-def _chromium() -> str | None:
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
-        path = shutil.which(name)
-        if path:
-            return path
-    return "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
-
-
-CHROMIUM = _chromium()
+CHROMIUM = find_chromium()
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (run .ci/chromium.sh)")
 
-
-def _run_chromium(url: str, profile: Path, *args: str, width: int = 1280, height: int = 4000) -> tuple[str, str]:
-    cmd = [
-        str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars",
-        f"--user-data-dir={profile}", f"--window-size={width},{height}", "--enable-logging=stderr", "--v=0",
-        "--virtual-time-budget=10000", *args, url,
-    ]  # fmt: skip
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"chromium did not finish within 90 s: {' '.join(cmd)}")
-    assert proc.returncode == 0, f"chromium exit {proc.returncode}: {proc.stderr[-2000:]}"
-    return proc.stdout, proc.stderr
-
-
-def _console(stderr: str) -> list[str]:
-    """Messages the page wrote to the browser console (``INFO:CONSOLE`` lines)."""
-    return [line for line in stderr.splitlines() if ":CONSOLE" in line]
+SECTIONS = ["verdict", "unused", "result", "checks", "views", "figures", "details"]
 
 
 @pytest.fixture(scope="module")
@@ -72,81 +43,66 @@ def report(tmp_path_factory) -> Path:
     return build_report(out)
 
 
-class _Dom(HTMLParser):
-    def __init__(self) -> None:
-        super().__init__()
-        self.tags: list[tuple[str, dict[str, str | None]]] = []
-
-    def handle_starttag(self, tag, attrs):
-        self.tags.append((tag, dict(attrs)))
-
-
-_PROBE = """<script>
-window.addEventListener("load", () => {
+#: Measures the rendered page (evaluated over DevTools: the page itself has no script and forbids any).
+_PROBE = """(() => {
   const imgs = Array.from(document.images);
-  const broken = imgs.filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.alt);
-  const top = id => { const e = document.getElementById(id); return e ? e.getBoundingClientRect().top : -1; };
-  const probe = {
-    images: imgs.length, broken: broken,
-    order: ["result", "verdict", "views", "figures", "details"].map(top),
-    scrollWidth: document.documentElement.scrollWidth, innerWidth: window.innerWidth,
-    height: document.documentElement.scrollHeight,
-    rows: document.querySelectorAll("table.views tbody tr").length,
+  const top = s => { const e = document.querySelector(s); return e ? e.getBoundingClientRect().top + scrollY : -1; };
+  const broken = [];  // words (hyphen-free runs) of column headers laid out on two lines
+  for (const th of document.querySelectorAll("th")) {
+    const walk = document.createTreeWalker(th, NodeFilter.SHOW_TEXT);
+    for (let n = walk.nextNode(); n; n = walk.nextNode()) {
+      for (const m of n.data.matchAll(/[^\\s-]+/g)) {  // a break after a hyphen is not mid-word
+        const r = document.createRange();
+        r.setStart(n, m.index); r.setEnd(n, m.index + m[0].length);
+        const lines = new Set(Array.from(r.getClientRects()).filter(x => x.width > 0).map(x => Math.round(x.top)));
+        if (lines.size > 1) broken.push(m[0]);
+      }
+    }
+  }
+  return {
+    images: imgs.length, undecoded: imgs.filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.alt),
+    order: %s.map(id => top("#" + id)),
+    reasons: top("#verdict-banner"), firstExport: top("pre.code"),
+    scrollWidth: document.scrollingElement.scrollWidth, innerWidth: innerWidth,
+    rows: document.querySelectorAll("table.views tbody tr").length, brokenHeaders: broken,
+    ids: Array.from(document.querySelectorAll("[id]")).map(e => e.id), title: document.title,
   };
-  document.body.setAttribute("data-probe", JSON.stringify(probe));
-});
-</script>"""
+})()""" % json.dumps(SECTIONS)
 
 
-def test_renders_without_console_errors(report, tmp_path):
-    dom, stderr = _run_chromium(report.as_uri(), tmp_path / "profile", "--dump-dom")
-    console = _console(stderr)
-    assert not [m for m in console if "Content Security Policy" in m or "Uncaught" in m or "ERROR" in m], console
-    doc = _Dom()
-    doc.feed(dom)
-    ids = {a.get("id") for _, a in doc.tags}
-    assert {"result", "verdict", "views", "figures", "details", "ros2-cmd"} <= ids
+@pytest.mark.parametrize("width,height,mobile", [(1400, 900, False), (390, 844, True)], ids=["desktop", "phone"])
+def test_layout_in_chromium(report, tmp_path, width, height, mobile):
     result = json.loads((report.parent / "result.json").read_text())
-    rows = [a["id"] for t, a in doc.tags if t == "tr" and (a.get("id") or "").startswith("view-")]
-    assert rows == [f"view-{v['index']}" for v in result["views"]]
-    assert "static_transform_publisher" in dom and result["hand_eye"]["name"] in dom
-
-
-def test_images_decode_layout_and_screenshot(report, tmp_path):
-    # a copy with a probe script (the report itself forbids scripts) that measures the rendered page
-    page = report.read_text(encoding="utf-8")
-    probe_page = page.replace("default-src 'none';", "default-src 'none'; script-src 'unsafe-inline';", 1)
-    probe_page = probe_page.replace("</body>", _PROBE + "</body>", 1)
-    probe_file = report.parent / "report_probe.html"
-    probe_file.write_text(probe_page, encoding="utf-8")
-    dom, stderr = _run_chromium(probe_file.as_uri(), tmp_path / "profile", "--dump-dom")
-    m = re.search(r'data-probe="([^"]*)"', dom)
-    assert m, f"the probe did not run: {_console(stderr)}"
-    import html
-
-    probe = json.loads(html.unescape(m.group(1)))
-    result = json.loads((report.parent / "result.json").read_text())
-    n_views = len(result["views"])
-    assert probe["broken"] == [], probe["broken"]
-    assert probe["images"] == n_views + 3  # a thumbnail per view and three figures
-    assert probe["rows"] == n_views
-    order = probe["order"]
-    assert all(t >= 0 for t in order) and order == sorted(order), order  # result, verdict, views, figures, details
-    assert probe["scrollWidth"] <= probe["innerWidth"], probe  # nothing wider than a 1280 px window
-
-    # full-page screenshot of the report itself, kept as a test artefact
     ARTIFACTS.mkdir(exist_ok=True)
-    shot = ARTIFACTS / "report.png"
+    shot = ARTIFACTS / f"report_{width}.png"
     shot.unlink(missing_ok=True)
-    height = min(int(probe["height"]) + 40, 16000)
-    _run_chromium(report.as_uri(), tmp_path / "profile2", f"--screenshot={shot}", height=height)
+    with Browser(CHROMIUM, tmp_path / "profile") as b:
+        b.open(report.as_uri(), width, height, mobile=mobile)
+        p = b.evaluate(_PROBE)
+        size = b.screenshot(shot)
+        console = b.console()
+    assert console == [], console  # no CSP violation, no error, nothing logged
+    n_views = len(result["views"])
+    assert p["undecoded"] == [] and p["images"] >= n_views + 3  # a thumbnail per view and the figures
+    assert p["rows"] == n_views
+    assert {"ros2-cmd", "verdict-banner", "toc", "checks-table"} <= set(p["ids"])
+    assert [i for i in p["ids"] if i.startswith("view-")] == [f"view-{v['index']}" for v in result["views"]]
+    order = p["order"]
+    assert all(t >= 0 for t in order) and order == sorted(order), dict(zip(SECTIONS, order, strict=True))
+    assert 0 <= p["reasons"] < p["firstExport"], p  # the verdict's reasons before the first copy-paste block
+    # no sideways scroll (a phone widens innerWidth to overflowing content: compare with the screen's width)
+    assert p["scrollWidth"] <= width and p["innerWidth"] == width, p
+    assert p["brokenHeaders"] == [], p["brokenHeaders"]
+    level = (result.get("verdict") or {}).get("level")
+    assert p["title"].startswith("DO NOT USE") == (level == "do_not_use")
+
     import cv2
 
     img = cv2.imread(str(shot))
-    assert img is not None and img.shape[1] == 1280 and img.shape[0] == height
+    assert img is not None and (img.shape[1], img.shape[0]) == size and img.shape[1] == width
     top = img[:400]
     assert (top < 100).any() and (top > 230).mean() > 0.5  # dark text on a light page
     # the thumbnails' red crosses and green circles reached the screen
-    b, g, r = (img[..., k].astype(int) for k in range(3))
-    assert ((r > 180) & (g < 90) & (b < 90)).sum() > 100
-    assert ((g > 150) & (r < 120) & (b < 120)).sum() > 100
+    b_, g, r = (img[..., k].astype(int) for k in range(3))
+    assert ((r > 180) & (g < 90) & (b_ < 90)).sum() > 100
+    assert ((g > 150) & (r < 120) & (b_ < 120)).sum() > 100
