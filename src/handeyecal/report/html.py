@@ -4,10 +4,15 @@ Built from the results alone (``result.json``, ``thumbs/`` and, if the thumbnail
 cache): no detection, no solving, no network. The page has inline CSS, images as ``data:`` URIs (thumbnails as
 JPEG, figures as SVG) and no script; a Content-Security-Policy forbids the browser to load anything else.
 
-Order: the result in every export form (with its uncertainty when ``result.json`` has one), the verdict and the
-warnings with their advice (when the diagnostics wrote them), the per-view table with thumbnails, the figures,
-then the details (intrinsics, closed-form candidates, provenance). Rotation residuals are in degrees and
-translation residuals in millimetres, labelled so everywhere. Frames and units: ``docs/conventions.md``.
+Order: the title (with the config's ``description``) and a table of contents; the verdict, each reason with its
+value, limit, likely cause and advice (``verdict.details``; plain ``reasons`` for an older result.json); the views
+not used; the result in every export form (with a warning above the copy-paste blocks when the verdict is not
+"good", and its uncertainty when ``result.json`` has one); the warnings and every check as a table (value, limit,
+pass / warn / fail); the per-view table with thumbnails; the figures; the details (intrinsics, every closed-form
+solution beside the result, provenance). Wide tables scroll inside their own box, so the page does not scroll
+sideways on a phone. Image names are relative to the config's folder (or the images' common folder), paths
+normalised. Rotation residuals are in degrees and translation residuals in millimetres, labelled so everywhere.
+Frames and units: ``docs/conventions.md``.
 """
 
 from __future__ import annotations
