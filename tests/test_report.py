@@ -562,6 +562,8 @@ def test_checks_as_a_table_without_raw_dumps(sim_run, tmp_path):
     assert "27 mm" in scale and 'href="#finding-' in scale
     pairs = next(body for _, body in rows if "pairs of views" in body)
     assert re.search(r"\d+ of \d+ pairs inconsistent", pairs)
+    cons = next(body for _, body in rows if "spread of" in body)
+    assert "i info" in cons  # quoted as evidence, no rule of its own: not a pass
 
 
 def test_description_and_normalised_image_names(sim_run, tmp_path):

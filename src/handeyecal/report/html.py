@@ -662,7 +662,9 @@ def _checks_table(result: Mapping[str, Any], findings: list[dict[str, Any]]) -> 
     rows = []
     for _key, name, value, limit, codes in _check_rows(result):
         mine = [f for f in findings if f["code"] in codes]
-        cls = min((_severity_class(f["severity"]) for f in mine), key=_SEVERITY_ORDER.__getitem__, default="ok")
+        # a check without a rule of its own (quoted as evidence) is marked info, not pass
+        cls = min((_severity_class(f["severity"]) for f in mine), key=_SEVERITY_ORDER.__getitem__,
+                  default="ok" if codes else "info")
         link = "".join(f' <a href="#finding-{findings.index(f)}">{_e(f["code"])}</a>' for f in mine)
         rows.append(
             f'<tr class="{cls}"><td>{_e(name)}</td><td>{value}</td><td>{_e(limit)}</td>'
@@ -685,6 +687,7 @@ def _checks_section(result: Mapping[str, Any], findings: list[dict[str, Any]]) -
                      "</section>")
         return "\n".join(parts)
     if findings:
+        parts.append("<h3>Warnings</h3>")
         rows = []
         for k, f in enumerate(findings):
             cls = _severity_class(f["severity"])
@@ -702,7 +705,9 @@ def _checks_section(result: Mapping[str, Any], findings: list[dict[str, Any]]) -
         )
     else:
         parts.append('<p class="muted">The checks found nothing to warn about.</p>')
-    parts.append(_checks_table(result, findings))
+    table = _checks_table(result, findings)
+    if table:
+        parts += ["<h3>Checks</h3>", table]
     parts.append("</section>")
     return "\n".join(parts)
 
