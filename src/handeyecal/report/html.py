@@ -667,14 +667,14 @@ def _checks_table(result: Mapping[str, Any], findings: list[dict[str, Any]]) -> 
                   default="ok" if codes else "info")
         link = "".join(f' <a href="#finding-{findings.index(f)}">{_e(f["code"])}</a>' for f in mine)
         rows.append(
-            f'<tr class="{cls}"><td>{_e(name)}</td><td>{value}</td><td>{_e(limit)}</td>'
-            f'<td class="mark"><span class="badge {cls}">{_MARK[cls]}</span>{link}</td></tr>'
+            f'<tr class="{cls}"><td class="mark"><span class="badge {cls}">{_MARK[cls]}</span>{link}</td>'
+            f'<td>{_e(name)}</td><td data-label="value">{value}</td><td data-label="limit">{_e(limit)}</td></tr>'
         )
     if not rows:
         return ""
     return (
-        '<div class="scroll"><table class="grid checks" id="checks-table"><thead><tr><th>check</th><th>value</th>'
-        "<th>limit</th><th>result</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table></div>"
+        '<div class="scroll"><table class="grid checks stack" id="checks-table"><thead><tr><th>result</th>'
+        "<th>check</th><th>value</th><th>limit</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table></div>"
     )
 
 
@@ -696,10 +696,11 @@ def _checks_section(result: Mapping[str, Any], findings: list[dict[str, Any]]) -
                 f'<tr class="{cls}" id="finding-{k}"><td><span class="badge {cls}">{_e(f["severity"])}</span></td>'
                 f"<td><code>{_e(f['code'])}</code></td><td>{_e(f['message'])}"
                 f"{'<div class=advice>→ ' + _e(f['advice']) + '</div>' if f['advice'] else ''}</td>"
-                f"<td class='num'>{value}</td><td>{_view_links(f['views'])}</td></tr>"
+                f"<td class='num' data-label='value'>{value}</td>"
+                f"<td data-label='views'>{_view_links(f['views'])}</td></tr>"
             )
         parts.append(
-            '<div class="scroll"><table class="grid findings"><thead><tr><th>severity</th><th>code</th>'
+            '<div class="scroll"><table class="grid findings stack"><thead><tr><th>severity</th><th>code</th>'
             "<th>finding and advice</th><th>value</th><th>views</th></tr></thead><tbody>" + "".join(rows)
             + "</tbody></table></div>"
         )
@@ -1122,7 +1123,11 @@ footer{margin-top:40px;color:var(--muted);font-size:12px;border-top:1px solid va
 .two.even{grid-template-columns:minmax(0,1.3fr) minmax(0,1fr)}
 @media (max-width:900px){.two,.two.even{grid-template-columns:minmax(0,1fr)}}
 @media (max-width:600px){main{padding:14px 12px 40px}.views td.thumb img{width:200px;max-width:none}
-figure .scroll img{width:640px;max-width:none}h1{font-size:19px}}
+figure .scroll img{width:640px;max-width:none}h1{font-size:19px}
+table.stack thead{display:none}table.stack tr{display:block;border-bottom:1px solid var(--line);padding:4px 0}
+table.stack td{display:block;border:0;padding:2px 6px;text-align:left}
+table.stack td[data-label]:not(:empty)::before{content:attr(data-label) ": ";color:var(--muted)}}
+.unused-views td:first-child{white-space:nowrap}
 @media print{.views td.thumb img{width:220px}}
 """
 
