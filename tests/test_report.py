@@ -609,3 +609,19 @@ def test_one_table_of_closed_forms_and_the_result(sim_run):
     names = re.findall(r"<tr[^>]*><td>([^<]+)</td>", table)
     assert sorted(names) == sorted(methods + [result["method"]])
     assert "the result" in table and "start of the refinement" in table
+
+
+def test_findings_and_reasons_name_images_as_the_views_table_does(sim_run, tmp_path):
+    def edit(r):
+        img = r["views"][1]["image"]
+        r["verdict"] = {"level": "usable", "reasons": ["x"], "details": [
+            {"grade": "usable", "code": "loo_outlier", "what": "loo_outlier", "value": f"{img} is predicted 20 px off",
+             "limit": None, "cause": None, "advice": None, "views": [1]}]}
+        r["checks"]["findings"] = [{"code": "loo_outlier", "severity": "warning", "views": [1],
+                                    "message": f"{img} (1 of 5 used views) is predicted much worse", "advice": ""}]
+
+    result, page = _with_result(sim_run, tmp_path, edit)
+    folder = str(Path(result["provenance"]["config"]).parent)  # the images are in images/ beside the config
+    assert folder not in page.split('id="views"')[0]  # the folder is said once, in the views table's heading
+    assert f"images/{Path(result['views'][1]['image']).name} is predicted 20 px off" in page
+    assert f"images/{Path(result['views'][1]['image']).name} (1 of 5 used views)" in page

@@ -275,8 +275,18 @@ def _view_links(views: Iterable[int]) -> str:
     return ", ".join(f'<a href="#view-{int(v)}">view {int(v)}</a>' for v in views)
 
 
-def _verdict_top(result: Mapping[str, Any]) -> str:
-    """The verdict banner: level, what it means, and each reason with its value, limit, likely cause and advice."""
+def _shorten_paths(text: Any, folder: str) -> Any:
+    """``text`` with ``folder/`` dropped from the image paths it quotes (names as the views table shows them)."""
+    if not folder or not isinstance(text, str):
+        return text
+    return text.replace(folder.rstrip(os.sep) + os.sep, "")
+
+
+def _verdict_top(result: Mapping[str, Any], folder: str = "") -> str:
+    """The verdict banner: level, what it means, and each reason with its value, limit, likely cause and advice.
+
+    Image paths in the reasons are shortened to names relative to ``folder`` (as in the views table).
+    """
     verdict = result.get("verdict")
     head = _verdict_head(verdict)
     parts = ['<section id="verdict"><h2>Verdict</h2>']
@@ -293,6 +303,7 @@ def _verdict_top(result: Mapping[str, Any]) -> str:
     cls = _severity_class(status)
     items = []
     for r in _verdict_reasons(verdict):
+        r = {k: _shorten_paths(v, folder) for k, v in r.items()}
         g = _severity_class(r["grade"])
         rows = []
         if r["value"] is not None:
@@ -1122,7 +1133,10 @@ footer{margin-top:40px;color:var(--muted);font-size:12px;border-top:1px solid va
 .kv td{overflow-wrap:anywhere}
 .two.even{grid-template-columns:minmax(0,1.3fr) minmax(0,1fr)}
 @media (max-width:900px){.two,.two.even{grid-template-columns:minmax(0,1fr)}}
-@media (max-width:600px){main{padding:14px 12px 40px}.views td.thumb img{width:200px;max-width:none}
+@media (max-width:600px){main{padding:14px 12px 40px}
+.repr tr{display:grid;grid-template-columns:auto minmax(0,1fr);column-gap:8px;margin-bottom:4px}
+.repr td.num{grid-column:1/-1;padding-left:8px}.repr td.conv{max-width:none}
+.views td.thumb img{width:200px;max-width:none}
 figure .scroll img{width:640px;max-width:none}h1{font-size:19px}
 table.stack thead{display:none}table.stack tr{display:block;border-bottom:1px solid var(--line);padding:4px 0}
 table.stack td{display:block;border:0;padding:2px 6px;text-align:left}
@@ -1159,7 +1173,9 @@ def render_report(
     he = result.get("hand_eye") or {}
     if he.get("matrix") is None:
         raise DataError("result.json: no hand_eye.matrix; this is not a handeyecal result")
-    findings = collect_findings(result)
+    _, folder, names = _image_names(result)
+    findings = [{**f, "message": _shorten_paths(f["message"], folder), "advice": _shorten_paths(f["advice"], folder)}
+                for f in collect_findings(result)]
     parent, child, _, _ = _frames_of(result)
     res = result.get("residuals") or {}
     prov = result.get("provenance") or {}
@@ -1190,14 +1206,13 @@ def render_report(
     if level is not None and level != "good":
         title = f"{_level_text(level)}: {title}"
     desc = result.get("description")
-    _, _, names = _image_names(result)
     body = [
         f"<header><h1>Hand-eye calibration: {_e(he.get('name', ''))}</h1>",
         (f'<p class="description" id="description">{_e(desc)}</p>' if desc else ""),
         f'<p class="sub">{_e(setup)} · camera <b>{_e(child)}</b> in <b>{_e(parent)}</b> · created '
         f"{_e(prov.get('created', '?'))} · handeyecal {_e(prov.get('version', __version__))}</p>",
         f'<div class="chips">{"".join(chips)}</div>{_toc()}</header>',
-        _verdict_top(result),
+        _verdict_top(result, folder),
         _unused_section(result, names),
         _result_section(result),
         _checks_section(result, findings),
