@@ -640,8 +640,10 @@ def _check_rows(result: Mapping[str, Any]) -> list[tuple[str, str, str, str, tup
         rows.append(("loo", "leave-one-view-out prediction (each view predicted by a fit without it)",
                      f"median {_f(summ.get('median_center_mm'))} mm and {_f(summ.get('median_rotation_deg'))} deg, "
                      f"worst {_f(summ.get('max_center_mm'))} mm and {_f(summ.get('max_rotation_deg'))} deg",
-                     "no view predicted much worse than the others (docs/config.md states the rule); the median is "
-                     "quoted in the verdict", _CHECK_CODES["loo"]))
+                     f"no view above the other used views' median + {_f(va.LOO_K_SIGMA, 2)} robust sigmas, twice "
+                     f"their median and {_f(va.LOO_GAP, 2)}x their largest (floors {_f(va.LOO_FLOOR_MM, 2)} mm, "
+                     f"{_f(va.LOO_FLOOR_DEG, 2)} deg, {_f(va.LOO_FLOOR_PX, 2)} px); the median is quoted in the "
+                     "verdict", _CHECK_CODES["loo"]))
     cons = val.get("consistency")
     if isinstance(cons, Mapping) and cons.get("std_rotation_deg") is not None:
         rows.append(("consistency", f"spread of {_e(cons.get('name', 'the fixed transform'))} over the views",
