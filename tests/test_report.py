@@ -562,6 +562,18 @@ def test_checks_as_a_table_without_raw_dumps(sim_run, tmp_path):
     assert "27 mm" in scale and 'href="#finding-' in scale
     pairs = next(body for _, body in rows if "pairs of views" in body)
     assert re.search(r"\d+ of \d+ pairs inconsistent", pairs)
+    # a time-skew check (result.json has it when the config gives timestamps): value and limit, warned by its finding
+    def skew(r):
+        r["checks"]["figures"]["time_skew"] = {"median_offset_s": 0.012, "min_offset_s": -0.004, "max_offset_s": 0.21,
+                                               "max_skew_s": 0.05, "offsets_s": [0.0] * 6}
+        r["checks"]["findings"] = [{"code": "time_skew", "severity": "warning", "views": [2], "value": 0.21,
+                                    "unit": "s", "message": "view 2 is 0.21 s late", "advice": "sync the clocks"}]
+
+    _, skew_page = _with_result(sim_run, tmp_path / "skew", skew)
+    at = skew_page.index("time skew (camera minus robot")
+    row = skew_page[skew_page.rindex("<tr", 0, at):skew_page.index("</tr>", at)]
+    assert "! warn" in row and "from −0.004 to 0.21 s" in row and "within 0.05 s" in row
+    assert "offsets_s" not in skew_page
     cons = next(body for _, body in rows if "spread of" in body)
     assert "i info" in cons  # quoted as evidence, no rule of its own: not a pass
 

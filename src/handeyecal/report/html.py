@@ -560,7 +560,7 @@ _CHECK_CODES = {
     "degeneracy": ("too_few_views", "insufficient_rotation", "degenerate_axis", "weak_axis_spread",
                    "small_rotations"),
     "distortion": ("distortion_mismatch",),
-    "time_skew": ("time_skew",),
+    "time_skew": ("time_skew", "time_offset"),
     "loo": ("loo_outlier", "loo_fold_failed"),
     "consistency": (),
     "agreement": ("solver_disagreement",),
@@ -631,9 +631,11 @@ def _check_rows(result: Mapping[str, Any]) -> list[tuple[str, str, str, str, tup
                      f"flagged when p < {_f(DISTORTION_ALPHA, 2)} and the shift is at least "
                      f"{_f(DISTORTION_MIN_SHIFT_PX, 2)} px", _CHECK_CODES["distortion"]))
     ts = fig.get("time_skew")
-    if isinstance(ts, Mapping):
-        rows.append(("time_skew", "time skew between camera and robot", "see the warnings" , f"below "
-                     f"{_f(ck.MAX_SKEW_S, 2)} s", _CHECK_CODES["time_skew"]))
+    if isinstance(ts, Mapping) and ts.get("median_offset_s") is not None:
+        rows.append(("time_skew", "time skew (camera minus robot timestamp)",
+                     f"median {_f(ts['median_offset_s'])} s, from {_f(ts.get('min_offset_s'))} to "
+                     f"{_f(ts.get('max_offset_s'))} s",
+                     f"every view within {_f(ts.get('max_skew_s', ck.MAX_SKEW_S), 2)} s", _CHECK_CODES["time_skew"]))
     loo = val.get("loo")
     summ = loo.get("summary") if isinstance(loo, Mapping) else None
     if isinstance(summ, Mapping):
