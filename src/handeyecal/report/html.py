@@ -994,21 +994,19 @@ def _candidates_table(result: Mapping[str, Any]) -> str:
         role = "the result" if k == chosen else "start of the refinement" if k == start else ""
         body.append(
             f"<tr{' class=chosen' if role else ''}><td>{_e(k)}</td><td>{_e(role)}</td>"
-            f"<td class='num'>{_num(c.get('rms_rotation_deg'), 4)}</td>"
-            f"<td class='num'>{_num(c.get('rms_translation_mm'), 3)}</td>"
-            f"<td class='num'>{_num(d_r, 4)}</td><td class='num'>{_num(d_t, 3)}</td></tr>"
+            f"<td class='num'>{_num(c.get('rms_rotation_deg'), 4)} / {_num(c.get('rms_translation_mm'), 3)}</td>"
+            f"<td class='num'>{_num(d_r, 4)} / {_num(d_t, 3)}</td></tr>"
         )
     if chosen not in methods:
         res = result.get("residuals") or {}
         body.insert(0, f"<tr class=chosen><td>{_e(chosen)}</td><td>the result (refined)</td>"
-                    f"<td class='num'>{_num(res.get('rms_rotation_deg'), 4)}</td>"
-                    f"<td class='num'>{_num(res.get('rms_translation_mm'), 3)}</td>"
-                    "<td class='num'>0</td><td class='num'>0</td></tr>")
+                    f"<td class='num'>{_num(res.get('rms_rotation_deg'), 4)} / "
+                    f"{_num(res.get('rms_translation_mm'), 3)}</td><td class='num'>0 / 0</td></tr>")
     return (
         "<h3>Closed-form solutions and the result</h3>"
         '<div class="scroll"><table class="grid small candidates"><thead><tr><th>method</th><th>role</th>'
-        "<th>own RMS residual rotation [deg]</th><th>own RMS residual translation [mm]</th>"
-        "<th>differs from the result: rotation [deg]</th><th>translation [mm]</th></tr></thead>"
+        "<th>own RMS residual rotation [deg] / translation [mm]</th>"
+        "<th>differs from the result: rotation [deg] / translation [mm]</th></tr></thead>"
         f"<tbody>{''.join(body)}</tbody></table></div>"
         '<p class="muted small">Own residual: each solver\'s fit to the views it was given, for the solvers the '
         "closed-form step compares to pick the refinement's start (— for the others). Difference: the hand-eye "
