@@ -332,7 +332,7 @@ def test_report_shows_diagnostics_and_uncertainty_and_escapes(sim_run, tmp_path)
         assert ("loo_outlier" in row) == (i == used[1])
     for i in unused:
         row = page[page.index(f'id="view-{i}"'):]
-        assert "<td class='num'>—</td>" in row[:row.index("</tr>")]
+        assert re.search(r"<td class='num' data-label='held-out[^']*'>—</td>", row[:row.index("</tr>")])
     for s in ("0.0123", "0.0345", "0.456", "0.678"):
         assert s in page
     assert "No uncertainty in result.json" not in page and "No diagnostics in result.json" not in page

@@ -860,8 +860,9 @@ def _views_section(
         held = ""
         if loo:
             e = loo.get(i)
-            held = "<td class='num'>—</td>" if not e else (
-                f"<td class='num'>{_num(e.get('center_mm', e.get('translation_mm')), 2)} / "
+            lab = "data-label='held-out centre [mm] / rotation [deg] / RMS [px]'"
+            held = f"<td class='num' {lab}>—</td>" if not e else (
+                f"<td class='num' {lab}>{_num(e.get('center_mm', e.get('translation_mm')), 2)} / "
                 f"{_num(e.get('rotation_deg'), 3)} / {_num(e.get('reprojection_rms_px'), 2)}</td>"
             )
         full = os.path.normpath(str(v["image"])) if v.get("image") else ""
@@ -869,13 +870,13 @@ def _views_section(
             f'<tr class="{cls}" id="view-{i}">'
             f"<td class='file' title='{_e(full)}'><b class='vi'>{i}</b> {_e(names[k])}"
             f"<div class='muted'>{_e(v.get('pose_source', ''))}</div><div>{badge}</div></td>{thumb}"
-            f"<td class='num'>{_e(v.get('n_points', ''))}</td>"
-            f"<td class='num'>{_num(v.get('reprojection_rms_px'), 3)}</td>"
-            f"<td class='num'>{pred}</td>"
-            f"<td class='num'>{residual}</td>{held}"
+            f"<td class='num' data-label='points'>{_e(v.get('n_points', ''))}</td>"
+            f"<td class='num' data-label='PnP RMS [px]'>{_num(v.get('reprojection_rms_px'), 3)}</td>"
+            f"<td class='num' data-label='predicted RMS / max [px]'>{pred}</td>"
+            f"<td class='num' data-label='residual [deg / mm]'>{residual}</td>{held}"
             f"<td class='notes'>{''.join(notes)}</td></tr>"
         )
-    parts.append(f'<div class="scroll"><table class="grid views"><thead><tr>{head}</tr></thead>'
+    parts.append(f'<div class="scroll"><table class="grid views stack"><thead><tr>{head}</tr></thead>'
                  f'<tbody>{"".join(rows)}</tbody></table></div>')
     parts.append(
         '<p class="muted small">Residuals: discrepancy between the camera pose through the robot and through the '
@@ -1142,7 +1143,8 @@ footer{margin-top:40px;color:var(--muted);font-size:12px;border-top:1px solid va
 figure .scroll img{width:640px;max-width:none}h1{font-size:19px}
 table.stack thead{display:none}table.stack tr{display:block;border-bottom:1px solid var(--line);padding:4px 0}
 table.stack td{display:block;border:0;padding:2px 6px;text-align:left}
-table.stack td[data-label]:not(:empty)::before{content:attr(data-label) ": ";color:var(--muted)}}
+table.stack td[data-label]:not(:empty)::before{content:attr(data-label) ": ";color:var(--muted)}
+table.stack td.file{max-width:none}.grid.stack td.num{text-align:left}table.stack td.thumb img{width:100%;max-width:360px}}
 .unused-views td:first-child{white-space:nowrap}
 @media print{.views td.thumb img{width:220px}}
 """
