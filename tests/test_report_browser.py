@@ -1,8 +1,9 @@
 """The report in a real browser (headless Chromium, driven over the DevTools pipe by ``tests/browser.py``): at a
 desktop 1400x900 and a phone 390x844 viewport it renders with no console error and nothing blocked, every inline
 image decodes, the verdict and its reasons come before the first copy-paste export block, the sections come in
-order, nothing scrolls sideways (wide tables scroll inside their own box) and no column header is broken
-mid-word. Full-page screenshots are kept in ``test-artifacts/report_<width>.png``.
+order, nothing scrolls sideways (wide tables scroll inside their own box), no column header is broken mid-word
+and no table cell's content runs past its edge. Full-page screenshots are kept in
+``test-artifacts/report_<width>.png``.
 
 Skipped when Chromium is not installed (``.ci/chromium.sh`` installs it in CI).
 """
@@ -61,13 +62,19 @@ _PROBE = """(() => {
   }
   return {
     images: imgs.length, undecoded: imgs.filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.alt),
-    order: %s.map(id => top("#" + id)),
+    order: SECTIONS.map(id => top("#" + id)),
     reasons: top("#verdict-banner"), firstExport: top("pre.code"),
     scrollWidth: document.scrollingElement.scrollWidth, innerWidth: innerWidth,
     rows: document.querySelectorAll("table.views tbody tr").length, brokenHeaders: broken,
+    // table cells whose content runs past their own edge (cut off, or under the next cell)
+    clipped: Array.from(document.querySelectorAll("td, th")).filter(c => c.getClientRects().length
+      && c.scrollWidth > c.clientWidth + 1).map(c => c.textContent.slice(0, 40)),
+    // the warnings, checks and views tables fit the screen (on a phone: one card per row), never scroll
+    wideTables: Array.from(document.querySelectorAll("table.stack")).filter(t =>
+      t.getBoundingClientRect().right > innerWidth + 1).map(t => t.className),
     ids: Array.from(document.querySelectorAll("[id]")).map(e => e.id), title: document.title,
   };
-})()""" % json.dumps(SECTIONS)
+})()""".replace("SECTIONS", json.dumps(SECTIONS))
 
 
 @pytest.mark.parametrize("width,height,mobile", [(1400, 900, False), (390, 844, True)], ids=["desktop", "phone"])
@@ -93,6 +100,7 @@ def test_layout_in_chromium(report, tmp_path, width, height, mobile):
     # no sideways scroll (a phone widens innerWidth to overflowing content: compare with the screen's width)
     assert p["scrollWidth"] <= width and p["innerWidth"] == width, p
     assert p["brokenHeaders"] == [], p["brokenHeaders"]
+    assert p["clipped"] == [] and p["wideTables"] == [], (p["clipped"], p["wideTables"])
     level = (result.get("verdict") or {}).get("level")
     assert p["title"].startswith("DO NOT USE") == (level == "do_not_use")
 

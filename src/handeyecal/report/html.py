@@ -1142,9 +1142,10 @@ footer{margin-top:40px;color:var(--muted);font-size:12px;border-top:1px solid va
 .views td.thumb img{width:200px;max-width:none}
 figure .scroll img{width:640px;max-width:none}h1{font-size:19px}
 table.stack thead{display:none}table.stack tr{display:block;border-bottom:1px solid var(--line);padding:4px 0}
-table.stack td{display:block;border:0;padding:2px 6px;text-align:left}
+table.stack td{display:block;border:0;padding:2px 6px;text-align:left;white-space:normal}
 table.stack td[data-label]:not(:empty)::before{content:attr(data-label) ": ";color:var(--muted)}
-table.stack td.file{max-width:none}.grid.stack td.num{text-align:left}table.stack td.thumb img{width:100%;max-width:360px}}
+table.stack td.file{max-width:none}.grid.stack td.num{text-align:left;white-space:normal}
+table.stack td.thumb img{width:100%;max-width:360px}}
 .unused-views td:first-child{white-space:nowrap}
 @media print{.views td.thumb img{width:220px}}
 """
