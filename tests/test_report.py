@@ -592,7 +592,8 @@ def test_description_and_normalised_image_names(sim_run, tmp_path):
     assert "/../" not in page and "sub/.." not in page
     for v in result["views"]:
         row = page[page.index(f'id="view-{v["index"]}"'):]
-        assert f"images/deep/{Path(v['image']).name}" in row[:row.index("</td>")]
+        shown = row[row.index("</b>"):row.index("</td>")].replace("<wbr>", "")  # the cell's text, not its title
+        assert f"</b> images/deep/{Path(v['image']).name}<div" in shown
     assert "relative to the config's folder" in page
 
 

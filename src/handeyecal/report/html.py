@@ -763,6 +763,11 @@ def _image_names(result: Mapping[str, Any]) -> tuple[str, str, list[str]]:
     return ("common" if folder else ""), folder, names
 
 
+def _path_html(path: str) -> str:
+    """A path as HTML that a narrow column breaks after a folder separator rather than inside the file name."""
+    return "/<wbr>".join(_e(part) for part in path.split("/"))
+
+
 def _unused_section(result: Mapping[str, Any], names: list[str]) -> str:
     """The views not used, each with its image name and why, linked to its row."""
     views = list(result.get("views", []))
@@ -774,7 +779,7 @@ def _unused_section(result: Mapping[str, Any], names: list[str]) -> str:
         return "\n".join(parts)
     rows = "".join(
         f'<tr><td><a href="#view-{int(v["index"])}">view {int(v["index"])}</a></td>'
-        f"<td class='file'>{_e(names[k])}</td><td>{_e(v.get('reason') or 'no reason given')}</td></tr>"
+        f"<td class='file'>{_path_html(names[k])}</td><td>{_e(v.get('reason') or 'no reason given')}</td></tr>"
         for k, v in unused
     )
     parts.append('<div class="scroll"><table class="grid compact unused-views"><thead><tr><th>view</th>'
@@ -868,7 +873,7 @@ def _views_section(
         full = os.path.normpath(str(v["image"])) if v.get("image") else ""
         rows.append(
             f'<tr class="{cls}" id="view-{i}">'
-            f"<td class='file' title='{_e(full)}'><b class='vi'>{i}</b> {_e(names[k])}"
+            f"<td class='file' title='{_e(full)}'><b class='vi'>{i}</b> {_path_html(names[k])}"
             f"<div class='muted'>{_e(v.get('pose_source', ''))}</div><div>{badge}</div></td>{thumb}"
             f"<td class='num' data-label='points'>{_e(v.get('n_points', ''))}</td>"
             f"<td class='num' data-label='PnP RMS [px]'>{_num(v.get('reprojection_rms_px'), 3)}</td>"
@@ -1112,7 +1117,7 @@ font-size:12.5px;vertical-align:bottom}
 .views td.num span{min-width:0}
 .views tr.unused td{background:#fdf6f5}
 .views td.thumb img{width:340px;max-width:32vw;height:auto;display:block;border:1px solid var(--line);border-radius:3px}
-.views td.file{overflow-wrap:anywhere;min-width:120px;max-width:200px;font-size:12.5px}
+.views td.file{overflow-wrap:anywhere;min-width:160px;max-width:220px;font-size:12.5px}
 .views td.notes{font-size:12.5px;min-width:150px;max-width:280px}
 .views b.vi{font-size:15px;margin-right:4px}
 .badge{display:inline-block;border-radius:10px;padding:0 8px;font-size:12px;font-weight:600;white-space:nowrap}
