@@ -245,7 +245,8 @@ def _verdict_reasons(verdict: Any) -> list[dict[str, Any]]:
     """The verdict's reasons as dicts with ``grade, code, what, value, limit, cause, advice, views``.
 
     ``verdict["details"]`` (one dict per reason, same order as ``reasons``) when present; a result.json written
-    before ``details`` existed gives each reason as ``what`` only, graded as the verdict itself.
+    before ``details`` existed gives each reason as ``what`` only, ungraded (``grade`` ""): which of them decided
+    the level is not recorded there.
     """
     head = _verdict_head(verdict)
     if head is None:
@@ -510,7 +511,8 @@ def _uncertainty_block(unc: Any, x_name: str, y_name: str) -> str:
     if unc.get("source"):
         how.append(f"from the {_e(unc['source'])}")
     if unc.get("model_error_factor") is not None:
-        dof = f" ({_e(unc['model_error_dof'])} degrees of freedom)" if unc.get("model_error_dof") is not None else ""
+        dof = (f" ({_num(unc['model_error_dof'], 0)} degrees of freedom)" if unc.get("model_error_dof") is not None
+               else "")
         how.append(f"variance scaled by {_num(unc['model_error_factor'], 3, fixed=False)} for the model error the "
                    f"views show{dof}")
     if how:
@@ -594,8 +596,8 @@ def _check_rows(result: Mapping[str, Any]) -> list[tuple[str, str, str, str, tup
         value = f"rotation RMS {_f(inv['given'].get('rms_rotation_deg'))} deg as given" + "".join(
             f"; {_f(b.get('rms_rotation_deg'))} deg with the {k.replace('_', ' ')}" for k, b in alt)
         rows.append(("inversion", "pose conventions (inverted or swapped poses)", value,
-                     f"an alternative fits {_f(ck.INVERSION_RATIO, 2)}x better and below "
-                     f"{_f(ck.INVERSION_PLAUSIBLE_DEG, 2)} deg: the poses are given the other way",
+                     f"fail when an alternative fits {_f(ck.INVERSION_RATIO, 2)}x better and below "
+                     f"{_f(ck.INVERSION_PLAUSIBLE_DEG, 2)} deg (the poses are given the other way)",
                      _CHECK_CODES["inversion"]))
     sc = fig.get("scale")
     if isinstance(sc, Mapping) and sc.get("ratio") is not None:
@@ -611,8 +613,9 @@ def _check_rows(result: Mapping[str, Any]) -> list[tuple[str, str, str, str, tup
     if isinstance(pr, Mapping) and pr.get("n_pairs") is not None:
         rows.append(("pairs", "pairs of views consistent (rotation angle, screw pitch)",
                      f"{_e(pr.get('n_inconsistent_pairs', 0))} of {_e(pr['n_pairs'])} pairs inconsistent",
-                     f"each pair within {_f(pr.get('k_sigma', ck.K_SIGMA), 2)} robust sigmas: "
-                     f"{_f(pr.get('threshold_angle_deg'))} deg, {_f(pr.get('threshold_pitch_mm_median'))} mm (median)",
+                     f"a pair is inconsistent beyond {_f(pr.get('k_sigma', ck.K_SIGMA), 2)} robust sigmas "
+                     f"({_f(pr.get('threshold_angle_deg'))} deg, {_f(pr.get('threshold_pitch_mm_median'))} mm); fail "
+                     "when views disagree in most of their pairs, warn when over 10 % of the pairs (and over 3) do",
                      _CHECK_CODES["pairs"]))
     dg = fig.get("degeneracy")
     if isinstance(dg, Mapping) and dg.get("axis_spread_deg") is not None:
