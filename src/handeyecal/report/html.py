@@ -1154,7 +1154,7 @@ table.stack td{display:block;border:0;padding:2px 6px;text-align:left;white-spac
 table.stack td[data-label]:not(:empty)::before{content:attr(data-label) ": ";color:var(--muted)}
 table.stack td.file{max-width:none}.grid.stack td.num{text-align:left;white-space:normal}
 table.stack td.thumb img{width:100%;max-width:360px}}
-.unused-views td:first-child{white-space:nowrap}
+.unused-views td:first-child{white-space:nowrap}.unused-views td.file{min-width:160px;overflow-wrap:anywhere}
 @media print{.views td.thumb img{width:220px}}
 """
 
