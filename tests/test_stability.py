@@ -109,7 +109,7 @@ def test_jackknife_stability_figures_and_findings(linear_case):
     # the result's last view was excluded (no fold for it): its folds still name views by the N names
     _, stab3 = jackknife_stability(unc, Xf[:9], Yf[:9], views=np.arange(9))
     rep3 = stability_report(stab3, [f"img{i}" for i in range(10)])
-    assert [f for f in rep3.findings if f.code == "rests_on_one_view"][0].views == (4,)
+    assert next(f for f in rep3.findings if f.code == "rests_on_one_view").views == (4,)
     with pytest.raises(InvalidInputError, match="at least 3"):
         jackknife_stability(unc, Xf[:2], Yf[:2])
 

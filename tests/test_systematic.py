@@ -68,7 +68,7 @@ def test_unmodelled_arm_errors_are_covered():
 
 def test_a_perfect_arm_gets_next_to_nothing():
     """No systematic error: the uncertainty grows by less than a fifth (median over seeds) and keeps its coverage."""
-    before, after, d2, growth = _coverage(0.0, 0.0, range(8))
+    before, after, _d2, growth = _coverage(0.0, 0.0, range(8))
     assert np.median(growth) < 1.2, growth
     assert after.sum() >= before.sum()
 
@@ -76,7 +76,7 @@ def test_a_perfect_arm_gets_next_to_nothing():
 def test_a_constant_flange_error_moves_x_by_itself():
     """Eye-in-hand, every recorded flange pose off by the same flange-frame error D: the views fit X' = D X exactly,
     and the corrections the module computes for X' are zero."""
-    scene, E, C = _session(3, 0.0, 0.0)
+    scene, _E, _C = _session(3, 0.0, 0.0)
     D = se3_exp(np.r_[np.deg2rad([0.2, -0.1, 0.3]), 0.002, -0.001, 0.003])
     E_rec = scene.T_base_ee @ np.linalg.inv(D)  # the true flange pose is the recorded one times D
     c = _corrections("eye_in_hand", D @ scene.X, scene.Y, scene.T_cam_target, E_rec)
@@ -84,7 +84,7 @@ def test_a_constant_flange_error_moves_x_by_itself():
 
 
 def test_the_kernel_is_a_correlation_of_the_flange_poses():
-    scene, E, _ = _session(1, 0.0, 0.0)
+    _scene, E, _ = _session(1, 0.0, 0.0)
     K = _kernel(E, 0.5, 1.0)
     assert np.allclose(np.diag(K), 1.0) and np.allclose(K, K.T)
     assert np.linalg.eigvalsh(K).min() > -1e-9
