@@ -51,14 +51,22 @@ from scipy import stats
 
 from ..camera import CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
-from ..se3 import adjoint, as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian, so3_log
+from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian, so3_log
+from .blocks import (
+    KinematicPrior,
+    Linearization,
+    Problem,
+    RobotPosePrior,
+    SE3Parameter,
+    State,
+    VectorParameter,
+    _chain,
+    _chain_jacobians,
+)
 from .kinematic_model import KinematicOptions, _Kinematics, _kinematics
 from .reprojection import (
     SIGMA_FLOORS,
     RefinementResult,
-    _adjust,
-    _chain,
-    _chain_jacobians,
     _check_setup,
     _fixed_robot_noise,
     _implied_T_base_ee,
@@ -67,9 +75,9 @@ from .reprojection import (
     _predicted_T_cam_target,
     _robot_sigma,
     _too_few_views,
-    se3_left_jacobian,
 )
 from .robust import RobustLoss, ViewDiagnostics, best_closed_form, chi2_sf, ransac_views
+from .solver import solve
 from .uncertainty import Uncertainty
 
 Array = NDArray[np.float64]
@@ -162,92 +170,54 @@ def pnp_covariance(
 POOLED_GROUPS = np.array([0, 0, 1, 2, 2, 3])
 
 
-class _PoseModel:
-    """Residuals and Jacobians of the pose-level adjustment (same interface as the reprojection model).
+class TrackerPoseBlock:
+    """Measured target poses: 6 rows per view, the decoupled error of ``T_cam_target`` (rotation about the target
+    origin, then the origin's translation, camera axes; rad, m), whitened by ``L_inv`` (n, 6, 6) when their
+    covariances are given.
 
-    ``x = (a (6), b (6), [dq (j)], d_0 (6), ...)``, with ``kin`` the joint zero offsets ``dq_ref + dq`` of the
-    free joints (flange poses ``E_i = E_kin_i exp(d_i)``, ``E_kin`` the recorded poses corrected by them,
-    :class:`handeyecal.refine.reprojection._Kinematics`). Rows: 6 per view for the camera (rotation then
-    translation error, camera axes; whitened by ``L_i^-1`` when covariances are given), then 6 per view for the
-    robot prior, then j joint-offset prior rows (radians). Groups: per-axis mode 0..5 the camera axes, 6 robot
-    rotation, 7 robot translation; covariance mode 0 the camera, 1, 2 the robot; the joint-offset prior last.
+    Noise groups: one (``L_inv``: its common variance factor), or one per camera axis (``pooled``: PnP's
+    symmetry, tilt about x and y, roll about z, lateral x and y, depth z). Reads X, Y and the flange pose of
+    each view.
     """
 
-    def __init__(self, setup, E_rep, C_meas, X_ref, Y_ref, L_inv: Array | None, robot_free: bool = True,
-                 pooled: bool = False, kin: _Kinematics | None = None, dq_ref: Array | None = None) -> None:
-        self.setup = setup
-        self.E_rep, self.C_meas = E_rep, C_meas
-        self.X_ref, self.Y_ref = X_ref, Y_ref
-        self.L_inv = L_inv
-        self.robot_free = robot_free
-        self.n = E_rep.shape[0]
-        self.nv = self.n if robot_free else 0
-        self.kin = kin
-        self.nq = 0 if kin is None else kin.free.size
-        self.dq_ref = np.zeros(self.nq) if dq_ref is None else np.asarray(dq_ref, dtype=np.float64).copy()
-        self.ng = 12 + self.nq
-        self.m = 6 * self.n + 6 * self.nv + self.nq
+    student_dof = None
+
+    def __init__(self, C_meas: Array, L_inv: Array | None, pooled: bool = False, robust: bool = True) -> None:
+        n = C_meas.shape[0]
+        self.C_meas, self.L_inv = C_meas, L_inv
         if L_inv is not None:
-            cam_groups, n_cam = np.zeros(6 * self.n, np.intp), 1
-        elif pooled:  # PnP's symmetry: tilt (x, y), roll (z), lateral (x, y), depth (z)
-            cam_groups, n_cam = np.tile(POOLED_GROUPS, self.n), 4
+            self.group, k = np.zeros(6 * n, np.intp), 1
+        elif pooled:
+            self.group, k = np.tile(POOLED_GROUPS, n), 4
         else:
-            cam_groups, n_cam = np.tile(np.arange(6), self.n), 6
-        rob = [n_cam] * 3 + [n_cam + 1] * 3
-        self.n_groups = n_cam + (2 if robot_free else 0)
-        prior = np.full(self.nq, self.n_groups)  # the joint-offset prior: a group of its own
-        self.n_groups += int(self.nq > 0)
-        self.group = np.concatenate([cam_groups, np.tile(rob, self.nv), prior]).astype(np.intp)
-        self.row_view = np.concatenate([np.repeat(np.arange(self.n), 6), np.repeat(np.arange(self.nv), 6),
-                                        np.zeros(self.nq, np.intp)])
-        self.row_view = self.row_view.astype(np.intp)
-        self._zeros = np.zeros((self.n, 3))
-        self._eye = np.broadcast_to(np.eye(3), (self.n, 3, 3))
-        self._prior_J = np.tile(np.eye(6), (self.n, 1))
+            self.group, k = np.tile(np.arange(6), n), 6
+        self.group = self.group.astype(np.intp)
+        self.group_names = tuple(f"camera.{i}" for i in range(k))
+        self.row_view = np.repeat(np.arange(n), 6).astype(np.intp)
+        self.robust = robust
+        self._zeros = np.zeros((n, 3))
+        self._eye = np.broadcast_to(np.eye(3), (n, 3, 3))
 
-    @property
-    def n_params(self) -> int:
-        return self.ng + 6 * self.nv
-
-    def joint_offsets(self, x: Array) -> Array:
-        """The estimated joint offsets (free joints, radians) at x."""
-        return self.dq_ref + x[12 : self.ng]
-
-    def kinematic_poses(self, x: Array, want_twists: bool = False) -> tuple[Array, Array | None]:
-        """Flange poses before the per-view corrections (n, 4, 4), and their joint twists (n, 6, j)."""
-        if self.kin is None:
-            return self.E_rep, None
-        return self.kin.poses(self.E_rep, self.joint_offsets(x), want_twists)
-
-    def unpack(self, x: Array, E_kin: Array | None = None):
-        d = x[self.ng :].reshape(-1, 6) if self.nv else np.zeros((self.n, 6))
-        X = se3_exp(x[:6]) @ self.X_ref if np.any(x[:6]) else self.X_ref
-        Y = se3_exp(x[6:12]) @ self.Y_ref if np.any(x[6:12]) else self.Y_ref
-        if E_kin is None:
-            E_kin = self.kinematic_poses(x)[0]
-        return X, Y, d, (E_kin @ se3_exp(d) if self.nv else E_kin)
-
-    def camera_error(self, X, Y, E) -> tuple[Array, Array]:
-        """Decoupled errors (N, 6) of the measured target poses against the predicted ones, and the predictions."""
-        C_pred = _predicted_T_cam_target(self.setup, X, Y, E)
+    def error(self, setup: str, X: Array, Y: Array, E: Array) -> Array:
+        """Decoupled errors (n, 6) of the measured target poses against the ones the chain predicts."""
+        C_pred = _predicted_T_cam_target(setup, X, Y, E)
         e_rot = so3_log(self.C_meas[:, :3, :3] @ np.swapaxes(C_pred[:, :3, :3], 1, 2))
-        return np.concatenate([e_rot, self.C_meas[:, :3, 3] - C_pred[:, :3, 3]], axis=1), C_pred
+        return np.concatenate([e_rot, self.C_meas[:, :3, 3] - C_pred[:, :3, 3]], axis=1)
 
-    def evaluate(self, x: Array, recentred: bool = False):
-        E_kin, K = self.kinematic_poses(x, want_twists=self.nq > 0)
-        X, Y, d, E = self.unpack(x, E_kin)
-        n = self.n
-        e, _ = self.camera_error(X, Y, E)
+    def linearize(self, st: State) -> Linearization:
+        X, Y, E = st["X"], st["Y"], st.E
+        n = E.shape[0]
+        e = self.error(st.setup, X, Y, E)
         # translation rows: the chain applied to the target origin, with df/dp = I
-        c = _chain(self.setup, X, Y, E, self._zeros, np.arange(n))
-        Ja_t, Jb_t, Jd_t = _chain_jacobians(self.setup, c, self._eye)
+        c = _chain(st.setup, X, Y, E, self._zeros, np.arange(n))
+        Ja_t, Jb_t, Jd_t = _chain_jacobians(st.setup, c, self._eye)
         # rotation rows: R_pred <- exp(phi) R_pred with phi linear in the perturbations
         RXt = X[:3, :3].T
         RE = E[:, :3, :3]
         Ja_r = np.zeros((n, 3, 6))
         Ja_r[:, :, :3] = -RXt
         Jb_r = np.zeros((n, 3, 6))
-        if self.setup == "eye_in_hand":
+        if st.setup == "eye_in_hand":
             Jb_r[:, :, :3] = np.einsum("ij,vkj->vik", RXt, RE)  # R_X^T R_E^T
             Jd_r = Ja_r
         else:
@@ -255,48 +225,63 @@ class _PoseModel:
             Jd_r = Jb_r
         # e_rot = log(exp(e0) exp(-phi)): de = -Jr^-1(e0) dphi, with Jr(e) = Jl(-e)
         Jr_inv = np.linalg.inv(so3_left_jacobian(-e[:, :3]))
-        Jg = np.empty((n, 6, self.ng))
-        Jg[:, :3, :6] = -Jr_inv @ Ja_r
-        Jg[:, :3, 6:12] = -Jr_inv @ Jb_r
-        Jg[:, 3:, :6] = -Ja_t
-        Jg[:, 3:, 6:12] = -Jb_t
-        Jl = np.empty((n, 6, 6))
-        Jl[:, :3] = -Jr_inv @ Jd_r
-        Jl[:, 3:] = -Jd_t
-        if self.nq:
-            # E_kin exp(h K) exp(d) = E exp(h Ad(exp(-d)) K): the joint twist seen at the corrected pose
-            Kd = adjoint(se3_exp(-d)) @ K if self.nv else K
-            Jg[:, :, 12:] = Jl @ Kd
-        Jl = Jl @ se3_left_jacobian(-d)
-        if not recentred:
-            if np.any(x[:6]):
-                Jg[:, :, :6] = Jg[:, :, :6] @ se3_left_jacobian(x[:6])
-            if np.any(x[6:12]):
-                Jg[:, :, 6:12] = Jg[:, :, 6:12] @ se3_left_jacobian(x[6:12])
+        Ja = np.concatenate([-Jr_inv @ Ja_r, -Ja_t], axis=1)
+        Jb = np.concatenate([-Jr_inv @ Jb_r, -Jb_t], axis=1)
+        Jd = np.concatenate([-Jr_inv @ Jd_r, -Jd_t], axis=1)
         if self.L_inv is not None:
             e = np.einsum("vij,vj->vi", self.L_inv, e)
-            Jg = self.L_inv @ Jg
-            Jl = self.L_inv @ Jl
-        rows_r, rows_g, rows_l = [e.ravel()], [Jg.reshape(-1, self.ng)], [Jl.reshape(-1, 6)]
-        if self.nv:
-            rows_r.append(d.ravel())
-            rows_g.append(np.zeros((6 * n, self.ng)))
-            rows_l.append(self._prior_J)
-        if self.nq:  # the zero-mean prior on the joint offsets
-            Jq = np.zeros((self.nq, self.ng))
-            Jq[:, 12:] = np.eye(self.nq)
-            rows_r.append(self.joint_offsets(x))
-            rows_g.append(Jq)
-            rows_l.append(np.zeros((self.nq, 6)))
-        return np.concatenate(rows_r), np.concatenate(rows_g), (np.concatenate(rows_l) if self.nv else None)
+            Ja, Jb, Jd = self.L_inv @ Ja, self.L_inv @ Jb, self.L_inv @ Jd
+        return Linearization(e.ravel(), {"X": Ja.reshape(-1, 6), "Y": Jb.reshape(-1, 6)},
+                             J_flange=Jd.reshape(-1, 6))
 
-    def recentre(self, x: Array) -> Array:
-        X, Y, _, _ = self.unpack(x)
-        self.X_ref, self.Y_ref = X, Y
-        self.dq_ref = self.joint_offsets(x)
-        x = x.copy()
-        x[: self.ng] = 0.0
-        return x
+
+class _PoseModel(Problem):
+    """The pose-level adjustment as a :class:`~handeyecal.refine.blocks.Problem`.
+
+    ``x = (a (6), b (6), [dq (j)], d_0 (6), ...)``, with ``kin`` the joint zero offsets ``dq_ref + dq`` of the
+    free joints (flange poses ``E_i = E_kin_i exp(d_i)``, ``E_kin`` the recorded poses corrected by them,
+    :class:`handeyecal.refine.kinematic_model._Kinematics`). Residual blocks: the target poses
+    (:class:`TrackerPoseBlock`, 6 per view), the flange prior (6 per view), the kinematic prior (j rows, not
+    robust). Groups: per-axis mode 0..5 the camera axes, 6 robot rotation, 7 robot translation; covariance mode 0
+    the camera, 1, 2 the robot; the joint-offset prior last.
+    """
+
+    def __init__(self, setup, E_rep, C_meas, X_ref, Y_ref, L_inv: Array | None, robot_free: bool = True,
+                 pooled: bool = False, kin: _Kinematics | None = None, dq_ref: Array | None = None,
+                 robust: bool = True) -> None:
+        self.C_meas = C_meas
+        self.nq = 0 if kin is None else kin.free.size
+        self.camera = TrackerPoseBlock(C_meas, L_inv, pooled, robust)
+        params: list = [SE3Parameter("X", X_ref), SE3Parameter("Y", Y_ref)]
+        blocks: list = [self.camera]
+        if robot_free:
+            blocks.append(RobotPosePrior(E_rep.shape[0], robust))
+        if kin is not None:
+            params.append(VectorParameter("kinematics", np.zeros(self.nq) if dq_ref is None else dq_ref, kin.names))
+            blocks.append(KinematicPrior("kinematics", self.nq))
+        super().__init__(setup, E_rep, params, blocks, robot_free, kin)
+        self.n_groups = len(self.group_names)
+
+    @property
+    def X_ref(self) -> Array:
+        return self.params["X"].ref
+
+    @property
+    def Y_ref(self) -> Array:
+        return self.params["Y"].ref
+
+    def joint_offsets(self, x: Array) -> Array:
+        """The estimated joint offsets (free joints, radians) at x."""
+        return self.value("kinematics", x) if self.kin is not None else np.zeros(0)
+
+    def unpack(self, x: Array, E_kin: Array | None = None) -> tuple[Array, Array, Array, Array]:
+        """``(X, Y, d (n, 6), E (n, 4, 4))`` at x."""
+        st = self.state(x, E_kin)
+        return st["X"], st["Y"], st.d, st.E
+
+    def camera_error(self, X, Y, E) -> tuple[Array, None]:
+        """Decoupled errors (N, 6) of the measured target poses against the predicted ones."""
+        return self.camera.error(self.setup, X, Y, E), None
 
 
 def _psd(V: Array) -> Array:
@@ -552,12 +537,8 @@ def refine_poses(
         idx = np.flatnonzero(active)
         model = _PoseModel(setup, E_rep[idx], C_meas[idx], X, Y, None if L_inv_all is None else L_inv_all[idx],
                            True, pooled, None if kin is None else kin.subset(idx), dq_est)
-        robust_rows = np.full(model.m, loss is not None)
-        robust_rows[6 * (model.n + model.nv) :] = False  # not the joint-offset prior
         x0 = np.concatenate([np.zeros(model.ng), d_all[idx].ravel()])
-        names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
-                 *(kin.names if kin is not None else ()))
-        state = _adjust(model, x0, scales, estimate, floors, loss, robust_rows, param_names=names)
+        state = solve(model, x0, scales, estimate, floors, loss)
         total_it += state.n_iter
         total_ev += state.nfev
         X, Y, d, _ = model.unpack(state.x)

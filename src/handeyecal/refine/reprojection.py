@@ -35,36 +35,40 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import sparse, stats
-from scipy.optimize import least_squares
+from scipy import stats
 
 from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
 from ..formulation import SETUPS, frame_names
-from ..se3 import adjoint, as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian
+from ..se3 import adjoint, as_transforms, invert, se3_exp, se3_log
+from .blocks import (
+    KinematicPrior,
+    Linearization,
+    LogScaleParameter,
+    Problem,
+    RobotPosePrior,
+    SE3Parameter,
+    State,
+    VectorParameter,
+    _chain,
+    _chain_jacobians,
+    se3_left_jacobian,
+)
 from .kinematic_model import KinematicCalibration, KinematicOptions, _Kinematics, _kinematics
 from .robust import (
     RansacResult,
     RobustLoss,
-    StudentBlocks,
     ViewDiagnostics,
     batched_lm,
     best_closed_form,
     chi2_sf,
-    masked_rho,
     ransac_views,
-    row_rho,
     row_weights,
     view_indicator,
 )
-from .uncertainty import (
-    MarginalCovariance,
-    NormalBlocks,
-    Uncertainty,
-    marginal_covariance,
-    normal_blocks,
-    variance_component_information,
-)
+from .solver import adjust as _adjust  # noqa: F401 (the solver cross-check in the tests)
+from .solver import solve
+from .uncertainty import NormalBlocks, Uncertainty, marginal_covariance, normal_blocks
 
 Array = NDArray[np.float64]
 
@@ -87,45 +91,6 @@ VIEW_DOF = 4.0
 #: Smallest noise scales variance-component estimation may reach (no robot or detector is better; below these the
 #: weights only make the problem stiff).
 SIGMA_FLOORS = {"px": 1e-6, "rot": 1e-7, "trans": 1e-8}
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Lie-group Jacobians
-# ----------------------------------------------------------------------------------------------------------------
-def se3_left_jacobian(xi: ArrayLike) -> Array:
-    """Left Jacobian of SE(3) for twists ``xi = (omega, v)`` (..., 6), rotation first -> (..., 6, 6).
-
-    ``exp(xi + delta) ~ exp(J_l(xi) @ delta) @ exp(xi)`` to first order in delta. Block form
-    ``[[J, 0], [Q, J]]`` with J the SO(3) left Jacobian and Q Barfoot's (2017, eq. 7.86) coupling block, with
-    series for small angles. The right Jacobian is ``J_l(-xi)``.
-    """
-    xi = np.asarray(xi, dtype=np.float64)
-    w, v = xi[..., :3], xi[..., 3:]
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    W, V = skew(w), skew(v)
-    WV, VW = W @ V, V @ W
-    WVW = WV @ W
-    small = th < 1e-3
-    t = np.where(small, 1.0, th)
-    t2 = th * th
-    c1 = np.where(small, 1 / 6 - t2 / 120, (t - np.sin(t)) / t**3)
-    c2 = np.where(small, 1 / 24 - t2 / 720, (t * t + 2 * np.cos(t) - 2) / (2 * t**4))
-    c3 = np.where(small, 1 / 120 - t2 / 2520, (2 * t - 3 * np.sin(t) + t * np.cos(t)) / (2 * t**5))
-    Q = 0.5 * V + c1 * (WV + VW + WVW) + c2 * (W @ WV + VW @ W - 3 * WVW) + c3 * (WVW @ W + W @ WVW)
-    J = so3_left_jacobian(w)
-    out = np.zeros((*xi.shape[:-1], 6, 6))
-    out[..., :3, :3] = J
-    out[..., 3:, 3:] = J
-    out[..., 3:, :3] = Q
-    return out
-
-
-def _act(q: Array) -> Array:
-    """Derivative (..., 3, 6) of ``exp(eps) @ q`` at eps = 0 for points q (..., 3): ``[-skew(q), I]``."""
-    out = np.zeros((*q.shape[:-1], 3, 6))
-    out[..., :3] = -skew(q)
-    out[..., 3:] = np.eye(3)
-    return out
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -341,70 +306,81 @@ class _Intrinsics:
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# the kinematic chain
+# the image level's blocks
 # ----------------------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class _ChainPoints:
-    """Camera-frame points of the chain and the intermediate points their derivatives need."""
+class IntrinsicsParameter:
+    """The free intrinsics ``theta[free] = theta_ref[free] + dx`` (pixels and distortion units); the others
+    held. Its value is the whole :class:`_Intrinsics`."""
 
-    p_cam: Array  # (M, 3)
-    q_x: Array  # (M, 3) the point in X's parent frame (ee for eye-in-hand, base for eye-to-hand)
-    q_y: Array  # (M, 3) the point in Y's parent frame (base / ee)
-    R_x: Array  # (3, 3)
-    R_e: Array  # (M, 3, 3) flange rotation of each point's view
+    name = "intrinsics"
+
+    def __init__(self, intr: _Intrinsics, free: NDArray[np.intp]) -> None:
+        self.ref = intr
+        self.free = free
+
+    @property
+    def size(self) -> int:
+        return int(self.free.size)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.ref.names[i] for i in self.free)
+
+    def value(self, dx: Array) -> _Intrinsics:
+        theta = self.ref.theta.copy()
+        theta[self.free] += dx
+        return self.ref.with_theta(theta)
+
+    def chain(self, dx: Array) -> None:
+        return None
+
+    def recentre(self, dx: Array) -> None:
+        self.ref = self.value(dx)
 
 
-def _chain(setup: str, X: Array, Y: Array, E: Array, p: Array, view: NDArray[np.intp]) -> _ChainPoints:
-    """Camera-frame points ``p_cam`` (M, 3) of target points ``p`` (M, 3) through the chain of each point's view.
+class CornerBlock:
+    """Corner reprojection rows: 2 per detection (u, v, pixels), one noise group, robust or not.
 
-    ``E`` (nv, 4, 4) are the flange poses ``T_base_ee``; ``view`` (M,) indexes them.
+    Reads X, Y, the intrinsics (``free``: the refined ones, indices into theta), the target scale (target points
+    ``s xyz``; ``scale_free``: estimated) and the flange pose of each detection's view.
     """
-    RX, tX = X[:3, :3], X[:3, 3]
-    RE, tE = E[view, :3, :3], E[view, :3, 3]
-    q_y = p @ Y[:3, :3].T + Y[:3, 3]
-    if setup == "eye_in_hand":
-        q_x = np.einsum("mji,mj->mi", RE, q_y - tE)  # q_ee = inv(E) q_base
-    else:
-        q_x = np.einsum("mij,mj->mi", RE, q_y) + tE  # q_base = E q_ee
-    return _ChainPoints((q_x - tX) @ RX, q_x, q_y, RX, RE)
+
+    group_names = ("corners",)
+    student_dof = None
+
+    def __init__(self, xyz: Array, uv: Array, view: NDArray[np.intp], free: NDArray[np.intp],
+                 scale_free: bool, robust: bool = True) -> None:
+        self.xyz, self.uv_obs, self.view = xyz, uv, view
+        self.free, self.scale_free = free, scale_free
+        self.row_view = np.repeat(view, 2).astype(np.intp)
+        self.group = np.zeros(self.row_view.size, np.intp)
+        self.robust = robust
+
+    def linearize(self, st: State) -> Linearization:
+        X, Y, intr, s = st["X"], st["Y"], st["intrinsics"], st["target_scale"]
+        free = self.free
+        c = _chain(st.setup, X, Y, st.E, s * self.xyz if s != 1.0 else self.xyz, self.view)
+        uv, Jp, Jt = intr.project(c.p_cam, want_theta=free.size > 0)
+        Ja, Jb, Jd = _chain_jacobians(st.setup, c, Jp)
+        J = {"X": Ja.reshape(-1, 6), "Y": Jb.reshape(-1, 6)}
+        if free.size:
+            J["intrinsics"] = Jt[:, :, free].reshape(-1, free.size)
+        if self.scale_free:  # d p / d l = s xyz: in Y's parent frame R_Y s xyz, a move like Y's translation
+            J["target_scale"] = np.einsum("mkj,mj->mk", Jb[:, :, 3:], c.q_y - Y[:3, 3]).reshape(-1, 1)
+        return Linearization((uv - self.uv_obs).ravel(), J, J_flange=Jd.reshape(-1, 6))
 
 
-def _chain_jacobians(setup: str, c: _ChainPoints, Jp: Array) -> tuple[Array, Array, Array]:
-    """Derivatives (M, k, 6) of ``f(p_cam)`` for ``X <- exp(da) X``, ``Y <- exp(db) Y`` and ``E <- E exp(dd)``.
-
-    ``Jp`` (M, k, 3) is ``df/dp_cam`` (the projection's Jacobian for pixels, the identity for points). With
-    ``L = Jp R_X^T`` and the action derivative ``d(exp(e) q)/de = [-skew(q), I]`` (and ``a^T skew(q) = (a x q)^T``
-    row-wise):
-
-    - eye-in-hand, ``p_cam = R_X^T (inv(E) Y p - t_X)``: ``dX = [L x q_ee, -L]``,
-      ``dY = [-(L R_E^T) x q_base, L R_E^T]``, ``dE = dX`` (``inv(E exp(d)) = exp(-d) inv(E)``);
-    - eye-to-hand, ``p_cam = R_X^T (E Y p - t_X)``: ``dX = [L x q_base, -L]``, ``dY = [-(L R_E) x q_ee, L R_E]``,
-      ``dE = dY``.
-    """
-    L = Jp @ c.R_x.T
-    Ja = np.concatenate([np.cross(L, c.q_x[:, None, :]), -L], axis=-1)
-    if setup == "eye_in_hand":
-        LR = np.einsum("mki,mji->mkj", L, c.R_e)  # L @ R_E^T
-    else:
-        LR = L @ c.R_e
-    Jb = np.concatenate([-np.cross(LR, c.q_y[:, None, :]), LR], axis=-1)
-    return (Ja, Jb, Ja) if setup == "eye_in_hand" else (Ja, Jb, Jb)
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# the adjustment model
-# ----------------------------------------------------------------------------------------------------------------
-class _ReprojectionModel:
-    """Residuals and Jacobians of the joint reprojection adjustment over a subset of views.
+class _ReprojectionModel(Problem):
+    """The joint reprojection adjustment over a subset of views, as a :class:`~handeyecal.refine.blocks.Problem`.
 
     Parameter vector ``x = (a (6), b (6), dtheta (k), [dq (j)], [l (1)], d_0 (6), ..., d_{n-1} (6))``:
     X = exp(a) X_ref, Y = exp(b) Y_ref, theta = theta_ref + dtheta on the free intrinsics, with ``kin`` the joint
     zero offsets dq_ref + dq (:class:`_Kinematics`), with ``scale_free`` the target's length scale
     s = s_ref exp(l) (target points ``s xyz``), flange poses E_i = E_kin_i exp(d_i) (E_kin_i = E_rep_i without
-    ``kin``). Rows: 2 per corner (u, v in pixels), 6 per view (the prior components d_i), then j joint-offset
-    prior rows (radians). Residuals are returned in their natural units; the engine divides each group by its
-    sigma. Groups: 0 corners, 1 robot rotation, 2 robot translation (without robot nuisance: none), then the
-    joint-offset prior.
+    ``kin``). Residual blocks: the corners (2 rows each, pixels), the flange prior (6 per view, with
+    ``robot_free``), the kinematic prior (j rows). Noise groups: 0 corners, 1 robot rotation, 2 robot
+    translation (without robot nuisance: none), then the kinematic prior. ``robust`` marks every block's rows
+    for the robust loss, ``view_dof`` makes the flange prior a Student-t block per view.
     """
 
     def __init__(
@@ -423,456 +399,36 @@ class _ReprojectionModel:
         s_ref: float = 1.0,
         kin: _Kinematics | None = None,
         dq_ref: Array | None = None,
+        robust: bool = True,
+        view_dof: float | None = None,
     ) -> None:
-        self.setup = setup
         order = np.argsort(view, kind="stable")
-        self.xyz, self.uv_obs, self.view = xyz[order], uv[order], view[order]
-        self.E_rep = E_rep
-        self.intr = intr
-        self.free = free
-        self.X_ref, self.Y_ref = X_ref, Y_ref
-        self.robot_free = robot_free
-        self.scale_free, self.s_ref = scale_free, float(s_ref)
-        self.kin = kin
+        self.M = int(view.size)
         self.nq = 0 if kin is None else kin.free.size
-        self.dq_ref = np.zeros(self.nq) if dq_ref is None else np.asarray(dq_ref, dtype=np.float64).copy()
-        self.M = self.xyz.shape[0]
-        self.n = E_rep.shape[0]
-        self.nv = self.n if robot_free else 0
-        self.iq = 12 + free.size  # first joint-offset column
-        self.ng = self.iq + self.nq + int(scale_free)
-        m_c = 2 * self.M
-        self.m = m_c + 6 * self.nv + self.nq
-        prior_group = 3 if robot_free else 1
-        self.group = np.concatenate([np.zeros(m_c, np.intp), np.tile([1, 1, 1, 2, 2, 2], self.nv),
-                                     np.full(self.nq, prior_group, np.intp)])
-        self.row_view = np.concatenate([np.repeat(self.view, 2), np.repeat(np.arange(self.nv), 6),
-                                        np.zeros(self.nq if self.nv else 0, np.intp)]).astype(np.intp)
-        self.corner_rows = np.zeros(self.m, bool)
-        self.corner_rows[:m_c] = True
-        self._prior_J = np.tile(np.eye(6), (self.nv, 1))
-
-    @property
-    def n_params(self) -> int:
-        return self.ng + 6 * self.nv
+        params = [SE3Parameter("X", X_ref), SE3Parameter("Y", Y_ref), IntrinsicsParameter(intr, free)]
+        blocks: list = [CornerBlock(xyz[order], uv[order], view[order], free, scale_free, robust)]
+        if robot_free:
+            blocks.append(RobotPosePrior(E_rep.shape[0], robust, view_dof))
+        if kin is not None:
+            params.append(VectorParameter("kinematics", np.zeros(self.nq) if dq_ref is None else dq_ref, kin.names))
+            blocks.append(KinematicPrior("kinematics", self.nq, robust))
+        params.append(LogScaleParameter("target_scale", s_ref, scale_free, "target.log_scale"))
+        super().__init__(setup, E_rep, params, blocks, robot_free, kin)
+        self.iq = self.cols["intrinsics"].stop  # first joint-offset column
+        self.corner_rows = self.block_rows(CornerBlock)
 
     def joint_offsets(self, x: Array) -> Array:
-        """The estimated joint offsets (free joints, radians) at x."""
-        return self.dq_ref + x[self.iq : self.iq + self.nq]
-
-    def kinematic_poses(self, x: Array, want_twists: bool = False) -> tuple[Array, Array | None]:
-        """Flange poses before the per-view corrections (n, 4, 4), and their joint twists (n, 6, j)."""
-        if self.kin is None:
-            return self.E_rep, None
-        return self.kin.poses(self.E_rep, self.joint_offsets(x), want_twists)
+        """The estimated kinematic parameters (free ones, their units) at x."""
+        return self.value("kinematics", x) if self.kin is not None else np.zeros(0)
 
     def unpack(self, x: Array, E_kin: Array | None = None) -> tuple[Array, Array, _Intrinsics, Array, Array]:
-        a, b = x[:6], x[6:12]
-        theta = self.intr.theta.copy()
-        theta[self.free] += x[12 : 12 + self.free.size]
-        d = x[self.ng :].reshape(-1, 6) if self.nv else np.zeros((self.n, 6))
-        if E_kin is None:
-            E_kin = self.kinematic_poses(x)[0]
-        E = E_kin @ se3_exp(d) if self.nv else E_kin
-        X = se3_exp(a) @ self.X_ref if np.any(a) else self.X_ref
-        Y = se3_exp(b) @ self.Y_ref if np.any(b) else self.Y_ref
-        return X, Y, self.intr.with_theta(theta), d, E
+        """``(X, Y, intrinsics, d (n, 6), E (n, 4, 4))`` at x."""
+        st = self.state(x, E_kin)
+        return st["X"], st["Y"], st["intrinsics"], st.d, st.E
 
     def scale(self, x: Array) -> float:
         """The target's length scale at x (1: the configured size)."""
-        return self.s_ref * float(np.exp(x[self.ng - 1])) if self.scale_free else self.s_ref
-
-    def evaluate(self, x: Array, recentred: bool = False) -> tuple[Array, Array, Array | None]:
-        """Residuals (m,) and Jacobians ``Jg`` (m, ng), ``Jl`` (m, 6) (None without flange nuisance) at x.
-
-        With ``recentred`` the global columns are derivatives with respect to a fresh left perturbation at the
-        point x describes (what they become after :meth:`recentre`), not with respect to x itself.
-        """
-        E_kin, K = self.kinematic_poses(x, want_twists=self.nq > 0)
-        X, Y, intr, d, E = self.unpack(x, E_kin)
-        s = self.scale(x)
-        c = _chain(self.setup, X, Y, E, s * self.xyz if s != 1.0 else self.xyz, self.view)
-        uv, Jp, Jt = intr.project(c.p_cam, want_theta=self.free.size > 0)
-        Ja, Jb, Jd = _chain_jacobians(self.setup, c, Jp)
-        m_c = 2 * self.M
-        Jg = np.empty((m_c, self.ng))
-        Jg[:, :6] = Ja.reshape(-1, 6)
-        Jg[:, 6:12] = Jb.reshape(-1, 6)
-        if self.scale_free:  # d p / d l = s xyz: in Y's parent frame R_Y s xyz, a move like Y's translation
-            Jg[:, -1] = np.einsum("mkj,mj->mk", Jb[:, :, 3:], c.q_y - Y[:3, 3]).ravel()
-        if self.nq:
-            # E_kin exp(h K) exp(d) = E exp(h Ad(exp(-d)) K): the joint twist seen at the corrected pose
-            Kd = adjoint(se3_exp(-d)) @ K if self.nv else K
-            Jg[:, self.iq : self.iq + self.nq] = np.einsum("mki,mij->mkj", Jd, Kd[self.view]).reshape(-1, self.nq)
-        if np.any(x[:6]) and not recentred:  # off the reference: chain rule through exp
-            Jg[:, :6] = Jg[:, :6] @ se3_left_jacobian(x[:6])
-        if np.any(x[6:12]) and not recentred:
-            Jg[:, 6:12] = Jg[:, 6:12] @ se3_left_jacobian(x[6:12])
-        if self.free.size:
-            Jg[:, 12 : 12 + self.free.size] = Jt[:, :, self.free].reshape(-1, self.free.size)
-        rows_r, rows_g, rows_l = [(uv - self.uv_obs).ravel()], [Jg], []
-        if self.nv:
-            Jr = se3_left_jacobian(-d)  # right Jacobian of each view's correction
-            rows_l += [np.einsum("mki,mij->mkj", Jd, Jr[self.view]).reshape(-1, 6), self._prior_J]
-            rows_r.append(d.ravel())
-            rows_g.append(np.zeros((6 * self.nv, self.ng)))
-        if self.nq:  # the zero-mean prior on the joint offsets
-            Jq = np.zeros((self.nq, self.ng))
-            Jq[:, self.iq : self.iq + self.nq] = np.eye(self.nq)
-            rows_r.append(self.joint_offsets(x))
-            rows_g.append(Jq)
-            if self.nv:
-                rows_l.append(np.zeros((self.nq, 6)))
-        return np.concatenate(rows_r), np.concatenate(rows_g), (np.concatenate(rows_l) if self.nv else None)
-
-    def recentre(self, x: Array) -> Array:
-        """Absorb the global increments into the references; return x with them zeroed."""
-        X, Y, intr, _, _ = self.unpack(x)
-        self.s_ref = self.scale(x)
-        self.dq_ref = self.joint_offsets(x)
-        self.X_ref, self.Y_ref, self.intr = X, Y, intr
-        x = x.copy()
-        x[: self.ng] = 0.0
-        return x
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# the engine: least squares + variance-component estimation + covariance
-# ----------------------------------------------------------------------------------------------------------------
-@dataclass
-class _AdjustState:
-    x: Array
-    scales: Array
-    cov: MarginalCovariance
-    redundancy: Array
-    weights: Array
-    residuals: Array  # whitened
-    n_iter: int
-    nfev: int
-    converged: bool
-    blocks: list = field(default_factory=list)
-    estimated: NDArray[np.bool_] | None = None
-    view_weight: Array | None = None  # (nv,) Student-t weights of the views' robot pose blocks
-
-    def shares(self, n_rows: Array, n: int = 12) -> tuple[Array, Array]:
-        """Per-group shares (K, n, n) of the covariance of the first n global parameters, and the covariance
-        (K, K) of the estimated log variance components (zero for given scales)."""
-        T = np.array([self.cov.sandwich_gg(b)[:n, :n] for b in self.blocks])
-        K = len(self.blocks)
-        est = self.estimated if self.estimated is not None else np.zeros(K, bool)
-        V = np.zeros((K, K))
-        idx = np.flatnonzero(est)
-        if idx.size:
-            info = variance_component_information(self.cov, self.blocks, n_rows)
-            sub = info[np.ix_(idx, idx)]
-            try:
-                V[np.ix_(idx, idx)] = np.linalg.inv(sub)
-            except np.linalg.LinAlgError:
-                V[np.ix_(idx, idx)] = np.linalg.pinv(sub)
-        return T, V
-
-
-class _Whitened:
-    """Residuals, weights, gradient and per-group normal blocks at one point, for given noise scales."""
-
-    def __init__(self, eng: _Engine, r: Array, Jg: Array, Jl: Array | None, scales: Array,
-                 cap_t: bool = False) -> None:
-        inv_s = 1.0 / scales[eng.group]
-        self.rs = r * inv_s
-        Jgs = Jg * inv_s[:, None]
-        Jls = Jl * inv_s[:, None] if Jl is not None else None
-        self.w = row_weights(eng.loss, eng.robust_rows, self.rs)
-        rho = row_rho(eng.loss, eng.robust_rows, self.rs)
-        self.view_weight = None
-        if eng.t_blocks is not None:
-            tb = eng.t_blocks
-            q = tb.mahalanobis2(self.rs)
-            self.view_weight = tb.weights(q)
-            self.w[tb.rows] = (tb.relative_weights(q) if cap_t else self.view_weight)[tb.view]
-            rho[tb.rows] = 0.0
-            self.cost = float(np.sum(rho) + np.sum(tb.rho(q)))
-        else:
-            self.cost = float(np.sum(rho))
-        wr = self.w * self.rs
-        self.grad_g = Jgs.T @ wr
-        self.grad_l = np.asarray(eng.S @ (wr[:, None] * Jls)) if eng.nv else np.zeros((0, 6))
-        self.blocks = [
-            normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv)
-            for sel, Sg in zip(eng.sel, eng.S_groups, strict=True)
-        ]
-        N = self.blocks[0]
-        for b in self.blocks[1:]:
-            N = N + b
-        self.N = N
-
-class _Engine:
-    def __init__(self, model, loss: RobustLoss | None, robust_rows: NDArray[np.bool_], n_groups: int,
-                 t_blocks: StudentBlocks | None = None) -> None:
-        self.model = model
-        self.loss = loss
-        self.t_blocks = t_blocks
-        if t_blocks is not None:
-            robust_rows = robust_rows & ~t_blocks.rows
-        self.robust_rows = robust_rows
-        self.group = model.group
-        self.nv = model.nv
-        self.G = n_groups
-        self.sel = [model.group == g for g in range(n_groups)]
-        self.S = view_indicator(model.row_view, model.nv) if model.nv else None
-        self.S_groups = [self.S[:, s] if model.nv else None for s in self.sel]
-        self.n_per_group = np.array([s.sum() for s in self.sel])
-        self.robust_group = np.array([loss is not None and bool(robust_rows[s].any()) for s in self.sel])
-        self.t_group = np.array([t_blocks is not None and bool(t_blocks.rows[s].any()) for s in self.sel])
-
-    def vce(self, wh: _Whitened, scales: Array, estimate, floors, cov: MarginalCovariance) -> tuple[Array, Array]:
-        """Förstner's variance-component update; returns (new scales, redundancies).
-
-        Groups on a robust loss use the trimmed, weighted sum of squares (``RobustLoss.scale_terms``) with its
-        Gaussian consistency factor at the group's residual spread ``sqrt(red / n)``.
-        """
-        red = np.array([self.n_per_group[g] - cov.trace_with(wh.blocks[g]) for g in range(self.G)])
-        new = scales.copy()
-        num = np.zeros(self.G)
-        for g in range(self.G):
-            s = self.sel[g]
-            if self.t_group[g]:  # EM for the Student-t scale: the weighted sum of squares
-                num[g] = float(np.sum(wh.w[s] * wh.rs[s] ** 2))
-            elif self.robust_group[g]:
-                num[g] = float(np.sum(self.loss.scale_terms(wh.rs[s]))) / self.loss.kappa(
-                    np.sqrt(max(red[g], 1e-9) / self.n_per_group[g]))
-            else:
-                num[g] = float(np.sum(wh.rs[s] ** 2))
-        idx = np.flatnonzero(estimate & (red > 0.5))
-        if idx.size == 0:
-            return new, red
-        # Fisher scoring on the restricted likelihood of theta = log s²: score_k = (num_k - red_k) / 2, step
-        # I^-1 score with the full information (Förstner's iteration is its diagonal approximation, which crawls
-        # along the ridge where two groups explain the same residuals), each step capped at a factor e in s².
-        # Where the scoring step disagrees in sign with Förstner's (robust weights and trimming make the score
-        # jump when an outlier crosses the trim), Förstner's own step is taken: it is the safe fixed-point update.
-        # A group already at its fixed point (Förstner's step below 2 % in s²) has a sign that is round-off: it
-        # does not veto the scoring step (measured at the pose level, where robot and camera rotation noise share
-        # a ridge: vetoed, Förstner crawled along it for 100 iterations; with this, 13-16).
-        forstner = np.log(np.maximum(num[idx], 1e-30) / red[idx])
-        score = 0.5 * (num[idx] - red[idx])
-        info = variance_component_information(cov, wh.blocks, self.n_per_group)[np.ix_(idx, idx)]
-        try:
-            step = np.linalg.solve(info, score)
-        except np.linalg.LinAlgError:
-            step = forstner
-        if not (np.all(np.isfinite(step)) and np.all((np.sign(step) == np.sign(forstner)) | (abs(forstner) < 0.02))):
-            step = forstner
-        # Student-t groups: their weights move with the scale, which the score above ignores (it cycles between
-        # two values where the group is weakly determined); the EM step is the monotone fixed-point update
-        t = self.t_group[idx]
-        step[t] = forstner[t]
-        step = np.clip(step, -1.0, 1.0)
-        new[idx] = np.maximum(scales[idx] * np.exp(0.5 * step), floors[idx])
-        return new, red
-
-
-def _schur_step(N: NormalBlocks, grad_g: Array, grad_l: Array, lam: float) -> tuple[Array, Array]:
-    """Levenberg-Marquardt step of a block-arrow system, solved by the Schur complement on the view blocks."""
-    A = N.gg + lam * np.diag(np.diag(N.gg) + 1e-12)
-    if N.ll.shape[0] == 0:
-        return np.linalg.solve(A, -grad_g), np.zeros((0, 6))
-    diag_l = np.einsum("vii->vi", N.ll) + 1e-12
-    D = N.ll + lam * diag_l[:, :, None] * np.eye(6)
-    Dinv = np.linalg.inv(D)
-    G = N.gl @ Dinv
-    Sc = A - np.tensordot(G, N.gl, axes=([0, 2], [0, 2]))
-    rhs = -grad_g + np.tensordot(G, grad_l, axes=([0, 2], [0, 1]))
-    d = np.sqrt(np.clip(np.diag(Sc), 1e-300, None))
-    dg = np.linalg.solve(Sc / np.outer(d, d), rhs / d) / d
-    dl = -(Dinv @ (grad_l + np.swapaxes(N.gl, 1, 2) @ dg)[:, :, None])[:, :, 0]
-    return dg, dl
-
-
-def _adjust(
-    model,
-    x0: Array,
-    scales0: Array,
-    estimate: NDArray[np.bool_],
-    floors: Array,
-    loss: RobustLoss | None,
-    robust_rows: NDArray[np.bool_],
-    *,
-    solver: str = "schur",
-    max_iter: int = 100,
-    vce_tol: float = 1e-3,
-    param_names: tuple[str, ...] | None = None,
-    t_blocks: StudentBlocks | None = None,
-) -> _AdjustState:
-    """Robust weighted least squares with the noise scales estimated by variance-component estimation.
-
-    ``model`` provides ``ng, nv, m, group, row_view, evaluate(x) -> (r, Jg, Jl), recentre(x) -> x``. The scales
-    are updated with Förstner's formula ``s_k² <- s_k² * sum_{j in k} w_j r~_j² / (kappa_k * red_k)`` (r~ the
-    whitened residuals, w their robust weights, kappa the loss's Gaussian consistency factor,
-    ``red_k = n_k - tr(N^-1 N_k)`` the group's redundancy) until they change by less than ``vce_tol`` (relative).
-
-    ``solver="schur"`` (default) interleaves the scale updates with Levenberg-Marquardt steps solved by a Schur
-    complement on the per-view blocks: exact steps in O(N), about 10-30 evaluations in all. It is written here
-    because scipy has no block-sparse solver: ``least_squares`` on the same sparse Jacobian (``solver="scipy"``,
-    trust-region with LSMR, kept for cross-checks) needs roughly 80 evaluations per solve and one solve per scale
-    update, about 50x slower at 20 views (measured); its dense exact mode does an SVD of the whole Jacobian per
-    step.
-    """
-    if solver == "scipy":
-        if t_blocks is not None:
-            raise InvalidInputError("solver='scipy' has no Student-t view blocks: use solver='schur'")
-        return _adjust_scipy(model, x0, scales0, estimate, floors, loss, robust_rows, max_vce=max_iter,
-                             vce_tol=vce_tol, param_names=param_names)
-    if solver != "schur":
-        raise InvalidInputError(f"solver: expected 'schur' or 'scipy', got {solver!r}")
-    eng = _Engine(model, loss, robust_rows, scales0.size, t_blocks)
-    ng = model.ng
-    scales = scales0.astype(float).copy()
-    x = model.recentre(x0)
-    r, Jg, Jl = model.evaluate(x)
-    nfev = 1
-    wh = _Whitened(eng, r, Jg, Jl, scales)
-    lam = 1e-4
-    converged = False
-    cov = marginal_covariance(wh.N, param_names)
-    red = np.zeros(scales.size)
-    gn_done = False
-    # A scale whose group keeps less than one degree of freedom (redundancy < 1) for 3 iterations is not
-    # determined by the data (its likelihood is flat, often drifting to the boundary 0 when two groups explain
-    # the same residuals): it is frozen there. It still counts as estimated for the predictive regions.
-    active_est = estimate.copy()
-    starved = np.zeros(scales.size, int)
-    for it in range(max_iter):
-        # scale update at the current point
-        vce_ok = True
-        if active_est.any() and it > 0:
-            new, red = eng.vce(wh, scales, active_est, floors, cov)
-            starved = np.where(active_est & (red < 1.0), starved + 1, 0)
-            freeze = starved >= 3
-            if freeze.any():
-                active_est &= ~freeze
-                new[freeze] = scales[freeze]
-            at_floor = (new <= floors * (1 + 1e-12)) & (scales <= floors * (1 + 1e-12))
-            vce_ok = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~active_est | at_floor))
-            if not np.array_equal(new, scales):
-                scales = new
-                wh = _Whitened(eng, r, Jg, Jl, scales)
-        if gn_done and vce_ok:
-            converged = True
-            break
-        if not active_est.any() and gn_done:
-            converged = True
-            break
-        # Levenberg-Marquardt step with the current scales
-        accepted = False
-        for _ in range(12):
-            dg, dl = _schur_step(wh.N, wh.grad_g, wh.grad_l, lam)
-            xt = x.copy()
-            xt[:ng] += dg
-            if model.nv:
-                xt[ng:] += dl.ravel()
-            rt, Jgt, Jlt = model.evaluate(xt, recentred=True)
-            nfev += 1
-            wt = _Whitened(eng, rt, Jgt, Jlt, scales)
-            if np.isfinite(wt.cost) and wt.cost <= wh.cost:
-                accepted = True
-                break
-            lam *= 10.0
-        if not accepted:
-            gn_done = True  # no descent possible: at the optimum to machine precision
-            if not active_est.any():
-                converged = True
-                break
-            continue
-        decrease = wh.cost - wt.cost
-        x = model.recentre(xt)
-        r, Jg, Jl = rt, Jgt, Jlt
-        wh = wt
-        lam = max(lam * 0.3, 1e-10)
-        cov = marginal_covariance(wh.N, param_names)
-        step = max(float(np.max(np.abs(dg))), float(np.max(np.abs(dl))) if dl.size else 0.0)
-        gn_done = decrease <= 1e-10 * max(wh.cost, 1e-30) or step < 1e-13
-        if gn_done and not active_est.any():
-            converged = True
-            break
-    cov = marginal_covariance(wh.N, param_names)
-    if estimate.any():
-        _, red = eng.vce(wh, scales, estimate, floors, cov)
-    else:
-        red = np.array([eng.n_per_group[g] - cov.trace_with(wh.blocks[g]) for g in range(eng.G)])
-    blocks = wh.blocks
-    if t_blocks is not None:
-        # The reported covariance counts a view's robot pose for at most what the Gaussian model with the same
-        # scale would: the t's IRLS weights exceed 1 for views that fit better than typical ((nu + p) / nu at a
-        # perfect fit), which is not information (with Gaussian noise the 95 % region covered 87 % of 60 seeds
-        # with them). With the cap the t model errs on the safe side on Gaussian data: mean Mahalanobis^2 / dof
-        # 0.84 over 200 seeds (covariance about 1.2x the true one; tests/test_stability.py). A sandwich (the t's
-        # expected Fisher information as bread, the blocks' observed scores as meat) gave the same figure.
-        wc = _Whitened(eng, r, Jg, Jl, scales, cap_t=True)
-        cov, blocks = marginal_covariance(wc.N, param_names), wc.blocks
-    return _AdjustState(x, scales, cov, red, wh.w, wh.rs, it + 1, nfev, converged, blocks, estimate.copy(),
-                        wh.view_weight)
-
-
-def _adjust_scipy(model, x0, scales0, estimate, floors, loss, robust_rows, *, max_vce, vce_tol, param_names):
-    """``scipy.optimize.least_squares`` (trust region, sparse Jacobian, LSMR) nested in the scale iteration."""
-    eng = _Engine(model, loss, robust_rows, scales0.size)
-    ng, nv, m = model.ng, model.nv, model.m
-    if nv:
-        width = ng + 6
-        indptr = np.arange(m + 1) * width
-        cols = np.empty((m, width), np.intp)
-        cols[:, :ng] = np.arange(ng)
-        cols[:, ng:] = ng + 6 * model.row_view[:, None] + np.arange(6)
-        indices = cols.ravel()
-    n_par = ng + 6 * nv
-    rho = masked_rho(loss, robust_rows)
-    scales = scales0.astype(float).copy()
-    x = model.recentre(x0)
-    nfev = 0
-    converged = False
-    for it in range(max_vce):
-        inv_s = 1.0 / scales[model.group]
-        cache: dict = {}
-
-        def ev(xx, cache=cache):
-            key = xx.tobytes()
-            if cache.get("key") != key:
-                cache["key"] = key
-                cache["val"] = model.evaluate(xx)
-            return cache["val"]
-
-        def fun(xx, inv_s=inv_s):
-            return ev(xx)[0] * inv_s
-
-        def jac(xx, inv_s=inv_s):
-            _, Jg, Jl = ev(xx)
-            if not nv:
-                return Jg * inv_s[:, None]
-            data = np.concatenate([Jg, Jl], axis=1) * inv_s[:, None]
-            return sparse.csr_matrix((data.ravel(), indices, indptr), shape=(m, n_par))
-
-        dense = n_par <= 300  # small problems: the exact (SVD) trust-region step; large: LSMR on the sparse J
-        sol = least_squares(
-            fun, x, jac=(lambda xx, j=jac: j(xx).toarray()) if (nv and dense) else jac, method="trf", loss=rho,
-            x_scale="jac", tr_solver="exact" if (dense or not nv) else "lsmr",
-            ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=500,
-        )
-        nfev += sol.nfev
-        x = model.recentre(sol.x)
-        r, Jg, Jl = model.evaluate(x)
-        wh = _Whitened(eng, r, Jg, Jl, scales)
-        cov = marginal_covariance(wh.N, param_names)
-        new, red = eng.vce(wh, scales, estimate, floors, cov)
-        at_floor = (new <= floors * (1 + 1e-12)) & (scales <= floors * (1 + 1e-12))
-        done = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~estimate | at_floor))
-        state = _AdjustState(x, scales.copy(), cov, red, wh.w, wh.rs, it + 1, nfev, done, wh.blocks,
-                             estimate.copy())
-        if done:
-            converged = True
-            break
-        scales = new
-    state.converged = converged
-    return state
+        return self.value("target_scale", x)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -1480,10 +1036,6 @@ def refine_reprojection(
 
     free, n_dist_out = _intrinsics_mask(camera, refine_intrinsics)
     intr = _Intrinsics.from_camera(camera, n_dist_out)
-    names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
-             *(intr.names[i] for i in free),
-             *(kin.names if kin is not None else ()),
-             *(("target.log_scale",) if estimate_target_scale else ()))
     s_target = float(target_scale)
     dq_est = np.zeros(0 if kin is None else kin.free.size)
 
@@ -1522,18 +1074,11 @@ def refine_reprojection(
         sel = active[obs.view] & corner_ok
         model = _ReprojectionModel(setup, obs.xyz_target[sel], obs.uv[sel], local[obs.view[sel]], E_rep[idx],
                                    intr, free, X, Y, robot_free, estimate_target_scale, s_target,
-                                   kin.subset(idx) if kin is not None else None, dq_est)
-        robust_rows = model.corner_rows | (loss is not None)  # the prior rows are robust too
-        t_blocks = None
-        if view_dof is not None and robot_free and loss is not None:  # each view's flange prior: one t block
-            t_rows = np.zeros(model.m, bool)
-            t_rows[2 * model.M : 2 * model.M + 6 * model.nv] = True
-            t_blocks = StudentBlocks(t_rows, np.repeat(np.arange(model.nv), 6), model.nv, float(view_dof))
+                                   kin.subset(idx) if kin is not None else None, dq_est, view_dof=view_dof)
         x0 = np.zeros(model.n_params)
         if robot_free:
             x0[model.ng:] = d_all[idx].ravel()
-        state = _adjust(model, x0, scales, estimate, floors, loss, robust_rows, param_names=names,
-                        t_blocks=t_blocks)
+        state = solve(model, x0, scales, estimate, floors, loss)
         total_vce += state.n_iter
         total_eval += state.nfev
         converged = state.converged
@@ -1556,7 +1101,7 @@ def refine_reprojection(
                             (float(scales[1]), float(scales[2])) if robot_free else None,
                             loss, C_pnp, alpha, corner_scale_limit, cov_xy=state.cov.gg[:12, :12],
                             in_fit=active[cand])
-        if t_blocks is not None:  # the t model weighs views that are off; only gross errors leave the fit
+        if state.view_weight is not None:  # the t model weighs views that are off; only gross errors leave the fit
             tests["fail_innov"] = tests["fail_innov"] & tests["gross"]
         passed = np.zeros(n, bool)
         passed[cand] = ~(tests["fail_innov"] | tests["fail_corner"])

@@ -1,0 +1,384 @@
+"""The refinements' solver: robust weighted least squares with the noise scales estimated, and the covariance.
+
+One solver for both levels (:mod:`handeyecal.refine.reprojection`, :mod:`handeyecal.refine.posegraph`), on a
+:class:`handeyecal.refine.blocks.Problem` (or anything with its ``ng, nv, m, group, row_view, evaluate,
+recentre``). The parameters are a few global ones and 6 per view (the flange nuisance), so the normal matrix is
+block-arrow shaped: each Levenberg-Marquardt step is solved by the Schur complement on the per-view blocks
+(:func:`_schur_step`), the noise scale of each group of rows is estimated by variance-component estimation
+(Fisher scoring on the restricted likelihood, Förstner's iteration as its fallback, EM for Student-t groups,
+:meth:`_Engine.vce`), and the covariance of the global parameters is the inverse of the Schur complement
+(:func:`handeyecal.refine.uncertainty.marginal_covariance`).
+
+This module is part of the math core and never imports OpenCV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import sparse
+from scipy.optimize import least_squares
+
+from ..errors import InvalidInputError
+from .robust import RobustLoss, StudentBlocks, masked_rho, row_rho, row_weights, view_indicator
+from .uncertainty import (
+    MarginalCovariance,
+    NormalBlocks,
+    marginal_covariance,
+    normal_blocks,
+    variance_component_information,
+)
+
+Array = NDArray[np.float64]
+
+__all__ = ["adjust", "solve"]
+
+
+@dataclass
+class _AdjustState:
+    x: Array
+    scales: Array
+    cov: MarginalCovariance
+    redundancy: Array
+    weights: Array
+    residuals: Array  # whitened
+    n_iter: int
+    nfev: int
+    converged: bool
+    blocks: list = field(default_factory=list)
+    estimated: NDArray[np.bool_] | None = None
+    view_weight: Array | None = None  # (nv,) Student-t weights of the views' robot pose blocks
+
+    def shares(self, n_rows: Array, n: int = 12) -> tuple[Array, Array]:
+        """Per-group shares (K, n, n) of the covariance of the first n global parameters, and the covariance
+        (K, K) of the estimated log variance components (zero for given scales)."""
+        T = np.array([self.cov.sandwich_gg(b)[:n, :n] for b in self.blocks])
+        K = len(self.blocks)
+        est = self.estimated if self.estimated is not None else np.zeros(K, bool)
+        V = np.zeros((K, K))
+        idx = np.flatnonzero(est)
+        if idx.size:
+            info = variance_component_information(self.cov, self.blocks, n_rows)
+            sub = info[np.ix_(idx, idx)]
+            try:
+                V[np.ix_(idx, idx)] = np.linalg.inv(sub)
+            except np.linalg.LinAlgError:
+                V[np.ix_(idx, idx)] = np.linalg.pinv(sub)
+        return T, V
+
+
+class _Whitened:
+    """Residuals, weights, gradient and per-group normal blocks at one point, for given noise scales."""
+
+    def __init__(self, eng: _Engine, r: Array, Jg: Array, Jl: Array | None, scales: Array,
+                 cap_t: bool = False) -> None:
+        inv_s = 1.0 / scales[eng.group]
+        self.rs = r * inv_s
+        Jgs = Jg * inv_s[:, None]
+        Jls = Jl * inv_s[:, None] if Jl is not None else None
+        self.w = row_weights(eng.loss, eng.robust_rows, self.rs)
+        rho = row_rho(eng.loss, eng.robust_rows, self.rs)
+        self.view_weight = None
+        if eng.t_blocks is not None:
+            tb = eng.t_blocks
+            q = tb.mahalanobis2(self.rs)
+            self.view_weight = tb.weights(q)
+            self.w[tb.rows] = (tb.relative_weights(q) if cap_t else self.view_weight)[tb.view]
+            rho[tb.rows] = 0.0
+            self.cost = float(np.sum(rho) + np.sum(tb.rho(q)))
+        else:
+            self.cost = float(np.sum(rho))
+        wr = self.w * self.rs
+        self.grad_g = Jgs.T @ wr
+        self.grad_l = np.asarray(eng.S @ (wr[:, None] * Jls)) if eng.nv else np.zeros((0, 6))
+        self.blocks = [
+            normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv)
+            for sel, Sg in zip(eng.sel, eng.S_groups, strict=True)
+        ]
+        N = self.blocks[0]
+        for b in self.blocks[1:]:
+            N = N + b
+        self.N = N
+
+
+class _Engine:
+    """The rows' noise model at the problem's layout: groups, robust rows, Student-t blocks; the scale update."""
+
+    def __init__(self, model, loss: RobustLoss | None, robust_rows: NDArray[np.bool_], n_groups: int,
+                 t_blocks: StudentBlocks | None = None) -> None:
+        self.model = model
+        self.loss = loss
+        self.t_blocks = t_blocks
+        if t_blocks is not None:
+            robust_rows = robust_rows & ~t_blocks.rows
+        self.robust_rows = robust_rows
+        self.group = model.group
+        self.nv = model.nv
+        self.G = n_groups
+        self.sel = [model.group == g for g in range(n_groups)]
+        self.S = view_indicator(model.row_view, model.nv) if model.nv else None
+        self.S_groups = [self.S[:, s] if model.nv else None for s in self.sel]
+        self.n_per_group = np.array([s.sum() for s in self.sel])
+        self.robust_group = np.array([loss is not None and bool(robust_rows[s].any()) for s in self.sel])
+        self.t_group = np.array([t_blocks is not None and bool(t_blocks.rows[s].any()) for s in self.sel])
+
+    def vce(self, wh: _Whitened, scales: Array, estimate, floors, cov: MarginalCovariance) -> tuple[Array, Array]:
+        """Förstner's variance-component update; returns (new scales, redundancies).
+
+        Groups on a robust loss use the trimmed, weighted sum of squares (``RobustLoss.scale_terms``) with its
+        Gaussian consistency factor at the group's residual spread ``sqrt(red / n)``.
+        """
+        red = np.array([self.n_per_group[g] - cov.trace_with(wh.blocks[g]) for g in range(self.G)])
+        new = scales.copy()
+        num = np.zeros(self.G)
+        for g in range(self.G):
+            s = self.sel[g]
+            if self.t_group[g]:  # EM for the Student-t scale: the weighted sum of squares
+                num[g] = float(np.sum(wh.w[s] * wh.rs[s] ** 2))
+            elif self.robust_group[g]:
+                num[g] = float(np.sum(self.loss.scale_terms(wh.rs[s]))) / self.loss.kappa(
+                    np.sqrt(max(red[g], 1e-9) / self.n_per_group[g]))
+            else:
+                num[g] = float(np.sum(wh.rs[s] ** 2))
+        idx = np.flatnonzero(estimate & (red > 0.5))
+        if idx.size == 0:
+            return new, red
+        # Fisher scoring on the restricted likelihood of theta = log s²: score_k = (num_k - red_k) / 2, step
+        # I^-1 score with the full information (Förstner's iteration is its diagonal approximation, which crawls
+        # along the ridge where two groups explain the same residuals), each step capped at a factor e in s².
+        # Where the scoring step disagrees in sign with Förstner's (robust weights and trimming make the score
+        # jump when an outlier crosses the trim), Förstner's own step is taken: it is the safe fixed-point update.
+        # A group already at its fixed point (Förstner's step below 2 % in s²) has a sign that is round-off: it
+        # does not veto the scoring step (measured at the pose level, where robot and camera rotation noise share
+        # a ridge: vetoed, Förstner crawled along it for 100 iterations; with this, 13-16).
+        forstner = np.log(np.maximum(num[idx], 1e-30) / red[idx])
+        score = 0.5 * (num[idx] - red[idx])
+        info = variance_component_information(cov, wh.blocks, self.n_per_group)[np.ix_(idx, idx)]
+        try:
+            step = np.linalg.solve(info, score)
+        except np.linalg.LinAlgError:
+            step = forstner
+        if not (np.all(np.isfinite(step)) and np.all((np.sign(step) == np.sign(forstner)) | (abs(forstner) < 0.02))):
+            step = forstner
+        # Student-t groups: their weights move with the scale, which the score above ignores (it cycles between
+        # two values where the group is weakly determined); the EM step is the monotone fixed-point update
+        t = self.t_group[idx]
+        step[t] = forstner[t]
+        step = np.clip(step, -1.0, 1.0)
+        new[idx] = np.maximum(scales[idx] * np.exp(0.5 * step), floors[idx])
+        return new, red
+
+
+def _schur_step(N: NormalBlocks, grad_g: Array, grad_l: Array, lam: float) -> tuple[Array, Array]:
+    """Levenberg-Marquardt step of a block-arrow system, solved by the Schur complement on the view blocks."""
+    A = N.gg + lam * np.diag(np.diag(N.gg) + 1e-12)
+    if N.ll.shape[0] == 0:
+        return np.linalg.solve(A, -grad_g), np.zeros((0, 6))
+    diag_l = np.einsum("vii->vi", N.ll) + 1e-12
+    D = N.ll + lam * diag_l[:, :, None] * np.eye(6)
+    Dinv = np.linalg.inv(D)
+    G = N.gl @ Dinv
+    Sc = A - np.tensordot(G, N.gl, axes=([0, 2], [0, 2]))
+    rhs = -grad_g + np.tensordot(G, grad_l, axes=([0, 2], [0, 1]))
+    d = np.sqrt(np.clip(np.diag(Sc), 1e-300, None))
+    dg = np.linalg.solve(Sc / np.outer(d, d), rhs / d) / d
+    dl = -(Dinv @ (grad_l + np.swapaxes(N.gl, 1, 2) @ dg)[:, :, None])[:, :, 0]
+    return dg, dl
+
+
+def adjust(
+    model,
+    x0: Array,
+    scales0: Array,
+    estimate: NDArray[np.bool_],
+    floors: Array,
+    loss: RobustLoss | None,
+    robust_rows: NDArray[np.bool_],
+    *,
+    solver: str = "schur",
+    max_iter: int = 100,
+    vce_tol: float = 1e-3,
+    param_names: tuple[str, ...] | None = None,
+    t_blocks: StudentBlocks | None = None,
+) -> _AdjustState:
+    """Robust weighted least squares with the noise scales estimated by variance-component estimation.
+
+    ``model`` provides ``ng, nv, m, group, row_view, evaluate(x) -> (r, Jg, Jl), recentre(x) -> x``. The scales
+    are updated with Förstner's formula ``s_k² <- s_k² * sum_{j in k} w_j r~_j² / (kappa_k * red_k)`` (r~ the
+    whitened residuals, w their robust weights, kappa the loss's Gaussian consistency factor,
+    ``red_k = n_k - tr(N^-1 N_k)`` the group's redundancy) until they change by less than ``vce_tol`` (relative).
+
+    ``solver="schur"`` (default) interleaves the scale updates with Levenberg-Marquardt steps solved by a Schur
+    complement on the per-view blocks: exact steps in O(N), about 10-30 evaluations in all. It is written here
+    because scipy has no block-sparse solver: ``least_squares`` on the same sparse Jacobian (``solver="scipy"``,
+    trust-region with LSMR, kept for cross-checks) needs roughly 80 evaluations per solve and one solve per scale
+    update, about 50x slower at 20 views (measured); its dense exact mode does an SVD of the whole Jacobian per
+    step.
+    """
+    if solver == "scipy":
+        if t_blocks is not None:
+            raise InvalidInputError("solver='scipy' has no Student-t view blocks: use solver='schur'")
+        return _adjust_scipy(model, x0, scales0, estimate, floors, loss, robust_rows, max_vce=max_iter,
+                             vce_tol=vce_tol, param_names=param_names)
+    if solver != "schur":
+        raise InvalidInputError(f"solver: expected 'schur' or 'scipy', got {solver!r}")
+    eng = _Engine(model, loss, robust_rows, scales0.size, t_blocks)
+    ng = model.ng
+    scales = scales0.astype(float).copy()
+    x = model.recentre(x0)
+    r, Jg, Jl = model.evaluate(x)
+    nfev = 1
+    wh = _Whitened(eng, r, Jg, Jl, scales)
+    lam = 1e-4
+    converged = False
+    cov = marginal_covariance(wh.N, param_names)
+    red = np.zeros(scales.size)
+    gn_done = False
+    # A scale whose group keeps less than one degree of freedom (redundancy < 1) for 3 iterations is not
+    # determined by the data (its likelihood is flat, often drifting to the boundary 0 when two groups explain
+    # the same residuals): it is frozen there. It still counts as estimated for the predictive regions.
+    active_est = estimate.copy()
+    starved = np.zeros(scales.size, int)
+    for it in range(max_iter):
+        # scale update at the current point
+        vce_ok = True
+        if active_est.any() and it > 0:
+            new, red = eng.vce(wh, scales, active_est, floors, cov)
+            starved = np.where(active_est & (red < 1.0), starved + 1, 0)
+            freeze = starved >= 3
+            if freeze.any():
+                active_est &= ~freeze
+                new[freeze] = scales[freeze]
+            at_floor = (new <= floors * (1 + 1e-12)) & (scales <= floors * (1 + 1e-12))
+            vce_ok = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~active_est | at_floor))
+            if not np.array_equal(new, scales):
+                scales = new
+                wh = _Whitened(eng, r, Jg, Jl, scales)
+        if gn_done and vce_ok:
+            converged = True
+            break
+        if not active_est.any() and gn_done:
+            converged = True
+            break
+        # Levenberg-Marquardt step with the current scales
+        accepted = False
+        for _ in range(12):
+            dg, dl = _schur_step(wh.N, wh.grad_g, wh.grad_l, lam)
+            xt = x.copy()
+            xt[:ng] += dg
+            if model.nv:
+                xt[ng:] += dl.ravel()
+            rt, Jgt, Jlt = model.evaluate(xt, recentred=True)
+            nfev += 1
+            wt = _Whitened(eng, rt, Jgt, Jlt, scales)
+            if np.isfinite(wt.cost) and wt.cost <= wh.cost:
+                accepted = True
+                break
+            lam *= 10.0
+        if not accepted:
+            gn_done = True  # no descent possible: at the optimum to machine precision
+            if not active_est.any():
+                converged = True
+                break
+            continue
+        decrease = wh.cost - wt.cost
+        x = model.recentre(xt)
+        r, Jg, Jl = rt, Jgt, Jlt
+        wh = wt
+        lam = max(lam * 0.3, 1e-10)
+        cov = marginal_covariance(wh.N, param_names)
+        step = max(float(np.max(np.abs(dg))), float(np.max(np.abs(dl))) if dl.size else 0.0)
+        gn_done = decrease <= 1e-10 * max(wh.cost, 1e-30) or step < 1e-13
+        if gn_done and not active_est.any():
+            converged = True
+            break
+    cov = marginal_covariance(wh.N, param_names)
+    if estimate.any():
+        _, red = eng.vce(wh, scales, estimate, floors, cov)
+    else:
+        red = np.array([eng.n_per_group[g] - cov.trace_with(wh.blocks[g]) for g in range(eng.G)])
+    blocks = wh.blocks
+    if t_blocks is not None:
+        # The reported covariance counts a view's robot pose for at most what the Gaussian model with the same
+        # scale would: the t's IRLS weights exceed 1 for views that fit better than typical ((nu + p) / nu at a
+        # perfect fit), which is not information (with Gaussian noise the 95 % region covered 87 % of 60 seeds
+        # with them). With the cap the t model errs on the safe side on Gaussian data: mean Mahalanobis^2 / dof
+        # 0.84 over 200 seeds (covariance about 1.2x the true one; tests/test_stability.py). A sandwich (the t's
+        # expected Fisher information as bread, the blocks' observed scores as meat) gave the same figure.
+        wc = _Whitened(eng, r, Jg, Jl, scales, cap_t=True)
+        cov, blocks = marginal_covariance(wc.N, param_names), wc.blocks
+    return _AdjustState(x, scales, cov, red, wh.w, wh.rs, it + 1, nfev, converged, blocks, estimate.copy(),
+                        wh.view_weight)
+
+
+def _adjust_scipy(model, x0, scales0, estimate, floors, loss, robust_rows, *, max_vce, vce_tol, param_names):
+    """``scipy.optimize.least_squares`` (trust region, sparse Jacobian, LSMR) nested in the scale iteration."""
+    eng = _Engine(model, loss, robust_rows, scales0.size)
+    ng, nv, m = model.ng, model.nv, model.m
+    if nv:
+        width = ng + 6
+        indptr = np.arange(m + 1) * width
+        cols = np.empty((m, width), np.intp)
+        cols[:, :ng] = np.arange(ng)
+        cols[:, ng:] = ng + 6 * model.row_view[:, None] + np.arange(6)
+        indices = cols.ravel()
+    n_par = ng + 6 * nv
+    rho = masked_rho(loss, robust_rows)
+    scales = scales0.astype(float).copy()
+    x = model.recentre(x0)
+    nfev = 0
+    converged = False
+    for it in range(max_vce):
+        inv_s = 1.0 / scales[model.group]
+        cache: dict = {}
+
+        def ev(xx, cache=cache):
+            key = xx.tobytes()
+            if cache.get("key") != key:
+                cache["key"] = key
+                cache["val"] = model.evaluate(xx)
+            return cache["val"]
+
+        def fun(xx, inv_s=inv_s):
+            return ev(xx)[0] * inv_s
+
+        def jac(xx, inv_s=inv_s):
+            _, Jg, Jl = ev(xx)
+            if not nv:
+                return Jg * inv_s[:, None]
+            data = np.concatenate([Jg, Jl], axis=1) * inv_s[:, None]
+            return sparse.csr_matrix((data.ravel(), indices, indptr), shape=(m, n_par))
+
+        dense = n_par <= 300  # small problems: the exact (SVD) trust-region step; large: LSMR on the sparse J
+        sol = least_squares(
+            fun, x, jac=(lambda xx, j=jac: j(xx).toarray()) if (nv and dense) else jac, method="trf", loss=rho,
+            x_scale="jac", tr_solver="exact" if (dense or not nv) else "lsmr",
+            ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=500,
+        )
+        nfev += sol.nfev
+        x = model.recentre(sol.x)
+        r, Jg, Jl = model.evaluate(x)
+        wh = _Whitened(eng, r, Jg, Jl, scales)
+        cov = marginal_covariance(wh.N, param_names)
+        new, red = eng.vce(wh, scales, estimate, floors, cov)
+        at_floor = (new <= floors * (1 + 1e-12)) & (scales <= floors * (1 + 1e-12))
+        done = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~estimate | at_floor))
+        state = _AdjustState(x, scales.copy(), cov, red, wh.w, wh.rs, it + 1, nfev, done, wh.blocks,
+                             estimate.copy())
+        if done:
+            converged = True
+            break
+        scales = new
+    state.converged = converged
+    return state
+
+
+def solve(problem, x0: Array, scales0: Array, estimate: NDArray[np.bool_], floors: Array,
+          loss: RobustLoss | None, **kwargs) -> _AdjustState:
+    """:func:`adjust` on a :class:`handeyecal.refine.blocks.Problem`, with the robust rows, the Student-t view
+    blocks and the parameter names its residual and parameter blocks declare."""
+    t_blocks = problem.student_blocks() if loss is not None else None
+    return adjust(problem, x0, scales0, estimate, floors, loss, problem.robust_rows() & (loss is not None),
+                  param_names=problem.param_names, t_blocks=t_blocks, **kwargs)
