@@ -8,6 +8,12 @@
 - :class:`Uncertainty`: covariance of X and Y, per-axis sigmas, predicted position errors;
 - :func:`ransac_views`: RANSAC over views on closed forms.
 
+Layout: :mod:`.blocks` (parameter and residual blocks, the :class:`~.blocks.Problem` that assembles them),
+:mod:`.solver` (Levenberg-Marquardt with the Schur step, noise-scale estimation, covariance), :mod:`.options`
+(:class:`~.options.RefineOptions`), :mod:`.robust` (losses, rounds of view tests, RANSAC); the two levels
+(:mod:`.reprojection`, :mod:`.posegraph`) define their measurement blocks and thin entry points. Imports run one
+way: ``posegraph -> reprojection -> solver, blocks, options -> robust, uncertainty, kinematic_model``.
+
 The math core: never imports OpenCV. Conventions: ``docs/conventions.md``.
 """
 

@@ -376,7 +376,7 @@ class Problem:
             self.rows.append(slice(m, m + nb))
             m += nb
             ids = []
-            for g in b.group_names:
+            for g in b.group_names if nb else ():  # a block without rows brings no noise group
                 if g not in names:
                     names.append(g)
                 ids.append(names.index(g))

@@ -33,8 +33,11 @@ Noise models, by what the user gives:
   all robot noise into per-view-constant camera components, which ignores how the robot noise turns with the
   views (worse than the closed forms with equal robot and camera noise, issue 12).
 
-Everything else (the Schur-complement solver, variance-component estimation, robust losses, RANSAC, per-view tests,
-uncertainty) is shared with :mod:`handeyecal.refine.reprojection`.
+The target poses are one residual block (:class:`TrackerPoseBlock`); the flange and kinematic priors, the
+parameter blocks (:mod:`handeyecal.refine.blocks`), the solver with its Schur step, variance-component estimation
+and covariance (:mod:`handeyecal.refine.solver`), the options (:class:`handeyecal.refine.options.RefineOptions`),
+the rounds of adjustment and view tests, RANSAC and the robust losses (:mod:`handeyecal.refine.robust`) are
+shared with :mod:`handeyecal.refine.reprojection`.
 
 This module is part of the math core and never imports OpenCV.
 """
@@ -63,20 +66,18 @@ from .blocks import (
     _chain,
     _chain_jacobians,
 )
-from .kinematic_model import KinematicOptions, _Kinematics, _kinematics
+from .kinematic_model import KinematicOptions, _Kinematics
+from .options import RefineOptions
 from .reprojection import (
     SIGMA_FLOORS,
     RefinementResult,
     _check_setup,
-    _fixed_robot_noise,
     _implied_T_base_ee,
     _Intrinsics,
-    _loss,
     _predicted_T_cam_target,
-    _robot_sigma,
     _too_few_views,
 )
-from .robust import RobustLoss, ViewDiagnostics, best_closed_form, chi2_sf, ransac_views
+from .robust import RobustLoss, RoundsResult, ViewDiagnostics, chi2_sf, run_rounds, start_values
 from .solver import solve
 from .uncertainty import Uncertainty
 
@@ -425,174 +426,189 @@ def refine_poses(
         Fewer than 3 consistent views, or data that do not determine X and Y.
     """
     t_start = time.perf_counter()
-    _check_setup(setup)
-    E_rep = as_transforms(T_base_ee, "T_base_ee")
-    C_meas = as_transforms(T_cam_target, "T_cam_target")
-    n = E_rep.shape[0]
-    if C_meas.shape[0] != n:
-        raise InvalidInputError(f"T_base_ee has {n} poses but T_cam_target has {C_meas.shape[0]}")
-    if n < 3:
-        raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
-    loss = _loss(robust_loss, robust_threshold)
-    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep, kinematics)
-    if kin is not None and not kin.free.size:
-        kin = None
-    s_rob = _robot_sigma(sigma_robot)
-    if s_rob is not None and min(s_rob) <= 0:
-        raise InvalidInputError(f"sigma_robot: both components must be positive for pose-level input, got {s_rob}")
-    if not estimate_noise and (s_rob is None or cov_cam is None):
-        raise InvalidInputError("estimate_noise=False needs both cov_cam and sigma_robot")
-    L_inv_all = None
-    if cov_cam is not None:
-        cc = np.asarray(cov_cam, dtype=float)
-        if cc.shape != (n, 6, 6) or not np.isfinite(cc).all():
-            raise InvalidInputError(f"cov_cam: expected a finite ({n}, 6, 6) array, got shape {cc.shape}")
-        asym = np.abs(cc - np.swapaxes(cc, 1, 2)).max(axis=(1, 2)) / (np.abs(cc).max(axis=(1, 2)) + 1e-300)
-        if (asym > 1e-6).any():
-            i = int(np.argmax(asym))
-            raise InvalidInputError(f"cov_cam[{i}]: not symmetric (relative asymmetry {asym[i]:.2g})", index=i)
-        dec = decoupled_covariance(cc, C_meas)
-        try:
-            L = np.linalg.cholesky(dec)
-        except np.linalg.LinAlgError as exc:
-            ev = np.linalg.eigvalsh(dec)[:, 0]
-            i = int(np.argmin(ev))
-            raise InvalidInputError(
-                f"cov_cam[{i}]: not positive definite (smallest eigenvalue {ev[i]:.3g})", index=i
-            ) from exc
-        L_inv_all = np.linalg.inv(L)
-
-    ransac_res = None
-    active = np.ones(n, bool)
-    if ransac is True or (ransac == "auto" and X0 is None):
-        if n >= 4:
-            ransac_res = ransac_views(E_rep, C_meas, setup, rng=rng)
-            active = ransac_res.inliers.copy()
-            if X0 is None:
-                X0, Y0 = ransac_res.X, ransac_res.Y
-    if X0 is None:
-        r0 = best_closed_form(E_rep, C_meas, setup)
-        X0, Y0 = r0.X, r0.Y
-    if Y0 is None:
-        raise InvalidInputError("X0 and Y0 must be given together")
-    X = as_transforms(X0, "X0", single=True)
-    Y = as_transforms(Y0, "Y0", single=True)
-
-    # Noise model: errors in variables, the flange poses always nuisance parameters with their prior. Without
-    # cov_cam the camera noise is six per-axis components (four below 10 views), and with it one variance factor;
-    # the robot's rotation and translation are estimated with them unless sigma_robot gives them. A flange
-    # translation error v moves the target origin by R v (R = R_X^T eye-in-hand, R_X^T R_E eye-to-hand) and does
-    # not turn it: isotropic noise stays isotropic under any rotation, so it is exactly an isotropic part of the
-    # per-axis camera translation noise, in every view, whatever the adjoints. The two are not separable
-    # without cov_cam (measured: their log variances correlate -1), and the camera components absorb it, which
-    # changes neither X nor its covariance; it is held at its floor and reported NaN. The flange rotation noise
-    # is separable through its lever arm (it moves the target origin by w x (lever), which turns with the views),
-    # well eye-in-hand (the camera-to-target distance), weakly eye-to-hand (flange to target, centimetres);
-    # where the data starve it the engine freezes it, and the camera rotation components absorb the rest.
-    pooled = L_inv_all is None and int(active.sum()) < 10
-    probe = _PoseModel(setup, E_rep[active], C_meas[active], X, Y, None, robot_free=False)
-    e0, _ = probe.camera_error(X, Y, E_rep[active])
-    rms = np.sqrt(np.median(e0**2, axis=0) / 0.455) + 1e-12  # median of chi2(1) = 0.455
-    floors_cam = np.array([SIGMA_FLOORS["rot"]] * 3 + [SIGMA_FLOORS["trans"]] * 3)
-    rob0 = np.array([np.deg2rad(0.05), 2e-4])
-    if pooled:
-        rms = np.sqrt(np.bincount(POOLED_GROUPS, weights=rms**2) / np.bincount(POOLED_GROUPS))
-        floors_cam = floors_cam[[0, 2, 3, 5]]
-    if L_inv_all is None:
-        # start: half of each axis's spread to the camera, the other half to the robot
-        scales, floors, estimate = rms / np.sqrt(2.0), floors_cam, np.full(rms.size, estimate_noise)
-        half = rms.size // 2
-        rob0 = np.array([np.mean(rms[:half]), np.mean(rms[half:])]) / np.sqrt(2.0)
-    else:
-        scales, floors, estimate = np.array([1.0]), np.array([1e-6]), np.array([estimate_noise])
-    est_rob = np.array([s_rob is None and estimate_noise] * 2)
-    trans_absorbed = s_rob is None and L_inv_all is None
-    if s_rob is not None:
-        rob0 = np.array(s_rob)
-    elif trans_absorbed:
-        rob0[1], est_rob[1] = SIGMA_FLOORS["trans"], False
-    scales = np.concatenate([scales, rob0])
-    floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
-    estimate = np.concatenate([estimate, est_rob])
-    # no start below the floors: on exact data the spreads are round-off (1e-12), and the flange prior held at
-    # its floor against camera rows weighted 1e8 times more made the Schur complement singular
-    scales = np.maximum(scales, floors)
-    n_cam = (4 if pooled else 6) if L_inv_all is None else 1
-    if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
-        scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
-    dq_est = np.zeros(0 if kin is None else kin.free.size)
-
-    d_all = np.zeros((n, 6))
-    seen: list[frozenset[int]] = []
-    tests = None
-    total_it = total_ev = 0
-    state = None
-    rounds = 0
-    for _ in range(max_rounds):
-        rounds += 1
-        if active.sum() < 3:
-            fixed = _fixed_robot_noise(s_rob) + (["cov_cam as given"] if cov_cam is not None and not estimate_noise
-                                                 else [])
-            raise _too_few_views(active, _pose_reasons(tests, active, alpha), fixed)
-        idx = np.flatnonzero(active)
-        model = _PoseModel(setup, E_rep[idx], C_meas[idx], X, Y, None if L_inv_all is None else L_inv_all[idx],
-                           True, pooled, None if kin is None else kin.subset(idx), dq_est)
-        x0 = np.concatenate([np.zeros(model.ng), d_all[idx].ravel()])
-        state = solve(model, x0, scales, estimate, floors, loss)
-        total_it += state.n_iter
-        total_ev += state.nfev
-        X, Y, d, _ = model.unpack(state.x)
-        dq_est = model.joint_offsets(state.x)
-        d_all[idx] = d
-        scales = state.scales
-        if not reject_views:
-            break
-        full = _PoseModel(setup, E_rep, C_meas, X, Y, L_inv_all, True, pooled, kin, dq_est)
-        tests = _pose_view_tests(full, scales, alpha, state.cov.gg[:12, :12], active)
-        passed = ~tests["fail"]
-        key = frozenset(np.flatnonzero(passed).tolist())
-        if (passed == active).all() or key in seen:
-            break
-        seen.append(frozenset(np.flatnonzero(active).tolist()))
-        active = passed
-
-    nan = np.full(n, np.nan)
-    innov, pval, cdeg, cmm = (nan.copy() for _ in range(4)) if tests is None else (
-        tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"])
-    reasons = _pose_reasons(tests, active, alpha)
-    views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha)
-    rob_rot, rob_trans = float(scales[n_cam]), (np.nan if trans_absorbed else float(scales[n_cam + 1]))
-    shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
-    log_scale_cov = _psd(log_scale_cov)
-    unc = Uncertainty(setup=setup, X=X, Y=Y, cov=state.cov.gg[:12, :12], sigma_robot_rotation_rad=rob_rot,
-                      sigma_robot_translation_m=rob_trans, cov_shares=shares, log_scale_cov=log_scale_cov)
-    E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
-    E_est = E_kin.copy()
-    E_est[active] = E_kin[active] @ se3_exp(d_all[active])
-    offsets = offsets_sigma = None
-    kcal = None
-    if kin is not None:
-        kcal = kin.calibration(dq_est, state.cov.gg[12 : 12 + kin.free.size, 12 : 12 + kin.free.size])
-        offsets, offsets_sigma = kcal.joint_offsets, kcal.joint_offsets_sigma
-    red = {"camera": float(state.redundancy[:n_cam].sum())}
-    red.update(robot_rotation=float(state.redundancy[n_cam]), robot_translation=float(state.redundancy[n_cam + 1]))
-    if L_inv_all is None:
-        cam = scales[POOLED_GROUPS] if pooled else scales[:6]
-        extra = {"sigma_cam_rotation_deg": np.rad2deg(cam[:3]), "sigma_cam_translation_mm": 1e3 * cam[3:6],
-                 "robot_noise_absorbed": False, "robot_translation_absorbed": trans_absorbed,
-                 "camera_components": "pooled" if pooled else "per_axis"}
-    else:
-        extra = {"cam_variance_factor": float(scales[0] ** 2), "robot_noise_absorbed": False,
-                 "robot_translation_absorbed": False}
-    return RefinementResult(
-        setup=setup, X=X, Y=Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views, sigma_px=float("nan"),
-        sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans,
-        noise_estimated={"camera": bool(estimate[0]), "robot": bool(s_rob is None and estimate_noise)},
-        redundancy=red, reprojection_rms_px=float("nan"), converged=state.converged, n_rounds=rounds,
-        n_vce_iterations=total_it, n_evaluations=total_ev, elapsed_s=time.perf_counter() - t_start,
-        ransac=ransac_res, extra=extra, joint_offsets=offsets, joint_offsets_sigma=offsets_sigma,
-        robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool, kinematics=kcal,
+    opts = RefineOptions.of(
+        robust_loss, robust_threshold, sigma_robot=sigma_robot, estimate_noise=estimate_noise,
+        reject_views=reject_views, alpha=alpha, ransac=ransac, max_rounds=max_rounds, rng=rng, joints=joints,
+        robot=robot, joint_offsets=joint_offsets, joint_offset_prior_deg=joint_offset_prior_deg,
+        kinematics=kinematics,
     )
+    level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts)
+    rounds = run_rounds(level, (level.active,), opts.reject_views, opts.max_rounds)
+    return level.result(rounds, time.perf_counter() - t_start)
+
+
+class _PoseRefinement:
+    """The pose level's rounds (:func:`handeyecal.refine.robust.run_rounds`): the inputs checked, the start, the
+    noise groups, and what carries over between rounds; selections are ``(views,)``."""
+
+    def __init__(self, T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, X0: ArrayLike | None,
+                 Y0: ArrayLike | None, cov_cam: ArrayLike | None, opts: RefineOptions) -> None:
+        _check_setup(setup)
+        self.setup, self.opts = setup, opts
+        self.E_rep = E_rep = as_transforms(T_base_ee, "T_base_ee")
+        self.C_meas = C_meas = as_transforms(T_cam_target, "T_cam_target")
+        self.n = n = E_rep.shape[0]
+        if C_meas.shape[0] != n:
+            raise InvalidInputError(f"T_base_ee has {n} poses but T_cam_target has {C_meas.shape[0]}")
+        if n < 3:
+            raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
+        kin = opts.kinematic_model(E_rep)
+        self.kin = kin = None if kin is not None and not kin.free.size else kin
+        s_rob = opts.sigma_robot
+        if s_rob is not None and min(s_rob) <= 0:
+            raise InvalidInputError(f"sigma_robot: both components must be positive for pose-level input, got {s_rob}")
+        if not opts.estimate_noise and (s_rob is None or cov_cam is None):
+            raise InvalidInputError("estimate_noise=False needs both cov_cam and sigma_robot")
+        self.cov_given = cov_cam is not None
+        self.L_inv = None if cov_cam is None else _whitening(cov_cam, C_meas)
+        self.X, self.Y, self.active, self.ransac = start_values(E_rep, C_meas, setup, np.ones(n, bool), X0, Y0,
+                                                                opts.ransac, opts.rng, min_ransac_views=4)
+        self._noise(s_rob)
+        self.dq = np.zeros(0 if kin is None else kin.free.size)
+        self.d_all = np.zeros((n, 6))
+        self.tests: dict[str, Array] | None = None
+        self.model: _PoseModel | None = None
+
+    def _noise(self, s_rob: tuple[float, float] | None) -> None:
+        """Noise groups and their start values: the camera's (per axis, pooled or one factor), the robot's.
+
+        Errors in variables, the flange poses always nuisance parameters with their prior. Without cov_cam the
+        camera noise is six per-axis components (four below 10 views), and with it one variance factor; the
+        robot's rotation and translation are estimated with them unless sigma_robot gives them. A flange
+        translation error v moves the target origin by R v (R = R_X^T eye-in-hand, R_X^T R_E eye-to-hand) and
+        does not turn it: isotropic noise stays isotropic under any rotation, so it is exactly an isotropic part
+        of the per-axis camera translation noise, in every view, whatever the adjoints. The two are not
+        separable without cov_cam (measured: their log variances correlate -1), and the camera components
+        absorb it, which changes neither X nor its covariance; it is held at its floor and reported NaN. The
+        flange rotation noise is separable through its lever arm (it moves the target origin by w x (lever),
+        which turns with the views), well eye-in-hand (the camera-to-target distance), weakly eye-to-hand
+        (flange to target, centimetres); where the data starve it the engine freezes it, and the camera
+        rotation components absorb the rest.
+        """
+        active, estimate_noise, kin = self.active, self.opts.estimate_noise, self.kin
+        self.pooled = pooled = self.L_inv is None and int(active.sum()) < 10
+        probe = TrackerPoseBlock(self.C_meas[active], None)
+        e0 = probe.error(self.setup, self.X, self.Y, self.E_rep[active])
+        rms = np.sqrt(np.median(e0**2, axis=0) / 0.455) + 1e-12  # median of chi2(1) = 0.455
+        floors_cam = np.array([SIGMA_FLOORS["rot"]] * 3 + [SIGMA_FLOORS["trans"]] * 3)
+        rob0 = np.array([np.deg2rad(0.05), 2e-4])
+        if pooled:
+            rms = np.sqrt(np.bincount(POOLED_GROUPS, weights=rms**2) / np.bincount(POOLED_GROUPS))
+            floors_cam = floors_cam[[0, 2, 3, 5]]
+        if self.L_inv is None:
+            # start: half of each axis's spread to the camera, the other half to the robot
+            scales, floors, estimate = rms / np.sqrt(2.0), floors_cam, np.full(rms.size, estimate_noise)
+            half = rms.size // 2
+            rob0 = np.array([np.mean(rms[:half]), np.mean(rms[half:])]) / np.sqrt(2.0)
+        else:
+            scales, floors, estimate = np.array([1.0]), np.array([1e-6]), np.array([estimate_noise])
+        est_rob = np.array([s_rob is None and estimate_noise] * 2)
+        self.trans_absorbed = s_rob is None and self.L_inv is None
+        if s_rob is not None:
+            rob0 = np.array(s_rob)
+        elif self.trans_absorbed:
+            rob0[1], est_rob[1] = SIGMA_FLOORS["trans"], False
+        scales = np.concatenate([scales, rob0])
+        floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
+        estimate = np.concatenate([estimate, est_rob])
+        # no start below the floors: on exact data the spreads are round-off (1e-12), and the flange prior held at
+        # its floor against camera rows weighted 1e8 times more made the Schur complement singular
+        scales = np.maximum(scales, floors)
+        self.n_cam = (4 if pooled else 6) if self.L_inv is None else 1
+        if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
+            scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
+        self.scales, self.estimate, self.floors = scales, estimate, floors
+
+    def _model(self, idx: NDArray[np.intp] | slice) -> _PoseModel:
+        kin = self.kin
+        return _PoseModel(self.setup, self.E_rep[idx], self.C_meas[idx], self.X, self.Y,
+                          None if self.L_inv is None else self.L_inv[idx], True, self.pooled,
+                          None if kin is None else (kin.subset(idx) if isinstance(idx, np.ndarray) else kin), self.dq)
+
+    def fit(self, selection: tuple[NDArray[np.bool_]]) -> Any:
+        idx = np.flatnonzero(selection[0])
+        self.model = model = self._model(idx)
+        x0 = np.concatenate([np.zeros(model.ng), self.d_all[idx].ravel()])
+        state = solve(model, x0, self.scales, self.estimate, self.floors, self.opts.loss)
+        self.X, self.Y, d, _ = model.unpack(state.x)
+        self.dq = model.joint_offsets(state.x)
+        self.d_all[idx] = d
+        self.scales = state.scales
+        return state
+
+    def test(self, state: Any, selection: tuple[NDArray[np.bool_]]) -> tuple[NDArray[np.bool_]]:
+        self.tests = _pose_view_tests(self._model(slice(None)), self.scales, self.opts.alpha,
+                                      state.cov.gg[:12, :12], selection[0])
+        return (~self.tests["fail"],)
+
+    def too_few(self, selection: tuple[NDArray[np.bool_]]) -> DegenerateDataError:
+        fixed = self.opts.fixed_robot_noise() + (["cov_cam as given"] if self.cov_given and
+                                                 not self.opts.estimate_noise else [])
+        return _too_few_views(selection[0], _pose_reasons(self.tests, selection[0], self.opts.alpha), fixed)
+
+    def result(self, rounds: RoundsResult, elapsed: float) -> RefinementResult:
+        """The result of the last fit on the final selection."""
+        state, model, kin, n, n_cam = rounds.state, self.model, self.kin, self.n, self.n_cam
+        active, scales, alpha, tests = rounds.selection[0], self.scales, self.opts.alpha, self.tests
+        nan = np.full(n, np.nan)
+        innov, pval, cdeg, cmm = (nan.copy() for _ in range(4)) if tests is None else (
+            tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"])
+        reasons = _pose_reasons(tests, active, alpha)
+        views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha)
+        rob_rot, rob_trans = float(scales[n_cam]), (np.nan if self.trans_absorbed else float(scales[n_cam + 1]))
+        shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
+        unc = Uncertainty(setup=self.setup, X=self.X, Y=self.Y, cov=state.cov.gg[:12, :12],
+                          sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans, cov_shares=shares,
+                          log_scale_cov=_psd(log_scale_cov))
+        E_kin = kin.poses(self.E_rep, self.dq)[0] if kin is not None else self.E_rep
+        E_est = E_kin.copy()
+        E_est[active] = E_kin[active] @ se3_exp(self.d_all[active])
+        kcal = None if kin is None else kin.calibration(self.dq, state.cov.gg[12 : 12 + kin.free.size,
+                                                                              12 : 12 + kin.free.size])
+        red = {"camera": float(state.redundancy[:n_cam].sum()), "robot_rotation": float(state.redundancy[n_cam]),
+               "robot_translation": float(state.redundancy[n_cam + 1])}
+        if self.L_inv is None:
+            cam = scales[POOLED_GROUPS] if self.pooled else scales[:6]
+            extra = {"sigma_cam_rotation_deg": np.rad2deg(cam[:3]), "sigma_cam_translation_mm": 1e3 * cam[3:6],
+                     "robot_noise_absorbed": False, "robot_translation_absorbed": self.trans_absorbed,
+                     "camera_components": "pooled" if self.pooled else "per_axis"}
+        else:
+            extra = {"cam_variance_factor": float(scales[0] ** 2), "robot_noise_absorbed": False,
+                     "robot_translation_absorbed": False}
+        return RefinementResult(
+            setup=self.setup, X=self.X, Y=self.Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views,
+            sigma_px=float("nan"), sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans,
+            noise_estimated={"camera": bool(self.estimate[0]),
+                             "robot": bool(self.opts.sigma_robot is None and self.opts.estimate_noise)},
+            redundancy=red, reprojection_rms_px=float("nan"), converged=state.converged, n_rounds=rounds.rounds,
+            n_vce_iterations=rounds.n_iter, n_evaluations=rounds.nfev, elapsed_s=elapsed, ransac=self.ransac,
+            extra=extra, joint_offsets=None if kcal is None else kcal.joint_offsets,
+            joint_offsets_sigma=None if kcal is None else kcal.joint_offsets_sigma,
+            robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool, kinematics=kcal,
+        )
+
+
+def _whitening(cov_cam: ArrayLike, C_meas: Array) -> Array:
+    """``L^-1`` (n, 6, 6) of the decoupled covariances of the measured target poses (``cov_cam`` (n, 6, 6),
+    left tangent), checked symmetric positive definite."""
+    n = C_meas.shape[0]
+    cc = np.asarray(cov_cam, dtype=float)
+    if cc.shape != (n, 6, 6) or not np.isfinite(cc).all():
+        raise InvalidInputError(f"cov_cam: expected a finite ({n}, 6, 6) array, got shape {cc.shape}")
+    asym = np.abs(cc - np.swapaxes(cc, 1, 2)).max(axis=(1, 2)) / (np.abs(cc).max(axis=(1, 2)) + 1e-300)
+    if (asym > 1e-6).any():
+        i = int(np.argmax(asym))
+        raise InvalidInputError(f"cov_cam[{i}]: not symmetric (relative asymmetry {asym[i]:.2g})", index=i)
+    dec = decoupled_covariance(cc, C_meas)
+    try:
+        L = np.linalg.cholesky(dec)
+    except np.linalg.LinAlgError as exc:
+        ev = np.linalg.eigvalsh(dec)[:, 0]
+        i = int(np.argmin(ev))
+        raise InvalidInputError(
+            f"cov_cam[{i}]: not positive definite (smallest eigenvalue {ev[i]:.3g})", index=i
+        ) from exc
+    return np.linalg.inv(L)
 
 
 def crlb_poses(

@@ -18,10 +18,14 @@ and optionally intrinsics and distortion. The noise scales (corner pixels, robot
 estimated from the data by variance-component estimation (Förstner's iteration: ``s_k² <- sum_k w r² / r_k``
 with the redundancy ``r_k = n_k - tr(N^-1 N_k)`` of each group), unless the user fixes them.
 
-Jacobians are written by hand (scipy has no automatic differentiation, and finite differences would cost one
-model evaluation per parameter, i.e. 6N + 12 of them per iteration); the test-suite checks each against finite
-differences. The problem is solved by ``scipy.optimize.least_squares`` with a sparse Jacobian, and the covariance
-of X and Y by a Schur complement over the per-view blocks (``refine.uncertainty``).
+The problem is built from blocks (:mod:`handeyecal.refine.blocks`): :class:`CornerBlock` (the corner rows, here)
+and :class:`IntrinsicsParameter` (here), the flange prior, the kinematic prior and the X, Y, kinematic and target
+scale parameters (shared with the pose level); :mod:`handeyecal.refine.solver` solves it (Levenberg-Marquardt with
+the Schur complement on the per-view blocks) and gives the covariance of X and Y. Jacobians are written by hand
+(scipy has no automatic differentiation, and finite differences would cost 6N + 12 model evaluations per
+iteration); the test-suite checks each against finite differences. :func:`refine_reprojection` is the entry
+point: its options become one :class:`handeyecal.refine.options.RefineOptions`, and
+:func:`handeyecal.refine.robust.run_rounds` alternates the adjustment with the per-view tests.
 
 This module is part of the math core and never imports OpenCV.
 """
@@ -54,16 +58,18 @@ from .blocks import (
     _chain_jacobians,
     se3_left_jacobian,
 )
-from .kinematic_model import KinematicCalibration, KinematicOptions, _Kinematics, _kinematics
+from .kinematic_model import KinematicCalibration, KinematicOptions, _Kinematics
+from .options import RefineOptions
 from .robust import (
     RansacResult,
     RobustLoss,
+    RoundsResult,
     ViewDiagnostics,
     batched_lm,
-    best_closed_form,
     chi2_sf,
-    ransac_views,
     row_weights,
+    run_rounds,
+    start_values,
     view_indicator,
 )
 from .solver import adjust as _adjust  # noqa: F401 (the solver cross-check in the tests)
@@ -727,23 +733,6 @@ def _check_setup(setup: str) -> None:
         raise InvalidInputError(f"setup: expected 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
 
 
-def _loss(robust_loss: str | RobustLoss | None, threshold: float) -> RobustLoss | None:
-    if robust_loss is None or isinstance(robust_loss, RobustLoss):
-        return robust_loss
-    return RobustLoss(str(robust_loss), threshold)
-
-
-def _robot_sigma(sigma_robot) -> tuple[float, float] | None:
-    if sigma_robot is None:
-        return None
-    s = np.asarray(sigma_robot, dtype=float).ravel()
-    if s.shape != (2,) or not np.isfinite(s).all() or (s < 0).any():
-        raise InvalidInputError(
-            f"sigma_robot: expected (rotation_rad, translation_m), both >= 0, got {np.array2string(s)}"
-        )
-    return float(s[0]), float(s[1])
-
-
 def _intrinsics_mask(camera: CameraModel, refine_intrinsics) -> tuple[NDArray[np.intp], int]:
     """Indices into theta of the refined intrinsics, and the number of distortion coefficients to output."""
     names = PINHOLE_NAMES if camera.model == "pinhole" else FISHEYE_NAMES
@@ -782,11 +771,6 @@ def _too_few_views(active: NDArray[np.bool_], reasons: Sequence[str], fixed: Seq
         msg += "; excluded: " + "; ".join(items[:shown]) + (f"; and {len(items) - shown} more" if len(items) > shown
                                                             else "")
     return DegenerateDataError(msg, quantity="n_views", value=float(active.sum()))
-
-
-def _fixed_robot_noise(s_rob: tuple[float, float] | None) -> list[str]:
-    """``["sigma_robot = ... deg / ... mm"]`` when the caller fixed the robot noise (radians, metres), else []."""
-    return [] if s_rob is None else [f"sigma_robot = {np.rad2deg(s_rob[0]):g} deg / {1e3 * s_rob[1]:g} mm"]
 
 
 def _view_report(
@@ -966,209 +950,206 @@ def refine_reprojection(
     See ``tests/test_refine_reprojection.py`` and ``benchmarks/accuracy.py`` for complete simulated runs.
     """
     t_start = time.perf_counter()
-    _check_setup(setup)
-    if not isinstance(obs, CornerObservations):
-        raise InvalidInputError(f"obs: expected CornerObservations, got {type(obs).__name__}")
-    if not isinstance(camera, CameraModel):
-        raise InvalidInputError(f"camera: expected a CameraModel, got {type(camera).__name__}")
-    E_rep = as_transforms(T_base_ee, "T_base_ee")
-    n = E_rep.shape[0]
-    if obs.n_points and obs.view.max() >= n:
-        k = int(np.argmax(obs.view))
-        raise InvalidInputError(
-            f"CornerObservations.view[{k}] = {int(obs.view[k])} but T_base_ee has only {n} poses", index=k
-        )
-    C_pnp = None
-    if T_cam_target is not None:
-        C_pnp = as_transforms(T_cam_target, "T_cam_target")
-        if C_pnp.shape[0] != n:
-            raise InvalidInputError(f"T_cam_target has {C_pnp.shape[0]} poses but T_base_ee has {n}")
-    loss = _loss(robust_loss, robust_threshold)
-    s_rob = _robot_sigma(sigma_robot)
-    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep, kinematics)
-    if not (np.isfinite(target_scale) and target_scale > 0):
-        raise InvalidInputError(f"target_scale: expected a positive number, got {target_scale!r}")
-    if C_pnp is not None and target_scale != 1.0:  # PnP with the nominal size: lengths scale with the target
-        C_pnp = C_pnp.copy()
-        C_pnp[:, :3, 3] *= target_scale
-    if sigma_px is not None and not (np.isfinite(sigma_px) and sigma_px > 0):
-        raise InvalidInputError(f"sigma_px: expected a positive number of pixels, got {sigma_px}")
-    if not estimate_noise and (sigma_px is None or s_rob is None):
-        raise InvalidInputError("estimate_noise=False needs both sigma_px and sigma_robot")
-    robot_free = not (s_rob is not None and s_rob[0] == 0.0 and s_rob[1] == 0.0)
-    if s_rob is not None and robot_free and min(s_rob) <= 0:
-        raise InvalidInputError(
-            f"sigma_robot: both components must be positive (or both 0 for exact robot poses), got {s_rob}"
-        )
+    opts = RefineOptions.of(
+        robust_loss, robust_threshold, sigma_robot=sigma_robot, estimate_noise=estimate_noise,
+        reject_views=reject_views, alpha=alpha, ransac=ransac, max_rounds=max_rounds, rng=rng, view_dof=view_dof,
+        joints=joints, robot=robot, joint_offsets=joint_offsets, joint_offset_prior_deg=joint_offset_prior_deg,
+        kinematics=kinematics, sigma_px=sigma_px, refine_intrinsics=refine_intrinsics, target_scale=target_scale,
+        estimate_target_scale=estimate_target_scale, corner_scale_limit=corner_scale_limit,
+        corner_alpha=corner_alpha,
+    )
+    level = _ImageRefinement(obs, T_base_ee, camera, setup, X0, Y0, T_cam_target, opts)
+    rounds = run_rounds(level, level.selection, opts.reject_views, opts.max_rounds)
+    return level.result(rounds, time.perf_counter() - t_start)
 
-    counts = obs.counts(n)
-    usable = counts >= 4
-    reasons = ["" if c >= 4 else ("no corners detected" if c == 0 else f"only {c} corners (need 4)")
-               for c in counts]
-    if usable.sum() < 3:
-        raise DegenerateDataError(
-            f"only {int(usable.sum())} views have 4 or more corners; need at least 3",
-            quantity="n_views", value=float(usable.sum()),
-        )
 
-    # start values and initial view set -----------------------------------------------------------------------
-    ransac_res = None
-    do_ransac = (ransac is True) or (ransac == "auto" and C_pnp is not None and X0 is None)
-    if ransac is True and C_pnp is None:
-        raise InvalidInputError("ransac=True needs the per-view PnP poses T_cam_target")
-    active = usable.copy()
-    if do_ransac:
-        idx = np.flatnonzero(usable)
-        ransac_res = ransac_views(E_rep[idx], C_pnp[idx], setup, rng=rng)
-        active = np.zeros(n, bool)
-        active[idx[ransac_res.inliers]] = True
-        if X0 is None:
-            X0, Y0 = ransac_res.X, ransac_res.Y
-    elif X0 is None:
-        if C_pnp is None:
+class _ImageRefinement:
+    """The image level's rounds (:func:`handeyecal.refine.robust.run_rounds`): the inputs checked, the start,
+    the noise groups, and what carries over between rounds (X, Y, intrinsics, target scale, kinematic
+    parameters, flange corrections, noise scales); selections are ``(views, corners)``."""
+
+    def __init__(self, obs: CornerObservations, T_base_ee: ArrayLike, camera: CameraModel, setup: str,
+                 X0: ArrayLike | None, Y0: ArrayLike | None, T_cam_target: ArrayLike | None,
+                 opts: RefineOptions) -> None:
+        _check_setup(setup)
+        if not isinstance(obs, CornerObservations):
+            raise InvalidInputError(f"obs: expected CornerObservations, got {type(obs).__name__}")
+        if not isinstance(camera, CameraModel):
+            raise InvalidInputError(f"camera: expected a CameraModel, got {type(camera).__name__}")
+        self.obs, self.setup, self.opts = obs, setup, opts
+        self.E_rep = E_rep = as_transforms(T_base_ee, "T_base_ee")
+        self.n = n = E_rep.shape[0]
+        if obs.n_points and obs.view.max() >= n:
+            k = int(np.argmax(obs.view))
+            raise InvalidInputError(
+                f"CornerObservations.view[{k}] = {int(obs.view[k])} but T_base_ee has only {n} poses", index=k
+            )
+        C_pnp = None
+        if T_cam_target is not None:
+            C_pnp = as_transforms(T_cam_target, "T_cam_target")
+            if C_pnp.shape[0] != n:
+                raise InvalidInputError(f"T_cam_target has {C_pnp.shape[0]} poses but T_base_ee has {n}")
+        self.kin = opts.kinematic_model(E_rep)
+        if C_pnp is not None and opts.target_scale != 1.0:  # PnP with the nominal size: lengths scale with it
+            C_pnp = C_pnp.copy()
+            C_pnp[:, :3, 3] *= opts.target_scale
+        self.C_pnp = C_pnp
+        s_rob = opts.sigma_robot
+        if not opts.estimate_noise and (opts.sigma_px is None or s_rob is None):
+            raise InvalidInputError("estimate_noise=False needs both sigma_px and sigma_robot")
+        self.robot_free = robot_free = not (s_rob is not None and s_rob[0] == 0.0 and s_rob[1] == 0.0)
+        if s_rob is not None and robot_free and min(s_rob) <= 0:
+            raise InvalidInputError(
+                f"sigma_robot: both components must be positive (or both 0 for exact robot poses), got {s_rob}"
+            )
+        counts = obs.counts(n)
+        self.usable = counts >= 4
+        self.reasons = ["" if c >= 4 else ("no corners detected" if c == 0 else f"only {c} corners (need 4)")
+                        for c in counts]
+        if self.usable.sum() < 3:
+            raise DegenerateDataError(
+                f"only {int(self.usable.sum())} views have 4 or more corners; need at least 3",
+                quantity="n_views", value=float(self.usable.sum()),
+            )
+        if opts.ransac is True and C_pnp is None:
+            raise InvalidInputError("ransac=True needs the per-view PnP poses T_cam_target")
+        if X0 is None and C_pnp is None:
             raise InvalidInputError("refine_reprojection needs a start (X0, Y0) or the PnP poses T_cam_target")
-        res0 = best_closed_form(E_rep[usable], C_pnp[usable], setup)
-        X0, Y0 = res0.X, res0.Y
-    if X0 is None or Y0 is None:
-        raise InvalidInputError("X0 and Y0 must be given together")
-    X = as_transforms(X0, "X0", single=True)
-    Y = as_transforms(Y0, "Y0", single=True)
+        self.X, self.Y, active, self.ransac = start_values(E_rep, C_pnp, setup, self.usable, X0, Y0, opts.ransac,
+                                                           opts.rng)
+        self.selection = (active, np.ones(obs.n_points, bool))
+        self.free, n_dist_out = _intrinsics_mask(camera, opts.refine_intrinsics)
+        self.intr = _Intrinsics.from_camera(camera, n_dist_out)
+        self.s_target = float(opts.target_scale)
+        self.dq = np.zeros(0 if self.kin is None else self.kin.free.size)
+        self.d_all = np.zeros((n, 6))
+        # noise groups: corners, robot rotation, robot translation, the kinematic prior (its sigma given)
+        sp = opts.sigma_px
+        scales = np.array([
+            sp if sp is not None else 0.5,
+            s_rob[0] if s_rob is not None and robot_free else np.deg2rad(0.05),
+            s_rob[1] if s_rob is not None and robot_free else 2e-4,
+        ])
+        estimate = np.array([sp is None, s_rob is None, s_rob is None]) & opts.estimate_noise
+        floors = np.array([SIGMA_FLOORS["px"], SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]])
+        if not robot_free:
+            scales, estimate, floors = scales[:1], estimate[:1], floors[:1]
+        if self.kin is not None and self.kin.free.size:
+            scales, estimate, floors = (np.r_[scales, self.kin.prior_sigma], np.r_[estimate, False],
+                                        np.r_[floors, 0.0])
+        self.scales, self.estimate, self.floors = scales, estimate, floors
+        self.corner_cut = float(stats.chi2.ppf(1.0 - opts.corner_alpha, 2))
+        self.tests: dict[str, Array] | None = None
+        self.model: _ReprojectionModel | None = None
+        self.idx = np.zeros(0, np.intp)
 
-    free, n_dist_out = _intrinsics_mask(camera, refine_intrinsics)
-    intr = _Intrinsics.from_camera(camera, n_dist_out)
-    s_target = float(target_scale)
-    dq_est = np.zeros(0 if kin is None else kin.free.size)
-
-    # noise scales: corners, robot rotation, robot translation
-    scales = np.array([
-        sigma_px if sigma_px is not None else 0.5,
-        s_rob[0] if s_rob is not None and robot_free else np.deg2rad(0.05),
-        s_rob[1] if s_rob is not None and robot_free else 2e-4,
-    ])
-    estimate = np.array([sigma_px is None, s_rob is None, s_rob is None]) & estimate_noise
-    floors = np.array([SIGMA_FLOORS["px"], SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]])
-    if not robot_free:
-        scales, estimate, floors = scales[:1], estimate[:1], floors[:1]
-    if kin is not None and kin.free.size:  # the joint-offset prior: a group of its own, with its sigma given
-        scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
-
-    d_all = np.zeros((n, 6))
-    corner_ok = np.ones(obs.n_points, bool)
-    corner_cut = float(stats.chi2.ppf(1.0 - corner_alpha, 2))
-    seen: list[bytes] = []
-    total_vce = total_eval = 0
-    tests = None
-    converged = False
-    state = model = None
-    rounds = 0
-    for _ in range(max_rounds):
-        rounds += 1
-        if active.sum() < 3:
-            why = _view_report(tests, np.flatnonzero(usable), active, corner_ok, obs.view, reasons, alpha,
-                               corner_scale_limit)[-1]
-            fixed = ([f"sigma_px = {sigma_px:g} px"] if sigma_px is not None else []) + _fixed_robot_noise(s_rob)
-            raise _too_few_views(active, why, fixed)
-        idx = np.flatnonzero(active)
-        local = np.full(n, -1, np.intp)
+    def fit(self, selection: tuple[NDArray[np.bool_], NDArray[np.bool_]]) -> Any:
+        active, corner_ok = selection
+        obs, kin = self.obs, self.kin
+        self.idx = idx = np.flatnonzero(active)
+        local = np.full(self.n, -1, np.intp)
         local[idx] = np.arange(idx.size)
         sel = active[obs.view] & corner_ok
-        model = _ReprojectionModel(setup, obs.xyz_target[sel], obs.uv[sel], local[obs.view[sel]], E_rep[idx],
-                                   intr, free, X, Y, robot_free, estimate_target_scale, s_target,
-                                   kin.subset(idx) if kin is not None else None, dq_est, view_dof=view_dof)
+        self.model = model = _ReprojectionModel(
+            self.setup, obs.xyz_target[sel], obs.uv[sel], local[obs.view[sel]], self.E_rep[idx], self.intr,
+            self.free, self.X, self.Y, self.robot_free, self.opts.estimate_target_scale, self.s_target,
+            kin.subset(idx) if kin is not None else None, self.dq, view_dof=self.opts.view_dof,
+        )
         x0 = np.zeros(model.n_params)
-        if robot_free:
-            x0[model.ng:] = d_all[idx].ravel()
-        state = solve(model, x0, scales, estimate, floors, loss)
-        total_vce += state.n_iter
-        total_eval += state.nfev
-        converged = state.converged
-        X, Y, intr_fit, d, _ = model.unpack(state.x)
-        intr = intr_fit
-        s_prev, s_target = s_target, model.scale(state.x)
-        dq_est = model.joint_offsets(state.x)
-        E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
-        if robot_free:
-            d_all[idx] = d
-        scales = state.scales
-        if not reject_views:
-            break
-        cand = np.flatnonzero(usable)
-        obs_s = obs if s_target == 1.0 else CornerObservations(obs.view, s_target * obs.xyz_target, obs.uv)
-        if C_pnp is not None and s_target != s_prev:
-            C_pnp = C_pnp.copy()
-            C_pnp[:, :3, 3] *= s_target / s_prev
-        tests = _view_tests(setup, obs_s, E_kin, cand, X, Y, intr, float(scales[0]),
-                            (float(scales[1]), float(scales[2])) if robot_free else None,
-                            loss, C_pnp, alpha, corner_scale_limit, cov_xy=state.cov.gg[:12, :12],
-                            in_fit=active[cand])
+        if self.robot_free:
+            x0[model.ng :] = self.d_all[idx].ravel()
+        state = solve(model, x0, self.scales, self.estimate, self.floors, self.opts.loss)
+        self.X, self.Y, self.intr, d, _ = model.unpack(state.x)
+        s_prev, self.s_target = self.s_target, model.scale(state.x)
+        if self.C_pnp is not None and self.s_target != s_prev:
+            self.C_pnp = self.C_pnp.copy()
+            self.C_pnp[:, :3, 3] *= self.s_target / s_prev
+        self.dq = model.joint_offsets(state.x)
+        if self.robot_free:
+            self.d_all[idx] = d
+        self.scales = state.scales
+        return state
+
+    def kinematic_poses(self) -> Array:
+        return self.kin.poses(self.E_rep, self.dq)[0] if self.kin is not None else self.E_rep
+
+    def test(self, state: Any, selection: tuple[NDArray[np.bool_], NDArray[np.bool_]]
+             ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        active, _ = selection
+        obs, n, opts, scales = self.obs, self.n, self.opts, self.scales
+        cand = np.flatnonzero(self.usable)
+        obs_s = obs if self.s_target == 1.0 else CornerObservations(obs.view, self.s_target * obs.xyz_target, obs.uv)
+        tests = _view_tests(self.setup, obs_s, self.kinematic_poses(), cand, self.X, self.Y, self.intr,
+                            float(scales[0]), (float(scales[1]), float(scales[2])) if self.robot_free else None,
+                            opts.loss, self.C_pnp, opts.alpha, opts.corner_scale_limit,
+                            cov_xy=state.cov.gg[:12, :12], in_fit=active[cand])
         if state.view_weight is not None:  # the t model weighs views that are off; only gross errors leave the fit
             tests["fail_innov"] = tests["fail_innov"] & tests["gross"]
+        self.tests = tests
         passed = np.zeros(n, bool)
         passed[cand] = ~(tests["fail_innov"] | tests["fail_corner"])
         new_ok = np.ones(obs.n_points, bool)
-        new_ok[tests["rows"]] = tests["z2"] <= corner_cut  # gross corner outliers, re-tested every round
-        few = np.bincount(obs.view[new_ok], minlength=n)[:n] < 4
-        passed &= ~few
-        if (passed == active).all() and (new_ok == corner_ok).all():
-            break
-        key = passed.tobytes() + new_ok.tobytes()
-        if key in seen:
-            break
-        seen.append(active.tobytes() + corner_ok.tobytes())
-        active, corner_ok = passed, new_ok
+        new_ok[tests["rows"]] = tests["z2"] <= self.corner_cut  # gross corner outliers, re-tested every round
+        passed &= ~(np.bincount(obs.view[new_ok], minlength=n)[:n] < 4)
+        return passed, new_ok
 
-    # diagnostics ------------------------------------------------------------------------------------------------
-    innov, pval, corr_deg, corr_mm, crms, cscale, reasons = _view_report(
-        tests, np.flatnonzero(usable), active, corner_ok, obs.view, reasons, alpha, corner_scale_limit
-    )
-    n_out = np.bincount(obs.view[~corner_ok], minlength=n)[:n].astype(np.intp)
-    weight = active.astype(float)
-    if state.view_weight is not None:  # relative to a view that fits as the noise says; 0 for views left out
-        weight[idx] = np.minimum(state.view_weight, 1.0)
-        weight[~active] = 0.0
-    views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons), alpha, n_out,
-                            weight)
+    def report(self, selection: tuple[NDArray[np.bool_], NDArray[np.bool_]]) -> tuple:
+        active, corner_ok = selection
+        return _view_report(self.tests, np.flatnonzero(self.usable), active, corner_ok, self.obs.view,
+                            self.reasons, self.opts.alpha, self.opts.corner_scale_limit)
 
-    # uncertainty ------------------------------------------------------------------------------------------------
-    cov = state.cov
-    Cg = cov.gg
-    shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
-    unc = Uncertainty(
-        setup=setup, X=X, Y=Y, cov=Cg[:12, :12],
-        intrinsics_names=tuple(intr.names[i] for i in free),
-        cov_intrinsics=Cg[12 : 12 + free.size, 12 : 12 + free.size],
-        sigma_px=float(scales[0]),
-        sigma_robot_rotation_rad=float(scales[1]) if robot_free else 0.0,
-        sigma_robot_translation_m=float(scales[2]) if robot_free else 0.0,
-        cov_shares=shares, log_scale_cov=log_scale_cov,
-    )
-    E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
-    E_est = E_kin.copy()
-    if robot_free:
-        E_est[active] = E_kin[active] @ se3_exp(d_all[active])
-    offsets = offsets_sigma = kcal = None
-    if kin is not None:
-        kcal = kin.calibration(dq_est, Cg[model.iq : model.iq + model.nq, model.iq : model.iq + model.nq])
-        offsets, offsets_sigma = kcal.joint_offsets, kcal.joint_offsets_sigma
-    r_px = state.residuals[: 2 * model.M] * scales[0]
-    rms = float(np.sqrt(np.sum(r_px**2) / max(model.M, 1)))
-    red = {"corners": float(state.redundancy[0])}
-    if robot_free:
-        red.update(robot_rotation=float(state.redundancy[1]), robot_translation=float(state.redundancy[2]))
-    return RefinementResult(
-        setup=setup, X=X, Y=Y, camera=intr.camera(), T_base_ee=E_est, uncertainty=unc, views=views,
-        sigma_px=float(scales[0]),
-        sigma_robot_rotation_rad=float(scales[1]) if robot_free else 0.0,
-        sigma_robot_translation_m=float(scales[2]) if robot_free else 0.0,
-        noise_estimated={"px": bool(estimate[0]), "robot": bool(robot_free and estimate[1])},
-        redundancy=red, reprojection_rms_px=rms, converged=converged, n_rounds=rounds,
-        n_vce_iterations=total_vce, n_evaluations=total_eval, elapsed_s=time.perf_counter() - t_start,
-        ransac=ransac_res, corner_inliers=corner_ok & active[obs.view],
-        target_scale=s_target,
-        target_scale_sigma=s_target * float(np.sqrt(Cg[-1, -1])) if estimate_target_scale else None,
-        joint_offsets=offsets, joint_offsets_sigma=offsets_sigma, robot=None if kin is None else kin.robot,
-        tool=None if kin is None else kin.tool, kinematics=kcal,
-    )
+    def too_few(self, selection: tuple[NDArray[np.bool_], NDArray[np.bool_]]) -> DegenerateDataError:
+        sp = self.opts.sigma_px
+        fixed = ([f"sigma_px = {sp:g} px"] if sp is not None else []) + self.opts.fixed_robot_noise()
+        return _too_few_views(selection[0], self.report(selection)[-1], fixed)
+
+    def result(self, rounds: RoundsResult, elapsed: float) -> RefinementResult:
+        """The result of the last fit on the final selection."""
+        state, model, kin, n, obs = rounds.state, self.model, self.kin, self.n, self.obs
+        active, corner_ok = rounds.selection
+        scales, robot_free, free = self.scales, self.robot_free, self.free
+        innov, pval, corr_deg, corr_mm, crms, cscale, reasons = self.report(rounds.selection)
+        n_out = np.bincount(obs.view[~corner_ok], minlength=n)[:n].astype(np.intp)
+        weight = active.astype(float)
+        if state.view_weight is not None:  # relative to a view that fits as the noise says; 0 for views left out
+            weight[self.idx] = np.minimum(state.view_weight, 1.0)
+            weight[~active] = 0.0
+        views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons),
+                                self.opts.alpha, n_out, weight)
+        Cg = state.cov.gg
+        shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
+        s_rot, s_trans = (float(scales[1]), float(scales[2])) if robot_free else (0.0, 0.0)
+        unc = Uncertainty(
+            setup=self.setup, X=self.X, Y=self.Y, cov=Cg[:12, :12],
+            intrinsics_names=tuple(self.intr.names[i] for i in free),
+            cov_intrinsics=Cg[12 : 12 + free.size, 12 : 12 + free.size], sigma_px=float(scales[0]),
+            sigma_robot_rotation_rad=s_rot, sigma_robot_translation_m=s_trans,
+            cov_shares=shares, log_scale_cov=log_scale_cov,
+        )
+        E_kin = self.kinematic_poses()
+        E_est = E_kin.copy()
+        if robot_free:
+            E_est[active] = E_kin[active] @ se3_exp(self.d_all[active])
+        kcal = None if kin is None else kin.calibration(self.dq, Cg[model.iq : model.iq + model.nq,
+                                                                    model.iq : model.iq + model.nq])
+        r_px = state.residuals[: 2 * model.M] * scales[0]
+        red = {"corners": float(state.redundancy[0])}
+        if robot_free:
+            red.update(robot_rotation=float(state.redundancy[1]), robot_translation=float(state.redundancy[2]))
+        return RefinementResult(
+            setup=self.setup, X=self.X, Y=self.Y, camera=self.intr.camera(), T_base_ee=E_est, uncertainty=unc,
+            views=views, sigma_px=float(scales[0]), sigma_robot_rotation_rad=s_rot, sigma_robot_translation_m=s_trans,
+            noise_estimated={"px": bool(self.estimate[0]), "robot": bool(robot_free and self.estimate[1])},
+            redundancy=red, reprojection_rms_px=float(np.sqrt(np.sum(r_px**2) / max(model.M, 1))),
+            converged=state.converged, n_rounds=rounds.rounds, n_vce_iterations=rounds.n_iter,
+            n_evaluations=rounds.nfev, elapsed_s=elapsed, ransac=self.ransac,
+            corner_inliers=corner_ok & active[obs.view], target_scale=self.s_target,
+            target_scale_sigma=(self.s_target * float(np.sqrt(Cg[-1, -1])) if self.opts.estimate_target_scale
+                                else None),
+            joint_offsets=None if kcal is None else kcal.joint_offsets,
+            joint_offsets_sigma=None if kcal is None else kcal.joint_offsets_sigma,
+            robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool, kinematics=kcal,
+        )
 
 
 def crlb_reprojection(

@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -313,6 +314,92 @@ def batched_lm(
         if not active.any():
             break
     return state, np.asarray(cost)
+
+
+def start_values(T_base_ee: Array, T_cam_target: Array | None, setup: str, usable: NDArray[np.bool_],
+                 X0: Array | None, Y0: Array | None, ransac: bool | str, rng: np.random.Generator | int | None,
+                 min_ransac_views: int = 0) -> tuple[Array, Array, NDArray[np.bool_], RansacResult | None]:
+    """Start values and the first view selection of a refinement (both levels).
+
+    RANSAC over the ``usable`` views (``ransac=True``, or ``"auto"`` with poses and no start; skipped below
+    ``min_ransac_views`` usable views) selects the inliers and, without a start, gives it; else the best closed
+    form on the usable views does. Returns ``(X0, Y0, active (n,), ransac_result or None)``.
+    """
+    active = usable.copy()
+    res = None
+    if ransac is True or (ransac == "auto" and T_cam_target is not None and X0 is None):
+        idx = np.flatnonzero(usable)
+        if idx.size >= min_ransac_views:
+            res = ransac_views(T_base_ee[idx], T_cam_target[idx], setup, rng=rng)
+            active = np.zeros(usable.size, bool)
+            active[idx[res.inliers]] = True
+            if X0 is None:
+                X0, Y0 = res.X, res.Y
+    if X0 is None:
+        r0 = best_closed_form(T_base_ee[usable], T_cam_target[usable], setup)
+        X0, Y0 = r0.X, r0.Y
+    if Y0 is None:
+        raise InvalidInputError("X0 and Y0 must be given together")
+    return as_transforms(X0, "X0", single=True), as_transforms(Y0, "Y0", single=True), active, res
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# adjust / test / re-admit rounds (both levels)
+# ----------------------------------------------------------------------------------------------------------------
+class Rounds(Protocol):
+    """What :func:`run_rounds` needs of a refinement level.
+
+    A *selection* is a tuple of boolean masks, the first over the views (which are in the fit); the image level
+    adds one over the corners (gross corner outliers out).
+    """
+
+    def fit(self, selection: tuple[NDArray[np.bool_], ...]) -> Any:
+        """Adjust on the selection; returns the solver's state (with ``n_iter``, ``nfev``)."""
+
+    def test(self, state: Any, selection: tuple[NDArray[np.bool_], ...]) -> tuple[NDArray[np.bool_], ...]:
+        """Test every candidate view (and corner) against the fit; returns the selection that passes."""
+
+    def too_few(self, selection: tuple[NDArray[np.bool_], ...]) -> Exception:
+        """The error to raise when fewer than 3 views are selected."""
+
+
+@dataclass
+class RoundsResult:
+    """The outcome of :func:`run_rounds`: the last fit's state, the final selection (the last fit's, or the
+    selection after the last round's tests when ``max_rounds`` ran out), rounds and solver totals."""
+
+    state: Any
+    selection: tuple[NDArray[np.bool_], ...]
+    rounds: int
+    n_iter: int
+    nfev: int
+
+
+def run_rounds(level: Rounds, selection: tuple[NDArray[np.bool_], ...], reject_views: bool,
+               max_rounds: int) -> RoundsResult:
+    """Adjust, test the views against the fit, exclude those that fail and re-admit those that fit again, until
+    the selection repeats (a fixed point or a cycle) or ``max_rounds`` (both levels' outer loop)."""
+    seen: list[bytes] = []
+    state = None
+    rounds = n_iter = nfev = 0
+    for _ in range(max_rounds):
+        rounds += 1
+        if selection[0].sum() < 3:
+            raise level.too_few(selection)
+        state = level.fit(selection)
+        n_iter += state.n_iter
+        nfev += state.nfev
+        if not reject_views:
+            break
+        passed = level.test(state, selection)
+        if all((p == a).all() for p, a in zip(passed, selection, strict=True)):
+            break
+        key = b"".join(p.tobytes() for p in passed)
+        if key in seen:
+            break
+        seen.append(b"".join(a.tobytes() for a in selection))
+        selection = passed
+    return RoundsResult(state, selection, rounds, n_iter, nfev)
 
 
 # ----------------------------------------------------------------------------------------------------------------
