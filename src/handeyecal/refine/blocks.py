@@ -28,7 +28,7 @@ This module is part of the math core and never imports OpenCV.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -44,6 +44,7 @@ __all__ = [
     "KinematicPrior",
     "Linearization",
     "LogScaleParameter",
+    "NoiseGroup",
     "ParameterBlock",
     "Problem",
     "ResidualBlock",
@@ -239,6 +240,16 @@ class LogScaleParameter:
 # ----------------------------------------------------------------------------------------------------------------
 # residual blocks
 # ----------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class NoiseGroup:
+    """The noise model of one group of rows: a common scale ``sigma`` (in the rows' units: the solver divides the
+    rows by it), estimated from the data or held, never below ``floor``."""
+
+    sigma: float
+    estimate: bool = True
+    floor: float = 0.0
+
+
 @dataclass
 class State:
     """The parameters decoded at one point x: what residual blocks read.
@@ -420,6 +431,24 @@ class Problem:
                 rows[sl] = True
                 return StudentBlocks(rows, b.row_view, self.nv, float(b.student_dof))
         return None
+
+    # noise -----------------------------------------------------------------------------------------------------
+    def noise_arrays(self, noise: dict[str, NoiseGroup]) -> tuple[Array, NDArray[np.bool_], Array]:
+        """``(scales, estimate, floors)`` (K,) of the problem's noise groups, in order, from ``noise`` by name."""
+        groups = [noise[g] for g in self.group_names]
+        return (np.array([g.sigma for g in groups], dtype=np.float64), np.array([g.estimate for g in groups], bool),
+                np.array([g.floor for g in groups], dtype=np.float64))
+
+    def with_scales(self, noise: dict[str, NoiseGroup], scales: Array) -> dict[str, NoiseGroup]:
+        """``noise`` with the problem's groups at the solver's ``scales`` (K,)."""
+        out = dict(noise)
+        for g, s in zip(self.group_names, scales, strict=True):
+            out[g] = replace(noise[g], sigma=float(s))
+        return out
+
+    def by_group(self, values: ArrayLike) -> dict[str, float]:
+        """Per-group values (K,) (redundancies, ...) by group name."""
+        return {g: float(v) for g, v in zip(self.group_names, np.asarray(values), strict=True)}
 
     # values ----------------------------------------------------------------------------------------------------
     def value(self, name: str, x: Array) -> Any:

@@ -58,6 +58,7 @@ from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobi
 from .blocks import (
     KinematicPrior,
     Linearization,
+    NoiseGroup,
     Problem,
     RobotPosePrior,
     SE3Parameter,
@@ -515,9 +516,11 @@ class _PoseRefinement:
         # its floor against camera rows weighted 1e8 times more made the Schur complement singular
         scales = np.maximum(scales, floors)
         self.n_cam = (4 if pooled else 6) if self.L_inv is None else 1
+        names = [f"camera.{i}" for i in range(self.n_cam)] + ["robot.rotation", "robot.translation"]
+        self.noise = {g: NoiseGroup(float(a), bool(e), float(f))
+                      for g, a, e, f in zip(names, scales, estimate, floors, strict=True)}
         if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
-            scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
-        self.scales, self.estimate, self.floors = scales, estimate, floors
+            self.noise["kinematics.prior"] = NoiseGroup(kin.prior_sigma, False, 0.0)
 
     def _model(self, idx: NDArray[np.intp] | slice) -> _PoseModel:
         kin = self.kin
@@ -529,15 +532,16 @@ class _PoseRefinement:
         idx = np.flatnonzero(selection[0])
         self.model = model = self._model(idx)
         x0 = np.concatenate([np.zeros(model.ng), self.d_all[idx].ravel()])
-        state = solve(model, x0, self.scales, self.estimate, self.floors, self.opts.loss)
+        state = solve(model, x0, *model.noise_arrays(self.noise), self.opts.loss)
+        self.noise = model.with_scales(self.noise, state.scales)
         self.X, self.Y, d, _ = model.unpack(state.x)
         self.dq = model.joint_offsets(state.x)
         self.d_all[idx] = d
-        self.scales = state.scales
         return state
 
     def test(self, state: Any, selection: tuple[NDArray[np.bool_]]) -> tuple[NDArray[np.bool_]]:
-        self.tests = _pose_view_tests(self._model(slice(None)), self.scales, self.opts.alpha,
+        full = self._model(slice(None))
+        self.tests = _pose_view_tests(full, full.noise_arrays(self.noise)[0], self.opts.alpha,
                                       state.cov.gg[:12, :12], selection[0])
         return (~self.tests["fail"],)
 
@@ -549,14 +553,15 @@ class _PoseRefinement:
     def result(self, rounds: RoundsResult, elapsed: float) -> RefinementResult:
         """The result of the last fit on the final selection."""
         state, model, kin, n, n_cam = rounds.state, self.model, self.kin, self.n, self.n_cam
-        active, scales, alpha, tests = rounds.selection[0], self.scales, self.opts.alpha, self.tests
+        active, noise, alpha, tests = rounds.selection[0], self.noise, self.opts.alpha, self.tests
         nan = np.full(n, np.nan)
         innov, pval, cdeg, cmm = (nan.copy() for _ in range(4)) if tests is None else (
             tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"])
         reasons = _pose_reasons(tests, active, alpha)
         views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha)
-        rob_rot, rob_trans = float(scales[n_cam]), (np.nan if self.trans_absorbed else float(scales[n_cam + 1]))
-        shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
+        rob_rot = noise["robot.rotation"].sigma
+        rob_trans = np.nan if self.trans_absorbed else noise["robot.translation"].sigma
+        shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=len(model.group_names)), 12)
         unc = Uncertainty(setup=self.setup, X=self.X, Y=self.Y, cov=state.cov.gg[:12, :12],
                           sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans, cov_shares=shares,
                           log_scale_cov=_psd(log_scale_cov))
@@ -565,20 +570,22 @@ class _PoseRefinement:
         E_est[active] = E_kin[active] @ se3_exp(self.d_all[active])
         kcal = None if kin is None else kin.calibration(self.dq, state.cov.gg[12 : 12 + kin.free.size,
                                                                               12 : 12 + kin.free.size])
-        red = {"camera": float(state.redundancy[:n_cam].sum()), "robot_rotation": float(state.redundancy[n_cam]),
-               "robot_translation": float(state.redundancy[n_cam + 1])}
+        by_group = model.by_group(state.redundancy)
+        red = {"camera": float(sum(by_group[f"camera.{i}"] for i in range(n_cam))),
+               "robot_rotation": by_group["robot.rotation"], "robot_translation": by_group["robot.translation"]}
+        cam = np.array([noise[f"camera.{i}"].sigma for i in range(n_cam)])
         if self.L_inv is None:
-            cam = scales[POOLED_GROUPS] if self.pooled else scales[:6]
+            cam = cam[POOLED_GROUPS] if self.pooled else cam
             extra = {"sigma_cam_rotation_deg": np.rad2deg(cam[:3]), "sigma_cam_translation_mm": 1e3 * cam[3:6],
                      "robot_noise_absorbed": False, "robot_translation_absorbed": self.trans_absorbed,
                      "camera_components": "pooled" if self.pooled else "per_axis"}
         else:
-            extra = {"cam_variance_factor": float(scales[0] ** 2), "robot_noise_absorbed": False,
+            extra = {"cam_variance_factor": float(cam[0] ** 2), "robot_noise_absorbed": False,
                      "robot_translation_absorbed": False}
         return RefinementResult(
             setup=self.setup, X=self.X, Y=self.Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views,
             sigma_px=float("nan"), sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans,
-            noise_estimated={"camera": bool(self.estimate[0]),
+            noise_estimated={"camera": noise["camera.0"].estimate,
                              "robot": bool(self.opts.sigma_robot is None and self.opts.estimate_noise)},
             redundancy=red, reprojection_rms_px=float("nan"), converged=state.converged, n_rounds=rounds.rounds,
             n_vce_iterations=rounds.n_iter, n_evaluations=rounds.nfev, elapsed_s=elapsed, ransac=self.ransac,

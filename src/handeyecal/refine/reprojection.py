@@ -49,6 +49,7 @@ from .blocks import (
     KinematicPrior,
     Linearization,
     LogScaleParameter,
+    NoiseGroup,
     Problem,
     RobotPosePrior,
     SE3Parameter,
@@ -1023,21 +1024,18 @@ class _ImageRefinement:
         self.s_target = float(opts.target_scale)
         self.dq = np.zeros(0 if self.kin is None else self.kin.free.size)
         self.d_all = np.zeros((n, 6))
-        # noise groups: corners, robot rotation, robot translation, the kinematic prior (its sigma given)
-        sp = opts.sigma_px
-        scales = np.array([
-            sp if sp is not None else 0.5,
-            s_rob[0] if s_rob is not None and robot_free else np.deg2rad(0.05),
-            s_rob[1] if s_rob is not None and robot_free else 2e-4,
-        ])
-        estimate = np.array([sp is None, s_rob is None, s_rob is None]) & opts.estimate_noise
-        floors = np.array([SIGMA_FLOORS["px"], SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]])
-        if not robot_free:
-            scales, estimate, floors = scales[:1], estimate[:1], floors[:1]
-        if self.kin is not None and self.kin.free.size:
-            scales, estimate, floors = (np.r_[scales, self.kin.prior_sigma], np.r_[estimate, False],
-                                        np.r_[floors, 0.0])
-        self.scales, self.estimate, self.floors = scales, estimate, floors
+        # noise groups: the corners, the robot's rotation and translation (given or estimated), the kinematic
+        # prior (its sigma given); the problem uses those its blocks have
+        sp, est, fixed = opts.sigma_px, opts.estimate_noise, s_rob is not None and robot_free
+        self.noise = {
+            "corners": NoiseGroup(sp if sp is not None else 0.5, sp is None and est, SIGMA_FLOORS["px"]),
+            "robot.rotation": NoiseGroup(s_rob[0] if fixed else np.deg2rad(0.05), s_rob is None and est,
+                                         SIGMA_FLOORS["rot"]),
+            "robot.translation": NoiseGroup(s_rob[1] if fixed else 2e-4, s_rob is None and est,
+                                            SIGMA_FLOORS["trans"]),
+        }
+        if self.kin is not None:
+            self.noise["kinematics.prior"] = NoiseGroup(self.kin.prior_sigma, False, 0.0)
         self.corner_cut = float(stats.chi2.ppf(1.0 - opts.corner_alpha, 2))
         self.tests: dict[str, Array] | None = None
         self.model: _ReprojectionModel | None = None
@@ -1058,7 +1056,8 @@ class _ImageRefinement:
         x0 = np.zeros(model.n_params)
         if self.robot_free:
             x0[model.ng :] = self.d_all[idx].ravel()
-        state = solve(model, x0, self.scales, self.estimate, self.floors, self.opts.loss)
+        state = solve(model, x0, *model.noise_arrays(self.noise), self.opts.loss)
+        self.noise = model.with_scales(self.noise, state.scales)
         self.X, self.Y, self.intr, d, _ = model.unpack(state.x)
         s_prev, self.s_target = self.s_target, model.scale(state.x)
         if self.C_pnp is not None and self.s_target != s_prev:
@@ -1067,7 +1066,6 @@ class _ImageRefinement:
         self.dq = model.joint_offsets(state.x)
         if self.robot_free:
             self.d_all[idx] = d
-        self.scales = state.scales
         return state
 
     def kinematic_poses(self) -> Array:
@@ -1076,11 +1074,11 @@ class _ImageRefinement:
     def test(self, state: Any, selection: tuple[NDArray[np.bool_], NDArray[np.bool_]]
              ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         active, _ = selection
-        obs, n, opts, scales = self.obs, self.n, self.opts, self.scales
+        obs, n, opts = self.obs, self.n, self.opts
         cand = np.flatnonzero(self.usable)
         obs_s = obs if self.s_target == 1.0 else CornerObservations(obs.view, self.s_target * obs.xyz_target, obs.uv)
         tests = _view_tests(self.setup, obs_s, self.kinematic_poses(), cand, self.X, self.Y, self.intr,
-                            float(scales[0]), (float(scales[1]), float(scales[2])) if self.robot_free else None,
+                            self.sigma("corners"), self.sigma_robot() if self.robot_free else None,
                             opts.loss, self.C_pnp, opts.alpha, opts.corner_scale_limit,
                             cov_xy=state.cov.gg[:12, :12], in_fit=active[cand])
         if state.view_weight is not None:  # the t model weighs views that are off; only gross errors leave the fit
@@ -1092,6 +1090,12 @@ class _ImageRefinement:
         new_ok[tests["rows"]] = tests["z2"] <= self.corner_cut  # gross corner outliers, re-tested every round
         passed &= ~(np.bincount(obs.view[new_ok], minlength=n)[:n] < 4)
         return passed, new_ok
+
+    def sigma(self, group: str) -> float:
+        return self.noise[group].sigma
+
+    def sigma_robot(self) -> tuple[float, float]:
+        return self.sigma("robot.rotation"), self.sigma("robot.translation")
 
     def report(self, selection: tuple[NDArray[np.bool_], NDArray[np.bool_]]) -> tuple:
         active, corner_ok = selection
@@ -1107,7 +1111,7 @@ class _ImageRefinement:
         """The result of the last fit on the final selection."""
         state, model, kin, n, obs = rounds.state, self.model, self.kin, self.n, self.obs
         active, corner_ok = rounds.selection
-        scales, robot_free, free = self.scales, self.robot_free, self.free
+        robot_free, free, noise = self.robot_free, self.free, self.noise
         innov, pval, corr_deg, corr_mm, crms, cscale, reasons = self.report(rounds.selection)
         n_out = np.bincount(obs.view[~corner_ok], minlength=n)[:n].astype(np.intp)
         weight = active.astype(float)
@@ -1117,12 +1121,12 @@ class _ImageRefinement:
         views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons),
                                 self.opts.alpha, n_out, weight)
         Cg = state.cov.gg
-        shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
-        s_rot, s_trans = (float(scales[1]), float(scales[2])) if robot_free else (0.0, 0.0)
+        shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=len(model.group_names)), 12)
+        s_rot, s_trans = self.sigma_robot() if robot_free else (0.0, 0.0)
         unc = Uncertainty(
             setup=self.setup, X=self.X, Y=self.Y, cov=Cg[:12, :12],
             intrinsics_names=tuple(self.intr.names[i] for i in free),
-            cov_intrinsics=Cg[12 : 12 + free.size, 12 : 12 + free.size], sigma_px=float(scales[0]),
+            cov_intrinsics=Cg[12 : 12 + free.size, 12 : 12 + free.size], sigma_px=self.sigma("corners"),
             sigma_robot_rotation_rad=s_rot, sigma_robot_translation_m=s_trans,
             cov_shares=shares, log_scale_cov=log_scale_cov,
         )
@@ -1132,14 +1136,17 @@ class _ImageRefinement:
             E_est[active] = E_kin[active] @ se3_exp(self.d_all[active])
         kcal = None if kin is None else kin.calibration(self.dq, Cg[model.iq : model.iq + model.nq,
                                                                     model.iq : model.iq + model.nq])
-        r_px = state.residuals[: 2 * model.M] * scales[0]
-        red = {"corners": float(state.redundancy[0])}
+        r_px = state.residuals[: 2 * model.M] * self.sigma("corners")
+        by_group = model.by_group(state.redundancy)
+        red = {"corners": by_group["corners"]}
         if robot_free:
-            red.update(robot_rotation=float(state.redundancy[1]), robot_translation=float(state.redundancy[2]))
+            red.update(robot_rotation=by_group["robot.rotation"], robot_translation=by_group["robot.translation"])
         return RefinementResult(
             setup=self.setup, X=self.X, Y=self.Y, camera=self.intr.camera(), T_base_ee=E_est, uncertainty=unc,
-            views=views, sigma_px=float(scales[0]), sigma_robot_rotation_rad=s_rot, sigma_robot_translation_m=s_trans,
-            noise_estimated={"px": bool(self.estimate[0]), "robot": bool(robot_free and self.estimate[1])},
+            views=views, sigma_px=self.sigma("corners"), sigma_robot_rotation_rad=s_rot,
+            sigma_robot_translation_m=s_trans,
+            noise_estimated={"px": noise["corners"].estimate,
+                             "robot": bool(robot_free and noise["robot.rotation"].estimate)},
             redundancy=red, reprojection_rms_px=float(np.sqrt(np.sum(r_px**2) / max(model.M, 1))),
             converged=state.converged, n_rounds=rounds.rounds, n_vce_iterations=rounds.n_iter,
             n_evaluations=rounds.nfev, elapsed_s=elapsed, ransac=self.ransac,
