@@ -408,14 +408,6 @@ class Problem:
         """Names of the global parameters, in column order."""
         return tuple(n for p in self.params.values() for n in p.names)
 
-    def block_rows(self, kind: type) -> NDArray[np.bool_]:
-        """Rows (m,) of the residual blocks of a type."""
-        out = np.zeros(self.m, bool)
-        for b, sl in zip(self.residuals, self.rows, strict=True):
-            if isinstance(b, kind):
-                out[sl] = True
-        return out
-
     def robust_rows(self) -> NDArray[np.bool_]:
         """Rows (m,) the robust loss applies to."""
         out = np.zeros(self.m, bool)

@@ -262,7 +262,6 @@ class _PoseModel(Problem):
             params.append(VectorParameter("kinematics", np.zeros(self.nq) if dq_ref is None else dq_ref, kin.names))
             blocks.append(KinematicPrior("kinematics", self.nq))
         super().__init__(setup, E_rep, params, blocks, robot_free, kin)
-        self.n_groups = len(self.group_names)
 
     @property
     def X_ref(self) -> Array:
@@ -568,8 +567,8 @@ class _PoseRefinement:
         E_kin = kin.poses(self.E_rep, self.dq)[0] if kin is not None else self.E_rep
         E_est = E_kin.copy()
         E_est[active] = E_kin[active] @ se3_exp(self.d_all[active])
-        kcal = None if kin is None else kin.calibration(self.dq, state.cov.gg[12 : 12 + kin.free.size,
-                                                                              12 : 12 + kin.free.size])
+        kq = model.cols.get("kinematics")
+        kcal = None if kin is None else kin.calibration(self.dq, state.cov.gg[kq, kq])
         by_group = model.by_group(state.redundancy)
         red = {"camera": float(sum(by_group[f"camera.{i}"] for i in range(n_cam))),
                "robot_rotation": by_group["robot.rotation"], "robot_translation": by_group["robot.translation"]}

@@ -421,8 +421,6 @@ class _ReprojectionModel(Problem):
             blocks.append(KinematicPrior("kinematics", self.nq, robust))
         params.append(LogScaleParameter("target_scale", s_ref, scale_free, "target.log_scale"))
         super().__init__(setup, E_rep, params, blocks, robot_free, kin)
-        self.iq = self.cols["intrinsics"].stop  # first joint-offset column
-        self.corner_rows = self.block_rows(CornerBlock)
 
     def joint_offsets(self, x: Array) -> Array:
         """The estimated kinematic parameters (free ones, their units) at x."""
@@ -1120,13 +1118,13 @@ class _ImageRefinement:
             weight[~active] = 0.0
         views = ViewDiagnostics(active, innov, pval, corr_deg, corr_mm, crms, cscale, tuple(reasons),
                                 self.opts.alpha, n_out, weight)
-        Cg = state.cov.gg
+        Cg, cols = state.cov.gg, model.cols
         shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=len(model.group_names)), 12)
         s_rot, s_trans = self.sigma_robot() if robot_free else (0.0, 0.0)
         unc = Uncertainty(
             setup=self.setup, X=self.X, Y=self.Y, cov=Cg[:12, :12],
             intrinsics_names=tuple(self.intr.names[i] for i in free),
-            cov_intrinsics=Cg[12 : 12 + free.size, 12 : 12 + free.size], sigma_px=self.sigma("corners"),
+            cov_intrinsics=Cg[cols["intrinsics"], cols["intrinsics"]], sigma_px=self.sigma("corners"),
             sigma_robot_rotation_rad=s_rot, sigma_robot_translation_m=s_trans,
             cov_shares=shares, log_scale_cov=log_scale_cov,
         )
@@ -1134,8 +1132,7 @@ class _ImageRefinement:
         E_est = E_kin.copy()
         if robot_free:
             E_est[active] = E_kin[active] @ se3_exp(self.d_all[active])
-        kcal = None if kin is None else kin.calibration(self.dq, Cg[model.iq : model.iq + model.nq,
-                                                                    model.iq : model.iq + model.nq])
+        kcal = None if kin is None else kin.calibration(self.dq, Cg[cols["kinematics"], cols["kinematics"]])
         r_px = state.residuals[: 2 * model.M] * self.sigma("corners")
         by_group = model.by_group(state.redundancy)
         red = {"corners": by_group["corners"]}
@@ -1151,8 +1148,8 @@ class _ImageRefinement:
             converged=state.converged, n_rounds=rounds.rounds, n_vce_iterations=rounds.n_iter,
             n_evaluations=rounds.nfev, elapsed_s=elapsed, ransac=self.ransac,
             corner_inliers=corner_ok & active[obs.view], target_scale=self.s_target,
-            target_scale_sigma=(self.s_target * float(np.sqrt(Cg[-1, -1])) if self.opts.estimate_target_scale
-                                else None),
+            target_scale_sigma=(self.s_target * float(np.sqrt(np.diag(Cg)[cols["target_scale"]][0]))
+                                if self.opts.estimate_target_scale else None),
             joint_offsets=None if kcal is None else kcal.joint_offsets,
             joint_offsets_sigma=None if kcal is None else kcal.joint_offsets_sigma,
             robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool, kinematics=kcal,
