@@ -1,0 +1,90 @@
+"""The refinement's block framework (``handeyecal.refine.blocks``): a problem assembled from residual blocks of both
+levels, and a new error model as one new block, each checked against finite differences and solved by the one
+solver (``handeyecal.refine.solver``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handeyecal.refine import tangent_error
+from handeyecal.refine.blocks import (
+    Linearization,
+    LogScaleParameter,
+    NoiseGroup,
+    Problem,
+    RobotPosePrior,
+    SE3Parameter,
+)
+from handeyecal.refine.posegraph import TrackerPoseBlock
+from handeyecal.refine.reprojection import CornerBlock, IntrinsicsParameter, _Intrinsics
+from handeyecal.refine.solver import solve
+from handeyecal.se3 import skew
+from test_refine_reprojection import CAM, SETUPS, dense_jacobian, fd_jacobian, simulate
+
+
+class TargetOriginPrior:
+    """A new error model as one block: a prior on Y's translation (3 rows, metres), e.g. a surveyed target."""
+
+    group_names = ("target.survey",)
+    row_view = np.zeros(3, np.intp)
+    group = np.zeros(3, np.intp)
+    robust = False
+    student_dof = None
+
+    def __init__(self, t_surveyed: np.ndarray) -> None:
+        self.t = t_surveyed
+
+    def linearize(self, st) -> Linearization:
+        Y = st["Y"]
+        J = np.zeros((3, 6))  # exp(b) Y moves Y's origin by w x t + v
+        J[:, :3] = -skew(Y[:3, 3])
+        J[:, 3:] = np.eye(3)
+        return Linearization(Y[:3, 3] - self.t, {"Y": J})
+
+
+def fused_problem(setup, scene, obs, E, X, Y, extra=()):
+    """Corners and tracker poses of the same views in one problem, with the flange prior."""
+    n = E.shape[0]
+    params = [SE3Parameter("X", X), SE3Parameter("Y", Y), IntrinsicsParameter(_Intrinsics.from_camera(CAM),
+                                                                              np.zeros(0, np.intp)),
+              LogScaleParameter("target_scale", 1.0, False)]
+    blocks = [CornerBlock(obs.xyz_target, obs.uv, obs.view, np.zeros(0, np.intp), False),
+              TrackerPoseBlock(scene.T_cam_target, None), RobotPosePrior(n), *extra]
+    return Problem(setup, E, params, blocks, robot_free=True)
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_blocks_of_both_levels_in_one_problem_have_exact_jacobians(setup):
+    scene, obs, E = simulate(setup, n_views=4, seed=2)
+    prob = fused_problem(setup, scene, obs, E, scene.X, scene.Y, [TargetOriginPrior(scene.Y[:3, 3] + 0.01)])
+    assert prob.group_names == ("corners", *(f"camera.{i}" for i in range(6)), "robot.rotation",
+                                "robot.translation", "target.survey")
+    x = np.random.default_rng(0).normal(size=prob.n_params) * 1e-2
+    J, J_fd = dense_jacobian(prob, x), fd_jacobian(prob, x)
+    assert np.max(np.abs(J - J_fd).max(axis=0) / (np.abs(J_fd).max(axis=0) + 1e-12)) < 5e-6
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_a_new_block_is_solved_by_the_same_solver(setup):
+    # noisy corners and flange poses; a surveyed target origin (0.1 mm) added as one block pulls Y's translation
+    # to it and leaves X determined by the images
+    scene, obs, E = simulate(setup, n_views=8, seed=5)
+    rng = np.random.default_rng(1)
+    X0 = scene.X.copy()
+    X0[:3, 3] += rng.normal(scale=2e-3, size=3)
+    survey = TargetOriginPrior(scene.Y[:3, 3] + rng.normal(scale=1e-4, size=3))
+    noise = {"corners": NoiseGroup(0.3, True, 1e-6), "robot.rotation": NoiseGroup(np.deg2rad(0.02), False),
+             "robot.translation": NoiseGroup(1e-4, False), "target.survey": NoiseGroup(1e-4, False)}
+    params = [SE3Parameter("X", X0), SE3Parameter("Y", scene.Y),
+              IntrinsicsParameter(_Intrinsics.from_camera(CAM), np.zeros(0, np.intp)),
+              LogScaleParameter("target_scale", 1.0, False)]
+    prob = Problem(setup, E, params, [CornerBlock(obs.xyz_target, obs.uv, obs.view, np.zeros(0, np.intp), False),
+                                      RobotPosePrior(E.shape[0]), survey], robot_free=True)
+    state = solve(prob, np.zeros(prob.n_params), *prob.noise_arrays(noise), None)
+    assert state.converged
+    X, Y = prob.value("X", state.x), prob.value("Y", state.x)
+    sigma = np.sqrt(np.diag(state.cov.gg))
+    assert np.all(np.abs(tangent_error(X, scene.X)) < 5 * sigma[:6])
+    assert np.linalg.norm(Y[:3, 3] - survey.t) < 5e-4
+    assert 0.2 < prob.with_scales(noise, state.scales)["corners"].sigma < 0.4
