@@ -33,8 +33,11 @@ Noise models, by what the user gives:
   all robot noise into per-view-constant camera components, which ignores how the robot noise turns with the
   views (worse than the closed forms with equal robot and camera noise, issue 12).
 
-Everything else (the Schur-complement solver, variance-component estimation, robust losses, RANSAC, per-view tests,
-uncertainty) is shared with :mod:`handeyecal.refine.reprojection`.
+The target poses are one residual block (:class:`TrackerPoseBlock`); the flange and kinematic priors, the
+parameter blocks (:mod:`handeyecal.refine.blocks`), the solver with its Schur step, variance-component estimation
+and covariance (:mod:`handeyecal.refine.solver`), the options (:class:`handeyecal.refine.options.RefineOptions`),
+the rounds of adjustment and view tests, RANSAC and the robust losses (:mod:`handeyecal.refine.robust`) are
+shared with :mod:`handeyecal.refine.reprojection`.
 
 This module is part of the math core and never imports OpenCV.
 """
@@ -51,25 +54,32 @@ from scipy import stats
 
 from ..camera import CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
-from ..se3 import adjoint, as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian, so3_log
-from .kinematic_model import KinematicOptions, _Kinematics, _kinematics
+from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian, so3_log
+from .blocks import (
+    KinematicPrior,
+    Linearization,
+    NoiseGroup,
+    Problem,
+    RobotPosePrior,
+    SE3Parameter,
+    State,
+    VectorParameter,
+    _chain,
+    _chain_jacobians,
+)
+from .kinematic_model import KinematicOptions, _Kinematics
+from .options import RefineOptions
 from .reprojection import (
     SIGMA_FLOORS,
     RefinementResult,
-    _adjust,
-    _chain,
-    _chain_jacobians,
     _check_setup,
-    _fixed_robot_noise,
     _implied_T_base_ee,
     _Intrinsics,
-    _loss,
     _predicted_T_cam_target,
-    _robot_sigma,
     _too_few_views,
-    se3_left_jacobian,
 )
-from .robust import RobustLoss, ViewDiagnostics, best_closed_form, chi2_sf, ransac_views
+from .robust import RobustLoss, RoundsResult, ViewDiagnostics, chi2_sf, run_rounds, start_values
+from .solver import solve
 from .uncertainty import Uncertainty
 
 Array = NDArray[np.float64]
@@ -162,92 +172,54 @@ def pnp_covariance(
 POOLED_GROUPS = np.array([0, 0, 1, 2, 2, 3])
 
 
-class _PoseModel:
-    """Residuals and Jacobians of the pose-level adjustment (same interface as the reprojection model).
+class TrackerPoseBlock:
+    """Measured target poses: 6 rows per view, the decoupled error of ``T_cam_target`` (rotation about the target
+    origin, then the origin's translation, camera axes; rad, m), whitened by ``L_inv`` (n, 6, 6) when their
+    covariances are given.
 
-    ``x = (a (6), b (6), [dq (j)], d_0 (6), ...)``, with ``kin`` the joint zero offsets ``dq_ref + dq`` of the
-    free joints (flange poses ``E_i = E_kin_i exp(d_i)``, ``E_kin`` the recorded poses corrected by them,
-    :class:`handeyecal.refine.reprojection._Kinematics`). Rows: 6 per view for the camera (rotation then
-    translation error, camera axes; whitened by ``L_i^-1`` when covariances are given), then 6 per view for the
-    robot prior, then j joint-offset prior rows (radians). Groups: per-axis mode 0..5 the camera axes, 6 robot
-    rotation, 7 robot translation; covariance mode 0 the camera, 1, 2 the robot; the joint-offset prior last.
+    Noise groups: one (``L_inv``: its common variance factor), or one per camera axis (``pooled``: PnP's
+    symmetry, tilt about x and y, roll about z, lateral x and y, depth z). Reads X, Y and the flange pose of
+    each view.
     """
 
-    def __init__(self, setup, E_rep, C_meas, X_ref, Y_ref, L_inv: Array | None, robot_free: bool = True,
-                 pooled: bool = False, kin: _Kinematics | None = None, dq_ref: Array | None = None) -> None:
-        self.setup = setup
-        self.E_rep, self.C_meas = E_rep, C_meas
-        self.X_ref, self.Y_ref = X_ref, Y_ref
-        self.L_inv = L_inv
-        self.robot_free = robot_free
-        self.n = E_rep.shape[0]
-        self.nv = self.n if robot_free else 0
-        self.kin = kin
-        self.nq = 0 if kin is None else kin.free.size
-        self.dq_ref = np.zeros(self.nq) if dq_ref is None else np.asarray(dq_ref, dtype=np.float64).copy()
-        self.ng = 12 + self.nq
-        self.m = 6 * self.n + 6 * self.nv + self.nq
+    student_dof = None
+
+    def __init__(self, C_meas: Array, L_inv: Array | None, pooled: bool = False, robust: bool = True) -> None:
+        n = C_meas.shape[0]
+        self.C_meas, self.L_inv = C_meas, L_inv
         if L_inv is not None:
-            cam_groups, n_cam = np.zeros(6 * self.n, np.intp), 1
-        elif pooled:  # PnP's symmetry: tilt (x, y), roll (z), lateral (x, y), depth (z)
-            cam_groups, n_cam = np.tile(POOLED_GROUPS, self.n), 4
+            self.group, k = np.zeros(6 * n, np.intp), 1
+        elif pooled:
+            self.group, k = np.tile(POOLED_GROUPS, n), 4
         else:
-            cam_groups, n_cam = np.tile(np.arange(6), self.n), 6
-        rob = [n_cam] * 3 + [n_cam + 1] * 3
-        self.n_groups = n_cam + (2 if robot_free else 0)
-        prior = np.full(self.nq, self.n_groups)  # the joint-offset prior: a group of its own
-        self.n_groups += int(self.nq > 0)
-        self.group = np.concatenate([cam_groups, np.tile(rob, self.nv), prior]).astype(np.intp)
-        self.row_view = np.concatenate([np.repeat(np.arange(self.n), 6), np.repeat(np.arange(self.nv), 6),
-                                        np.zeros(self.nq, np.intp)])
-        self.row_view = self.row_view.astype(np.intp)
-        self._zeros = np.zeros((self.n, 3))
-        self._eye = np.broadcast_to(np.eye(3), (self.n, 3, 3))
-        self._prior_J = np.tile(np.eye(6), (self.n, 1))
+            self.group, k = np.tile(np.arange(6), n), 6
+        self.group = self.group.astype(np.intp)
+        self.group_names = tuple(f"camera.{i}" for i in range(k))
+        self.row_view = np.repeat(np.arange(n), 6).astype(np.intp)
+        self.robust = robust
+        self._zeros = np.zeros((n, 3))
+        self._eye = np.broadcast_to(np.eye(3), (n, 3, 3))
 
-    @property
-    def n_params(self) -> int:
-        return self.ng + 6 * self.nv
-
-    def joint_offsets(self, x: Array) -> Array:
-        """The estimated joint offsets (free joints, radians) at x."""
-        return self.dq_ref + x[12 : self.ng]
-
-    def kinematic_poses(self, x: Array, want_twists: bool = False) -> tuple[Array, Array | None]:
-        """Flange poses before the per-view corrections (n, 4, 4), and their joint twists (n, 6, j)."""
-        if self.kin is None:
-            return self.E_rep, None
-        return self.kin.poses(self.E_rep, self.joint_offsets(x), want_twists)
-
-    def unpack(self, x: Array, E_kin: Array | None = None):
-        d = x[self.ng :].reshape(-1, 6) if self.nv else np.zeros((self.n, 6))
-        X = se3_exp(x[:6]) @ self.X_ref if np.any(x[:6]) else self.X_ref
-        Y = se3_exp(x[6:12]) @ self.Y_ref if np.any(x[6:12]) else self.Y_ref
-        if E_kin is None:
-            E_kin = self.kinematic_poses(x)[0]
-        return X, Y, d, (E_kin @ se3_exp(d) if self.nv else E_kin)
-
-    def camera_error(self, X, Y, E) -> tuple[Array, Array]:
-        """Decoupled errors (N, 6) of the measured target poses against the predicted ones, and the predictions."""
-        C_pred = _predicted_T_cam_target(self.setup, X, Y, E)
+    def error(self, setup: str, X: Array, Y: Array, E: Array) -> Array:
+        """Decoupled errors (n, 6) of the measured target poses against the ones the chain predicts."""
+        C_pred = _predicted_T_cam_target(setup, X, Y, E)
         e_rot = so3_log(self.C_meas[:, :3, :3] @ np.swapaxes(C_pred[:, :3, :3], 1, 2))
-        return np.concatenate([e_rot, self.C_meas[:, :3, 3] - C_pred[:, :3, 3]], axis=1), C_pred
+        return np.concatenate([e_rot, self.C_meas[:, :3, 3] - C_pred[:, :3, 3]], axis=1)
 
-    def evaluate(self, x: Array, recentred: bool = False):
-        E_kin, K = self.kinematic_poses(x, want_twists=self.nq > 0)
-        X, Y, d, E = self.unpack(x, E_kin)
-        n = self.n
-        e, _ = self.camera_error(X, Y, E)
+    def linearize(self, st: State) -> Linearization:
+        X, Y, E = st["X"], st["Y"], st.E
+        n = E.shape[0]
+        e = self.error(st.setup, X, Y, E)
         # translation rows: the chain applied to the target origin, with df/dp = I
-        c = _chain(self.setup, X, Y, E, self._zeros, np.arange(n))
-        Ja_t, Jb_t, Jd_t = _chain_jacobians(self.setup, c, self._eye)
+        c = _chain(st.setup, X, Y, E, self._zeros, np.arange(n))
+        Ja_t, Jb_t, Jd_t = _chain_jacobians(st.setup, c, self._eye)
         # rotation rows: R_pred <- exp(phi) R_pred with phi linear in the perturbations
         RXt = X[:3, :3].T
         RE = E[:, :3, :3]
         Ja_r = np.zeros((n, 3, 6))
         Ja_r[:, :, :3] = -RXt
         Jb_r = np.zeros((n, 3, 6))
-        if self.setup == "eye_in_hand":
+        if st.setup == "eye_in_hand":
             Jb_r[:, :, :3] = np.einsum("ij,vkj->vik", RXt, RE)  # R_X^T R_E^T
             Jd_r = Ja_r
         else:
@@ -255,48 +227,62 @@ class _PoseModel:
             Jd_r = Jb_r
         # e_rot = log(exp(e0) exp(-phi)): de = -Jr^-1(e0) dphi, with Jr(e) = Jl(-e)
         Jr_inv = np.linalg.inv(so3_left_jacobian(-e[:, :3]))
-        Jg = np.empty((n, 6, self.ng))
-        Jg[:, :3, :6] = -Jr_inv @ Ja_r
-        Jg[:, :3, 6:12] = -Jr_inv @ Jb_r
-        Jg[:, 3:, :6] = -Ja_t
-        Jg[:, 3:, 6:12] = -Jb_t
-        Jl = np.empty((n, 6, 6))
-        Jl[:, :3] = -Jr_inv @ Jd_r
-        Jl[:, 3:] = -Jd_t
-        if self.nq:
-            # E_kin exp(h K) exp(d) = E exp(h Ad(exp(-d)) K): the joint twist seen at the corrected pose
-            Kd = adjoint(se3_exp(-d)) @ K if self.nv else K
-            Jg[:, :, 12:] = Jl @ Kd
-        Jl = Jl @ se3_left_jacobian(-d)
-        if not recentred:
-            if np.any(x[:6]):
-                Jg[:, :, :6] = Jg[:, :, :6] @ se3_left_jacobian(x[:6])
-            if np.any(x[6:12]):
-                Jg[:, :, 6:12] = Jg[:, :, 6:12] @ se3_left_jacobian(x[6:12])
+        Ja = np.concatenate([-Jr_inv @ Ja_r, -Ja_t], axis=1)
+        Jb = np.concatenate([-Jr_inv @ Jb_r, -Jb_t], axis=1)
+        Jd = np.concatenate([-Jr_inv @ Jd_r, -Jd_t], axis=1)
         if self.L_inv is not None:
             e = np.einsum("vij,vj->vi", self.L_inv, e)
-            Jg = self.L_inv @ Jg
-            Jl = self.L_inv @ Jl
-        rows_r, rows_g, rows_l = [e.ravel()], [Jg.reshape(-1, self.ng)], [Jl.reshape(-1, 6)]
-        if self.nv:
-            rows_r.append(d.ravel())
-            rows_g.append(np.zeros((6 * n, self.ng)))
-            rows_l.append(self._prior_J)
-        if self.nq:  # the zero-mean prior on the joint offsets
-            Jq = np.zeros((self.nq, self.ng))
-            Jq[:, 12:] = np.eye(self.nq)
-            rows_r.append(self.joint_offsets(x))
-            rows_g.append(Jq)
-            rows_l.append(np.zeros((self.nq, 6)))
-        return np.concatenate(rows_r), np.concatenate(rows_g), (np.concatenate(rows_l) if self.nv else None)
+            Ja, Jb, Jd = self.L_inv @ Ja, self.L_inv @ Jb, self.L_inv @ Jd
+        return Linearization(e.ravel(), {"X": Ja.reshape(-1, 6), "Y": Jb.reshape(-1, 6)},
+                             J_flange=Jd.reshape(-1, 6))
 
-    def recentre(self, x: Array) -> Array:
-        X, Y, _, _ = self.unpack(x)
-        self.X_ref, self.Y_ref = X, Y
-        self.dq_ref = self.joint_offsets(x)
-        x = x.copy()
-        x[: self.ng] = 0.0
-        return x
+
+class _PoseModel(Problem):
+    """The pose-level adjustment as a :class:`~handeyecal.refine.blocks.Problem`.
+
+    ``x = (a (6), b (6), [dq (j)], d_0 (6), ...)``, with ``kin`` the joint zero offsets ``dq_ref + dq`` of the
+    free joints (flange poses ``E_i = E_kin_i exp(d_i)``, ``E_kin`` the recorded poses corrected by them,
+    :class:`handeyecal.refine.kinematic_model._Kinematics`). Residual blocks: the target poses
+    (:class:`TrackerPoseBlock`, 6 per view), the flange prior (6 per view), the kinematic prior (j rows, not
+    robust). Groups: per-axis mode 0..5 the camera axes, 6 robot rotation, 7 robot translation; covariance mode 0
+    the camera, 1, 2 the robot; the joint-offset prior last.
+    """
+
+    def __init__(self, setup, E_rep, C_meas, X_ref, Y_ref, L_inv: Array | None, robot_free: bool = True,
+                 pooled: bool = False, kin: _Kinematics | None = None, dq_ref: Array | None = None,
+                 robust: bool = True) -> None:
+        self.C_meas = C_meas
+        self.nq = 0 if kin is None else kin.free.size
+        self.camera = TrackerPoseBlock(C_meas, L_inv, pooled, robust)
+        params: list = [SE3Parameter("X", X_ref), SE3Parameter("Y", Y_ref)]
+        blocks: list = [self.camera]
+        if robot_free:
+            blocks.append(RobotPosePrior(E_rep.shape[0], robust))
+        if kin is not None:
+            params.append(VectorParameter("kinematics", np.zeros(self.nq) if dq_ref is None else dq_ref, kin.names))
+            blocks.append(KinematicPrior("kinematics", self.nq))
+        super().__init__(setup, E_rep, params, blocks, robot_free, kin)
+
+    @property
+    def X_ref(self) -> Array:
+        return self.params["X"].ref
+
+    @property
+    def Y_ref(self) -> Array:
+        return self.params["Y"].ref
+
+    def joint_offsets(self, x: Array) -> Array:
+        """The estimated joint offsets (free joints, radians) at x."""
+        return self.value("kinematics", x) if self.kin is not None else np.zeros(0)
+
+    def unpack(self, x: Array, E_kin: Array | None = None) -> tuple[Array, Array, Array, Array]:
+        """``(X, Y, d (n, 6), E (n, 4, 4))`` at x."""
+        st = self.state(x, E_kin)
+        return st["X"], st["Y"], st.d, st.E
+
+    def camera_error(self, X, Y, E) -> tuple[Array, None]:
+        """Decoupled errors (N, 6) of the measured target poses against the predicted ones."""
+        return self.camera.error(self.setup, X, Y, E), None
 
 
 def _psd(V: Array) -> Array:
@@ -440,178 +426,195 @@ def refine_poses(
         Fewer than 3 consistent views, or data that do not determine X and Y.
     """
     t_start = time.perf_counter()
-    _check_setup(setup)
-    E_rep = as_transforms(T_base_ee, "T_base_ee")
-    C_meas = as_transforms(T_cam_target, "T_cam_target")
-    n = E_rep.shape[0]
-    if C_meas.shape[0] != n:
-        raise InvalidInputError(f"T_base_ee has {n} poses but T_cam_target has {C_meas.shape[0]}")
-    if n < 3:
-        raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
-    loss = _loss(robust_loss, robust_threshold)
-    kin = _kinematics(joints, robot, joint_offsets, joint_offset_prior_deg, E_rep, kinematics)
-    if kin is not None and not kin.free.size:
-        kin = None
-    s_rob = _robot_sigma(sigma_robot)
-    if s_rob is not None and min(s_rob) <= 0:
-        raise InvalidInputError(f"sigma_robot: both components must be positive for pose-level input, got {s_rob}")
-    if not estimate_noise and (s_rob is None or cov_cam is None):
-        raise InvalidInputError("estimate_noise=False needs both cov_cam and sigma_robot")
-    L_inv_all = None
-    if cov_cam is not None:
-        cc = np.asarray(cov_cam, dtype=float)
-        if cc.shape != (n, 6, 6) or not np.isfinite(cc).all():
-            raise InvalidInputError(f"cov_cam: expected a finite ({n}, 6, 6) array, got shape {cc.shape}")
-        asym = np.abs(cc - np.swapaxes(cc, 1, 2)).max(axis=(1, 2)) / (np.abs(cc).max(axis=(1, 2)) + 1e-300)
-        if (asym > 1e-6).any():
-            i = int(np.argmax(asym))
-            raise InvalidInputError(f"cov_cam[{i}]: not symmetric (relative asymmetry {asym[i]:.2g})", index=i)
-        dec = decoupled_covariance(cc, C_meas)
-        try:
-            L = np.linalg.cholesky(dec)
-        except np.linalg.LinAlgError as exc:
-            ev = np.linalg.eigvalsh(dec)[:, 0]
-            i = int(np.argmin(ev))
-            raise InvalidInputError(
-                f"cov_cam[{i}]: not positive definite (smallest eigenvalue {ev[i]:.3g})", index=i
-            ) from exc
-        L_inv_all = np.linalg.inv(L)
-
-    ransac_res = None
-    active = np.ones(n, bool)
-    if ransac is True or (ransac == "auto" and X0 is None):
-        if n >= 4:
-            ransac_res = ransac_views(E_rep, C_meas, setup, rng=rng)
-            active = ransac_res.inliers.copy()
-            if X0 is None:
-                X0, Y0 = ransac_res.X, ransac_res.Y
-    if X0 is None:
-        r0 = best_closed_form(E_rep, C_meas, setup)
-        X0, Y0 = r0.X, r0.Y
-    if Y0 is None:
-        raise InvalidInputError("X0 and Y0 must be given together")
-    X = as_transforms(X0, "X0", single=True)
-    Y = as_transforms(Y0, "Y0", single=True)
-
-    # Noise model: errors in variables, the flange poses always nuisance parameters with their prior. Without
-    # cov_cam the camera noise is six per-axis components (four below 10 views), and with it one variance factor;
-    # the robot's rotation and translation are estimated with them unless sigma_robot gives them. A flange
-    # translation error v moves the target origin by R v (R = R_X^T eye-in-hand, R_X^T R_E eye-to-hand) and does
-    # not turn it: isotropic noise stays isotropic under any rotation, so it is exactly an isotropic part of the
-    # per-axis camera translation noise, in every view, whatever the adjoints. The two are not separable
-    # without cov_cam (measured: their log variances correlate -1), and the camera components absorb it, which
-    # changes neither X nor its covariance; it is held at its floor and reported NaN. The flange rotation noise
-    # is separable through its lever arm (it moves the target origin by w x (lever), which turns with the views),
-    # well eye-in-hand (the camera-to-target distance), weakly eye-to-hand (flange to target, centimetres);
-    # where the data starve it the engine freezes it, and the camera rotation components absorb the rest.
-    pooled = L_inv_all is None and int(active.sum()) < 10
-    probe = _PoseModel(setup, E_rep[active], C_meas[active], X, Y, None, robot_free=False)
-    e0, _ = probe.camera_error(X, Y, E_rep[active])
-    rms = np.sqrt(np.median(e0**2, axis=0) / 0.455) + 1e-12  # median of chi2(1) = 0.455
-    floors_cam = np.array([SIGMA_FLOORS["rot"]] * 3 + [SIGMA_FLOORS["trans"]] * 3)
-    rob0 = np.array([np.deg2rad(0.05), 2e-4])
-    if pooled:
-        rms = np.sqrt(np.bincount(POOLED_GROUPS, weights=rms**2) / np.bincount(POOLED_GROUPS))
-        floors_cam = floors_cam[[0, 2, 3, 5]]
-    if L_inv_all is None:
-        # start: half of each axis's spread to the camera, the other half to the robot
-        scales, floors, estimate = rms / np.sqrt(2.0), floors_cam, np.full(rms.size, estimate_noise)
-        half = rms.size // 2
-        rob0 = np.array([np.mean(rms[:half]), np.mean(rms[half:])]) / np.sqrt(2.0)
-    else:
-        scales, floors, estimate = np.array([1.0]), np.array([1e-6]), np.array([estimate_noise])
-    est_rob = np.array([s_rob is None and estimate_noise] * 2)
-    trans_absorbed = s_rob is None and L_inv_all is None
-    if s_rob is not None:
-        rob0 = np.array(s_rob)
-    elif trans_absorbed:
-        rob0[1], est_rob[1] = SIGMA_FLOORS["trans"], False
-    scales = np.concatenate([scales, rob0])
-    floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
-    estimate = np.concatenate([estimate, est_rob])
-    # no start below the floors: on exact data the spreads are round-off (1e-12), and the flange prior held at
-    # its floor against camera rows weighted 1e8 times more made the Schur complement singular
-    scales = np.maximum(scales, floors)
-    n_cam = (4 if pooled else 6) if L_inv_all is None else 1
-    if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
-        scales, estimate, floors = np.r_[scales, kin.prior_sigma], np.r_[estimate, False], np.r_[floors, 0.0]
-    dq_est = np.zeros(0 if kin is None else kin.free.size)
-
-    d_all = np.zeros((n, 6))
-    seen: list[frozenset[int]] = []
-    tests = None
-    total_it = total_ev = 0
-    state = None
-    rounds = 0
-    for _ in range(max_rounds):
-        rounds += 1
-        if active.sum() < 3:
-            fixed = _fixed_robot_noise(s_rob) + (["cov_cam as given"] if cov_cam is not None and not estimate_noise
-                                                 else [])
-            raise _too_few_views(active, _pose_reasons(tests, active, alpha), fixed)
-        idx = np.flatnonzero(active)
-        model = _PoseModel(setup, E_rep[idx], C_meas[idx], X, Y, None if L_inv_all is None else L_inv_all[idx],
-                           True, pooled, None if kin is None else kin.subset(idx), dq_est)
-        robust_rows = np.full(model.m, loss is not None)
-        robust_rows[6 * (model.n + model.nv) :] = False  # not the joint-offset prior
-        x0 = np.concatenate([np.zeros(model.ng), d_all[idx].ravel()])
-        names = ("X.rx", "X.ry", "X.rz", "X.tx", "X.ty", "X.tz", "Y.rx", "Y.ry", "Y.rz", "Y.tx", "Y.ty", "Y.tz",
-                 *(kin.names if kin is not None else ()))
-        state = _adjust(model, x0, scales, estimate, floors, loss, robust_rows, param_names=names)
-        total_it += state.n_iter
-        total_ev += state.nfev
-        X, Y, d, _ = model.unpack(state.x)
-        dq_est = model.joint_offsets(state.x)
-        d_all[idx] = d
-        scales = state.scales
-        if not reject_views:
-            break
-        full = _PoseModel(setup, E_rep, C_meas, X, Y, L_inv_all, True, pooled, kin, dq_est)
-        tests = _pose_view_tests(full, scales, alpha, state.cov.gg[:12, :12], active)
-        passed = ~tests["fail"]
-        key = frozenset(np.flatnonzero(passed).tolist())
-        if (passed == active).all() or key in seen:
-            break
-        seen.append(frozenset(np.flatnonzero(active).tolist()))
-        active = passed
-
-    nan = np.full(n, np.nan)
-    innov, pval, cdeg, cmm = (nan.copy() for _ in range(4)) if tests is None else (
-        tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"])
-    reasons = _pose_reasons(tests, active, alpha)
-    views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha)
-    rob_rot, rob_trans = float(scales[n_cam]), (np.nan if trans_absorbed else float(scales[n_cam + 1]))
-    shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=scales.size), 12)
-    log_scale_cov = _psd(log_scale_cov)
-    unc = Uncertainty(setup=setup, X=X, Y=Y, cov=state.cov.gg[:12, :12], sigma_robot_rotation_rad=rob_rot,
-                      sigma_robot_translation_m=rob_trans, cov_shares=shares, log_scale_cov=log_scale_cov)
-    E_kin = kin.poses(E_rep, dq_est)[0] if kin is not None else E_rep
-    E_est = E_kin.copy()
-    E_est[active] = E_kin[active] @ se3_exp(d_all[active])
-    offsets = offsets_sigma = None
-    kcal = None
-    if kin is not None:
-        kcal = kin.calibration(dq_est, state.cov.gg[12 : 12 + kin.free.size, 12 : 12 + kin.free.size])
-        offsets, offsets_sigma = kcal.joint_offsets, kcal.joint_offsets_sigma
-    red = {"camera": float(state.redundancy[:n_cam].sum())}
-    red.update(robot_rotation=float(state.redundancy[n_cam]), robot_translation=float(state.redundancy[n_cam + 1]))
-    if L_inv_all is None:
-        cam = scales[POOLED_GROUPS] if pooled else scales[:6]
-        extra = {"sigma_cam_rotation_deg": np.rad2deg(cam[:3]), "sigma_cam_translation_mm": 1e3 * cam[3:6],
-                 "robot_noise_absorbed": False, "robot_translation_absorbed": trans_absorbed,
-                 "camera_components": "pooled" if pooled else "per_axis"}
-    else:
-        extra = {"cam_variance_factor": float(scales[0] ** 2), "robot_noise_absorbed": False,
-                 "robot_translation_absorbed": False}
-    return RefinementResult(
-        setup=setup, X=X, Y=Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views, sigma_px=float("nan"),
-        sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans,
-        noise_estimated={"camera": bool(estimate[0]), "robot": bool(s_rob is None and estimate_noise)},
-        redundancy=red, reprojection_rms_px=float("nan"), converged=state.converged, n_rounds=rounds,
-        n_vce_iterations=total_it, n_evaluations=total_ev, elapsed_s=time.perf_counter() - t_start,
-        ransac=ransac_res, extra=extra, joint_offsets=offsets, joint_offsets_sigma=offsets_sigma,
-        robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool, kinematics=kcal,
+    opts = RefineOptions.of(
+        robust_loss, robust_threshold, sigma_robot=sigma_robot, estimate_noise=estimate_noise,
+        reject_views=reject_views, alpha=alpha, ransac=ransac, max_rounds=max_rounds, rng=rng, joints=joints,
+        robot=robot, joint_offsets=joint_offsets, joint_offset_prior_deg=joint_offset_prior_deg,
+        kinematics=kinematics,
     )
+    level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts)
+    rounds = run_rounds(level, (level.active,), opts.reject_views, opts.max_rounds)
+    return level.result(rounds, time.perf_counter() - t_start)
+
+
+class _PoseRefinement:
+    """The pose level's rounds (:func:`handeyecal.refine.robust.run_rounds`): the inputs checked, the start, the
+    noise groups, and what carries over between rounds; selections are ``(views,)``."""
+
+    def __init__(self, T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, X0: ArrayLike | None,
+                 Y0: ArrayLike | None, cov_cam: ArrayLike | None, opts: RefineOptions) -> None:
+        _check_setup(setup)
+        self.setup, self.opts = setup, opts
+        self.E_rep = E_rep = as_transforms(T_base_ee, "T_base_ee")
+        self.C_meas = C_meas = as_transforms(T_cam_target, "T_cam_target")
+        self.n = n = E_rep.shape[0]
+        if C_meas.shape[0] != n:
+            raise InvalidInputError(f"T_base_ee has {n} poses but T_cam_target has {C_meas.shape[0]}")
+        if n < 3:
+            raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
+        kin = opts.kinematic_model(E_rep)
+        self.kin = kin = None if kin is not None and not kin.free.size else kin
+        s_rob = opts.sigma_robot
+        if s_rob is not None and min(s_rob) <= 0:
+            raise InvalidInputError(f"sigma_robot: both components must be positive for pose-level input, got {s_rob}")
+        if not opts.estimate_noise and (s_rob is None or cov_cam is None):
+            raise InvalidInputError("estimate_noise=False needs both cov_cam and sigma_robot")
+        self.cov_given = cov_cam is not None
+        self.L_inv = None if cov_cam is None else _whitening(cov_cam, C_meas)
+        self.X, self.Y, self.active, self.ransac = start_values(E_rep, C_meas, setup, np.ones(n, bool), X0, Y0,
+                                                                opts.ransac, opts.rng, min_ransac_views=4)
+        self._noise(s_rob)
+        self.dq = np.zeros(0 if kin is None else kin.free.size)
+        self.d_all = np.zeros((n, 6))
+        self.tests: dict[str, Array] | None = None
+        self.model: _PoseModel | None = None
+
+    def _noise(self, s_rob: tuple[float, float] | None) -> None:
+        """Noise groups and their start values: the camera's (per axis, pooled or one factor), the robot's.
+
+        Errors in variables, the flange poses always nuisance parameters with their prior. Without cov_cam the
+        camera noise is six per-axis components (four below 10 views), and with it one variance factor; the
+        robot's rotation and translation are estimated with them unless sigma_robot gives them. A flange
+        translation error v moves the target origin by R v (R = R_X^T eye-in-hand, R_X^T R_E eye-to-hand) and
+        does not turn it: isotropic noise stays isotropic under any rotation, so it is exactly an isotropic part
+        of the per-axis camera translation noise, in every view, whatever the adjoints. The two are not
+        separable without cov_cam (measured: their log variances correlate -1), and the camera components
+        absorb it, which changes neither X nor its covariance; it is held at its floor and reported NaN. The
+        flange rotation noise is separable through its lever arm (it moves the target origin by w x (lever),
+        which turns with the views), well eye-in-hand (the camera-to-target distance), weakly eye-to-hand
+        (flange to target, centimetres); where the data starve it the engine freezes it, and the camera
+        rotation components absorb the rest.
+        """
+        active, estimate_noise, kin = self.active, self.opts.estimate_noise, self.kin
+        self.pooled = pooled = self.L_inv is None and int(active.sum()) < 10
+        probe = TrackerPoseBlock(self.C_meas[active], None)
+        e0 = probe.error(self.setup, self.X, self.Y, self.E_rep[active])
+        rms = np.sqrt(np.median(e0**2, axis=0) / 0.455) + 1e-12  # median of chi2(1) = 0.455
+        floors_cam = np.array([SIGMA_FLOORS["rot"]] * 3 + [SIGMA_FLOORS["trans"]] * 3)
+        rob0 = np.array([np.deg2rad(0.05), 2e-4])
+        if pooled:
+            rms = np.sqrt(np.bincount(POOLED_GROUPS, weights=rms**2) / np.bincount(POOLED_GROUPS))
+            floors_cam = floors_cam[[0, 2, 3, 5]]
+        if self.L_inv is None:
+            # start: half of each axis's spread to the camera, the other half to the robot
+            scales, floors, estimate = rms / np.sqrt(2.0), floors_cam, np.full(rms.size, estimate_noise)
+            half = rms.size // 2
+            rob0 = np.array([np.mean(rms[:half]), np.mean(rms[half:])]) / np.sqrt(2.0)
+        else:
+            scales, floors, estimate = np.array([1.0]), np.array([1e-6]), np.array([estimate_noise])
+        est_rob = np.array([s_rob is None and estimate_noise] * 2)
+        self.trans_absorbed = s_rob is None and self.L_inv is None
+        if s_rob is not None:
+            rob0 = np.array(s_rob)
+        elif self.trans_absorbed:
+            rob0[1], est_rob[1] = SIGMA_FLOORS["trans"], False
+        scales = np.concatenate([scales, rob0])
+        floors = np.concatenate([floors, [SIGMA_FLOORS["rot"], SIGMA_FLOORS["trans"]]])
+        estimate = np.concatenate([estimate, est_rob])
+        # no start below the floors: on exact data the spreads are round-off (1e-12), and the flange prior held at
+        # its floor against camera rows weighted 1e8 times more made the Schur complement singular
+        scales = np.maximum(scales, floors)
+        self.n_cam = (4 if pooled else 6) if self.L_inv is None else 1
+        names = [f"camera.{i}" for i in range(self.n_cam)] + ["robot.rotation", "robot.translation"]
+        self.noise = {g: NoiseGroup(float(a), bool(e), float(f))
+                      for g, a, e, f in zip(names, scales, estimate, floors, strict=True)}
+        if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
+            self.noise["kinematics.prior"] = NoiseGroup(kin.prior_sigma, False, 0.0)
+
+    def _model(self, idx: NDArray[np.intp] | slice) -> _PoseModel:
+        kin = self.kin
+        return _PoseModel(self.setup, self.E_rep[idx], self.C_meas[idx], self.X, self.Y,
+                          None if self.L_inv is None else self.L_inv[idx], True, self.pooled,
+                          None if kin is None else (kin.subset(idx) if isinstance(idx, np.ndarray) else kin), self.dq)
+
+    def fit(self, selection: tuple[NDArray[np.bool_]]) -> Any:
+        idx = np.flatnonzero(selection[0])
+        self.model = model = self._model(idx)
+        x0 = np.concatenate([np.zeros(model.ng), self.d_all[idx].ravel()])
+        state = solve(model, x0, *model.noise_arrays(self.noise), self.opts.loss)
+        self.noise = model.with_scales(self.noise, state.scales)
+        self.X, self.Y, d, _ = model.unpack(state.x)
+        self.dq = model.joint_offsets(state.x)
+        self.d_all[idx] = d
+        return state
+
+    def test(self, state: Any, selection: tuple[NDArray[np.bool_]]) -> tuple[NDArray[np.bool_]]:
+        full = self._model(slice(None))
+        self.tests = _pose_view_tests(full, full.noise_arrays(self.noise)[0], self.opts.alpha,
+                                      state.cov.gg[:12, :12], selection[0])
+        return (~self.tests["fail"],)
+
+    def too_few(self, selection: tuple[NDArray[np.bool_]]) -> DegenerateDataError:
+        fixed = self.opts.fixed_robot_noise() + (["cov_cam as given"] if self.cov_given and
+                                                 not self.opts.estimate_noise else [])
+        return _too_few_views(selection[0], _pose_reasons(self.tests, selection[0], self.opts.alpha), fixed)
+
+    def result(self, rounds: RoundsResult, elapsed: float) -> RefinementResult:
+        """The result of the last fit on the final selection."""
+        state, model, kin, n, n_cam = rounds.state, self.model, self.kin, self.n, self.n_cam
+        active, noise, alpha, tests = rounds.selection[0], self.noise, self.opts.alpha, self.tests
+        nan = np.full(n, np.nan)
+        innov, pval, cdeg, cmm = (nan.copy() for _ in range(4)) if tests is None else (
+            tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"])
+        reasons = _pose_reasons(tests, active, alpha)
+        views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha)
+        rob_rot = noise["robot.rotation"].sigma
+        rob_trans = np.nan if self.trans_absorbed else noise["robot.translation"].sigma
+        shares, log_scale_cov = state.shares(np.bincount(model.group, minlength=len(model.group_names)), 12)
+        unc = Uncertainty(setup=self.setup, X=self.X, Y=self.Y, cov=state.cov.gg[:12, :12],
+                          sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans, cov_shares=shares,
+                          log_scale_cov=_psd(log_scale_cov))
+        E_kin = kin.poses(self.E_rep, self.dq)[0] if kin is not None else self.E_rep
+        E_est = E_kin.copy()
+        E_est[active] = E_kin[active] @ se3_exp(self.d_all[active])
+        kq = model.cols.get("kinematics")
+        kcal = None if kin is None else kin.calibration(self.dq, state.cov.gg[kq, kq])
+        by_group = model.by_group(state.redundancy)
+        red = {"camera": float(sum(by_group[f"camera.{i}"] for i in range(n_cam))),
+               "robot_rotation": by_group["robot.rotation"], "robot_translation": by_group["robot.translation"]}
+        cam = np.array([noise[f"camera.{i}"].sigma for i in range(n_cam)])
+        if self.L_inv is None:
+            cam = cam[POOLED_GROUPS] if self.pooled else cam
+            extra = {"sigma_cam_rotation_deg": np.rad2deg(cam[:3]), "sigma_cam_translation_mm": 1e3 * cam[3:6],
+                     "robot_noise_absorbed": False, "robot_translation_absorbed": self.trans_absorbed,
+                     "camera_components": "pooled" if self.pooled else "per_axis"}
+        else:
+            extra = {"cam_variance_factor": float(cam[0] ** 2), "robot_noise_absorbed": False,
+                     "robot_translation_absorbed": False}
+        return RefinementResult(
+            setup=self.setup, X=self.X, Y=self.Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views,
+            sigma_px=float("nan"), sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans,
+            noise_estimated={"camera": noise["camera.0"].estimate,
+                             "robot": bool(self.opts.sigma_robot is None and self.opts.estimate_noise)},
+            redundancy=red, reprojection_rms_px=float("nan"), converged=state.converged, n_rounds=rounds.rounds,
+            n_vce_iterations=rounds.n_iter, n_evaluations=rounds.nfev, elapsed_s=elapsed, ransac=self.ransac,
+            extra=extra, joint_offsets=None if kcal is None else kcal.joint_offsets,
+            joint_offsets_sigma=None if kcal is None else kcal.joint_offsets_sigma,
+            robot=None if kin is None else kin.robot, tool=None if kin is None else kin.tool, kinematics=kcal,
+        )
+
+
+def _whitening(cov_cam: ArrayLike, C_meas: Array) -> Array:
+    """``L^-1`` (n, 6, 6) of the decoupled covariances of the measured target poses (``cov_cam`` (n, 6, 6),
+    left tangent), checked symmetric positive definite."""
+    n = C_meas.shape[0]
+    cc = np.asarray(cov_cam, dtype=float)
+    if cc.shape != (n, 6, 6) or not np.isfinite(cc).all():
+        raise InvalidInputError(f"cov_cam: expected a finite ({n}, 6, 6) array, got shape {cc.shape}")
+    asym = np.abs(cc - np.swapaxes(cc, 1, 2)).max(axis=(1, 2)) / (np.abs(cc).max(axis=(1, 2)) + 1e-300)
+    if (asym > 1e-6).any():
+        i = int(np.argmax(asym))
+        raise InvalidInputError(f"cov_cam[{i}]: not symmetric (relative asymmetry {asym[i]:.2g})", index=i)
+    dec = decoupled_covariance(cc, C_meas)
+    try:
+        L = np.linalg.cholesky(dec)
+    except np.linalg.LinAlgError as exc:
+        ev = np.linalg.eigvalsh(dec)[:, 0]
+        i = int(np.argmin(ev))
+        raise InvalidInputError(
+            f"cov_cam[{i}]: not positive definite (smallest eigenvalue {ev[i]:.3g})", index=i
+        ) from exc
+    return np.linalg.inv(L)
 
 
 def crlb_poses(
