@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import base64
 import io
+import math
 from collections.abc import Collection, Mapping
 from typing import Any
 
@@ -25,6 +26,7 @@ from matplotlib import rc_context
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 from numpy.typing import NDArray
 
@@ -38,6 +40,8 @@ _BLUE = "#1f6fb4"
 _RED = "#d62728"
 _ORANGE = "#e8890c"
 _GREY = "#9a9a9a"
+_EXCLUDED = "#c4c4c4"
+_GOOD = "#2ca02c"
 _CAMERA = "#7b3fb5"
 _AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")
 _RC = {
@@ -73,6 +77,34 @@ def _new_figure(w: float, h: float) -> Figure:
 # ----------------------------------------------------------------------------------------------------------------
 # residuals
 # ----------------------------------------------------------------------------------------------------------------
+def verdict_limits(result: Mapping[str, Any]) -> dict[str, float]:
+    """The verdict's good / usable limits, degrees and millimetres.
+
+    Read from ``result["verdict"]["limits"]`` (``good_mm``, ``good_deg``, ``usable_mm``, ``usable_deg``) when the
+    result carries them, else the defaults of :mod:`handeyecal.diagnose.validation` (``GOOD_MM``, ``GOOD_DEG``,
+    ``USABLE_MM``, ``USABLE_DEG``).
+    """
+    from ..diagnose.validation import GOOD_DEG, GOOD_MM, USABLE_DEG, USABLE_MM
+
+    out = {"good_mm": GOOD_MM, "good_deg": GOOD_DEG, "usable_mm": USABLE_MM, "usable_deg": USABLE_DEG}
+    verdict = result.get("verdict")
+    given = verdict.get("limits") if isinstance(verdict, Mapping) else None
+    if isinstance(given, Mapping):
+        for key in out:
+            val = given.get(key)
+            if isinstance(val, int | float) and math.isfinite(val) and val > 0:
+                out[key] = float(val)
+    return out
+
+
+def used_rms(result: Mapping[str, Any], key: str) -> tuple[float | None, int]:
+    """RMS of ``views[i][key]`` over the used views (``used`` true, value not None) and their number."""
+    vals = [float(v[key]) for v in result.get("views", []) if v.get("used") and v.get(key) is not None]
+    if not vals:
+        return None, 0
+    return float(np.sqrt(np.mean(np.square(vals)))), len(vals)
+
+
 def residuals_figure(
     result: Mapping[str, Any],
     flagged: Collection[int] = (),
@@ -80,13 +112,18 @@ def residuals_figure(
 ) -> Figure | None:
     """Bar charts of the per-view residuals: rotation [deg] and translation [mm].
 
+    Used views are blue (orange when a diagnostic finding names them), views the calibration excluded grey and
+    hatched; the dashed line is the RMS over the used views only (computed here from ``views``, so that it never
+    includes an excluded view); the dotted lines are the verdict's good and usable limits
+    (:func:`verdict_limits`). The axis is clipped: it ends a little above the usable limit and the used views'
+    largest value, and a bar beyond it is cut, with its value written at the top.
+
     Parameters
     ----------
     result : mapping
-        ``result.json`` content (``views[i].residual_rotation_deg``, ``residual_translation_mm``, ``used``;
-        ``residuals.rms_rotation_deg``, ``rms_translation_mm``).
+        ``result.json`` content (``views[i].residual_rotation_deg``, ``residual_translation_mm``, ``used``).
     flagged : collection of int
-        View indices named by a finding of the diagnostics (drawn in orange).
+        View indices named by a finding of the diagnostics (drawn in orange when used).
     held_out : mapping of int to mapping, optional
         Leave-one-out prediction errors by view index (``rotation_deg``, ``center_mm``), drawn as black diamonds.
 
@@ -94,55 +131,77 @@ def residuals_figure(
     -------
     Figure or None
         None when no view has a residual.
+
+    Notes
+    -----
+    Artists carry gids for tests and readers of the SVG: ``residual-used-<i>``, ``residual-excluded-<i>`` on the
+    bars, ``rms-used`` on the RMS line, ``limit-good`` and ``limit-usable`` on the limits, ``clipped-<i>`` on the
+    value labels of cut bars.
     """
     views = list(result.get("views", []))
-    idx = [int(v["index"]) for v in views]
-    rot = [v.get("residual_rotation_deg") for v in views]
-    tra = [v.get("residual_translation_mm") for v in views]
-    if not any(r is not None for r in rot):
+    if not any(v.get("residual_rotation_deg") is not None for v in views):
         return None
-    rms = result.get("residuals") or {}
+    limits = verdict_limits(result)
+    held_out = held_out or {}
     with rc_context(_RC):
-        fig = _new_figure(10.5, 4.6)
+        fig = _new_figure(10.5, 4.8)
         axes = fig.subplots(2, 1, sharex=True)
-        held_out = held_out or {}
-        for ax, vals, unit, quantity, rms_key, loo_key in (
-            (axes[0], rot, "deg", "rotation", "rms_rotation_deg", "rotation_deg"),
-            (axes[1], tra, "mm", "translation", "rms_translation_mm", "center_mm"),
+        for ax, unit, quantity, key, loo_key in (
+            (axes[0], "deg", "rotation", "residual_rotation_deg", "rotation_deg"),
+            (axes[1], "mm", "translation", "residual_translation_mm", "center_mm"),
         ):
-            xs = [i for i, r in zip(idx, vals, strict=True) if r is not None]
-            ys = [float(r) for r in vals if r is not None]
-            colours = [_ORANGE if i in flagged else _BLUE for i in xs]
-            ax.bar(xs, ys, color=colours, width=0.7, zorder=2)
-            unused = [i for i, r in zip(idx, vals, strict=True) if r is None]
-            if unused:
-                ax.plot(unused, [0.0] * len(unused), "x", color=_GREY, ms=7, mew=1.5, zorder=3, clip_on=False)
-            if rms.get(rms_key) is not None:
-                ax.axhline(float(rms[rms_key]), color="#333333", ls="--", lw=1, zorder=3)
-            loo = [(i, e.get(loo_key)) for i, e in sorted(held_out.items()) if e.get(loo_key) is not None]
+            good, usable = limits[f"good_{unit}"], limits[f"usable_{unit}"]
+            rows = [(int(v["index"]), float(v[key]), bool(v.get("used"))) for v in views if v.get(key) is not None]
+            loo = [(i, float(e[loo_key])) for i, e in sorted(held_out.items())
+                   if e.get(loo_key) is not None and math.isfinite(e[loo_key])]
+            used_vals = [y for _, y, u in rows if u] + [y for i, y in loo if any(r[0] == i and r[2] for r in rows)]
+            top = 1.15 * max([usable, *used_vals])
+            for i, y, u in rows:
+                colour = (_ORANGE if i in flagged else _BLUE) if u else _EXCLUDED
+                bars = ax.bar([i], [min(y, top)], color=colour, width=0.7, zorder=2,
+                              hatch=None if u else "///", edgecolor="white" if u else "#6f6f6f", linewidth=0.5)
+                bars.patches[0].set_gid(f"residual-{'used' if u else 'excluded'}-{i}")
+                if y > top:
+                    t = ax.annotate(f"↑ {y:.3g}", (i, top), xytext=(0, 1), textcoords="offset points", ha="center",
+                                    va="bottom", fontsize=7, color="#444444", annotation_clip=False)
+                    t.set_gid(f"clipped-{i}")
+            rms, n = used_rms(result, key)
+            if rms is not None:
+                line = ax.axhline(rms, color="#333333", ls="--", lw=1, zorder=3)
+                line.set_gid("rms-used")
+                ax.annotate(f"RMS over the {n} used views: {rms:.3g} {unit}", (1.0, min(rms, top)),
+                            xycoords=("axes fraction", "data"), xytext=(-2, 2), textcoords="offset points",
+                            ha="right", va="bottom", fontsize=7, color="#333333")
+            ax.axhline(good, color=_GOOD, ls=":", lw=1.3, zorder=3).set_gid("limit-good")
+            ax.axhline(usable, color=_RED, ls=":", lw=1.3, zorder=3).set_gid("limit-usable")
             if loo:
-                ax.plot([i for i, _ in loo], [y for _, y in loo], "D", color="#111111", ms=4.5, zorder=4)
+                ax.plot([i for i, _ in loo], [min(y, top) for _, y in loo], "D", color="#111111", ms=4.5,
+                        zorder=4, clip_on=False)
             ax.set_ylabel(f"{quantity} [{unit}]")
-            ax.set_ylim(bottom=0)
+            ax.set_ylim(0, top)
+        idx = [int(v["index"]) for v in views]
         axes[1].set_xlabel("view")
         if len(idx) <= 40:
             axes[1].set_xticks(idx)
-        handles = [Line2D([], [], color=_BLUE, lw=6, label="residual of a used view")]
-        if flagged:
-            handles.append(Line2D([], [], color=_ORANGE, lw=6, label="view named by a diagnostic finding"))
-        if any(r is None for r in rot):
-            handles.append(Line2D([], [], color=_GREY, ls="", marker="x", mew=1.5, label="view not used"))
-        if rms:
-            handles.append(Line2D([], [], color="#333333", ls="--", lw=1, label="RMS over the used views"))
+        axes[1].set_xlim(min(idx) - 0.7, max(idx) + 0.7)
+        handles = [Patch(color=_BLUE, label="used view")]
+        if any(i in flagged for i in idx):
+            handles.append(Patch(color=_ORANGE, label="used view named by a finding"))
+        if not all(v.get("used") for v in views):
+            handles.append(Patch(facecolor=_EXCLUDED, hatch="///", edgecolor="#6f6f6f", label="excluded view"))
+        handles.append(Line2D([], [], color="#333333", ls="--", lw=1, label="RMS over the used views only"))
+        handles.append(Line2D([], [], color=_GOOD, ls=":", lw=1.3,
+                              label=f"good limit ({limits['good_deg']:g} deg, {limits['good_mm']:g} mm)"))
+        handles.append(Line2D([], [], color=_RED, ls=":", lw=1.3,
+                              label=f"usable limit ({limits['usable_deg']:g} deg, {limits['usable_mm']:g} mm)"))
         if held_out:
             handles.append(Line2D([], [], color="#111111", ls="", marker="D", ms=4.5,
-                                  label="held-out prediction error (leave-one-out; translation at the target centre)"))
-        fig.legend(handles=handles, loc="outside lower center", fontsize=8, frameon=False, ncols=len(handles))
+                                  label="held-out error (leave-one-out; translation at the target centre)"))
+        fig.legend(handles=handles, loc="outside lower center", fontsize=7.5, frameon=False, ncols=4)
         fig.suptitle(
-            "Per-view residuals: camera pose through the robot vs. through the target",
-            fontsize=9,
-            x=0.01,
-            ha="left",
+            "Per-view residuals, camera pose through the robot vs. through the target (axis clipped: "
+            "↑ gives the value of a cut bar)",
+            fontsize=9, x=0.01, ha="left",
         )
     return fig
 
@@ -208,6 +267,198 @@ def reprojection_figure(
         fig.legend(loc="outside lower center", fontsize=8, frameon=False, ncols=3)
         fig.suptitle("Corner reprojection: detected corners vs. projected target points", fontsize=9, x=0.01,
                      ha="left")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# per-corner residuals and image coverage
+# ----------------------------------------------------------------------------------------------------------------
+def refinement_sigma_px(result: Mapping[str, Any]) -> float | None:
+    """The pixel noise sigma the refinement fitted (``refinement.noise.sigma_px``), or None."""
+    sigma = ((result.get("refinement") or {}).get("noise") or {}).get("sigma_px")
+    return float(sigma) if isinstance(sigma, int | float) and math.isfinite(sigma) and sigma > 0 else None
+
+
+def _used_set(result: Mapping[str, Any]) -> set[int]:
+    return {int(v["index"]) for v in result.get("views", []) if v.get("used")}
+
+
+def corner_residual_vectors(
+    result: Mapping[str, Any], corners: Mapping[int, ViewCorners], *, used: bool
+) -> tuple[Array, Array]:
+    """Per-corner residuals ``detected - predicted`` in pixels, shape (n, 2), of the used (or the other) views.
+
+    Returns the residuals of the prediction through the robot and the calibration, and those of each view's own
+    PnP pose (views without one contribute nothing to the latter); corners predicted behind the camera are left
+    out.
+    """
+    keep = _used_set(result)
+    pred, pnp = [], []
+    for i, c in sorted(corners.items()):
+        if (i in keep) != used or not c.n_points:
+            continue
+        d = c.uv_detected - c.uv_pred[c.point_ids]
+        pred.append(d[np.isfinite(d).all(axis=1)])
+        if c.uv_pnp is not None:
+            pnp.append(c.uv_detected - c.uv_pnp)
+    empty = np.zeros((0, 2))
+    return (np.concatenate(pred) if pred else empty), (np.concatenate(pnp) if pnp else empty)
+
+
+def corner_residuals_figure(result: Mapping[str, Any], corners: Mapping[int, ViewCorners]) -> Figure | None:
+    """Per-corner reprojection residuals [px]: a scatter of (du, dv) and a histogram against the fitted sigma.
+
+    The residual is detected minus predicted through the robot and the calibration, for every detected corner.
+    Left: the used views' residuals (blue) and the excluded views' (grey, said so), with the circles at 1 and 3
+    times the refinement's pixel sigma (:func:`refinement_sigma_px`); the axis is clipped at the larger of
+    4 sigma and the used residuals' 99.5 % quantile, and the number of points beyond it is written. Right: the
+    histogram of the used views' residual components (du and dv pooled), and of the residuals of each view's own
+    PnP pose (outline), against the normal density with the fitted sigma.
+
+    Parameters
+    ----------
+    result : mapping
+        ``result.json`` content.
+    corners : mapping of int to ViewCorners
+        From :func:`handeyecal.report.thumbnails.view_corners`.
+
+    Returns
+    -------
+    Figure or None
+        None when no used view has detected corners.
+
+    Notes
+    -----
+    Gids: ``corners-used`` and ``corners-excluded`` on the scatters, ``hist-used`` on the histogram bars,
+    ``sigma-density`` on the normal curve.
+    """
+    d_used, d_pnp = corner_residual_vectors(result, corners, used=True)
+    if not d_used.size:
+        return None
+    d_excl, _ = corner_residual_vectors(result, corners, used=False)
+    sigma = refinement_sigma_px(result)
+    lim = max(4.0 * (sigma or 0.0), float(np.quantile(np.abs(d_used), 0.995))) * 1.1 or 1.0
+    with rc_context(_RC):
+        fig = _new_figure(10.5, 3.9)
+        ax, axh = fig.subplots(1, 2, width_ratios=(1.0, 1.6))
+        if d_excl.size:
+            sc = ax.scatter(d_excl[:, 0], d_excl[:, 1], s=5, color=_GREY, alpha=0.6, lw=0, rasterized=True,
+                            label=f"excluded views ({len(d_excl)} corners)")
+            sc.set_gid("corners-excluded")
+        sc = ax.scatter(d_used[:, 0], d_used[:, 1], s=5, color=_BLUE, alpha=0.6, lw=0, rasterized=True,
+                        label=f"used views ({len(d_used)} corners)")
+        sc.set_gid("corners-used")
+        if sigma is not None:
+            t = np.linspace(0, 2 * np.pi, 97)
+            for k in (1, 3):
+                ax.plot(k * sigma * np.cos(t), k * sigma * np.sin(t), color=_RED, lw=0.9, ls="-" if k == 1 else "--")
+        both = np.concatenate([d_used, d_excl])
+        outside = int(np.sum(np.abs(both).max(axis=1) > lim))
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(lim, -lim)  # image convention: v grows downwards
+        ax.set_aspect("equal")
+        ax.set_xlabel("du [px]")
+        ax.set_ylabel("dv [px]")
+        title = "detected − predicted"
+        if sigma is not None:
+            title += f"; circles 1σ, 3σ (σ = {sigma:.3g} px)"
+        if outside:
+            title += f"\n{outside} corner{'s' if outside != 1 else ''} beyond the axis"
+        ax.set_title(title, fontsize=8)
+        ax.legend(fontsize=7, loc="upper right", markerscale=2.5, frameon=False)
+
+        comp = d_used.ravel()
+        hist_lim = lim
+        bins = np.linspace(-hist_lim, hist_lim, 41)
+        _, _, patches = axh.hist(np.clip(comp, -hist_lim, hist_lim), bins=bins, density=True, color=_BLUE, alpha=0.75,
+                                 label="used views: through robot + calibration (du, dv)")
+        for p in patches:
+            p.set_gid("hist-used")
+        if d_pnp.size:
+            axh.hist(np.clip(d_pnp.ravel(), -hist_lim, hist_lim), bins=bins, density=True, histtype="step",
+                     color="#111111", lw=1.0, label="used views: each view's own PnP pose")
+        if sigma is not None:
+            x = np.linspace(-hist_lim, hist_lim, 201)
+            (curve,) = axh.plot(x, np.exp(-0.5 * (x / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi)), color=_RED,
+                                lw=1.4, label=f"normal, fitted σ = {sigma:.3g} px (refinement)")
+            curve.set_gid("sigma-density")
+        rms = float(np.sqrt(np.mean(comp**2)))
+        axh.set_title(f"residual components of the used views (RMS per component {rms:.3g} px; "
+                      "outer bins hold the clipped tails)", fontsize=8)
+        axh.set_xlabel("residual component [px]")
+        axh.set_ylabel("density [1/px]")
+        axh.set_xlim(-hist_lim, hist_lim)
+        axh.legend(fontsize=7, frameon=False, loc="upper right")
+        fig.suptitle("Per-corner reprojection residuals (pixels): detected corners vs. those predicted through the "
+                     "robot and the calibration", fontsize=9, x=0.01, ha="left")
+    return fig
+
+
+def coverage_figure(result: Mapping[str, Any], corners: Mapping[int, ViewCorners]) -> Figure | None:
+    """Image coverage [px]: every detected corner of every view (used and excluded), in the image frame.
+
+    Used views' corners are blue dots, the excluded views' grey crosses; the background counts the used views'
+    corners in cells of about 1/12 of the image width (darker: more corners), so that empty regions of the image
+    (where the lens model is not constrained) stand out.
+
+    Parameters
+    ----------
+    result : mapping
+        ``result.json`` content.
+    corners : mapping of int to ViewCorners
+        From :func:`handeyecal.report.thumbnails.view_corners`.
+
+    Returns
+    -------
+    Figure or None
+        None when no view has detected corners.
+
+    Notes
+    -----
+    Gids: ``coverage-used`` and ``coverage-excluded`` on the scatters, ``coverage-cells`` on the background.
+    """
+    keep = _used_set(result)
+    with_points = [c for c in corners.values() if c.n_points]
+    if not with_points:
+        return None
+    w, h = with_points[0].image_size
+    uv_used = [c.uv_detected for c in with_points if c.index in keep]
+    uv_excl = [c.uv_detected for c in with_points if c.index not in keep]
+    pts_used = np.concatenate(uv_used) if uv_used else np.zeros((0, 2))
+    pts_excl = np.concatenate(uv_excl) if uv_excl else np.zeros((0, 2))
+    n_views = len(result.get("views", []))
+    with rc_context(_RC):
+        fig = _new_figure(6.4, 6.4 * h / w * 0.92 + 0.9)
+        ax = fig.subplots()
+        nx = 12
+        ny = max(1, round(nx * h / w))
+        counts, _, _ = np.histogram2d(pts_used[:, 0], pts_used[:, 1], bins=(nx, ny), range=((-0.5, w - 0.5),
+                                                                                                (-0.5, h - 0.5)))
+        im = ax.imshow(counts.T, extent=(-0.5, w - 0.5, h - 0.5, -0.5), cmap="Greys", alpha=0.35,
+                       interpolation="nearest", vmin=0, vmax=max(1.0, float(counts.max()) * 1.6))
+        im.set_gid("coverage-cells")
+        if len(pts_excl):
+            sc = ax.scatter(pts_excl[:, 0], pts_excl[:, 1], s=9, marker="x", color=_ORANGE, lw=0.7,
+                            rasterized=True, label=f"excluded views ({len(uv_excl)} views, {len(pts_excl)} corners)")
+            sc.set_gid("coverage-excluded")
+        sc = ax.scatter(pts_used[:, 0], pts_used[:, 1], s=3, color=_BLUE, lw=0, rasterized=True,
+                        label=f"used views ({len(uv_used)} views, {len(pts_used)} corners)")
+        sc.set_gid("coverage-used")
+        empty = int(np.sum(counts == 0))
+        ax.set_xlim(-0.5, w - 0.5)
+        ax.set_ylim(h - 0.5, -0.5)
+        ax.set_aspect("equal")
+        ax.grid(False)
+        ax.spines[:].set_visible(True)  # the image's border
+        ax.set_xlabel("u [px]")
+        ax.set_ylabel("v [px]")
+        bare = sum(1 for v in result.get("views", []) if not v.get("used") and not getattr(
+            corners.get(int(v["index"])), "n_points", 0))
+        note = f"; {bare} excluded view{'s' if bare != 1 else ''} without detected corners" if bare else ""
+        ax.set_title(f"{empty} of {nx * ny} cells without a used view's corner{note}", fontsize=8)
+        fig.legend(loc="outside lower center", fontsize=7.5, frameon=False, ncols=2, markerscale=2)
+        fig.suptitle(f"Image coverage of the detected corners over all {n_views} views ({w} × {h} px)",
+                     fontsize=9, x=0.01, ha="left")
     return fig
 
 
