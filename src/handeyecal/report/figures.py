@@ -5,6 +5,11 @@
   ``result.json`` ``views[i].residual_rotation_deg`` / ``residual_translation_mm``);
 - :func:`reprojection_figure`: per-view RMS distance, in pixels, of the detected corners from those of the
   view's PnP pose and from those predicted through the robot and the calibration;
+- :func:`corner_residuals_figure`: every detected corner's residual (detected minus predicted through the robot),
+  pixels, as a scatter and a histogram against the refinement's pixel sigma;
+- :func:`coverage_figure`: the detected corners of all views in the image, pixels (used vs. excluded views);
+- :func:`rotation_axes_figure`: the axes and angles (degrees) of the robot's relative rotations between the used
+  views;
 - :func:`scene_figure`: the scene in the robot base frame (base axes, flange poses, camera frusta, target), from
   the calibrated transforms.
 
@@ -34,7 +39,21 @@ from .thumbnails import ViewCorners, camera_from_result, target_from_result
 
 Array = NDArray[np.float64]
 
-__all__ = ["reprojection_figure", "residuals_figure", "scene_figure", "svg_data_uri", "svg_text"]
+__all__ = [
+    "corner_residual_vectors",
+    "corner_residuals_figure",
+    "coverage_figure",
+    "refinement_sigma_px",
+    "relative_rotations",
+    "reprojection_figure",
+    "residuals_figure",
+    "rotation_axes_figure",
+    "scene_figure",
+    "svg_data_uri",
+    "svg_text",
+    "used_rms",
+    "verdict_limits",
+]
 
 _BLUE = "#1f6fb4"
 _RED = "#d62728"
@@ -459,6 +478,115 @@ def coverage_figure(result: Mapping[str, Any], corners: Mapping[int, ViewCorners
         fig.legend(loc="outside lower center", fontsize=7.5, frameon=False, ncols=2, markerscale=2)
         fig.suptitle(f"Image coverage of the detected corners over all {n_views} views ({w} × {h} px)",
                      fontsize=9, x=0.01, ha="left")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# rotation-axis diversity
+# ----------------------------------------------------------------------------------------------------------------
+def relative_rotations(result: Mapping[str, Any]) -> tuple[Array, Array, list[tuple[int, int]], str]:
+    """Axes and angles of the robot's relative rotations between every pair of used views.
+
+    Eye-in-hand: ``inv(T_base_ee_i) @ T_base_ee_j``, axes in the flange frame; eye-to-hand:
+    ``T_base_ee_i @ inv(T_base_ee_j)``, axes in the base frame (the motions the hand-eye equations see). An axis
+    and its opposite are one line: axes are returned with z >= 0.
+
+    Returns
+    -------
+    axes : ndarray, shape (n, 3)
+        Unit rotation axes.
+    angles : ndarray, shape (n,)
+        Rotation angles, degrees, in [0, 180].
+    pairs : list of (int, int)
+        The view indices (i, j) of each motion, i < j.
+    frame : str
+        The frame the axes are expressed in.
+    """
+    from scipy.spatial.transform import Rotation
+
+    views = [v for v in result.get("views", []) if v.get("used")]
+    frames = result.get("frames") or {}
+    setup = result.get("setup")
+    if setup == "eye_to_hand":
+        frame = str(frames.get("base", "base"))
+    else:
+        frame = str(frames.get("ee", frames.get("flange", "flange")))
+    R = [np.asarray(v["T_base_ee"], dtype=float)[:3, :3] for v in views]
+    rel, pairs = [], []
+    for a in range(len(views)):
+        for b in range(a + 1, len(views)):
+            rel.append(R[a].T @ R[b] if setup != "eye_to_hand" else R[a] @ R[b].T)
+            pairs.append((int(views[a]["index"]), int(views[b]["index"])))
+    if not rel:
+        return np.zeros((0, 3)), np.zeros(0), pairs, frame
+    rv = Rotation.from_matrix(np.stack(rel)).as_rotvec()
+    angles = np.linalg.norm(rv, axis=1)
+    axes = rv / np.maximum(angles, 1e-300)[:, None]
+    axes[angles < 1e-12] = (0.0, 0.0, 1.0)
+    axes[axes[:, 2] < 0] *= -1
+    return axes, np.degrees(angles), pairs, frame
+
+
+def rotation_axes_figure(result: Mapping[str, Any]) -> Figure | None:
+    """Rotation-axis diversity of the robot's motions between the used views.
+
+    Left: the rotation axis of every pair's relative rotation (:func:`relative_rotations`) on the upper
+    hemisphere, in a Lambert equal-area projection seen from +z (centre: the z axis; circle: the x-y plane),
+    coloured by the rotation angle in degrees. Hand-eye calibration needs rotations about at least two clearly
+    different axes: points in one spot (or on one line through the centre, for axes in one plane) mean the
+    translation along that axis is poorly determined. Right: the histogram of the angles [deg].
+
+    Parameters
+    ----------
+    result : mapping
+        ``result.json`` content (``views[i].T_base_ee``, ``used``, ``setup``).
+
+    Returns
+    -------
+    Figure or None
+        None with fewer than two used views.
+
+    Notes
+    -----
+    Gid ``rotation-axes`` on the scatter (its offsets are the projected axes, its array the angles in degrees).
+    """
+    from matplotlib import colormaps
+
+    axes, angles, pairs, frame = relative_rotations(result)
+    if not len(pairs):
+        return None
+    n_used = len(_used_set(result))
+    xy = axes[:, :2] / np.sqrt(1.0 + axes[:, 2:3])  # Lambert azimuthal equal-area, hemisphere -> unit disc
+    with rc_context(_RC):
+        fig = _new_figure(10.5, 4.1)
+        ax, axh = fig.subplots(1, 2, width_ratios=(1.0, 1.3))
+        t = np.linspace(0, 2 * np.pi, 181)
+        for r_deg in (30, 60, 90):  # circles of constant tilt from z
+            r = math.sqrt(1.0 - math.cos(math.radians(r_deg)))  # |xy| of a unit vector tilted r_deg from z
+            ax.plot(r * np.cos(t), r * np.sin(t), color="#bbbbbb", lw=0.8 if r_deg == 90 else 0.5, zorder=1)
+            if r_deg < 90:
+                ax.annotate(f"{r_deg}°", (r * math.cos(0.8), r * math.sin(0.8)), fontsize=6.5, color="#888888")
+        ax.plot([-1, 1], [0, 0], color="#dddddd", lw=0.5, zorder=1)
+        ax.plot([0, 0], [-1, 1], color="#dddddd", lw=0.5, zorder=1)
+        ax.annotate("+x", (1.02, 0), fontsize=7.5, va="center")
+        ax.annotate("+y", (0, 1.03), fontsize=7.5, ha="center")
+        ax.annotate("z", (0.02, 0.02), fontsize=7.5)
+        cmap = colormaps["viridis"]
+        sc = ax.scatter(xy[:, 0], xy[:, 1], c=angles, cmap=cmap, vmin=0, vmax=max(1.0, float(angles.max())), s=14,
+                        edgecolors="none", zorder=3, rasterized=len(pairs) > 400)
+        sc.set_gid("rotation-axes")
+        fig.colorbar(sc, ax=ax, label="rotation angle [deg]", shrink=0.85)
+        ax.set_xlim(-1.12, 1.12)
+        ax.set_ylim(-1.12, 1.12)
+        ax.set_aspect("equal")
+        ax.axis("off")
+        ax.set_title(f"rotation axes in '{frame}' (upper hemisphere, equal-area; ring: tilt from z)", fontsize=8)
+        axh.hist(angles, bins=min(30, max(8, len(pairs) // 3)), color=_BLUE, alpha=0.8)
+        axh.set_xlabel("rotation angle between the two views [deg]")
+        axh.set_ylabel("pairs of used views")
+        axh.set_title(f"median {float(np.median(angles)):.3g} deg, max {float(angles.max()):.3g} deg", fontsize=8)
+        fig.suptitle(f"Rotation-axis diversity of the robot's motions: all {len(pairs)} pairs of the {n_used} "
+                     "used views", fontsize=9, x=0.01, ha="left")
     return fig
 
 

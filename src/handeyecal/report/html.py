@@ -590,14 +590,29 @@ def _views_section(
 
 def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorners],
                      findings: list[dict[str, Any]]) -> str:
-    from .figures import reprojection_figure, residuals_figure, scene_figure, svg_data_uri
+    from .figures import (
+        corner_residuals_figure,
+        coverage_figure,
+        reprojection_figure,
+        residuals_figure,
+        rotation_axes_figure,
+        scene_figure,
+        svg_data_uri,
+    )
 
     flagged = {v for f in findings if _severity_class(f["severity"]) in ("bad", "warn") for v in f["views"]}
     loo = _loo_per_view(result)
     figs = [
-        ("fig-residuals", "Residuals per view (rotation in degrees, translation in millimetres)",
-         residuals_figure(result, flagged, loo)),
-        ("fig-reprojection", "Corner reprojection error per view (pixels)", reprojection_figure(result, corners, loo)),
+        ("fig-residuals", "Residuals per view (rotation in degrees, translation in millimetres); excluded views "
+         "grey, the RMS line over the used views only", residuals_figure(result, flagged, loo)),
+        ("fig-reprojection", "Corner reprojection error per view (pixels), all views",
+         reprojection_figure(result, corners, loo)),
+        ("fig-corner-residuals", "Per-corner reprojection residuals (pixels) against the refinement's pixel sigma",
+         corner_residuals_figure(result, corners)),
+        ("fig-coverage", "Image coverage of the detected corners (pixels), all views",
+         coverage_figure(result, corners)),
+        ("fig-rotation-axes", "Rotation-axis diversity of the robot's motions between the used views",
+         rotation_axes_figure(result)),
         ("fig-scene", "The calibrated scene in the robot base frame", scene_figure(result)),
     ]
     parts = ['<section id="figures"><h2>Figures</h2>']

@@ -1,0 +1,187 @@
+"""The report's figures, each drawn from a simulated result whose truth is known: the greyed views are exactly the
+excluded ones, the RMS line is the used views' RMS, the limits are the verdict's, the per-corner residuals and the
+coverage are the detected corners, the rotation axes are the robot's relative rotations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib.colors import to_hex
+from scipy.spatial.transform import Rotation
+
+from handeyecal.camera import CameraModel
+from handeyecal.diagnose.validation import GOOD_DEG, GOOD_MM, USABLE_DEG, USABLE_MM
+from handeyecal.report import figures as F
+from handeyecal.report import view_corners
+from handeyecal.se3 import transform_points
+from handeyecal.targets import TargetSpec
+
+CAMERA = CameraModel(
+    K=np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]]),
+    dist=np.zeros(5),
+    width=640,
+    height=480,
+)
+TARGET = TargetSpec("chessboard", cols=9, rows=6, square=0.03)
+SIGMA_PX = 0.3
+EXCLUDED = (2, 5)
+
+
+def _sim(setup: str = "eye_in_hand", n: int = 9, seed: int = 4) -> tuple[dict, dict, object]:
+    """A result.json-shaped dict of a simulated scene, views 2 and 5 excluded with large residuals, and detections
+    (true corners + Gaussian noise of SIGMA_PX; view 5's corners moved by 8 px: the reason it was excluded)."""
+    from handeyecal.simulate import NoiseModel, simulate_poses
+
+    rng = np.random.default_rng(seed)
+    sc = simulate_poses(setup, n, NoiseModel(), rng=seed).scene
+    obj = TARGET.object_points()
+    views, dets = [], {}
+    for i in range(n):
+        used = i not in EXCLUDED
+        rot, tra = (0.05 + 0.01 * i, 0.4 + 0.1 * i) if used else (3.0 + i, 25.0 + i)
+        views.append({
+            "index": i, "image": f"img_{i}.png", "used": used, "reason": "" if used else "excluded (test)",
+            "n_points": TARGET.n_points, "reprojection_rms_px": SIGMA_PX, "pose_source": f"poses.csv:{i + 2}",
+            "T_base_ee": sc.T_base_ee[i].tolist(), "T_cam_target": sc.T_cam_target[i].tolist(),
+            "residual_rotation_deg": rot, "residual_translation_mm": tra,
+        })
+        ids = np.arange(TARGET.n_points) if i % 3 else np.arange(0, TARGET.n_points, 2)  # some partial
+        uv = CAMERA.project(transform_points(sc.T_cam_target[i], obj[ids])) + rng.normal(0, SIGMA_PX, (ids.size, 2))
+        if i == 5:
+            uv += 8.0
+        dets[i] = {"point_ids": ids, "uv": uv, "ok": True, "image_size": [640, 480]}
+    result = {
+        "setup": setup,
+        "hand_eye": {"name": sc.X_name, "matrix": sc.X.tolist()},
+        "other": {"name": "T_base_target" if setup == "eye_in_hand" else "T_ee_target", "matrix": sc.Y.tolist()},
+        "frames": {"base": "base_link", "ee": "tool0", "camera": "cam", "target": "board"},
+        "views": views,
+        "intrinsics": CAMERA.to_dict(),
+        "target": TARGET.to_dict(),
+        # today's result.json: residuals over all views (the figure must not draw these)
+        "residuals": {"rms_rotation_deg": 99.0, "rms_translation_mm": 99.0},
+        "refinement": {"noise": {"sigma_px": SIGMA_PX}},
+    }
+    return result, dets, sc
+
+
+def _by_gid(fig, prefix: str) -> dict[str, object]:
+    out = {}
+    for ax in fig.axes:
+        for a in ax.get_children():
+            gid = a.get_gid()
+            if gid and gid.startswith(prefix):
+                out.setdefault(gid, []).append(a)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+def test_residuals_figure_greys_the_excluded_views_and_draws_used_rms_and_limits():
+    result, _, _ = _sim()
+    fig = F.residuals_figure(result, flagged={1})
+    rot_ax, tra_ax = fig.axes[:2]
+    for ax, key, unit in ((rot_ax, "residual_rotation_deg", "deg"), (tra_ax, "residual_translation_mm", "mm")):
+        gids = {a.get_gid(): a for a in ax.get_children() if a.get_gid()}
+        excluded = sorted(int(g.rsplit("-", 1)[1]) for g in gids if g.startswith("residual-excluded-"))
+        used = sorted(int(g.rsplit("-", 1)[1]) for g in gids if g.startswith("residual-used-"))
+        assert excluded == list(EXCLUDED)
+        assert used == [i for i in range(9) if i not in EXCLUDED]
+        for i in excluded:
+            assert to_hex(gids[f"residual-excluded-{i}"].get_facecolor()) == F._EXCLUDED
+        assert to_hex(gids["residual-used-1"].get_facecolor()) == F._ORANGE  # flagged
+        # the RMS line is over the used views only (not result["residuals"], not all views)
+        vals = [v[key] for v in result["views"] if v["used"]]
+        rms = np.sqrt(np.mean(np.square(vals)))
+        assert gids["rms-used"].get_ydata()[0] == pytest.approx(rms)
+        assert rms < np.sqrt(np.mean(np.square([v[key] for v in result["views"]]))) / 3
+        good, usable = (GOOD_DEG, USABLE_DEG) if unit == "deg" else (GOOD_MM, USABLE_MM)
+        assert gids["limit-good"].get_ydata()[0] == good
+        assert gids["limit-usable"].get_ydata()[0] == usable
+        # clipped axis: the excluded views' large residuals are cut and their values written
+        top = ax.get_ylim()[1]
+        assert top < min(v[key] for v in result["views"] if not v["used"])
+        assert top >= usable and top >= max(vals)
+        for i in EXCLUDED:
+            assert gids[f"residual-excluded-{i}"].get_height() == pytest.approx(top)
+            assert f"{result['views'][i][key]:.3g}" in gids[f"clipped-{i}"].get_text()
+    svg = F.svg_text(fig)
+    assert "RMS over the 7 used views" in svg and "rotation [deg]" in svg and "translation [mm]" in svg
+
+
+def test_residuals_figure_reads_the_limits_result_json_carries():
+    result, _, _ = _sim()
+    result["verdict"] = {"level": "good", "limits": {"good_mm": 1.0, "good_deg": 0.1, "usable_mm": 3.0,
+                                                     "usable_deg": 0.3}}
+    fig = F.residuals_figure(result)
+    gids = {a.get_gid(): a for a in fig.axes[1].get_children() if a.get_gid()}
+    assert gids["limit-good"].get_ydata()[0] == 1.0 and gids["limit-usable"].get_ydata()[0] == 3.0
+
+
+def test_corner_residuals_figure_is_the_detected_corners_against_the_fitted_sigma():
+    result, dets, _ = _sim()
+    corners = view_corners(result, dets)
+    fig = F.corner_residuals_figure(result, corners)
+    g = _by_gid(fig, "")
+    used_pts = g["corners-used"][0].get_offsets()
+    excl_pts = g["corners-excluded"][0].get_offsets()
+    n_used = sum(dets[i]["point_ids"].size for i in range(9) if i not in EXCLUDED)
+    n_excl = sum(dets[i]["point_ids"].size for i in EXCLUDED)
+    assert len(used_pts) == n_used and len(excl_pts) == n_excl
+    # exact: the true poses predict the noise-free corners, so the residuals are the added noise
+    expected = np.concatenate([dets[i]["uv"] - corners[i].uv_pred[dets[i]["point_ids"]]
+                               for i in range(9) if i not in EXCLUDED])
+    np.testing.assert_allclose(used_pts, expected)
+    assert np.std(used_pts) == pytest.approx(SIGMA_PX, rel=0.1)
+    assert np.abs(np.mean(excl_pts[-dets[5]["point_ids"].size:], axis=0) - 8.0).max() < 0.2  # view 5's 8 px shift
+    # histogram of the used views' components (du and dv), and the normal density of the fitted sigma
+    bars = g["hist-used"]
+    widths = np.array([b.get_width() for b in bars])
+    heights = np.array([b.get_height() for b in bars])
+    assert np.sum(widths * heights) == pytest.approx(1.0)  # a density over all 2 n_used components
+    curve = g["sigma-density"][0]
+    x, y = curve.get_xdata(), curve.get_ydata()
+    np.testing.assert_allclose(y, np.exp(-0.5 * (x / SIGMA_PX) ** 2) / (SIGMA_PX * np.sqrt(2 * np.pi)))
+    svg = F.svg_text(fig)
+    assert "du [px]" in svg and "dv [px]" in svg and "residual component [px]" in svg
+    assert "<image" in svg  # the dense scatter is rasterised
+
+
+def test_coverage_figure_counts_every_detected_corner():
+    result, dets, _ = _sim()
+    corners = view_corners(result, dets)
+    fig = F.coverage_figure(result, corners)
+    g = _by_gid(fig, "coverage-")
+    used = np.concatenate([dets[i]["uv"] for i in range(9) if i not in EXCLUDED])
+    excl = np.concatenate([dets[i]["uv"] for i in EXCLUDED])
+    np.testing.assert_allclose(g["coverage-used"][0].get_offsets(), used)
+    np.testing.assert_allclose(g["coverage-excluded"][0].get_offsets(), excl)
+    cells = np.asarray(g["coverage-cells"][0].get_array())
+    assert cells.sum() == len(used)  # the background counts the used views' corners
+    ax = fig.axes[0]
+    assert ax.get_xlim() == (-0.5, 639.5) and ax.get_ylim() == (479.5, -0.5)  # the whole image, v down
+    svg = F.svg_text(fig)
+    assert "u [px]" in svg and "v [px]" in svg and "over all 9 views" in svg
+    assert f"used views (7 views, {len(used)} corners)" in svg
+
+
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+def test_rotation_axes_are_the_relative_rotations_of_the_used_views(setup):
+    result, _, sc = _sim(setup)
+    axes, angles, pairs, frame = F.relative_rotations(result)
+    used = [i for i in range(9) if i not in EXCLUDED]
+    assert pairs == [(a, b) for k, a in enumerate(used) for b in used[k + 1:]]
+    assert frame == ("tool0" if setup == "eye_in_hand" else "base_link")
+    for (a, b), k, ang in zip(pairs, axes, angles, strict=True):
+        Ra, Rb = sc.T_base_ee[a][:3, :3], sc.T_base_ee[b][:3, :3]
+        R = Ra.T @ Rb if setup == "eye_in_hand" else Ra @ Rb.T
+        assert k[2] >= 0 and np.linalg.norm(k) == pytest.approx(1.0)
+        rv = Rotation.from_rotvec(np.radians(ang) * k).as_matrix()
+        assert np.allclose(rv, R, atol=1e-9) or np.allclose(Rotation.from_rotvec(-np.radians(ang) * k).as_matrix(),
+                                                            R, atol=1e-9)
+    fig = F.rotation_axes_figure(result)
+    sc_art = _by_gid(fig, "rotation-axes")["rotation-axes"][0]
+    np.testing.assert_allclose(sc_art.get_array(), angles)
+    xy = sc_art.get_offsets()
+    assert np.all(np.hypot(xy[:, 0], xy[:, 1]) <= 1.0 + 1e-12)  # the hemisphere fills the unit disc
+    np.testing.assert_allclose(np.hypot(xy[:, 0], xy[:, 1]), np.sqrt(1 - axes[:, 2]))  # equal-area radius
+    assert "rotation angle [deg]" in F.svg_text(fig)
