@@ -227,16 +227,21 @@ def test_report_is_self_contained_and_complete(sim_run):
     result = json.loads((sim_run / "result.json").read_text())
     doc = _parse(page)
 
-    # self-contained: nothing to fetch, no script, a CSP that forbids fetching anything else
+    # self-contained: nothing to fetch, one script (the 3D scene's, allowed by its hash), a CSP that forbids
+    # fetching anything else
     assert not re.search(r"https?://", page)
     for tag, attrs in doc.tags:
-        assert tag not in ("script", "link", "iframe", "object", "embed"), tag
+        assert tag not in ("link", "iframe", "object", "embed"), tag
         for key in ("src", "href", "srcset", "poster"):
             if attrs.get(key) is not None:
                 assert attrs[key].startswith(("data:", "#")), (tag, key, attrs[key][:60])
     assert "url(" not in page.split("</style>")[0]
     csp = [a["content"] for t, a in doc.tags if t == "meta" and a.get("http-equiv") == "Content-Security-Policy"]
     assert csp and "default-src 'none'" in csp[0]
+    from handeyecal.report.scene import SCENE_SCRIPT, SCENE_SCRIPT_CSP
+
+    assert re.findall(r"<script>(.*?)</script>", page, flags=re.S) == [SCENE_SCRIPT]
+    assert csp[0].split("script-src")[1].strip() == SCENE_SCRIPT_CSP  # no 'unsafe-inline' for scripts
 
     # the hand-eye matrix, its export forms, the ROS 2 command at full precision
     T = np.asarray(result["hand_eye"]["matrix"])
@@ -263,11 +268,11 @@ def test_report_is_self_contained_and_complete(sim_run):
     imgs = [a["src"] for t, a in doc.tags if t == "img"]
     assert sum(s.startswith("data:image/jpeg;base64,") for s in imgs) == len(views)
     svgs = [base64.b64decode(s.split(",", 1)[1]).decode() for s in imgs if s.startswith("data:image/svg+xml")]
-    assert len(svgs) == 6  # residuals, reprojection, corner residuals, coverage, rotation axes, scene
+    assert len(svgs) == 5  # residuals, reprojection, corner residuals, coverage, rotation axes
     residual_svg = svgs[0]
     assert "rotation [deg]" in residual_svg and "translation [mm]" in residual_svg
     assert "rotation [m]" not in residual_svg and "translation [rad]" not in residual_svg
-    assert "x [m]" in svgs[-1] and "z [m]" in svgs[-1]
+    assert 'id="fig-scene"' in page and 'class="scene3d"' in page  # the 3D scene, a canvas
 
     # diagnostics and uncertainty are shown when the pipeline wrote them, and said to be absent, not invented,
     # when it did not
@@ -315,7 +320,7 @@ def test_report_shows_diagnostics_and_uncertainty_and_escapes(sim_run, tmp_path)
     }
     (out / "result.json").write_text(json.dumps(result))
     page = build_report(out).read_text(encoding="utf-8")
-    assert "<script>" not in page and "&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt;&amp;" in page
+    assert 'alert("x")' not in page and "&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt;&amp;" in page
     banner = page[page.index('id="verdict-banner"'):]
     banner = banner[:banner.index("</div>")]
     assert "DO NOT USE" in banner and "median leave-one-view-out error: 6.26 mm" in banner
@@ -377,7 +382,7 @@ def test_report_rebuilds_from_results_alone(sim_run, tmp_path):
             assert from_cache[i].rms_pred_px == pytest.approx(c.rms_pred_px, abs=1e-3)
     page = build_report(out).read_text(encoding="utf-8")
     assert "data:image/jpeg" not in page and "No thumbnails were written" in page
-    assert page.count("data:image/svg+xml") == 6
+    assert page.count("data:image/svg+xml") == 5
 
 
 def test_build_report_errors(tmp_path):
@@ -443,5 +448,6 @@ def test_report_without_images(tmp_path):
     assert view_corners(result, {}) == {}
     page = build_report(tmp_path).read_text(encoding="utf-8")
     assert page.count('id="view-') == 6 and "tracker lost the target" in page
-    assert "data:image/jpeg" not in page and page.count("data:image/svg+xml") == 3  # residuals, rotation axes and scene
+    assert "data:image/jpeg" not in page and page.count("data:image/svg+xml") == 2  # residuals, rotation axes
+    assert 'class="scene3d"' in page
     assert "Camera intrinsics" not in page

@@ -128,7 +128,7 @@ def test_images_decode_layout_and_screenshot(report, tmp_path):
     result = json.loads((report.parent / "result.json").read_text())
     n_views = len(result["views"])
     assert probe["broken"] == [], probe["broken"]
-    assert probe["images"] == n_views + 3  # a thumbnail per view and three figures
+    assert probe["images"] == n_views + 5  # a thumbnail per view and five SVG figures (the scene is a canvas)
     assert probe["rows"] == n_views
     order = probe["order"]
     assert all(t >= 0 for t in order) and order == sorted(order), order  # result, verdict, views, figures, details
@@ -150,3 +150,41 @@ def test_images_decode_layout_and_screenshot(report, tmp_path):
     b, g, r = (img[..., k].astype(int) for k in range(3))
     assert ((r > 180) & (g < 90) & (b < 90)).sum() > 100
     assert ((g > 150) & (r < 120) & (b < 120)).sum() > 100
+
+
+def _scene_canvas(dom: str) -> dict[str, str | None]:
+    doc = _Dom()
+    doc.feed(dom)
+    canvases = [a for t, a in doc.tags if t == "canvas" and "scene3d" in (a.get("class") or "")]
+    assert len(canvases) == 1
+    return canvases[0]
+
+
+def test_scene_script_runs_under_the_csp_and_draws(report, tmp_path):
+    """The rotatable scene's one inline script runs (its hash is in the CSP): no console error, every segment drawn,
+    the frusta on screen; a script that is not the hashed one is refused (the CSP is enforced, not decorative)."""
+    dom, stderr = _run_chromium(report.as_uri(), tmp_path / "profile", "--dump-dom")
+    console = _console(stderr)
+    assert not [m for m in console if "Content Security Policy" in m or "Uncaught" in m or "ERROR" in m], console
+    canvas = _scene_canvas(dom)
+    assert int(canvas["data-segments"]) > 50
+    assert canvas.get("data-drawn") == canvas["data-segments"]
+    # one character changed in the script: the browser refuses it
+    page = report.read_text(encoding="utf-8")
+    tampered = report.parent / "report_tampered.html"
+    tampered.write_text(page.replace('"use strict";', '"use strict"; ', 1), encoding="utf-8")
+    dom, stderr = _run_chromium(tampered.as_uri(), tmp_path / "profile3", "--dump-dom")
+    assert _scene_canvas(dom).get("data-drawn") is None
+    assert any("Content Security Policy" in m for m in _console(stderr))
+    # the frusta's purple reached the screen: many more purple pixels than on the page whose script was refused
+    import cv2
+
+    def purple(page_file: Path, profile: str) -> int:
+        shot = tmp_path / f"{profile}.png"
+        _run_chromium(page_file.as_uri(), tmp_path / profile, f"--screenshot={shot}", height=12000)
+        img = cv2.imread(str(shot)).astype(int)
+        b, g, r = img[..., 0], img[..., 1], img[..., 2]
+        return int(((abs(r - 0x7B) < 40) & (abs(g - 0x3F) < 40) & (abs(b - 0xB5) < 40)).sum())
+
+    drawn, refused = purple(report, "shot1"), purple(tampered, "shot2")
+    assert drawn > refused + 800, (drawn, refused)

@@ -185,3 +185,79 @@ def test_rotation_axes_are_the_relative_rotations_of_the_used_views(setup):
     assert np.all(np.hypot(xy[:, 0], xy[:, 1]) <= 1.0 + 1e-12)  # the hemisphere fills the unit disc
     np.testing.assert_allclose(np.hypot(xy[:, 0], xy[:, 1]), np.sqrt(1 - axes[:, 2]))  # equal-area radius
     assert "rotation angle [deg]" in F.svg_text(fig)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the 3D scene
+# ----------------------------------------------------------------------------------------------------------------
+def _inside(p, lo, hi) -> bool:
+    return bool(np.all(p >= lo) and np.all(p <= hi))
+
+
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+def test_scene_is_cropped_to_the_working_volume(setup):
+    from handeyecal.report.scene import scene_geometry
+
+    result, _, _ = _sim(setup)
+    # the robot base 5 m away (every flange pose shifted): a far frame the drawing must not zoom out to
+    shift = np.array([5.0, -1.0, 0.5])
+    for v in result["views"]:
+        T = np.asarray(v["T_base_ee"])
+        T[:3, 3] += shift
+        v["T_base_ee"] = T.tolist()
+    key = "other" if setup == "eye_in_hand" else "hand_eye"
+    T = np.asarray(result[key]["matrix"])
+    T[:3, 3] += shift  # T_base_target or T_base_cam moves with the robot's work
+    result[key]["matrix"] = T.tolist()
+    # an excluded view whose flange pose is 3 m off
+    T = np.asarray(result["views"][5]["T_base_ee"])
+    T[:3, 3] += [0.0, 3.0, 0.0]
+    result["views"][5]["T_base_ee"] = T.tolist()
+
+    geo = scene_geometry(result)
+    lo, hi = geo.lo / 1000.0, geo.hi / 1000.0
+    X, Y = np.asarray(result["hand_eye"]["matrix"]), np.asarray(result["other"]["matrix"])
+    for i in range(9):
+        if i == 5:
+            continue
+        T_be = np.asarray(result["views"][i]["T_base_ee"])
+        cam = (T_be @ X if setup == "eye_in_hand" else X)[:3, 3]
+        tgt = Y if setup == "eye_in_hand" else T_be @ Y
+        corners = transform_points(tgt, TARGET.object_points())
+        assert _inside(cam, lo, hi) and all(_inside(p, lo, hi) for p in corners)
+        assert _inside(T_be[:3, 3], lo, hi)
+    assert not _inside(np.zeros(3), lo, hi) and not geo.base["inside"]  # the far base is pointed at, not drawn
+    np.testing.assert_allclose(geo.base["distance_mm"] / 1000.0, np.linalg.norm((lo + hi) / 2), rtol=1e-3)
+    assert geo.left_out == [5]  # the 3 m outlier is named, not drawn
+    far = np.asarray(result["views"][5]["T_base_ee"])[:3, 3]
+    assert not _inside(far, lo, hi)
+    assert float((hi - lo).max()) < 2.0  # the working volume, not the 5 m to the base
+    # views numbered; the excluded view near the volume (2) drawn and labelled as excluded
+    texts = [lab["text"] for lab in geo.labels]
+    assert [t for t in texts if t[0].isdigit()] == [str(i) if i != 2 else "2 excluded" for i in range(9) if i != 5]
+    names = {g["name"] for g in geo.groups}
+    assert ("camera-excluded" if setup == "eye_in_hand" else "target-excluded") in names
+    assert "base-x" not in names
+
+
+def test_scene_html_carries_the_geometry_and_the_hashed_script():
+    import base64
+    import hashlib
+    import html
+    import json
+    import re
+
+    from handeyecal.report.scene import SCENE_SCRIPT, SCENE_SCRIPT_CSP, scene_geometry, scene_html
+
+    result, _, _ = _sim()
+    page = scene_html(result)
+    scripts = re.findall(r"<script>(.*?)</script>", page, flags=re.S)
+    assert scripts == [SCENE_SCRIPT]
+    digest = base64.b64encode(hashlib.sha256(scripts[0].encode()).digest()).decode()
+    assert SCENE_SCRIPT_CSP == f"'sha256-{digest}'"
+    data = json.loads(html.unescape(re.search(r'data-scene="([^"]*)"', page).group(1)))
+    geo = scene_geometry(result)
+    assert sum(len(g["seg"]) // 6 for g in data["groups"]) == geo.n_segments
+    assert f'data-segments="{geo.n_segments}"' in page
+    np.testing.assert_allclose(data["lo"], geo.lo, atol=0.01)
+    assert "http" not in page.replace("https://", "X")  # nothing fetched

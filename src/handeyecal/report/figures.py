@@ -9,9 +9,9 @@
   pixels, as a scatter and a histogram against the refinement's pixel sigma;
 - :func:`coverage_figure`: the detected corners of all views in the image, pixels (used vs. excluded views);
 - :func:`rotation_axes_figure`: the axes and angles (degrees) of the robot's relative rotations between the used
-  views;
-- :func:`scene_figure`: the scene in the robot base frame (base axes, flange poses, camera frusta, target), from
-  the calibrated transforms.
+  views.
+
+The 3D scene is not a matplotlib figure: :mod:`handeyecal.report.scene` draws it, rotatable, in the page.
 
 Every function takes the ``result.json`` content and returns a :class:`matplotlib.figure.Figure` (or None when
 there is nothing to draw); :func:`svg_data_uri` turns one into an ``<img src>`` value. Frames and units:
@@ -28,14 +28,13 @@ from typing import Any
 
 import numpy as np
 from matplotlib import rc_context
-from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 from numpy.typing import NDArray
 
-from .thumbnails import ViewCorners, camera_from_result, target_from_result
+from .thumbnails import ViewCorners
 
 Array = NDArray[np.float64]
 
@@ -48,7 +47,6 @@ __all__ = [
     "reprojection_figure",
     "residuals_figure",
     "rotation_axes_figure",
-    "scene_figure",
     "svg_data_uri",
     "svg_text",
     "used_rms",
@@ -61,8 +59,6 @@ _ORANGE = "#e8890c"
 _GREY = "#9a9a9a"
 _EXCLUDED = "#c4c4c4"
 _GOOD = "#2ca02c"
-_CAMERA = "#7b3fb5"
-_AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")
 _RC = {
     "svg.fonttype": "none",  # text stays text: small files, searchable
     "svg.hashsalt": "handeyecal",  # deterministic element ids
@@ -587,165 +583,4 @@ def rotation_axes_figure(result: Mapping[str, Any]) -> Figure | None:
         axh.set_title(f"median {float(np.median(angles)):.3g} deg, max {float(angles.max()):.3g} deg", fontsize=8)
         fig.suptitle(f"Rotation-axis diversity of the robot's motions: all {len(pairs)} pairs of the {n_used} "
                      "used views", fontsize=9, x=0.01, ha="left")
-    return fig
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# 3D scene
-# ----------------------------------------------------------------------------------------------------------------
-def _frustum(T_base_cam: Array, K: Array, size: tuple[int, int], depth_m: float) -> Array:
-    """Camera pyramid in the base frame, (5, 3): the optical centre, then the image corners at ``depth_m``."""
-    w, h = size
-    corners_px = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
-    x = (corners_px[:, 0] - K[0, 2]) / K[0, 0]
-    y = (corners_px[:, 1] - K[1, 2]) / K[1, 1]
-    p_cam = np.column_stack([x, y, np.ones(4)]) * depth_m
-    p = p_cam @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
-    o = T_base_cam[:3, 3]
-    return np.concatenate([o[None], p])  # (5, 3): apex then 4 corners
-
-
-def _target_outline(T_base_target: Array, extent: tuple[float, float, float, float]) -> Array:
-    x0, y0, x1, y1 = extent
-    p = np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0], [x0, y0, 0]], dtype=float)
-    return p @ T_base_target[:3, :3].T + T_base_target[:3, 3]
-
-
-def scene_figure(result: Mapping[str, Any]) -> Figure | None:
-    """The calibrated scene in the robot base frame: a perspective view and a top view.
-
-    Draws the base axes (x red, y green, z blue), every flange pose (small axes, joined in capture order), the
-    camera frusta (eye-in-hand: one per view, ``T_base_ee_i @ T_ee_cam``; eye-to-hand: the fixed
-    ``T_base_cam``; the image's top edge drawn thicker, so that the camera's roll can be read) and the target
-    outline (eye-in-hand: the fixed ``T_base_target``; eye-to-hand: ``T_base_ee_i @ T_ee_target`` per view). Views
-    not used are grey. Frusta ignore lens distortion (a drawing, not a measurement).
-
-    Parameters
-    ----------
-    result : mapping
-        ``result.json`` content.
-
-    Returns
-    -------
-    Figure or None
-        None when the result has no views.
-    """
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection  # also registers the 3d projection
-
-    views = list(result.get("views", []))
-    if not views:
-        return None
-    setup = result.get("setup")
-    X = np.asarray(result["hand_eye"]["matrix"], dtype=float)
-    Y = np.asarray(result["other"]["matrix"], dtype=float)
-    frames = result.get("frames") or {}
-    T_base_ee = np.stack([np.asarray(v["T_base_ee"], dtype=float) for v in views])
-    used = np.array([bool(v.get("used")) for v in views])
-    camera, target = camera_from_result(result), target_from_result(result)
-
-    if setup == "eye_in_hand":
-        T_base_cam = T_base_ee @ X
-        T_base_target = np.broadcast_to(Y, (len(views), 4, 4))
-    else:
-        T_base_cam = np.broadcast_to(X, (len(views), 4, 4))
-        T_base_target = T_base_ee @ Y
-    # scale of the drawing: the camera-target distance
-    dists = [np.linalg.norm(np.asarray(v["T_cam_target"], dtype=float)[:3, 3]) for v in views
-             if v.get("T_cam_target") is not None]
-    if not dists:
-        dists = list(np.linalg.norm(T_base_cam[:, :3, 3] - T_base_target[:, :3, 3], axis=1))
-    depth = 0.22 * float(np.median(dists))
-    if camera is not None and camera.width and camera.height:
-        K, size = camera.K, (camera.width, camera.height)
-    else:  # no intrinsics (target_poses run): a nominal pyramid, 60 deg x 47 deg field of view
-        K, size = np.array([[866.0, 0.0, 499.5], [0.0, 866.0, 374.5], [0.0, 0.0, 1.0]]), (1000, 750)
-    if target is not None:
-        extent = target.extent()
-    else:
-        half = 0.5 * depth
-        extent = (-half, -half, half, half)
-
-    # geometry in the base frame, drawn the same way in both panels
-    segments: list[tuple[Array, dict[str, Any]]] = []  # (points (n, 3), line style)
-
-    def axes_of(T: Array, length: float, alpha: float = 1.0, lw: float = 1.2) -> None:
-        for k, c in enumerate(_AXIS_COLOURS):
-            segments.append((np.stack([T[:3, 3], T[:3, 3] + length * T[:3, k]]), {"color": c, "alpha": alpha,
-                                                                                  "lw": lw}))
-
-    def frustum(T: Array, colour: str, lw: float) -> None:
-        f = _frustum(T, K, size, depth)
-        apex, c = f[0], f[1:]
-        for k in range(4):
-            segments.append((np.stack([apex, c[k]]), {"color": colour, "lw": lw}))
-        segments.append((np.concatenate([c, c[:1]]), {"color": colour, "lw": lw}))
-        segments.append((c[:2], {"color": colour, "lw": lw * 2.5}))
-
-    all_pts = np.concatenate([np.zeros((1, 3)), T_base_ee[:, :3, 3], T_base_cam[:, :3, 3],
-                              T_base_target[:, :3, 3]])
-    span = float(np.ptp(all_pts, axis=0).max()) or 1.0
-    axes_of(np.eye(4), 0.15 * span, lw=2.2)
-    segments.append((T_base_ee[:, :3, 3], {"color": "#777777", "lw": 0.7, "ls": ":"}))
-    for k in range(len(views)):
-        axes_of(T_base_ee[k], 0.3 * depth, alpha=0.85 if used[k] else 0.3, lw=1.0)
-    if setup == "eye_in_hand":
-        for k in range(len(views)):
-            frustum(T_base_cam[k], _CAMERA if used[k] else _GREY, 0.9)
-        segments.append((_target_outline(Y, extent), {"color": "#222222", "lw": 1.6}))
-        axes_of(Y, 0.4 * depth)
-    else:
-        frustum(X, _CAMERA, 1.4)
-        axes_of(X, 0.5 * depth)
-        for k in range(len(views)):
-            segments.append((_target_outline(T_base_target[k], extent),
-                             {"color": "#222222" if used[k] else _GREY, "lw": 0.8, "alpha": 0.8}))
-    pts = np.concatenate([p for p, _ in segments])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3) * 1.05
-    base_name = str(frames.get("base", "base"))
-
-    with rc_context(_RC):
-        fig = _new_figure(10.5, 5.4)
-        ax3 = fig.add_subplot(1, 2, 1, projection="3d")
-        ax2 = fig.add_subplot(1, 2, 2)
-        # one collection per line style: hundreds of views stay fast to draw
-        groups: dict[tuple[Any, ...], list[Array]] = {}
-        for p, style in segments:
-            key = (style["color"], style.get("lw", 1.0), style.get("alpha", 1.0), style.get("ls", "-"))
-            groups.setdefault(key, []).extend(np.stack([p[:-1], p[1:]], axis=1))
-        for (colour, lw, alpha, ls), segs in groups.items():
-            s3 = np.asarray(segs)
-            ax3.add_collection3d(Line3DCollection(s3, colors=colour, linewidths=lw, alpha=alpha, linestyles=ls))
-            ax2.add_collection(LineCollection(s3[:, :, :2], colors=colour, linewidths=lw, alpha=alpha, linestyles=ls))
-        ax3.text(0, 0, 0, f"  {base_name}", fontsize=8)
-        ax2.annotate(base_name, (0, 0), xytext=(4, -10), textcoords="offset points", fontsize=8)
-        ax3.set_xlim(centre[0] - half, centre[0] + half)
-        ax3.set_ylim(centre[1] - half, centre[1] + half)
-        ax3.set_zlim(centre[2] - half, centre[2] + half)
-        ax3.set_box_aspect((1, 1, 1))
-        ax3.view_init(elev=25, azim=-60)
-        ax3.set_xlabel("x [m]")
-        ax3.set_ylabel("y [m]")
-        ax3.set_zlabel("z [m]")
-        ax3.tick_params(labelsize=7)
-        ax3.set_title("perspective", fontsize=9)
-        ax2.set_xlim(centre[0] - half, centre[0] + half)
-        ax2.set_ylim(centre[1] - half, centre[1] + half)
-        ax2.set_aspect("equal")
-        ax2.set_xlabel("x [m]")
-        ax2.set_ylabel("y [m]")
-        ax2.tick_params(labelsize=7)
-        ax2.set_title(f"top view (x-y plane of '{base_name}', z towards the viewer)", fontsize=9)
-        handles = [
-            Line2D([], [], color=_AXIS_COLOURS[0], label="x"),
-            Line2D([], [], color=_AXIS_COLOURS[1], label="y"),
-            Line2D([], [], color=_AXIS_COLOURS[2], label="z axes"),
-            Line2D([], [], color=_CAMERA, label="camera (image top edge thick)"),
-            Line2D([], [], color="#222222", lw=1.6, label="target outline"),
-            Line2D([], [], color="#777777", ls=":", label="flange path (capture order)"),
-        ]
-        if not used.all():
-            handles.append(Line2D([], [], color=_GREY, label="view not used"))
-        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8, frameon=False)
-        fig.suptitle(f"Scene in the base frame '{base_name}' from the calibrated transforms (metres)", fontsize=9)
     return fig
