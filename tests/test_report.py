@@ -210,6 +210,9 @@ def test_thumbnails_and_index(sim_run):
         img = cv2.imread(str(sim_run / "thumbs" / e["thumbnail"]))
         assert img is not None and img.shape[1] == 400 and img.shape[0] == 300
         assert e["thumbnail_size"] == [400, 300]
+        full = cv2.imread(str(sim_run / "thumbs" / e["overlay"]))  # the full-size overlay
+        assert e["overlay"] == e["thumbnail"].replace(".jpg", "_full.jpg")
+        assert full is not None and [full.shape[1], full.shape[0]] == e["image_size"] == [480, 360]
     # the index holds the detections the poses were estimated with: PnP pixels agree with result.json
     corners = view_corners(result, index)
     for v in result["views"]:
@@ -233,8 +236,13 @@ def test_report_is_self_contained_and_complete(sim_run):
     for tag, attrs in doc.tags:
         assert tag not in ("link", "iframe", "object", "embed"), tag
         for key in ("src", "href", "srcset", "poster"):
-            if attrs.get(key) is not None:
-                assert attrs[key].startswith(("data:", "#")), (tag, key, attrs[key][:60])
+            if attrs.get(key) is None:
+                continue
+            if tag == "a" and key == "href" and attrs[key].startswith("thumbs/"):
+                # a link (not a resource the page loads) to a full-size overlay beside the report
+                assert re.fullmatch(r"thumbs/view_\d{3}_full\.jpg", attrs[key]) and (sim_run / attrs[key]).is_file()
+                continue
+            assert attrs[key].startswith(("data:", "#")), (tag, key, attrs[key][:60])
     assert "url(" not in page.split("</style>")[0]
     csp = [a["content"] for t, a in doc.tags if t == "meta" and a.get("http-equiv") == "Content-Security-Policy"]
     assert csp and "default-src 'none'" in csp[0]
@@ -253,6 +261,13 @@ def test_report_is_self_contained_and_complete(sim_run):
     assert f"--x {float(t[0])!r} --y {float(t[1])!r} --z {float(t[2])!r}" in page
     assert f"--qw {float(q[0])!r}" in page
     assert "x y z w" in page and "w x y z" in page and "URDF origin rpy [rad]" in page
+
+    # every thumbnail links to its full-size overlay; the legend states the residual arrows' magnification
+    index = read_thumbnail_index(sim_run)
+    links = [a["href"] for t, a in doc.tags if t == "a" and (a.get("href") or "").startswith("thumbs/")]
+    assert links == [f"thumbs/{index[v['index']]['overlay']}" for v in result["views"]]
+    m = index[0]["residual_magnification"]
+    assert m >= 1 and f"magnified {m:g}×" in page
 
     # one row per view, the failed one with its reason; thumbnails and figures inline
     views = result["views"]

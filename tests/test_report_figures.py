@@ -261,3 +261,38 @@ def test_scene_html_carries_the_geometry_and_the_hashed_script():
     assert f'data-segments="{geo.n_segments}"' in page
     np.testing.assert_allclose(data["lo"], geo.lo, atol=0.01)
     assert "http" not in page.replace("https://", "X")  # nothing fetched
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# thumbnails: magnified residual vectors
+# ----------------------------------------------------------------------------------------------------------------
+def test_residual_arrows_are_magnified_by_the_stated_factor():
+    from handeyecal.report.thumbnails import _ARROW, _draw, residual_magnification
+
+    result, dets, _ = _sim()
+    corners = view_corners(result, dets)
+    used = [i for i in range(9) if i not in EXCLUDED]
+    # the used views' residuals are the 0.3 px noise (90 % below ~0.65 px): 4 % of 640 px is ~25 px -> 20x
+    m = residual_magnification(corners, used, 640)
+    p90 = np.quantile(np.concatenate([corners[i].error_pred_px for i in used]), 0.9)
+    assert m == 20 and m * p90 <= 0.04 * 640 < 50 * p90
+    assert residual_magnification(corners, [], 640) == 1
+    # one corner, residual (1, 0) px: the arrow reaches m px to the right of the detected corner, no further
+    c = corners[1]
+    one = type(c)(c.index, c.point_ids[:1], c.uv_pred[c.point_ids[:1]] - [1.0, 0.0], None,
+                  np.full_like(c.uv_pred, np.nan), c.image_size)
+    one.uv_pred[one.point_ids[0]] = one.uv_detected[0] + [1.0, 0.0]
+    for mag in (10, 40):
+        img = np.zeros((480, 640, 3), np.uint8)
+        _draw(img, one, 1.0, mag)
+        u, v = np.round(one.uv_detected[0]).astype(int)
+        orange = np.all(np.abs(img.astype(int) - _ARROW) < 60, axis=2)
+        row = orange[v - 1:v + 2].any(axis=0)
+        cols = np.flatnonzero(row)
+        assert cols.size and abs(cols.max() - (u + mag)) <= 1
+    # a thumbnail (scale 0.5) draws the same arrow at half the length
+    img = np.zeros((240, 320, 3), np.uint8)
+    _draw(img, one, 0.5, 40)
+    orange = np.all(np.abs(img.astype(int) - _ARROW) < 60, axis=2)
+    u, v = np.round(0.5 * (one.uv_detected[0] + 0.5) - 0.5).astype(int)
+    assert abs(np.flatnonzero(orange[v - 1:v + 2].any(axis=0)).max() - (u + 20)) <= 1

@@ -15,10 +15,12 @@ The gap between the detected corners and the predicted ones is the calibration's
 pixels; a view whose robot pose is wrong shows it at once.
 
 :func:`write_thumbnails` runs at calibration time (the images may be gone when the report is rebuilt): it writes
-small JPEG thumbnails with the corners drawn in (detected: green circles; PnP pose: blue plus signs; predicted
-through the robot: red crosses) and ``thumbs/views.json`` with the detections in the final point order (after
-:func:`handeyecal.detect.resolve_flips`), from which :func:`handeyecal.report.build_report` recomputes the
-per-view figures without the images.
+small JPEG thumbnails and full-size overlays with the corners drawn in (detected: green circles; PnP pose: blue
+plus signs; predicted through the robot: red crosses; the residual from each detected corner to its prediction
+through the robot: an orange arrow, magnified by one factor for the whole run, as mrcal draws residuals, see
+:func:`residual_magnification`) and ``thumbs/views.json`` with the detections in the final point order (after
+:func:`handeyecal.detect.resolve_flips`) and the magnification, from which :func:`handeyecal.report.build_report`
+recomputes the per-view figures without the images.
 
 OpenCV is used here only to read, resize and draw on images; the geometry is :class:`handeyecal.camera.CameraModel`.
 """
@@ -50,6 +52,7 @@ __all__ = [
     "detections_from_cache",
     "predicted_T_cam_target",
     "read_thumbnail_index",
+    "residual_magnification",
     "target_from_result",
     "view_corners",
     "write_thumbnails",
@@ -65,6 +68,9 @@ _INDEX_FORMAT = "handeyecal-thumbnails/1"
 _GREEN = (40, 200, 40)
 _BLUE = (230, 120, 20)
 _RED = (30, 30, 230)
+_ARROW = (0, 140, 255)  # orange
+#: Magnifications :func:`residual_magnification` chooses from (a 1-2-5 series).
+MAGNIFICATIONS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -300,16 +306,47 @@ def _read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
     return img
 
 
-def _draw(thumb: NDArray[np.uint8], corners: ViewCorners | None, scale: float) -> None:
-    """Draw detected (green circles), PnP (blue plus) and predicted (red cross) corners, in place."""
+def residual_magnification(corners: Mapping[int, ViewCorners], used: Sequence[int], width: int) -> int:
+    """One magnification of the residual vectors for every view of a run: a 1-2-5 number (:data:`MAGNIFICATIONS`).
+
+    The largest one at which the used views' 90th-percentile residual (detected to predicted through the robot)
+    is drawn no longer than 4 % of the image width, so that a typical vector is visible and an outlier's stands
+    out; 1 when there is nothing to measure.
+
+    Parameters
+    ----------
+    corners : mapping of int to ViewCorners
+        From :func:`view_corners`.
+    used : sequence of int
+        The used views' indices.
+    width : int
+        Image width, pixels.
+    """
+    keep = set(used)
+    lengths = [c.error_pred_px for i, c in corners.items() if i in keep and c.n_points]
+    e = np.concatenate(lengths) if lengths else np.zeros(0)
+    e = e[np.isfinite(e)]
+    if not e.size or float(np.quantile(e, 0.9)) <= 0:
+        return 1
+    limit = 0.04 * width / float(np.quantile(e, 0.9))
+    return max([m for m in MAGNIFICATIONS if m <= limit] or [1])
+
+
+def _draw(img: NDArray[np.uint8], corners: ViewCorners | None, scale: float, magnification: float = 1.0) -> None:
+    """Draw the corners into ``img`` (an image scaled by ``scale`` from the original), in place.
+
+    Detected corners green circles, PnP pose blue plus signs, predicted through the robot red crosses, and the
+    residual from each detected corner to its prediction an orange arrow magnified ``magnification`` times.
+    """
     import cv2
 
     if corners is None:
         return
     shift = 4  # sub-pixel drawing: coordinates in 1/16 px
     f = float(1 << shift)
-    h, w = thumb.shape[:2]
+    h, w = img.shape[:2]
     r = max(2.0, 0.012 * w)
+    thick = max(1, round(w / 900))
 
     def fix(p: Array) -> tuple[int, int]:
         return int(round(p[0] * f)), int(round(p[1] * f))
@@ -317,24 +354,29 @@ def _draw(thumb: NDArray[np.uint8], corners: ViewCorners | None, scale: float) -
     def inside(p: Array) -> bool:
         return bool(np.isfinite(p).all() and -w < p[0] < 2 * w and -h < p[1] < 2 * h)
 
-    # thumbnail pixel centres: u_thumb + 0.5 = scale * (u + 0.5)
-    def to_thumb(uv: Array) -> Array:
+    # drawn-image pixel centres: u_img + 0.5 = scale * (u + 0.5)
+    def to_img(uv: Array) -> Array:
         return scale * (uv + 0.5) - 0.5
 
     # detected first, predicted last: the red crosses (what the calibration claims) stay on top
-    for p in to_thumb(corners.uv_detected):
-        cv2.circle(thumb, fix(p), int(round(r * f)), _GREEN, 1, cv2.LINE_AA, shift)
+    for p in to_img(corners.uv_detected):
+        cv2.circle(img, fix(p), int(round(r * f)), _GREEN, thick, cv2.LINE_AA, shift)
     if corners.uv_pnp is not None:
-        for p in to_thumb(corners.uv_pnp):
+        for p in to_img(corners.uv_pnp):
             if inside(p):
                 a = r * 0.45
-                cv2.line(thumb, fix(p - [a, 0]), fix(p + [a, 0]), _BLUE, 1, cv2.LINE_AA, shift)
-                cv2.line(thumb, fix(p - [0, a]), fix(p + [0, a]), _BLUE, 1, cv2.LINE_AA, shift)
-    for p in to_thumb(corners.uv_pred):
+                cv2.line(img, fix(p - [a, 0]), fix(p + [a, 0]), _BLUE, thick, cv2.LINE_AA, shift)
+                cv2.line(img, fix(p - [0, a]), fix(p + [0, a]), _BLUE, thick, cv2.LINE_AA, shift)
+    for p in to_img(corners.uv_pred):
         if inside(p):
             a = r * 0.8
-            cv2.line(thumb, fix(p - a), fix(p + a), _RED, 1, cv2.LINE_AA, shift)
-            cv2.line(thumb, fix(p + [a, -a]), fix(p + [-a, a]), _RED, 1, cv2.LINE_AA, shift)
+            cv2.line(img, fix(p - a), fix(p + a), _RED, thick, cv2.LINE_AA, shift)
+            cv2.line(img, fix(p + [a, -a]), fix(p + [-a, a]), _RED, thick, cv2.LINE_AA, shift)
+    det = to_img(corners.uv_detected)
+    tips = det + magnification * scale * (corners.uv_pred[corners.point_ids] - corners.uv_detected)
+    for p, q in zip(det, tips, strict=True):
+        if inside(q) and float(np.hypot(*(q - p))) >= 0.5:
+            cv2.arrowedLine(img, fix(p), fix(q), _ARROW, thick, cv2.LINE_AA, shift, tipLength=0.25)
 
 
 def write_thumbnails(
@@ -346,7 +388,9 @@ def write_thumbnails(
     width: int = 400,
     quality: int = 90,
 ) -> dict[int, str]:
-    """Write a small JPEG per view with its corners drawn in, and ``thumbs/views.json``; call at calibration time.
+    """Write a small JPEG per view and a full-size overlay with its corners drawn in, and ``thumbs/views.json``.
+
+    Call at calibration time (the images may be gone when the report is rebuilt).
 
     Parameters
     ----------
@@ -368,7 +412,8 @@ def write_thumbnails(
     -------
     dict of int to str
         View index -> thumbnail path relative to ``out_dir`` (``"thumbs/view_000.jpg"``), for the views whose image
-        could be read. Empty (and nothing written) when the run had no images (``target_poses`` configs).
+        could be read; the full-size overlay is beside it (``"thumbs/view_000_full.jpg"``, ``overlay`` in the
+        index). Empty (and nothing written) when the run had no images (``target_poses`` configs).
 
     Raises
     ------
@@ -378,7 +423,9 @@ def write_thumbnails(
     Notes
     -----
     Colours: detected corners green circles; the same points projected with the view's PnP pose blue plus signs;
-    every target point projected with the pose predicted through the robot and the calibration red crosses.
+    every target point projected with the pose predicted through the robot and the calibration red crosses; from
+    each detected corner an orange arrow to its prediction through the robot, magnified by
+    :func:`residual_magnification` (one factor for the run, in the index as ``residual_magnification``).
     """
     import cv2
 
@@ -395,6 +442,9 @@ def write_thumbnails(
     if not (isinstance(width, int) and 16 <= width <= 4096):
         raise InvalidInputError(f"width: expected an integer number of pixels in [16, 4096], got {width!r}")
     corners = view_corners(result, list(detections))
+    camera = camera_from_result(result)
+    image_width = int(camera.width) if camera is not None and camera.width else 640
+    magnification = residual_magnification(corners, [int(v["index"]) for v in views if v.get("used")], image_width)
     folder = Path(out_dir) / THUMBS_DIR
     folder.mkdir(parents=True, exist_ok=True)
     written: dict[int, str] = {}
@@ -410,6 +460,8 @@ def write_thumbnails(
             "uv": np.round(uv, 4).tolist(),
             "image_size": list(size),
             "thumbnail": None,
+            "overlay": None,
+            "residual_magnification": magnification,
         }
         try:
             img = _read_image(path)
@@ -422,16 +474,18 @@ def write_thumbnails(
         tw, th = max(1, round(w * scale)), max(1, round(h * scale))
         scale = tw / w
         thumb = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA) if scale < 1.0 else img.copy()
-        _draw(thumb, corners.get(i), scale)
+        _draw(thumb, corners.get(i), scale, magnification)
+        _draw(img, corners.get(i), 1.0, magnification)
         params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
         if hasattr(cv2, "IMWRITE_JPEG_SAMPLING_FACTOR"):  # full-resolution colour, or thin red lines smear
             params += [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444]
-        ok_enc, buf = cv2.imencode(".jpg", thumb, params)
-        if not ok_enc:  # pragma: no cover - OpenCV always encodes an 8-bit BGR image
-            raise RuntimeError(f"view {i}: JPEG encoding failed")
-        name = f"view_{i:03d}.jpg"
-        atomic_write_bytes(folder / name, buf.tobytes())
-        entry.update(thumbnail=name, thumbnail_size=[tw, th], image_size=[w, h])
+        name, full = f"view_{i:03d}.jpg", f"view_{i:03d}_full.jpg"
+        for file_name, pixels in ((name, thumb), (full, img)):
+            ok_enc, buf = cv2.imencode(".jpg", pixels, params)
+            if not ok_enc:  # pragma: no cover - OpenCV always encodes an 8-bit BGR image
+                raise RuntimeError(f"view {i}: JPEG encoding failed")
+            atomic_write_bytes(folder / file_name, buf.tobytes())
+        entry.update(thumbnail=name, thumbnail_size=[tw, th], image_size=[w, h], overlay=full)
         written[i] = f"{THUMBS_DIR}/{name}"
         entries.append(entry)
     index = {
@@ -441,7 +495,9 @@ def write_thumbnails(
             "green circles": "detected corners",
             "blue plus": "projected with the view's PnP pose T_cam_target",
             "red crosses": "projected with the pose predicted through the robot and the calibration",
+            "orange arrows": f"detected corner to its prediction through the robot, magnified {magnification}x",
         },
+        "residual_magnification": magnification,
         "views": entries,
     }
     atomic_write_text(folder / THUMBS_INDEX, json.dumps(index) + "\n")
