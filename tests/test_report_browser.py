@@ -128,7 +128,7 @@ def test_images_decode_layout_and_screenshot(report, tmp_path):
     result = json.loads((report.parent / "result.json").read_text())
     n_views = len(result["views"])
     assert probe["broken"] == [], probe["broken"]
-    assert probe["images"] == n_views + 5  # a thumbnail per view and five SVG figures (the scene is a canvas)
+    assert probe["images"] == n_views + 6  # a thumbnail per view and six SVG figures (the scene is a canvas)
     assert probe["rows"] == n_views
     order = probe["order"]
     assert all(t >= 0 for t in order) and order == sorted(order), order  # result, verdict, views, figures, details

@@ -296,3 +296,44 @@ def test_residual_arrows_are_magnified_by_the_stated_factor():
     orange = np.all(np.abs(img.astype(int) - _ARROW) < 60, axis=2)
     u, v = np.round(0.5 * (one.uv_detected[0] + 0.5) - 0.5).astype(int)
     assert abs(np.flatnonzero(orange[v - 1:v + 2].any(axis=0)).max() - (u + 20)) <= 1
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# consistency of the fixed transform, over the used views
+# ----------------------------------------------------------------------------------------------------------------
+def test_consistency_figure_is_over_the_used_views():
+    from handeyecal.diagnose.validation import transform_consistency
+    from handeyecal.se3 import transform_from_rotvec
+
+    result, _, _ = _sim()
+    # the excluded views' target poses are 2 deg / 30 mm off: over all views they would move the mean and the RMS
+    for i in EXCLUDED:
+        T = np.asarray(result["views"][i]["T_cam_target"])
+        result["views"][i]["T_cam_target"] = (transform_from_rotvec(np.radians([2.0, 0, 0]), [0.03, 0, 0]) @ T).tolist()
+    used = [v for v in result["views"] if v["used"]]
+    X = np.asarray(result["hand_eye"]["matrix"])
+    ref = transform_consistency(np.stack([v["T_base_ee"] for v in used]), np.stack([v["T_cam_target"] for v in used]),
+                                "eye_in_hand", X)
+    name, rows = F.consistency_deviations(result)
+    assert name == "T_base_target" and [r[0] for r in rows] == list(range(9))
+    rot_used = [r[1] for r in rows if r[3]]
+    np.testing.assert_allclose(rot_used, ref.rotation_deviation_deg, atol=1e-9)
+    np.testing.assert_allclose([r[2] for r in rows if r[3]], ref.translation_deviation_mm, atol=1e-9)
+    assert max(rot_used) < 1e-6  # noise-free used views: one T_base_target
+    assert all(r[2] > 25 for r in rows if not r[3])  # the excluded views stand out against the used mean
+    fig = F.consistency_figure(result)
+    for ax, k in ((fig.axes[0], 1), (fig.axes[1], 2)):
+        gids = {a.get_gid(): a for a in ax.get_children() if a.get_gid()}
+        assert sorted(int(g.rsplit("-", 1)[1]) for g in gids if g.startswith("consistency-excluded-")) == list(EXCLUDED)
+        rms = np.sqrt(np.mean(np.square([r[k] for r in rows if r[3]])))
+        assert gids["rms-used"].get_ydata()[0] == pytest.approx(rms, abs=1e-12)
+    assert "T_base_target" in F.svg_text(fig)
+
+
+def test_reprojection_figure_says_it_is_over_all_views_and_bands_the_excluded():
+    result, dets, _ = _sim()
+    corners = view_corners(result, dets)
+    fig = F.reprojection_figure(result, corners)
+    gids = {a.get_gid() for a in fig.axes[0].get_children() if a.get_gid()}
+    assert sorted(int(g.rsplit("-", 1)[1]) for g in gids if g.startswith("band-excluded-")) == list(EXCLUDED)
+    assert "over all 9 views" in F.svg_text(fig)

@@ -3,6 +3,8 @@
 - :func:`residuals_figure`: per-view residuals of the calibration, rotation in **degrees** and translation in
   **millimetres** (the discrepancy between the camera pose through the robot and through the target, as in
   ``result.json`` ``views[i].residual_rotation_deg`` / ``residual_translation_mm``);
+- :func:`consistency_figure`: each view's fixed transform (``T_base_target`` / ``T_ee_target``) against the used
+  views' mean, degrees and millimetres;
 - :func:`reprojection_figure`: per-view RMS distance, in pixels, of the detected corners from those of the
   view's PnP pose and from those predicted through the robot and the calibration;
 - :func:`corner_residuals_figure`: every detected corner's residual (detected minus predicted through the robot),
@@ -34,11 +36,14 @@ from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 from numpy.typing import NDArray
 
+from ..se3 import invert, rotation_distance
 from .thumbnails import ViewCorners
 
 Array = NDArray[np.float64]
 
 __all__ = [
+    "consistency_deviations",
+    "consistency_figure",
     "corner_residual_vectors",
     "corner_residuals_figure",
     "coverage_figure",
@@ -49,7 +54,6 @@ __all__ = [
     "rotation_axes_figure",
     "svg_data_uri",
     "svg_text",
-    "used_rms",
     "verdict_limits",
 ]
 
@@ -112,12 +116,40 @@ def verdict_limits(result: Mapping[str, Any]) -> dict[str, float]:
     return out
 
 
-def used_rms(result: Mapping[str, Any], key: str) -> tuple[float | None, int]:
-    """RMS of ``views[i][key]`` over the used views (``used`` true, value not None) and their number."""
-    vals = [float(v[key]) for v in result.get("views", []) if v.get("used") and v.get(key) is not None]
-    if not vals:
-        return None, 0
-    return float(np.sqrt(np.mean(np.square(vals)))), len(vals)
+def _view_bars(ax: Any, rows: list[tuple[int, float, bool]], flagged: Collection[int], top: float, name: str) -> None:
+    """Bars (view, value, used) clipped at ``top``: used blue (orange when flagged), excluded grey and hatched.
+
+    A cut bar gets its value written above the axis. Gids ``<name>-used-<i>``, ``<name>-excluded-<i>``,
+    ``clipped-<i>``.
+    """
+    for i, y, u in rows:
+        colour = (_ORANGE if i in flagged else _BLUE) if u else _EXCLUDED
+        bars = ax.bar([i], [min(y, top)], color=colour, width=0.7, zorder=2, hatch=None if u else "///",
+                      edgecolor="white" if u else "#6f6f6f", linewidth=0.5)
+        bars.patches[0].set_gid(f"{name}-{'used' if u else 'excluded'}-{i}")
+        if y > top:
+            t = ax.annotate(f"↑ {y:.3g}", (i, top), xytext=(0, 1), textcoords="offset points", ha="center",
+                            va="bottom", fontsize=7, color="#444444", annotation_clip=False)
+            t.set_gid(f"clipped-{i}")
+
+
+def _rms_line(ax: Any, used_values: list[float], unit: str, top: float) -> None:
+    """The dashed RMS line over the used views' values (gid ``rms-used``), labelled with their number."""
+    if not used_values:
+        return
+    rms = float(np.sqrt(np.mean(np.square(used_values))))
+    ax.axhline(rms, color="#333333", ls="--", lw=1, zorder=3).set_gid("rms-used")
+    ax.annotate(f"RMS over the {len(used_values)} used views: {rms:.3g} {unit}", (1.0, min(rms, top)),
+                xycoords=("axes fraction", "data"), xytext=(-2, 2), textcoords="offset points", ha="right",
+                va="bottom", fontsize=7, color="#333333")
+
+
+def _view_axis(ax: Any, views: list[Mapping[str, Any]]) -> None:
+    idx = [int(v["index"]) for v in views]
+    ax.set_xlabel("view")
+    if len(idx) <= 40:
+        ax.set_xticks(idx)
+    ax.set_xlim(min(idx) - 0.7, max(idx) + 0.7)
 
 
 def residuals_figure(
@@ -171,22 +203,8 @@ def residuals_figure(
                    if e.get(loo_key) is not None and math.isfinite(e[loo_key])]
             used_vals = [y for _, y, u in rows if u] + [y for i, y in loo if any(r[0] == i and r[2] for r in rows)]
             top = 1.15 * max([usable, *used_vals])
-            for i, y, u in rows:
-                colour = (_ORANGE if i in flagged else _BLUE) if u else _EXCLUDED
-                bars = ax.bar([i], [min(y, top)], color=colour, width=0.7, zorder=2,
-                              hatch=None if u else "///", edgecolor="white" if u else "#6f6f6f", linewidth=0.5)
-                bars.patches[0].set_gid(f"residual-{'used' if u else 'excluded'}-{i}")
-                if y > top:
-                    t = ax.annotate(f"↑ {y:.3g}", (i, top), xytext=(0, 1), textcoords="offset points", ha="center",
-                                    va="bottom", fontsize=7, color="#444444", annotation_clip=False)
-                    t.set_gid(f"clipped-{i}")
-            rms, n = used_rms(result, key)
-            if rms is not None:
-                line = ax.axhline(rms, color="#333333", ls="--", lw=1, zorder=3)
-                line.set_gid("rms-used")
-                ax.annotate(f"RMS over the {n} used views: {rms:.3g} {unit}", (1.0, min(rms, top)),
-                            xycoords=("axes fraction", "data"), xytext=(-2, 2), textcoords="offset points",
-                            ha="right", va="bottom", fontsize=7, color="#333333")
+            _view_bars(ax, rows, flagged, top, "residual")
+            _rms_line(ax, [y for _, y, u in rows if u], unit, top)
             ax.axhline(good, color=_GOOD, ls=":", lw=1.3, zorder=3).set_gid("limit-good")
             ax.axhline(usable, color=_RED, ls=":", lw=1.3, zorder=3).set_gid("limit-usable")
             if loo:
@@ -195,10 +213,7 @@ def residuals_figure(
             ax.set_ylabel(f"{quantity} [{unit}]")
             ax.set_ylim(0, top)
         idx = [int(v["index"]) for v in views]
-        axes[1].set_xlabel("view")
-        if len(idx) <= 40:
-            axes[1].set_xticks(idx)
-        axes[1].set_xlim(min(idx) - 0.7, max(idx) + 0.7)
+        _view_axis(axes[1], views)
         handles = [Patch(color=_BLUE, label="used view")]
         if any(i in flagged for i in idx):
             handles.append(Patch(color=_ORANGE, label="used view named by a finding"))
@@ -218,6 +233,87 @@ def residuals_figure(
             "↑ gives the value of a cut bar)",
             fontsize=9, x=0.01, ha="left",
         )
+    return fig
+
+
+def consistency_deviations(result: Mapping[str, Any]) -> tuple[str, list[tuple[int, float, float, bool]]] | None:
+    """Deviation of every view's fixed transform Y_i from the used views' mean, rotation [deg] and translation [mm].
+
+    ``Y_i = A_i @ X @ inv(B_i)`` (``T_base_target`` eye-in-hand, ``T_ee_target`` eye-to-hand; the evaluation of
+    :func:`handeyecal.diagnose.transform_consistency`), with the mean taken over the used views only, so that an
+    excluded view neither moves the mean nor enters the spread.
+
+    Returns
+    -------
+    tuple or None
+        ``(name of Y, [(view, rotation_deg, translation_mm, used), ...])`` for the views with a target pose; None
+        with fewer than two used views that have one.
+    """
+    from ..diagnose.validation import transform_consistency
+    from ..problem import absolute_form
+
+    views = [v for v in result.get("views", []) if v.get("T_cam_target") is not None]
+    used = [v for v in views if v.get("used")]
+    if len(used) < 2:
+        return None
+    setup = str(result.get("setup"))
+    X = np.asarray(result["hand_eye"]["matrix"], dtype=float)
+
+    def stack(vs: list[Mapping[str, Any]], key: str) -> Array:
+        return np.stack([np.asarray(v[key], dtype=float) for v in vs])
+
+    cons = transform_consistency(stack(used, "T_base_ee"), stack(used, "T_cam_target"), setup, X)
+    A, B = absolute_form(setup, stack(views, "T_base_ee"), stack(views, "T_cam_target"))
+    Yi = A @ X @ invert(B)
+    rot = np.degrees(rotation_distance(cons.Y_mean, Yi))
+    tra = 1e3 * np.linalg.norm(Yi[:, :3, 3] - cons.Y_mean[:3, 3], axis=1)
+    rows = [(int(v["index"]), float(r), float(t), bool(v.get("used")))
+            for v, r, t in zip(views, rot, tra, strict=True)]
+    return cons.name, rows
+
+
+def consistency_figure(result: Mapping[str, Any]) -> Figure | None:
+    """Consistency of the fixed transform over the views: each view's deviation from the used views' mean.
+
+    Bars as in :func:`residuals_figure` (excluded views grey and hatched, the axis clipped above the used views'
+    largest value), rotation [deg] and translation [mm], with the RMS over the used views (the spread of Y the
+    verdict reports, over the used views only). See :func:`consistency_deviations`.
+
+    Returns
+    -------
+    Figure or None
+        None with fewer than two used views that have a target pose.
+
+    Notes
+    -----
+    Gids: ``consistency-used-<i>``, ``consistency-excluded-<i>``, ``rms-used``, ``clipped-<i>``.
+    """
+    dev = consistency_deviations(result)
+    if dev is None:
+        return None
+    name, rows = dev
+    views = list(result.get("views", []))
+    with rc_context(_RC):
+        fig = _new_figure(10.5, 3.9)
+        axes = fig.subplots(2, 1, sharex=True)
+        for ax, k, unit, quantity in ((axes[0], 1, "deg", "rotation"), (axes[1], 2, "mm", "translation")):
+            vals = [(r[0], r[k], r[3]) for r in rows]
+            used_vals = [y for _, y, u in vals if u]
+            top = 1.15 * max(used_vals) or 1.0
+            _view_bars(ax, vals, (), top, "consistency")
+            _rms_line(ax, used_vals, unit, top)
+            ax.set_ylabel(f"{quantity} [{unit}]")
+            ax.set_ylim(0, top)
+        _view_axis(axes[1], views)
+        handles = [Patch(color=_BLUE, label="used view")]
+        if not all(r[3] for r in rows):
+            handles.append(Patch(facecolor=_EXCLUDED, hatch="///", edgecolor="#6f6f6f",
+                                 label="excluded view (not in the mean or the RMS)"))
+        handles.append(Line2D([], [], color="#333333", ls="--", lw=1, label="RMS over the used views only"))
+        fig.legend(handles=handles, loc="outside lower center", fontsize=7.5, frameon=False, ncols=3)
+        fig.suptitle(f"Consistency of {name}: each view's {name} (through robot, calibration and target pose) vs. "
+                     "the used views' mean (axis clipped: ↑ gives the value of a cut bar)",
+                     fontsize=9, x=0.01, ha="left")
     return fig
 
 
@@ -274,14 +370,15 @@ def reprojection_figure(
         else:
             ax.set_ylim(bottom=0)
             ax.set_ylabel("RMS [px]")
-        ax.set_xlabel("view")
-        views = [int(v["index"]) for v in result.get("views", [])]
-        if len(views) <= 40:
-            ax.set_xticks(views)
-        ax.set_xlim(min(views) - 0.7, max(views) + 0.7)
-        fig.legend(loc="outside lower center", fontsize=8, frameon=False, ncols=3)
-        fig.suptitle("Corner reprojection: detected corners vs. projected target points", fontsize=9, x=0.01,
-                     ha="left")
+        all_views = list(result.get("views", []))
+        excluded = [int(v["index"]) for v in all_views if not v.get("used")]
+        for k, i in enumerate(excluded):  # a grey band behind each excluded view
+            ax.axvspan(i - 0.45, i + 0.45, color=_EXCLUDED, alpha=0.35, lw=0, zorder=0,
+                       label="excluded view" if k == 0 else None).set_gid(f"band-excluded-{i}")
+        _view_axis(ax, all_views)
+        fig.legend(loc="outside lower center", fontsize=8, frameon=False, ncols=4)
+        fig.suptitle(f"Corner reprojection over all {len(all_views)} views: detected corners vs. projected target "
+                     "points", fontsize=9, x=0.01, ha="left")
     return fig
 
 

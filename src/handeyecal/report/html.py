@@ -603,6 +603,7 @@ def _views_section(
 def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorners],
                      findings: list[dict[str, Any]]) -> str:
     from .figures import (
+        consistency_figure,
         corner_residuals_figure,
         coverage_figure,
         reprojection_figure,
@@ -617,6 +618,8 @@ def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorner
     figs = [
         ("fig-residuals", "Residuals per view (rotation in degrees, translation in millimetres); excluded views "
          "grey, the RMS line over the used views only", residuals_figure(result, flagged, loo)),
+        ("fig-consistency", "Consistency of the fixed transform: each view against the used views' mean "
+         "(degrees, millimetres); the RMS over the used views only", consistency_figure(result)),
         ("fig-reprojection", "Corner reprojection error per view (pixels), all views",
          reprojection_figure(result, corners, loo)),
         ("fig-corner-residuals", "Per-corner reprojection residuals (pixels) against the refinement's pixel sigma",
