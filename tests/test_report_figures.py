@@ -102,10 +102,18 @@ def test_residuals_figure_greys_the_excluded_views_and_draws_used_rms_and_limits
         assert top < min(v[key] for v in result["views"] if not v["used"])
         assert top >= usable and top >= max(vals)
         for i in EXCLUDED:
-            assert gids[f"residual-excluded-{i}"].get_height() == pytest.approx(top)
+            bar = gids[f"residual-excluded-{i}"]
+            assert bar.get_y() + bar.get_height() == pytest.approx(top)
             assert f"{result['views'][i][key]:.3g}" in gids[f"clipped-{i}"].get_text()
+    # used translations (<= 1.2 mm) far below the 5 mm usable limit: a log axis; rotations (0.13 deg) near 0.5: linear
+    assert tra_ax.get_yscale() == "log" and rot_ax.get_yscale() == "linear"
+    assert tra_ax.get_ylim()[0] <= min(v["residual_translation_mm"] for v in result["views"])
     svg = F.svg_text(fig)
-    assert "RMS over the 7 used views" in svg and "rotation [deg]" in svg and "translation [mm]" in svg
+    assert "RMS over the 7 used views" in svg and "rotation [deg]" in svg and "translation [mm] (log)" in svg
+    # a view without a pose (failed detection) is marked, not silently missing
+    result["views"][2].update(residual_rotation_deg=None, residual_translation_mm=None)
+    gids = {a.get_gid() for a in F.residuals_figure(result).axes[0].get_children() if a.get_gid()}
+    assert "residual-missing-2" in gids and "residual-excluded-2" not in gids
 
 
 def test_residuals_figure_reads_the_limits_result_json_carries():
@@ -133,11 +141,15 @@ def test_corner_residuals_figure_is_the_detected_corners_against_the_fitted_sigm
     np.testing.assert_allclose(used_pts, expected)
     assert np.std(used_pts) == pytest.approx(SIGMA_PX, rel=0.1)
     assert np.abs(np.mean(excl_pts[-dets[5]["point_ids"].size:], axis=0) - 8.0).max() < 0.2  # view 5's 8 px shift
-    # histogram of the used views' components (du and dv), and the normal density of the fitted sigma
+    # histogram of the used views' PnP residual components (du and dv), and the normal density of the fitted sigma
     bars = g["hist-used"]
     widths = np.array([b.get_width() for b in bars])
     heights = np.array([b.get_height() for b in bars])
     assert np.sum(widths * heights) == pytest.approx(1.0)  # a density over all 2 n_used components
+    pnp = np.concatenate([dets[i]["uv"] - corners[i].uv_pnp for i in range(9) if i not in EXCLUDED]).ravel()
+    edges = np.r_[[b.get_x() for b in bars], bars[-1].get_x() + widths[-1]]
+    expected_h, _ = np.histogram(np.clip(pnp, edges[0], edges[-1]), bins=edges, density=True)
+    np.testing.assert_allclose(heights, expected_h)
     curve = g["sigma-density"][0]
     x, y = curve.get_xdata(), curve.get_ydata()
     np.testing.assert_allclose(y, np.exp(-0.5 * (x / SIGMA_PX) ** 2) / (SIGMA_PX * np.sqrt(2 * np.pi)))

@@ -76,10 +76,14 @@ _RC = {
 
 
 def svg_text(fig: Figure) -> str:
-    """The figure as an SVG document (deterministic: fixed ids, no date)."""
+    """The figure as an SVG document (deterministic: fixed ids, no date).
+
+    No ``bbox_inches="tight"``: the constrained layout already fits every figure to its edges, and the tight box
+    would cost one more draw of the figure.
+    """
     buf = io.BytesIO()
     with rc_context(_RC):
-        fig.savefig(buf, format="svg", metadata={"Date": None}, bbox_inches="tight")
+        fig.savefig(buf, format="svg", metadata={"Date": None})
     return buf.getvalue().decode("utf-8")
 
 
@@ -116,7 +120,9 @@ def verdict_limits(result: Mapping[str, Any]) -> dict[str, float]:
     return out
 
 
-def _view_bars(ax: Any, rows: list[tuple[int, float, bool]], flagged: Collection[int], top: float, name: str) -> None:
+def _view_bars(
+    ax: Any, rows: list[tuple[int, float, bool]], flagged: Collection[int], top: float, name: str, bottom: float = 0.0
+) -> None:
     """Bars (view, value, used) clipped at ``top``: used blue (orange when flagged), excluded grey and hatched.
 
     A cut bar gets its value written above the axis. Gids ``<name>-used-<i>``, ``<name>-excluded-<i>``,
@@ -124,7 +130,8 @@ def _view_bars(ax: Any, rows: list[tuple[int, float, bool]], flagged: Collection
     """
     for i, y, u in rows:
         colour = (_ORANGE if i in flagged else _BLUE) if u else _EXCLUDED
-        bars = ax.bar([i], [min(y, top)], color=colour, width=0.7, zorder=2, hatch=None if u else "///",
+        height = max(min(y, top) - bottom, 0.0)  # from the axis bottom (> 0 on a log axis)
+        bars = ax.bar([i], [height], bottom=bottom, color=colour, width=0.7, zorder=2, hatch=None if u else "///",
                       edgecolor="white" if u else "#6f6f6f", linewidth=0.5)
         bars.patches[0].set_gid(f"{name}-{'used' if u else 'excluded'}-{i}")
         if y > top:
@@ -203,22 +210,38 @@ def residuals_figure(
                    if e.get(loo_key) is not None and math.isfinite(e[loo_key])]
             used_vals = [y for _, y, u in rows if u] + [y for i, y in loo if any(r[0] == i and r[2] for r in rows)]
             top = 1.15 * max([usable, *used_vals])
-            _view_bars(ax, rows, flagged, top, "residual")
+            # a good result's bars are far below the limits: a log axis shows both
+            positive = [y for y in used_vals if y > 0]
+            log = bool(positive) and max(positive) < usable / 4
+            bottom = 10.0 ** math.floor(math.log10(min([*positive, good]) / 1.5)) if log else 0.0
+            if log:
+                ax.set_yscale("log")
+                ax.yaxis.set_major_formatter(FuncFormatter(lambda y, _: f"{y:g}"))
+                ax.yaxis.set_minor_formatter(NullFormatter())
+            _view_bars(ax, rows, flagged, top, "residual", bottom)
             _rms_line(ax, [y for _, y, u in rows if u], unit, top)
             ax.axhline(good, color=_GOOD, ls=":", lw=1.3, zorder=3).set_gid("limit-good")
             ax.axhline(usable, color=_RED, ls=":", lw=1.3, zorder=3).set_gid("limit-usable")
             if loo:
-                ax.plot([i for i, _ in loo], [min(y, top) for _, y in loo], "D", color="#111111", ms=4.5,
-                        zorder=4, clip_on=False)
-            ax.set_ylabel(f"{quantity} [{unit}]")
-            ax.set_ylim(0, top)
+                ax.plot([i for i, _ in loo], [min(max(y, bottom), top) for _, y in loo], "D", color="#111111",
+                        ms=4.5, zorder=4, clip_on=False)
+            for v in views:
+                if v.get(key) is None:  # no residual: the view has no pose (its detection failed)
+                    (mark,) = ax.plot([int(v["index"])], [0.0], "x", color=_GREY, ms=7, mew=1.5, zorder=3,
+                                      clip_on=False, transform=ax.get_xaxis_transform())
+                    mark.set_gid(f"residual-missing-{int(v['index'])}")
+            ax.set_ylabel(f"{quantity} [{unit}]" + (" (log)" if log else ""))
+            ax.set_ylim(bottom if log else 0.0, top)
         idx = [int(v["index"]) for v in views]
         _view_axis(axes[1], views)
         handles = [Patch(color=_BLUE, label="used view")]
         if any(i in flagged for i in idx):
             handles.append(Patch(color=_ORANGE, label="used view named by a finding"))
-        if not all(v.get("used") for v in views):
+        if any(not v.get("used") and v.get("residual_rotation_deg") is not None for v in views):
             handles.append(Patch(facecolor=_EXCLUDED, hatch="///", edgecolor="#6f6f6f", label="excluded view"))
+        if any(v.get("residual_rotation_deg") is None for v in views):
+            handles.append(Line2D([], [], color=_GREY, ls="", marker="x", mew=1.5,
+                                  label="excluded view without a pose (no residual)"))
         handles.append(Line2D([], [], color="#333333", ls="--", lw=1, label="RMS over the used views only"))
         handles.append(Line2D([], [], color=_GOOD, ls=":", lw=1.3,
                               label=f"good limit ({limits['good_deg']:g} deg, {limits['good_mm']:g} mm)"))
@@ -229,8 +252,8 @@ def residuals_figure(
                                   label="held-out error (leave-one-out; translation at the target centre)"))
         fig.legend(handles=handles, loc="outside lower center", fontsize=7.5, frameon=False, ncols=4)
         fig.suptitle(
-            "Per-view residuals, camera pose through the robot vs. through the target (axis clipped: "
-            "↑ gives the value of a cut bar)",
+            "Per-view residuals, camera pose through the robot vs. through the target (axis clipped: ↑ gives the "
+            "value of a cut bar)",
             fontsize=9, x=0.01, ha="left",
         )
     return fig
@@ -311,8 +334,7 @@ def consistency_figure(result: Mapping[str, Any]) -> Figure | None:
                                  label="excluded view (not in the mean or the RMS)"))
         handles.append(Line2D([], [], color="#333333", ls="--", lw=1, label="RMS over the used views only"))
         fig.legend(handles=handles, loc="outside lower center", fontsize=7.5, frameon=False, ncols=3)
-        fig.suptitle(f"Consistency of {name}: each view's {name} (through robot, calibration and target pose) vs. "
-                     "the used views' mean (axis clipped: ↑ gives the value of a cut bar)",
+        fig.suptitle(f"Consistency of {name}: each view's {name} vs. the used views' mean (↑: value of a cut bar)",
                      fontsize=9, x=0.01, ha="left")
     return fig
 
@@ -424,8 +446,9 @@ def corner_residuals_figure(result: Mapping[str, Any], corners: Mapping[int, Vie
     Left: the used views' residuals (blue) and the excluded views' (grey, said so), with the circles at 1 and 3
     times the refinement's pixel sigma (:func:`refinement_sigma_px`); the axis is clipped at the larger of
     4 sigma and the used residuals' 99.5 % quantile, and the number of points beyond it is written. Right: the
-    histogram of the used views' residual components (du and dv pooled), and of the residuals of each view's own
-    PnP pose (outline), against the normal density with the fitted sigma.
+    histogram of the residual components (du and dv pooled) of the used views' own PnP poses, the residuals the
+    pixel sigma describes (the robot's error is not in them; through the robot when the views have no PnP pose),
+    against the normal density with the fitted sigma.
 
     Parameters
     ----------
@@ -479,24 +502,26 @@ def corner_residuals_figure(result: Mapping[str, Any], corners: Mapping[int, Vie
         ax.set_title(title, fontsize=8)
         ax.legend(fontsize=7, loc="upper right", markerscale=2.5, frameon=False)
 
-        comp = d_used.ravel()
-        hist_lim = lim
+        # the histogram: the residuals the pixel sigma describes, those of each view's own pose (the robot's error
+        # is not in them); without PnP poses, those through the robot
+        own = d_pnp.size > 0
+        comp = (d_pnp if own else d_used).ravel()
+        hist_lim = max(4.5 * (sigma or 0.0), float(np.quantile(np.abs(comp), 0.995))) * 1.1 or 1.0
         bins = np.linspace(-hist_lim, hist_lim, 41)
-        _, _, patches = axh.hist(np.clip(comp, -hist_lim, hist_lim), bins=bins, density=True, color=_BLUE, alpha=0.75,
-                                 label="used views: through robot + calibration (du, dv)")
+        what = "each used view's own PnP pose" if own else "used views, through robot + calibration"
+        _, _, patches = axh.hist(np.clip(comp, -hist_lim, hist_lim), bins=bins, density=True, color=_BLUE,
+                                 alpha=0.75, label=f"residual components du, dv: {what}")
         for p in patches:
             p.set_gid("hist-used")
-        if d_pnp.size:
-            axh.hist(np.clip(d_pnp.ravel(), -hist_lim, hist_lim), bins=bins, density=True, histtype="step",
-                     color="#111111", lw=1.0, label="used views: each view's own PnP pose")
         if sigma is not None:
             x = np.linspace(-hist_lim, hist_lim, 201)
             (curve,) = axh.plot(x, np.exp(-0.5 * (x / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi)), color=_RED,
                                 lw=1.4, label=f"normal, fitted σ = {sigma:.3g} px (refinement)")
             curve.set_gid("sigma-density")
         rms = float(np.sqrt(np.mean(comp**2)))
-        axh.set_title(f"residual components of the used views (RMS per component {rms:.3g} px; "
-                      "outer bins hold the clipped tails)", fontsize=8)
+        rms_pred = float(np.sqrt(np.mean(d_used**2)))
+        axh.set_title(f"RMS per component {rms:.3g} px (through the robot: {rms_pred:.3g} px); outer bins hold the "
+                      "clipped tails", fontsize=8)
         axh.set_xlabel("residual component [px]")
         axh.set_ylabel("density [1/px]")
         axh.set_xlim(-hist_lim, hist_lim)
