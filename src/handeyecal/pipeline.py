@@ -492,7 +492,8 @@ def _diagnose(
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
-        target_center_m=center, view_names=[images[i] for i in idx], square_m=square, fold_fit=fold_fit,
+        target_center_m=center, view_names=_view_names([images[i] for i in idx]), square_m=square,
+        fold_fit=fold_fit,
         measured_scale=(scale["scale"], scale["scale_sigma"]) if scale.get("estimated") else None,
         joints=joints if "kinematics" in result.refinement else None,
         model_uncertainty=result.uncertainty,
@@ -502,6 +503,18 @@ def _diagnose(
         excluded_views=excluded,
     )
     return _remap_views(d.to_dict(), idx), d.uncertainty
+
+
+def _view_names(images: list[str]) -> list[str]:
+    """Names of the views for the findings' messages: the images as shown (relative to the config's folder), or,
+    where they lie outside it, relative to the folder they share (the file name is never lost)."""
+    if not any(os.path.isabs(i) for i in images):
+        return images
+    try:
+        common = os.path.commonpath([os.path.dirname(i) for i in images])
+    except ValueError:  # mixed drives or relative and absolute paths
+        return images
+    return [os.path.relpath(i, common) if common else i for i in images]
 
 
 def _reprojection_fold_fit(
@@ -699,10 +712,8 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
         "frames": frames,
         "n_views": len(run.views),
         "n_used": run.n_used,
-        "residuals": {
-            "rms_rotation_deg": float(np.sqrt(np.mean(res.residual_rotation_deg**2))),
-            "rms_translation_mm": float(np.sqrt(np.mean(res.residual_translation_mm**2))),
-        },
+        "residuals": _rms_residuals([v for v in run.views if v.used]),
+        "residuals_all_views": _rms_residuals(run.views),
         "candidates": d["candidates"],
         "uncertainty": _uncertainty_dict(run),
         "refinement": d["refinement"],
@@ -727,6 +738,17 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
             "config": str(run.config.config_path) if run.config.config_path is not None else None,
             "inputs_sha256": inputs_digest(run.config),
         },
+    }
+
+
+def _rms_residuals(views: Sequence[ViewRecord]) -> dict[str, float | int | None]:
+    """RMS of the views' residuals (rotation deg, translation mm) over those that have one, and their count."""
+    r = np.array([v.residual_rotation_deg for v in views if v.residual_rotation_deg is not None], dtype=float)
+    t = np.array([v.residual_translation_mm for v in views if v.residual_translation_mm is not None], dtype=float)
+    return {
+        "rms_rotation_deg": float(np.sqrt(np.mean(r**2))) if r.size else None,
+        "rms_translation_mm": float(np.sqrt(np.mean(t**2))) if t.size else None,
+        "n_views": int(r.size),
     }
 
 
