@@ -118,8 +118,13 @@ def test_residuals_figure_greys_the_excluded_views_and_draws_used_rms_and_limits
 
 def test_residuals_figure_reads_the_limits_result_json_carries():
     result, _, _ = _sim()
-    result["verdict"] = {"level": "good", "limits": {"good_mm": 1.0, "good_deg": 0.1, "usable_mm": 3.0,
-                                                     "usable_deg": 0.3}}
+    # the text handeyecal.diagnose.verdict writes into verdict.details[i].limit, with other thresholds
+    from handeyecal.diagnose.validation import verdict
+
+    v = verdict(None, None, uncertainty=np.radians([0.01] * 3).tolist() + [0.001] * 3, tolerance_mm=1.0,
+                tolerance_deg=0.1, usable_mm=3.0, usable_deg=0.3)
+    result["verdict"] = v.to_dict()
+    assert any(d.get("limit") for d in result["verdict"]["details"])
     fig = F.residuals_figure(result)
     gids = {a.get_gid(): a for a in fig.axes[1].get_children() if a.get_gid()}
     assert gids["limit-good"].get_ydata()[0] == 1.0 and gids["limit-usable"].get_ydata()[0] == 3.0

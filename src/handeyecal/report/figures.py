@@ -25,6 +25,7 @@ from __future__ import annotations
 import base64
 import io
 import math
+import re
 from collections.abc import Collection, Mapping
 from typing import Any
 
@@ -100,23 +101,29 @@ def _new_figure(w: float, h: float) -> Figure:
 # ----------------------------------------------------------------------------------------------------------------
 # residuals
 # ----------------------------------------------------------------------------------------------------------------
+_LIMITS_TEXT = re.compile(r"good below ([0-9.]+) mm and ([0-9.]+) deg, usable below ([0-9.]+) mm and ([0-9.]+) deg")
+
+
 def verdict_limits(result: Mapping[str, Any]) -> dict[str, float]:
     """The verdict's good / usable limits, degrees and millimetres.
 
-    Read from ``result["verdict"]["limits"]`` (``good_mm``, ``good_deg``, ``usable_mm``, ``usable_deg``) when the
-    result carries them, else the defaults of :mod:`handeyecal.diagnose.validation` (``GOOD_MM``, ``GOOD_DEG``,
-    ``USABLE_MM``, ``USABLE_DEG``).
+    Read from the result when it carries them (``verdict.details[i].limit``, the text
+    :func:`handeyecal.diagnose.verdict` writes: "good below 2 mm and 0.2 deg, usable below 5 mm and 0.5 deg"), else
+    the defaults of :mod:`handeyecal.diagnose.validation` (``GOOD_MM``, ``GOOD_DEG``, ``USABLE_MM``,
+    ``USABLE_DEG``), which the pipeline uses.
     """
     from ..diagnose.validation import GOOD_DEG, GOOD_MM, USABLE_DEG, USABLE_MM
 
     out = {"good_mm": GOOD_MM, "good_deg": GOOD_DEG, "usable_mm": USABLE_MM, "usable_deg": USABLE_DEG}
     verdict = result.get("verdict")
-    given = verdict.get("limits") if isinstance(verdict, Mapping) else None
-    if isinstance(given, Mapping):
-        for key in out:
-            val = given.get(key)
-            if isinstance(val, int | float) and math.isfinite(val) and val > 0:
-                out[key] = float(val)
+    details = verdict.get("details") if isinstance(verdict, Mapping) else None
+    for d in details if isinstance(details, list) else []:
+        m = _LIMITS_TEXT.search(str(d.get("limit") or "")) if isinstance(d, Mapping) else None
+        if m:
+            vals = [float(x) for x in m.groups()]
+            if all(math.isfinite(x) and x > 0 for x in vals):
+                out = dict(zip(("good_mm", "good_deg", "usable_mm", "usable_deg"), vals, strict=True))
+                break
     return out
 
 
