@@ -153,9 +153,9 @@ def _rms_line(ax: Any, used_values: list[float], unit: str, top: float) -> None:
         return
     rms = float(np.sqrt(np.mean(np.square(used_values))))
     ax.axhline(rms, color="#333333", ls="--", lw=1, zorder=3).set_gid("rms-used")
-    ax.annotate(f"RMS over the {len(used_values)} used views: {rms:.3g} {unit}", (1.0, min(rms, top)),
-                xycoords=("axes fraction", "data"), xytext=(-2, 2), textcoords="offset points", ha="right",
-                va="bottom", fontsize=7, color="#333333")
+    # the value above the panel, where no bar or marker can hide it
+    ax.set_title(f"-- RMS over the {len(used_values)} used views: {rms:.3g} {unit}", loc="right", fontsize=7.5,
+                 color="#333333", pad=2)
 
 
 def _view_axis(ax: Any, views: list[Mapping[str, Any]]) -> None:
@@ -541,7 +541,7 @@ def corner_residuals_figure(result: Mapping[str, Any], corners: Mapping[int, Vie
 def coverage_figure(result: Mapping[str, Any], corners: Mapping[int, ViewCorners]) -> Figure | None:
     """Image coverage [px]: every detected corner of every view (used and excluded), in the image frame.
 
-    Used views' corners are blue dots, the excluded views' grey crosses; the background counts the used views'
+    Used views' corners are blue dots, the excluded views' orange crosses; the background counts the used views'
     corners in cells of about 1/12 of the image width (darker: more corners), so that empty regions of the image
     (where the lens model is not constrained) stand out.
 
