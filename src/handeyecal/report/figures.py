@@ -34,7 +34,7 @@ from matplotlib import rc_context
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
 from numpy.typing import NDArray
 
 from ..se3 import invert, rotation_distance
@@ -79,7 +79,7 @@ _RC = {
 def svg_text(fig: Figure) -> str:
     """The figure as an SVG document (deterministic: fixed ids, no date).
 
-    No ``bbox_inches="tight"``: the constrained layout already fits every figure to its edges, and the tight box
+    No ``bbox_inches="tight"``: every figure is laid out to its edges (:func:`_new_figure`), and the tight box
     would cost one more draw of the figure.
     """
     buf = io.BytesIO()
@@ -93,9 +93,41 @@ def svg_data_uri(fig: Figure) -> str:
     return "data:image/svg+xml;base64," + base64.b64encode(svg_text(fig).encode("utf-8")).decode("ascii")
 
 
-def _new_figure(w: float, h: float) -> Figure:
+def _new_figure(
+    w: float,
+    h: float,
+    *,
+    left: float = 0.75,
+    right: float = 0.15,
+    top: float = 0.45,
+    bottom: float = 0.9,
+    hspace: float = 0.0,
+    wspace: float = 0.0,
+    rows: int = 1,
+    cols: int = 1,
+) -> tuple[Figure, dict[str, float]]:
+    """A figure of ``w`` x ``h`` inches and the ``gridspec_kw`` of its panels, margins and gaps in inches.
+
+    A fixed layout, not matplotlib's constrained one: that one measures every text of the figure twice more (a
+    dry draw and its solver), about 40 % of the time of writing the figure's SVG.
+    """
     with rc_context(_RC):
-        return Figure(figsize=(w, h), layout="constrained")
+        fig = Figure(figsize=(w, h))
+    panel_h = (h - top - bottom - hspace * (rows - 1)) / rows
+    panel_w = (w - left - right - wspace * (cols - 1)) / cols
+    grid = {"left": left / w, "right": 1 - right / w, "top": 1 - top / h, "bottom": bottom / h,
+            "hspace": hspace / panel_h, "wspace": wspace / panel_w}
+    return fig, grid
+
+
+def _legend(fig: Figure, **kwargs: Any) -> None:
+    """The figure's legend, centred along its bottom edge."""
+    fig.legend(loc="lower center", bbox_to_anchor=(0.5, 0.0), frameon=False, **kwargs)
+
+
+def _suptitle(fig: Figure, text: str) -> None:
+    """The figure's title, top left."""
+    fig.suptitle(text, fontsize=9, x=0.01, y=1 - 0.06 / fig.get_figheight(), ha="left", va="top")
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -205,8 +237,8 @@ def residuals_figure(
     limits = verdict_limits(result)
     held_out = held_out or {}
     with rc_context(_RC):
-        fig = _new_figure(10.5, 4.8)
-        axes = fig.subplots(2, 1, sharex=True)
+        fig, grid = _new_figure(10.5, 4.8, top=0.5, bottom=0.95, hspace=0.3, rows=2)
+        axes = fig.subplots(2, 1, sharex=True, gridspec_kw=grid)
         for ax, unit, quantity, key, loo_key in (
             (axes[0], "deg", "rotation", "residual_rotation_deg", "rotation_deg"),
             (axes[1], "mm", "translation", "residual_translation_mm", "center_mm"),
@@ -257,12 +289,9 @@ def residuals_figure(
         if held_out:
             handles.append(Line2D([], [], color="#111111", ls="", marker="D", ms=4.5,
                                   label="held-out error (leave-one-out; translation at the target centre)"))
-        fig.legend(handles=handles, loc="outside lower center", fontsize=7.5, frameon=False, ncols=4)
-        fig.suptitle(
-            "Per-view residuals, camera pose through the robot vs. through the target (axis clipped: ↑ gives the "
-            "value of a cut bar)",
-            fontsize=9, x=0.01, ha="left",
-        )
+        _legend(fig, handles=handles, fontsize=7.5, ncols=4)
+        _suptitle(fig, "Per-view residuals, camera pose through the robot vs. through the target (axis clipped: ↑ "
+                  "gives the value of a cut bar)")
     return fig
 
 
@@ -324,8 +353,8 @@ def consistency_figure(result: Mapping[str, Any]) -> Figure | None:
     name, rows = dev
     views = list(result.get("views", []))
     with rc_context(_RC):
-        fig = _new_figure(10.5, 3.9)
-        axes = fig.subplots(2, 1, sharex=True)
+        fig, grid = _new_figure(10.5, 3.9, top=0.5, bottom=0.8, hspace=0.3, rows=2)
+        axes = fig.subplots(2, 1, sharex=True, gridspec_kw=grid)
         for ax, k, unit, quantity in ((axes[0], 1, "deg", "rotation"), (axes[1], 2, "mm", "translation")):
             vals = [(r[0], r[k], r[3]) for r in rows]
             used_vals = [y for _, y, u in vals if u]
@@ -340,9 +369,8 @@ def consistency_figure(result: Mapping[str, Any]) -> Figure | None:
             handles.append(Patch(facecolor=_EXCLUDED, hatch="///", edgecolor="#6f6f6f",
                                  label="excluded view (not in the mean or the RMS)"))
         handles.append(Line2D([], [], color="#333333", ls="--", lw=1, label="RMS over the used views only"))
-        fig.legend(handles=handles, loc="outside lower center", fontsize=7.5, frameon=False, ncols=3)
-        fig.suptitle(f"Consistency of {name}: each view's {name} vs. the used views' mean (↑: value of a cut bar)",
-                     fontsize=9, x=0.01, ha="left")
+        _legend(fig, handles=handles, fontsize=7.5, ncols=3)
+        _suptitle(fig, f"Consistency of {name}: each view's {name} vs. the used views' mean (↑: value of a cut bar)")
     return fig
 
 
@@ -371,8 +399,8 @@ def reprojection_figure(
     if not rows:
         return None
     with rc_context(_RC):
-        fig = _new_figure(10.5, 2.8)
-        ax = fig.subplots()
+        fig, grid = _new_figure(10.5, 2.8, top=0.35, bottom=0.8)
+        ax = fig.subplots(gridspec_kw=grid)
         x = np.array([r[0] for r in rows], dtype=float)
         pnp = np.array([np.nan if r[1] is None else r[1] for r in rows], dtype=float)
         pred = np.array([np.nan if r[2] is None else r[2] for r in rows], dtype=float)
@@ -405,9 +433,9 @@ def reprojection_figure(
             ax.axvspan(i - 0.45, i + 0.45, color=_EXCLUDED, alpha=0.35, lw=0, zorder=0,
                        label="excluded view" if k == 0 else None).set_gid(f"band-excluded-{i}")
         _view_axis(ax, all_views)
-        fig.legend(loc="outside lower center", fontsize=8, frameon=False, ncols=4)
-        fig.suptitle(f"Corner reprojection over all {len(all_views)} views: detected corners vs. projected target "
-                     "points", fontsize=9, x=0.01, ha="left")
+        _legend(fig, fontsize=8, ncols=4)
+        _suptitle(fig, f"Corner reprojection over all {len(all_views)} views: detected corners vs. projected target "
+                  "points")
     return fig
 
 
@@ -481,8 +509,8 @@ def corner_residuals_figure(result: Mapping[str, Any], corners: Mapping[int, Vie
     sigma = refinement_sigma_px(result)
     lim = max(4.0 * (sigma or 0.0), float(np.quantile(np.abs(d_used), 0.995))) * 1.1 or 1.0
     with rc_context(_RC):
-        fig = _new_figure(10.5, 3.9)
-        ax, axh = fig.subplots(1, 2, width_ratios=(1.0, 1.6))
+        fig, grid = _new_figure(10.5, 3.9, top=0.7, bottom=0.5, wspace=0.9, cols=2)
+        ax, axh = fig.subplots(1, 2, width_ratios=(1.0, 1.6), gridspec_kw=grid)
         if d_excl.size:
             sc = ax.scatter(d_excl[:, 0], d_excl[:, 1], s=5, color=_GREY, alpha=0.6, lw=0, rasterized=True,
                             label=f"excluded views ({len(d_excl)} corners)")
@@ -499,6 +527,8 @@ def corner_residuals_figure(result: Mapping[str, Any], corners: Mapping[int, Vie
         ax.set_xlim(-lim, lim)
         ax.set_ylim(lim, -lim)  # image convention: v grows downwards
         ax.set_aspect("equal")
+        ax.xaxis.set_major_locator(MaxNLocator(5, symmetric=True))
+        ax.yaxis.set_major_locator(MaxNLocator(5, symmetric=True))
         ax.set_xlabel("du [px]")
         ax.set_ylabel("dv [px]")
         title = "detected − predicted"
@@ -533,8 +563,8 @@ def corner_residuals_figure(result: Mapping[str, Any], corners: Mapping[int, Vie
         axh.set_ylabel("density [1/px]")
         axh.set_xlim(-hist_lim, hist_lim)
         axh.legend(fontsize=7, frameon=False, loc="upper right")
-        fig.suptitle("Per-corner reprojection residuals (pixels): detected corners vs. those predicted through the "
-                     "robot and the calibration", fontsize=9, x=0.01, ha="left")
+        _suptitle(fig, "Per-corner reprojection residuals (pixels): detected corners vs. those predicted through the "
+                  "robot and the calibration")
     return fig
 
 
@@ -572,8 +602,8 @@ def coverage_figure(result: Mapping[str, Any], corners: Mapping[int, ViewCorners
     pts_excl = np.concatenate(uv_excl) if uv_excl else np.zeros((0, 2))
     n_views = len(result.get("views", []))
     with rc_context(_RC):
-        fig = _new_figure(6.4, 6.4 * h / w * 0.92 + 0.9)
-        ax = fig.subplots()
+        fig, grid = _new_figure(6.4, 5.5 * h / w + 1.4, left=0.65, top=0.55, bottom=0.85)
+        ax = fig.subplots(gridspec_kw=grid)
         nx = 12
         ny = max(1, round(nx * h / w))
         counts, _, _ = np.histogram2d(pts_used[:, 0], pts_used[:, 1], bins=(nx, ny), range=((-0.5, w - 0.5),
@@ -600,9 +630,8 @@ def coverage_figure(result: Mapping[str, Any], corners: Mapping[int, ViewCorners
             corners.get(int(v["index"])), "n_points", 0))
         note = f"; {bare} excluded view{'s' if bare != 1 else ''} without detected corners" if bare else ""
         ax.set_title(f"{empty} of {nx * ny} cells without a used view's corner{note}", fontsize=8)
-        fig.legend(loc="outside lower center", fontsize=7.5, frameon=False, ncols=2, markerscale=2)
-        fig.suptitle(f"Image coverage of the detected corners over all {n_views} views ({w} × {h} px)",
-                     fontsize=9, x=0.01, ha="left")
+        _legend(fig, fontsize=7.5, ncols=2, markerscale=2)
+        _suptitle(fig, f"Image coverage of the detected corners over all {n_views} views ({w} × {h} px)")
     return fig
 
 
@@ -683,8 +712,8 @@ def rotation_axes_figure(result: Mapping[str, Any]) -> Figure | None:
     n_used = len(_used_set(result))
     xy = axes[:, :2] / np.sqrt(1.0 + axes[:, 2:3])  # Lambert azimuthal equal-area, hemisphere -> unit disc
     with rc_context(_RC):
-        fig = _new_figure(10.5, 4.1)
-        ax, axh = fig.subplots(1, 2, width_ratios=(1.0, 1.3))
+        fig, grid = _new_figure(10.5, 4.1, left=0.2, top=0.6, bottom=0.55, wspace=1.3, cols=2)
+        ax, axh = fig.subplots(1, 2, width_ratios=(1.0, 1.3), gridspec_kw=grid)
         t = np.linspace(0, 2 * np.pi, 181)
         for r_deg in (30, 60, 90):  # circles of constant tilt from z
             r = math.sqrt(1.0 - math.cos(math.radians(r_deg)))  # |xy| of a unit vector tilted r_deg from z
@@ -705,11 +734,11 @@ def rotation_axes_figure(result: Mapping[str, Any]) -> Figure | None:
         ax.set_ylim(-1.12, 1.12)
         ax.set_aspect("equal")
         ax.axis("off")
-        ax.set_title(f"rotation axes in '{frame}' (upper hemisphere, equal-area; ring: tilt from z)", fontsize=8)
+        ax.set_title(f"rotation axes in '{frame}'\n(upper hemisphere, equal-area; rings: tilt from z)", fontsize=8)
         axh.hist(angles, bins=min(30, max(8, len(pairs) // 3)), color=_BLUE, alpha=0.8)
         axh.set_xlabel("rotation angle between the two views [deg]")
         axh.set_ylabel("pairs of used views")
         axh.set_title(f"median {float(np.median(angles)):.3g} deg, max {float(angles.max()):.3g} deg", fontsize=8)
-        fig.suptitle(f"Rotation-axis diversity of the robot's motions: all {len(pairs)} pairs of the {n_used} "
-                     "used views", fontsize=9, x=0.01, ha="left")
+        _suptitle(fig, f"Rotation-axis diversity of the robot's motions: all {len(pairs)} pairs of the {n_used} "
+                  "used views")
     return fig
