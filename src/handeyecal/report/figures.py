@@ -283,9 +283,9 @@ def residuals_figure(
                                   label="excluded view without a pose (no residual)"))
         handles.append(Line2D([], [], color="#333333", ls="--", lw=1, label="RMS over the used views only"))
         handles.append(Line2D([], [], color=_GOOD, ls=":", lw=1.3,
-                              label=f"good limit ({limits['good_deg']:g} deg, {limits['good_mm']:g} mm)"))
-        handles.append(Line2D([], [], color=_RED, ls=":", lw=1.3,
-                              label=f"usable limit ({limits['usable_deg']:g} deg, {limits['usable_mm']:g} mm)"))
+                              label=f"verdict's good limit ({limits['good_deg']:g} deg, {limits['good_mm']:g} mm)"))
+        usable = f"{limits['usable_deg']:g} deg, {limits['usable_mm']:g} mm"
+        handles.append(Line2D([], [], color=_RED, ls=":", lw=1.3, label=f"verdict's usable limit ({usable})"))
         if held_out:
             handles.append(Line2D([], [], color="#111111", ls="", marker="D", ms=4.5,
                                   label="held-out error (leave-one-out; translation at the target centre)"))
