@@ -188,3 +188,29 @@ def test_scene_script_runs_under_the_csp_and_draws(report, tmp_path):
 
     drawn, refused = purple(report, "shot1"), purple(tampered, "shot2")
     assert drawn > refused + 800, (drawn, refused)
+
+
+def test_figures_stay_readable_on_a_phone_without_overflowing_the_page(report, tmp_path):
+    """At phone width each figure keeps a readable width (760 CSS px, or its own if smaller) and scrolls inside its
+    box; the figures section does not make the page scroll sideways."""
+    page = report.read_text(encoding="utf-8")
+    probe_page = re.sub(r"script-src [^\"]*", "script-src 'unsafe-inline'", page, count=1)
+    probe_page = probe_page.replace("</body>", """<script>
+window.addEventListener("load", () => {
+  const figs = Array.from(document.querySelectorAll("#figures figure img")).map(i => i.getBoundingClientRect().width);
+  const sec = document.getElementById("figures");
+  document.body.setAttribute("data-probe", JSON.stringify({figs: figs, inner: window.innerWidth,
+    section: sec.scrollWidth, sectionBox: sec.clientWidth}));
+});
+</script></body>""", 1)
+    probe_file = report.parent / "report_phone_probe.html"
+    probe_file.write_text(probe_page, encoding="utf-8")
+    dom, stderr = _run_chromium(probe_file.as_uri(), tmp_path / "profile", "--dump-dom", width=390, height=844)
+    m = re.search(r'data-probe="([^"]*)"', dom)
+    assert m, f"the probe did not run: {_console(stderr)}"
+    import html
+
+    probe = json.loads(html.unescape(m.group(1)))
+    assert probe["inner"] < 760  # a narrow window
+    assert len(probe["figs"]) >= 5 and all(w >= 600 for w in probe["figs"]), probe
+    assert probe["section"] <= probe["sectionBox"], probe  # the wide figures scroll inside their own boxes

@@ -600,6 +600,10 @@ def _views_section(
     return "\n".join(parts)
 
 
+#: Narrowest width a figure is shown at (CSS px): below it, it scrolls sideways inside its box.
+_FIGURE_MIN_PX = 760
+
+
 def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorners],
                      findings: list[dict[str, Any]]) -> str:
     from .figures import (
@@ -633,7 +637,10 @@ def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorner
     for fid, caption, fig in figs:
         if fig is None:
             continue
-        parts.append(f'<figure id="{fid}"><img src="{svg_data_uri(fig)}" alt="{_e(caption)}">'
+        # on a phone the figure keeps a readable width and scrolls inside its box; the page does not overflow
+        parts.append(f'<figure id="{fid}"><div style="overflow-x:auto"><img src="{svg_data_uri(fig)}" '
+                     f'alt="{_e(caption)}" style="min-width:{min(_FIGURE_MIN_PX, round(96 * fig.get_figwidth()))}px">'
+                     "</div>"
                      f"<figcaption>{_e(caption)}</figcaption></figure>")
     parts.append(scene_html(result))
     parts.append("</section>")
