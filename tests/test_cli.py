@@ -70,10 +70,15 @@ def test_demo_command_reports_error_against_truth(tmp_path, capsys):
     code, stdout, _ = _run(["demo", "--out", str(tmp_path / "demo")], capsys)
     assert code == 0
     assert "error vs truth" in stdout and (tmp_path / "demo" / "result.json").is_file()
+    # the view the simulator blurred on purpose is named as such (ground_truth.json records it)
+    assert ("deliberate fault  view 2 (images/view_02.png) was spoiled on purpose by the simulator: the robot was "
+            "still moving during the exposure") in stdout and "linear motion blur; the calibration: not used" in stdout
 
 
 def _error_line(err: str) -> str:
-    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    # the stage lines ("handeyecal: detecting ...") may precede it; the error is one line, no traceback
+    lines = [ln for ln in err.strip().splitlines()
+             if ln.strip() and not (ln.startswith("handeyecal: ") and not ln.startswith("handeyecal: error: "))]
     assert len(lines) == 1, err  # one line, no traceback
     assert "Traceback" not in err
     return lines[0]
@@ -111,6 +116,19 @@ def test_board_size_matching_nothing_suggests_the_inner_corner_count(demo_copy, 
     line = _error_line(err)
     assert code == 3
     assert "found in none of the 14 images" in line and "inner-corner count" in line
+    # one summary naming the count the images do show, not the same reason once per image
+    assert "images/view_00.png shows a 9x6 chessboard: set target: {cols: 9, rows: 6}" in line, line
+    assert line.count("no chessboard") <= 1 and len(line) < 400, line
+
+
+def test_a_reason_shared_by_many_views_is_said_once():
+    from handeyecal.pipeline import _grouped_reasons
+
+    failed = [(f"images/view_{i:02d}.png", "no chessboard 10x7 found") for i in range(14)]
+    failed.append(("images/view_14.png", "image unreadable"))
+    text = _grouped_reasons(failed)
+    assert text == ("no chessboard 10x7 found (14 views: images/view_00.png, images/view_01.png, images/view_02.png "
+                    "and 11 more); image unreadable (1 view: images/view_14.png)")
 
 
 def test_translation_in_wrong_unit_is_caught(demo_copy, tmp_path, capsys):
@@ -122,7 +140,7 @@ def test_translation_in_wrong_unit_is_caught(demo_copy, tmp_path, capsys):
     poses.write_text("\n".join(scaled) + "\n")  # millimetres, while the config says m
     code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o")], capsys)
     line = _error_line(err)
-    assert code == 3
+    assert code == 2  # a configuration error (the unit the config declares), not a data error
     assert "length_unit" in line and "mm" in line
 
 
@@ -294,3 +312,248 @@ def test_intrinsics_for_another_resolution_are_refused(demo_copy, tmp_path, caps
     assert code == 3
     line = _error_line(err)
     assert "view_00.png: image is 640x480 pixels but the intrinsics are for 1280x960" in line, line
+
+
+def _export_heads(folder: Path) -> dict[str, str]:
+    """The first comment lines of every export file, comment markers kept."""
+    names = ["hand_eye_static_tf.sh", "hand_eye.launch.py", "hand_eye.urdf", "hand_eye.yaml", "hand_eye_matrix.txt",
+             "camera_info.yaml"]
+    return {n: "\n".join((folder / n).read_text().splitlines()[:3]) for n in names}
+
+
+def test_a_do_not_use_run_keeps_the_previous_result_unless_forced(demo_copy, tmp_path, capsys):
+    """A good result in --out, then a run that ends in "do not use" (the square size configured 10 % wrong and held
+    fixed): the good result.json and exports stay byte for byte, the new run goes to OUT/rejected/, every one of its
+    export files starts with the verdict in its own comment syntax, and the terminal says where each one is;
+    --force replaces the previous result."""
+    cfg = demo_copy / "config.yaml"
+    out = tmp_path / "out"
+    assert main(["calibrate", str(cfg), "--out", str(out), "--quiet", "--no-report"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert "WARNING" not in "".join(_export_heads(out).values())  # a good run's exports carry no warning
+    cfg.write_text(cfg.read_text().replace("square: 0.025", "square: 0.0225") + "refine: {target_scale: fixed}\n")
+    capsys.readouterr()
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(out), "--no-report"], capsys)
+    assert code == 3
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    rejected = json.loads((out / "rejected" / "result.json").read_text())
+    assert rejected["verdict"]["level"] == "do_not_use"
+    assert rejected["provenance"]["previous_result_kept"] == str(out / "result.json")
+    assert f"{out / 'result.json'} and its exports are kept" in err and str(out / "rejected") in err
+    heads = _export_heads(out / "rejected")
+    marker = {"hand_eye_static_tf.sh": "# WARNING", "hand_eye.launch.py": "# WARNING", "hand_eye.urdf": "  WARNING",
+              "hand_eye.yaml": "# WARNING", "hand_eye_matrix.txt": "# WARNING", "camera_info.yaml": "# WARNING"}
+    for name, head in heads.items():
+        lines = head.splitlines()
+        first = lines[1] if name.endswith((".sh", ".urdf")) else lines[0]  # after #!/bin/sh and <!--
+        assert first.startswith(marker[name] + ": handeyecal verdict DO NOT USE"), (name, head)
+        assert "scale_mismatch" in head, (name, head)  # the main reason follows
+    # the files still parse as what they are
+    import ast
+    import xml.etree.ElementTree as ET
+
+    import yaml
+
+    ast.parse((out / "rejected" / "hand_eye.launch.py").read_text())
+    ET.fromstring("<r>" + (out / "rejected" / "hand_eye.urdf").read_text() + "</r>")
+    yaml.safe_load((out / "rejected" / "hand_eye.yaml").read_text())
+    assert np.loadtxt(out / "rejected" / "hand_eye_matrix.txt").shape == (8, 4)
+    # --force: the "do not use" result replaces the previous one
+    assert main(["calibrate", str(cfg), "--out", str(out), "--quiet", "--no-report", "--force"]) == 3
+    forced = json.loads((out / "result.json").read_text())
+    assert forced["verdict"]["level"] == "do_not_use" and "previous_result_kept" not in forced["provenance"]
+    assert (out / "hand_eye_matrix.txt").read_text().startswith("# WARNING: handeyecal verdict DO NOT USE")
+
+
+def test_the_summary_piped_has_stage_lines_whole_lines_and_each_finding_once(demo_copy, tmp_path, capsys):
+    """Piped (capsys is no terminal): stage lines on stderr for solve, checks and every leave-one-out count; the
+    summary on stdout not wrapped at 80 columns, image names whole and relative to the config's folder, each
+    finding printed once (the verdict's reason that restates it is not printed again), the quaternion in both
+    orders and the point-error line saying what the point is."""
+    long_dir = "images_of_the_calibration_session_on_the_second_cell_with_the_new_camera_mount_and_lens"
+    (demo_copy / "images").rename(demo_copy / long_dir)
+    cfg = demo_copy / "config.yaml"
+    cfg.write_text(cfg.read_text().replace("images: images/*.png", f"images: {long_dir}/*.png"))
+    poses = demo_copy / "robot_poses.csv"  # one pose 36 mm off: a pair_inconsistency warning, verdict usable
+    lines = poses.read_text().splitlines()
+    row = [float(v) for v in lines[6].split(",")]
+    row[0] += 0.03
+    row[2] -= 0.02
+    lines[6] = ",".join(repr(v) for v in row)
+    poses.write_text("\n".join(lines) + "\n")
+    code, out, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o"), "--no-report", "--workers", "1"],
+                          capsys)
+    assert code == 0, err
+    assert "handeyecal: solving over 13 views" in err and "handeyecal: checking the data" in err
+    assert "handeyecal: leave-one-view-out fold 1/13" in err and "handeyecal: leave-one-view-out fold 13/13" in err
+    assert "handeyecal: done in" in err
+    data = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert any(r.startswith("pair_inconsistency:") for r in data["verdict"]["reasons"])
+    assert out.count("pair_inconsistency") == 1, out
+    assert any(len(line) > 100 for line in out.splitlines())  # not hard-wrapped at 80 columns
+    # the unused view's image name whole, on one line with its view number, relative to the config's folder
+    assert any(f"view 2   {long_dir}/view_02.png  not used: no detection" in line for line in out.splitlines()), out
+    q = data["hand_eye"]["quaternion_wxyz"]
+    wxyz = " ".join(f"{v: .6f}" for v in q)
+    xyzw = " ".join(f"{v: .6f}" for v in [*q[1:], q[0]])
+    assert f"wxyz {wxyz};  xyzw (ROS) {xyzw}" in out
+    point = next(line for line in out.splitlines() if "point error" in line)
+    assert "on the camera's optical axis at the median target distance" in point and "position error in ee" in point
+
+
+def test_shown_paths_are_normalised_and_relative_to_the_config_folder(tmp_path):
+    from handeyecal.pipeline import _display
+
+    base = (tmp_path / "cfg").resolve()
+    assert _display(base / "sub" / ".." / "images" / "a.png", base) == "images/a.png"
+    outside = _display(base / ".." / "other" / "b.png", base)
+    assert outside == str(tmp_path.resolve() / "other" / "b.png") and ".." not in outside
+
+
+def test_config_help_prints_the_shipped_reference_and_calibrate_help_points_to_it(capsys):
+    from importlib.resources import files
+
+    shipped = files("handeyecal").joinpath("data", "config.md").read_text(encoding="utf-8")
+    code, out, _ = _run(["config-help"], capsys)
+    assert code == 0 and out == shipped and "## `robot_poses` and `target_poses`" in out
+    # single source: docs/config.md points at the shipped file instead of repeating it
+    docs = Path(__file__).resolve().parents[1] / "docs" / "config.md"
+    assert "src/handeyecal/data/config.md" in docs.read_text() and len(docs.read_text()) < 400
+    with pytest.raises(SystemExit):
+        main(["calibrate", "--help"])
+    assert "handeyecal config-help" in capsys.readouterr().out
+
+
+def test_simulate_options_have_help_with_defaults_and_its_hint_is_a_working_command(tmp_path, capsys):
+    import shlex
+
+    from handeyecal.cli import _parser
+
+    sim = next(a for a in _parser()._subparsers._group_actions[0].choices.items() if a[0] == "simulate")[1]
+    for action in sim._actions:
+        if action.dest in ("help",):
+            continue
+        assert action.help and ("default" in action.help or action.required), action.option_strings
+    out = tmp_path / "ds"
+    code, stdout, _ = _run(["simulate", "--out", str(out), "--views", "6", "--width", "640", "--height", "480",
+                            "--failures", "0", "--seed", "1", "--clean-images"], capsys)
+    assert code == 0
+    hint = next(line for line in stdout.splitlines() if "calibrate with:" in line).split("calibrate with:")[1]
+    argv = shlex.split(hint)
+    assert argv[:2] == ["handeyecal", "calibrate"] and "--out" in argv
+    code, _, err = _run([*argv[1:], "--quiet", "--no-report"], capsys)
+    assert code in (0, 3), err  # it runs (the verdict of 6 views is its business)
+    assert (Path(argv[argv.index("--out") + 1]) / "result.json").is_file()
+
+
+def test_a_single_apriltag_without_tag_id_uses_the_one_id_seen_and_says_so(tmp_path, capsys):
+    import yaml
+
+    from handeyecal.simulate import ImageModel, simulate_dataset
+    from handeyecal.simulate.dataset import default_camera
+    from handeyecal.targets import TargetSpec
+
+    data = simulate_dataset(tmp_path / "ds", target=TargetSpec("apriltag", marker=0.08, dictionary="tag36h11",
+                                                               tag_id=5),
+                            n_views=8, camera=default_camera(640, 480, "none"), seed=3, n_failures=0,
+                            image=ImageModel.clean())
+    cfg = data.path / "config.yaml"
+    doc = yaml.safe_load(cfg.read_text())
+    assert doc["target"].pop("tag_id") == 5
+    cfg.write_text(yaml.safe_dump(doc))
+    code, out, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o"), "--no-report"], capsys)
+    assert code in (0, 3), err  # the verdict of 8 views is not the point here
+    note = "target.tag_id not given: using tag 5, the only tag36h11 id in the images (seen in 8 of 8)"
+    assert note in err and note in out
+    result = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert result["target"]["tag_id"] == 5 and result["notes"] == [note] and result["n_used"] >= 6
+    # a second tag in some images: the config must choose, and the error names the ids it could choose from
+    other = simulate_dataset(tmp_path / "ds6", target=TargetSpec("apriltag", marker=0.08, dictionary="tag36h11",
+                                                                 tag_id=6),
+                             n_views=3, camera=default_camera(640, 480, "none"), seed=4, n_failures=0,
+                             image=ImageModel.clean())
+    images = sorted((data.path / "images").iterdir())
+    for k, src in enumerate(sorted((other.path / "images").iterdir())):
+        shutil.copyfile(src, images[k])
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o2"), "--no-report"], capsys)
+    assert code == 2
+    assert ("target.tag_id: not given, and the images show several tag36h11 tags: 5 (in 5 images), 6 (in 3 images); "
+            "set target.tag_id") in _error_line(err)
+
+
+def test_the_inversion_fix_is_one_line_to_paste(demo_copy, tmp_path, capsys):
+    """Robot poses exported inverted: the summary prints the config's robot_poses line with invert: true, and
+    pasting it over the config's own line gives the ground truth back."""
+    from scipy.spatial.transform import Rotation
+
+    from handeyecal.io.poses import load_poses
+    from handeyecal.se3 import invert
+
+    cfg = demo_copy / "config.yaml"
+    poses = load_poses({"file": str(demo_copy / "robot_poses.csv"), "format": "xyz_quat", "quaternion_order": "wxyz"})
+    Ti = invert(poses.T)
+    q = Rotation.from_matrix(Ti[:, :3, :3]).as_quat(scalar_first=True)
+    rows = ["x,y,z,qw,qx,qy,qz"] + [",".join(f"{v:.12g}" for v in (*t, *qq))
+                                    for t, qq in zip(Ti[:, :3, 3], q, strict=True)]
+    (demo_copy / "robot_poses.csv").write_text("\n".join(rows) + "\n")
+    code, out, _ = _run(["calibrate", str(cfg), "--out", str(tmp_path / "bad"), "--no-report"], capsys)
+    assert code == 3
+    lines = out.splitlines()
+    k = next(i for i, line in enumerate(lines) if line.strip().startswith("fix "))
+    assert str(cfg.name) in lines[k]
+    fix = lines[k + 1].strip()
+    assert fix.startswith("robot_poses: {") and fix.endswith("invert: true}"), fix
+    text = "\n".join(fix if line.startswith("robot_poses:") else line for line in cfg.read_text().splitlines())
+    cfg.write_text(text + "\n")
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "good"), "--quiet", "--no-report"], capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "good" / "result.json").read_text())
+    truth = read_ground_truth(demo_copy)
+    assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0
+
+
+def test_target_poses_invert_key_reads_camera_in_target_poses(demo_copy, tmp_path, capsys):
+    """A tracker that gives the camera in the target frame (T_target_cam): the check names target_poses:
+    {invert: true}, the summary prints the config's line with it to paste, and that gives the ground truth back."""
+    truth = read_ground_truth(demo_copy)
+    from handeyecal.se3 import invert
+
+    Tt = invert(truth.T_cam_target_true)
+    (demo_copy / "tracker.txt").write_text("\n".join(" ".join(f"{v:.15g}" for v in T.ravel()) for T in Tt) + "\n")
+    cfg = demo_copy / "tracker.yaml"
+    base = ("setup: eye_in_hand\nrobot_poses: {file: robot_poses.csv, format: xyz_quat, quaternion_order: wxyz}\n"
+            "target_poses: {file: tracker.txt, format: matrix%s}\n")
+    cfg.write_text(base % "")
+    code, out, _ = _run(["calibrate", str(cfg), "--out", str(tmp_path / "bad"), "--no-report"], capsys)
+    data = json.loads((tmp_path / "bad" / "result.json").read_text())
+    finding = next(f for f in data["checks"]["findings"] if f["code"] == "inverted_target_poses")
+    assert code == 3 and "target_poses: {invert: true}" in finding["advice"]
+    # the summary prints the whole line to paste, and it is the key the advice names
+    fix = "target_poses: {file: tracker.txt, format: matrix, invert: true}"
+    assert f"\n                    {fix}\n" in out, out
+    cfg.write_text(cfg.read_text().replace("target_poses: {file: tracker.txt, format: matrix}", fix))
+    code, _, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "good"), "--quiet", "--no-report"], capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "good" / "result.json").read_text())
+    assert translation_distance(np.array(data["hand_eye"]["matrix"]), truth.X) * 1e3 < 1.0
+
+
+def test_images_outside_the_config_folder_are_shown_without_dotdot(demo_copy, tmp_path, capsys):
+    """A config in a sub-folder naming ../images: result.json's image names are absolute and normalised (no ..),
+    and the summary names the images' folder once and each image relative to it."""
+    sub = demo_copy / "configs"
+    sub.mkdir()
+    text = (demo_copy / "config.yaml").read_text()
+    for name in ("images/", "intrinsics.yaml", "robot_poses.csv"):
+        text = text.replace(name, "../" + name)
+    (sub / "config.yaml").write_text(text)
+    code, out, err = _run(["calibrate", str(sub / "config.yaml"), "--out", str(tmp_path / "o"), "--no-report"],
+                          capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "o" / "result.json").read_text())
+    images = [v["image"] for v in data["views"]]
+    assert all(".." not in i and Path(i).is_absolute() for i in images), images[:2]
+    assert images[2] == str((demo_copy / "images" / "view_02.png").resolve())
+    assert ".." not in data["provenance"]["config"]
+    assert f"  images            in {(demo_copy / 'images').resolve()} (outside the config's folder" in out
+    assert "    view 2   view_02.png  not used: no detection" in out and "/../" not in out

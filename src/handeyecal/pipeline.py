@@ -13,7 +13,8 @@ import hashlib
 import json
 import os
 import sys
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -39,8 +40,8 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-__all__ = ["CalibrationRun", "ViewRecord", "image_views", "inputs_digest", "refine_views", "run_calibration",
-           "write_outputs"]
+__all__ = ["REJECTED_DIR", "CalibrationRun", "ViewRecord", "image_views", "inputs_digest", "output_destination",
+           "previous_result", "refine_views", "run_calibration", "write_outputs"]
 
 @dataclass(frozen=True)
 class ViewRecord:
@@ -122,6 +123,10 @@ class CalibrationRun:
         RMS reprojection error of the intrinsics calibration, pixels (calibrated intrinsics only).
     detections : tuple
         The detections (``handeyecal.detect.Detection``), one per image; empty for ``target_poses`` configs.
+    diagnosis : dict or None
+        Checks, validation and verdict (``result.json``'s keys).
+    notes : tuple of str
+        What the run decided for the user and says so (a single tag's id taken from the images).
     """
 
     config: CalibrationConfig
@@ -132,6 +137,7 @@ class CalibrationRun:
     intrinsics_rms_px: float | None
     detections: tuple[Any, ...] = field(default=(), repr=False)
     diagnosis: dict[str, Any] | None = field(default=None, repr=False)
+    notes: tuple[str, ...] = ()
 
     @property
     def n_used(self) -> int:
@@ -139,15 +145,71 @@ class CalibrationRun:
         return sum(v.used for v in self.views)
 
 
+class _Stages:
+    """Stage lines on stderr for the steps that take time (``handeyecal: ...``), on a terminal and when piped.
+
+    A counted step (the leave-one-view-out folds) updates one line in place on a terminal; piped, it prints its
+    first and last count and one line at most every ``every_s`` seconds in between.
+    """
+
+    def __init__(self, enabled: bool, every_s: float = 5.0) -> None:
+        self.enabled = enabled
+        self.tty = enabled and sys.stderr.isatty()
+        self.every_s = every_s
+        self.t0 = time.monotonic()
+        self._open = False  # a counter line on the terminal not yet ended
+
+    def line(self, text: str) -> None:
+        """Print one stage line."""
+        if not self.enabled:
+            return
+        self._close()
+        print(f"handeyecal: {text}", file=sys.stderr, flush=True)
+
+    def counter(self, what: str, n: int) -> Callable[[], None]:
+        """A function to call once per item of a step of ``n`` items; it prints ``what k/n``."""
+        state = {"k": 0, "last": -np.inf}
+
+        def tick() -> None:
+            if not self.enabled:
+                return
+            state["k"] += 1
+            k, now = state["k"], time.monotonic()
+            if self.tty:
+                print(f"\rhandeyecal: {what} {k}/{n}", end="", file=sys.stderr, flush=True)
+                self._open = True
+                if k >= n:
+                    self._close()
+            elif k == 1 or k >= n or now - state["last"] >= self.every_s:
+                print(f"handeyecal: {what} {k}/{n}", file=sys.stderr, flush=True)
+                state["last"] = now
+
+        return tick
+
+    def elapsed(self) -> float:
+        """Seconds since the run started."""
+        return time.monotonic() - self.t0
+
+    def _close(self) -> None:
+        if self._open:
+            print(file=sys.stderr, flush=True)
+            self._open = False
+
+
 def _config_dir(config: CalibrationConfig) -> Path:
     return config.config_path.resolve().parent if config.config_path is not None else Path.cwd()
 
 
 def _display(path: Path, base: Path) -> str:
-    try:
-        return str(path.resolve().relative_to(base))
-    except ValueError:
-        return str(path)
+    """A path as shown to the user: relative to ``base`` (the config's folder) when it lies under it, else the
+    absolute path, normalised either way (no ``..``), never shortened."""
+    plain = Path(os.path.normpath(os.path.abspath(path)))
+    for p in (plain, path.resolve()):
+        try:
+            return str(p.relative_to(base))
+        except ValueError:
+            pass
+    return str(plain)
 
 
 def run_calibration(
@@ -166,7 +228,8 @@ def run_calibration(
     cache_dir : path-like, optional
         Where detections are cached (a re-run with other solver settings does not detect again).
     progress : bool
-        Show a progress bar for detection (on a terminal only).
+        Show a progress bar for detection (on a terminal only) and stage lines on stderr for the steps after it
+        (solve and refine, checks, leave-one-view-out k/n), on a terminal and when piped.
     workers : int, optional
         Detection worker processes (default: one per core).
 
@@ -183,6 +246,10 @@ def run_calibration(
     DegenerateDataError
         The usable views do not determine the transform.
     """
+    stages = _Stages(progress)
+    config, notes = _single_tag_id(config)
+    for note in notes:
+        stages.line(note)
     robot, tracker = load_pose_tables(config)
     base = _config_dir(config)
     n = len(robot)
@@ -203,6 +270,7 @@ def run_calibration(
         npts = [0] * n
         camera, source, intr_rms, detections = None, "none", None, ()
     else:
+        stages.line(f"detecting the {config.target.type} in {n} images")
         camera, source, intr_rms, detections, poses = image_views(config, robot.T, cache_dir, progress, workers)
         images = [_display(p, base) for p in config.image_paths]
         T_cam_target = [p.T_cam_target if p.ok else None for p in poses]
@@ -213,10 +281,14 @@ def run_calibration(
     used = [T is not None for T in T_cam_target]
     idx = [i for i in range(n) if used[i]]
     if len(idx) < 3:
-        failed = "; ".join(f"{images[i]}: {reasons[i]}" for i in range(n) if not used[i])
+        failed = _grouped_reasons([(images[i], reasons[i]) for i in range(n) if not used[i]])
         raise DataError(f"only {len(idx)} of {n} views are usable (need at least 3): {failed}")
     E_used = robot.T[idx]
     C_used = np.stack([T_cam_target[i] for i in idx])
+    t_solve = stages.elapsed()
+    stages.line(f"solving over {len(idx)} views: closed forms, then "
+                + ("RANSAC over views and the maximum-likelihood refinement" if config.method == "auto"
+                   else f"the {config.method} solver"))
     try:
         result = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None,
                         None if joints is None else joints[idx], None if cov_cam is None else cov_cam[idx])
@@ -229,6 +301,9 @@ def run_calibration(
             result.refinement["excluded_views"].index(k)
         ]
 
+    result = _with_systematic(config, result, E_used, C_used)
+    t_check = stages.elapsed()
+    stages.line(f"checking the data and the result over {len(idx)} views (checks, leave-one-view-out validation)")
     kin = result.refinement.get("kinematics")
     E_model = None
     if kin is not None and joints is not None:
@@ -239,7 +314,11 @@ def run_calibration(
                           None if joints is None else joints[idx],
                           check_distortion=source == "given" and not config.refine.get("intrinsics", False),
                           T_base_ee_model=None if E_model is None else E_model[idx],
-                          cov_cam=None if cov_cam is None else cov_cam[idx])
+                          cov_cam=None if cov_cam is None else cov_cam[idx],
+                          on_fold=stages.counter("leave-one-view-out fold", len(idx)))
+    t_end = stages.elapsed()
+    stages.line(f"done in {t_end:.1f} s (detection and poses {t_solve:.1f} s, solve {t_check - t_solve:.1f} s, "
+                f"checks and validation {t_end - t_check:.1f} s)")
     if honest is not None:  # the uncertainty with the model error the jackknife over views measured
         result = replace(result, uncertainty=honest)
 
@@ -262,7 +341,65 @@ def run_calibration(
         )
         for i in range(n)
     )
-    return CalibrationRun(config, result, views, camera, source, intr_rms, tuple(detections), diagnosis)
+    return CalibrationRun(config, result, views, camera, source, intr_rms, tuple(detections), diagnosis, notes)
+
+
+def _single_tag_id(config: CalibrationConfig) -> tuple[CalibrationConfig, tuple[str, ...]]:
+    """A single-tag target (``apriltag``) configured without ``tag_id``: the one id the images show, and a note
+    saying so; several ids are a :class:`~handeyecal.errors.ConfigError` naming them (the config must choose)."""
+    target = config.target
+    raw_target = config.raw.get("target")
+    if (target is None or target.type != "apriltag" or not config.image_paths
+            or not isinstance(raw_target, dict) or "tag_id" in raw_target):
+        return config, ()
+    from .detect import tag_ids_seen
+    from .errors import ConfigError
+
+    seen = tag_ids_seen(config.image_paths, target.dictionary)
+    if len(seen) > 1:
+        listed = ", ".join(f"{i} (in {k} images)" for i, k in sorted(seen.items(), key=lambda s: -s[1]))
+        raise ConfigError(f"target.tag_id: not given, and the images show several {target.dictionary} tags: "
+                          f"{listed}; set target.tag_id to the tag on the target")
+    if not seen:
+        return config, ()  # detection says that no tag was found
+    (tid, k), = seen.items()
+    note = (f"target.tag_id not given: using tag {tid}, the only {target.dictionary} id in the images (seen in {k} "
+            f"of {len(config.image_paths)})")
+    return replace(config, target=replace(target, tag_id=tid)), (note,)
+
+
+def _grouped_reasons(failed: Sequence[tuple[str, str]], names_shown: int = 3) -> str:
+    """Failed views as ``reason (k views: a, b, c and m more)``, one entry per distinct reason, most frequent
+    first: a reason shared by every image is said once, not once per image."""
+    groups: dict[str, list[str]] = {}
+    for name, reason in failed:
+        groups.setdefault(reason or "no reason given", []).append(name)
+    parts = []
+    for reason, names in sorted(groups.items(), key=lambda g: -len(g[1])):
+        shown = ", ".join(names[:names_shown]) + (f" and {len(names) - names_shown} more"
+                                                    if len(names) > names_shown else "")
+        parts.append(f"{reason} ({len(names)} view{'s' if len(names) > 1 else ''}: {shown})")
+    return "; ".join(parts)
+
+
+def _with_systematic(config: CalibrationConfig, result: HandEyeResult, T_base_ee: Array, T_cam_target: Array
+                     ) -> HandEyeResult:
+    """The result with the correlated robot pose error in its uncertainty (``refine.systematic``, default on): for
+    the maximum-likelihood results whose arm errors were not estimated (no ``joints`` block), from the used views'
+    flange corrections (:func:`handeyecal.refine.systematic.systematic_robot_error`)."""
+    from .refine.systematic import systematic_robot_error
+
+    unc = result.uncertainty
+    if (unc is None or not config.refine.get("systematic", True) or "kinematics" in result.refinement
+            or result.method not in ("ml_reprojection", "ml_poses")):
+        return result
+    keep = np.setdiff1d(np.arange(len(T_base_ee)), result.refinement.get("excluded_views", []))
+    if keep.size < 4:
+        return result
+    C = T_cam_target[keep].copy()
+    C[:, :3, 3] *= float(result.refinement.get("target", {}).get("scale", 1.0))  # PnP poses of the fitted size
+    err = systematic_robot_error(config.setup, result.X, result.Y, T_base_ee[keep], C)
+    return replace(result, uncertainty=unc.with_systematic(err))
 
 
 def _observations(config: CalibrationConfig, detections: list[Any]) -> Any:
@@ -454,11 +591,12 @@ def _diagnose(
     check_distortion: bool = False,
     T_base_ee_model: Array | None = None,
     cov_cam: Array | None = None,
+    on_fold: Callable[[], None] | None = None,
 ) -> tuple[dict[str, Any], Uncertainty | None]:
     """Checks, leave-one-out validation, jackknife and verdict over the used views, with view indices of the
     dataset (``check_distortion``, ``T_base_ee_model``: as for :func:`handeyecal.diagnose.diagnose`; ``cov_cam``:
-    the tracker poses' covariances, for the pose-level folds); and the result's uncertainty with model error
-    included (None without one).
+    the tracker poses' covariances, for the pose-level folds; ``on_fold``: called after each leave-one-out fold,
+    for the progress line); and the result's uncertainty with model error included (None without one).
 
     The folds refit the result's estimator without each view, on the views the result used: views the refinement
     excluded stay out of every fold (a fold never re-admits what the full fit rejected)."""
@@ -489,6 +627,16 @@ def _diagnose(
             return inner(keep & ~out)
 
         fold_fit.__name__ = getattr(inner, "__name__", "fold_fit")
+    if fold_fit is not None and on_fold is not None:
+        counted = fold_fit
+
+        def fold_fit(keep: NDArray[np.bool_]) -> Any:
+            try:
+                return counted(keep)
+            finally:
+                on_fold()
+
+        fold_fit.__name__ = getattr(counted, "__name__", "fold_fit")
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
@@ -626,10 +774,7 @@ def image_views(
     detections = detect_images(config.image_paths, target, progress=progress, cache_dir=cache_dir, workers=workers,
                                camera=config.camera)
     if not any(d.ok for d in detections):
-        first = next((d.reason for d in detections), "no images")
-        raise DetectionError(
-            f"the {target.type} target was found in none of the {len(detections)} images (first: {first})"
-        )
+        raise DetectionError(_nothing_found(config, detections))
     if config.camera is not None:
         camera, source, intr_rms = _camera_for_images(config.camera, detections), "given", None
     else:
@@ -645,6 +790,37 @@ def image_views(
     detections = resolve_flips(detections, target, camera=camera, T_base_ee=T_base_ee)
     poses = estimate_target_poses(detections, target, camera)
     return camera, source, intr_rms, list(detections), poses
+
+
+def _nothing_found(config: CalibrationConfig, detections: Sequence[Any]) -> str:
+    """One line for a target found in no image: for a grid target, the size the images do show (neighbouring
+    counts tried on a failed image, :func:`handeyecal.detect.suggest_grid_size`); otherwise each distinct reason
+    once, with how many images gave it."""
+    from .detect import suggest_grid_size
+
+    target = config.target
+    assert target is not None
+    n = len(detections)
+    if n == 0:
+        return f"the {target.type} target: no images"
+    base = _config_dir(config)
+    head = f"the {target.type} target was found in none of the {n} images"
+    if target.type in ("chessboard", "circles"):
+        head = (f"the {target.type} {target.cols}x{target.rows} (cols x rows"
+                f"{', inner corners' if target.type == 'chessboard' else ''}) was found in none of the {n} images")
+    found = suggest_grid_size(config.image_paths, target, camera=config.camera)
+    if found is not None:
+        cols, rows, path = found
+        hint = (f"; check the inner-corner count (a board of {target.cols}x{target.rows} squares has "
+                f"{target.cols - 1}x{target.rows - 1} inner corners)"
+                if target.type == "chessboard" and (cols, rows) == (target.cols - 1, target.rows - 1) else "")
+        return (f"{head}; {_display(Path(path), base)} shows a {cols}x{rows} {target.type}: set target: "
+                f"{{cols: {cols}, rows: {rows}}}{hint}")
+    tried = (f"; neighbouring counts tried on {_display(config.image_paths[0], base)} found nothing either"
+             if target.type in ("chessboard", "circles") else "")
+    reasons = _grouped_reasons([(_display(p, base), d.reason)
+                                for p, d in zip(config.image_paths, detections, strict=True)])
+    return f"{head}{tried}: {reasons}"
 
 
 def _camera_for_images(camera: CameraModel, detections: Sequence[Any]) -> CameraModel:
@@ -695,7 +871,7 @@ def inputs_digest(config: CalibrationConfig) -> str:
 
 
 def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> dict[str, Any]:
-    """The content of ``result.json`` (see ``docs/config.md``)."""
+    """The content of ``result.json`` (see ``handeyecal config-help``)."""
     res = run.result
     d = res.to_dict()
     frames = run.config.frames
@@ -705,6 +881,8 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
         cam = CameraModel.from_dict(res.refinement["camera"])
         source = f"refined (start: {source})"
     return {
+        "description": run.config.raw.get("description"),
+        "notes": list(run.notes),
         "setup": res.setup,
         "method": res.method,
         "hand_eye": d["hand_eye"],
@@ -735,7 +913,8 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
             "version": __version__,
             "command": " ".join(command) if command is not None else " ".join(sys.argv),
             "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "config": str(run.config.config_path) if run.config.config_path is not None else None,
+            "config": None if run.config.config_path is None
+            else os.path.normpath(os.path.abspath(run.config.config_path)),  # absolute, no ".."
             "inputs_sha256": inputs_digest(run.config),
         },
     }
@@ -760,13 +939,16 @@ def _uncertainty_dict(run: CalibrationRun) -> dict[str, Any] | None:
         return None
     out = unc.to_dict()
     points = list(run.config.uncertainty_points)
+    what = "from the config's uncertainty_points"
     if not points:
         depths = [v.T_cam_target[2, 3] for v in run.views if v.used and v.T_cam_target is not None]
         points = [("cam", (0.0, 0.0, float(np.median(depths))))]
+        what = "on the camera's optical axis at the median target distance; uncertainty_points sets others"
     out["points"] = []
     for frame, xyz in points:
         pe = unc.position_error(np.array(xyz), frame=frame)
         out["points"].append({
+            "what": what,
             "point_m": list(xyz),
             "given_frame": pe.given_frame,
             "error_frame": pe.error_frame,
@@ -778,27 +960,67 @@ def _uncertainty_dict(run: CalibrationRun) -> dict[str, Any] | None:
     return out
 
 
+#: Sub-folder of ``--out`` that receives a "do not use" run when the folder holds a previous result that was not.
+REJECTED_DIR = "rejected"
+
+
+def previous_result(out_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The ``result.json`` already in ``out_dir``, or None when there is none (or it cannot be read as one)."""
+    path = Path(out_dir) / "result.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and "hand_eye" in data else None
+
+
+def output_destination(out_dir: str | os.PathLike[str], level: str | None, *, force: bool = False) -> Path:
+    """Where a run with verdict ``level`` writes its outputs when asked for ``out_dir``.
+
+    The rule: a run whose verdict is "do_not_use" does not replace a previous result in ``out_dir`` whose verdict
+    was not (good, usable, or a result without a verdict); it goes to ``out_dir/rejected/`` instead, and the
+    previous result and its exports stay where they were. ``force`` writes to ``out_dir`` regardless. Every
+    other run writes to ``out_dir``.
+    """
+    out = Path(out_dir)
+    if force or level != "do_not_use":
+        return out
+    prev = previous_result(out)
+    if prev is None or (prev.get("verdict") or {}).get("level") == "do_not_use":
+        return out
+    return out / REJECTED_DIR
+
+
 def write_outputs(
     run: CalibrationRun,
     out_dir: str | os.PathLike[str],
     command: Sequence[str] | None = None,
     *,
     report: bool = True,
+    force: bool = False,
 ) -> dict:
     """Write ``result.json``, the exports, the view thumbnails and ``report.html`` into ``out_dir``.
 
     Every file is written atomically, and only after the calibration succeeded, so a failed run never replaces a
-    previous result; ``result.json`` is written after the exports it describes, and the report last.
+    previous result; ``result.json`` is written after the exports it describes, and the report last. A run whose
+    verdict is "do_not_use" does not replace a previous result that was not either: it is written to
+    ``out_dir/rejected/`` (:func:`output_destination`) unless ``force``. ``provenance.output_dir`` says where the
+    files went, and ``provenance.previous_result_kept`` names the result left in place, if any. When the verdict
+    is not "good", every export file starts with a warning saying so (:func:`handeyecal.export.verdict_warning`).
 
     Returns the ``result.json`` content.
     """
-    from .export import write_exports
+    from .export import verdict_warning, write_exports
     from .io.atomic import atomic_write_text
     from .report import build_report, write_thumbnails
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     data = result_dict(run, command)
+    out = output_destination(out_dir, (data.get("verdict") or {}).get("level"), force=force)
+    prov = data["provenance"]
+    prov["output_dir"] = str(out)
+    if out != Path(out_dir):
+        prov["previous_result_kept"] = str(Path(out_dir) / "result.json")
+    out.mkdir(parents=True, exist_ok=True)
     frames = data["frames"]
     res = run.result
     if res.setup == "eye_in_hand":
@@ -807,8 +1029,8 @@ def write_outputs(
     else:
         parent, child = frames["base"], frames["camera"]
         other = (res.Y, frames["ee"], frames["target"])
-    prov = data["provenance"]
-    write_exports(out, res.X, parent, child, other=other, provenance=prov)
+    warning = verdict_warning(data.get("verdict"))
+    write_exports(out, res.X, parent, child, other=other, provenance=prov, warning=warning)
     if data["intrinsics"] is not None:  # the camera the result was computed with (refined, calibrated or given)
         from .io.intrinsics import camera_info_yaml_text
 
@@ -816,8 +1038,8 @@ def write_outputs(
         cam = CameraModel(K=np.asarray(intr["K"]), dist=np.asarray(intr["dist"]), width=intr["width"],
                           height=intr["height"], model=intr["model"])
         atomic_write_text(out / "camera_info.yaml", camera_info_yaml_text(
-            cam, frames["camera"], f"ROS camera_info of the intrinsics used ({intr['source']}); handeyecal "
-            f"{prov['version']}, {prov['created']}"))
+            cam, frames["camera"], (warning + "\n" if warning else "") + "ROS camera_info of the intrinsics used "
+            f"({intr['source']}); handeyecal {prov['version']}, {prov['created']}"))
     if run.detections:
         write_thumbnails(data, run.detections, run.config.image_paths, out)
     atomic_write_text(out / "result.json", json.dumps(data, indent=2) + "\n")

@@ -1,4 +1,5 @@
-"""The dataset config file: one YAML file that says what was measured and how (documented in ``docs/config.md``).
+"""The dataset config file: one YAML file that says what was measured and how (the reference:
+``src/handeyecal/data/config.md``, printed by ``handeyecal config-help``).
 
 :func:`load_config` checks the whole file before anything runs: unknown keys (typos such as ``sqaure``), missing
 files, globs that match nothing and contradictory settings are :class:`~handeyecal.errors.ConfigError` (exit
@@ -26,7 +27,7 @@ from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import ConfigError, DataError
 from ..problem import SETUPS
 from ..targets import TARGET_TYPES, TargetSpec
-from . import expand_paths, parse_yaml, read_text, to_float
+from . import expand_paths, parse_yaml, read_text, to_float, yaml_line_numbers
 from .covariance import CovarianceSpec, load_pose_covariances
 from .intrinsics import load_intrinsics
 from .joints import JointSpec, JointTable, load_joints
@@ -60,7 +61,7 @@ CONFIG_KEYS = (
 )
 #: Keys of the ``refine:`` block (the maximum-likelihood refinement of ``method: auto``).
 REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale",
-               "joint_offsets", "kinematics", "view_dof")
+               "joint_offsets", "kinematics", "view_dof", "systematic")
 #: Values of ``refine.kinematics`` (with a joints block): the joint zero offsets, or every identifiable DH
 #: parameter (``handeyecal.refine.kinematic_model``); and the keys of its mapping form.
 KINEMATICS_MODELS = ("offsets", "dh")
@@ -151,7 +152,7 @@ class CalibrationConfig:
 
 
 def load_config(path: str | os.PathLike[str]) -> CalibrationConfig:
-    """Read and check a dataset config YAML file (``docs/config.md``).
+    """Read and check a dataset config YAML file (``handeyecal config-help``).
 
     Parameters
     ----------
@@ -166,7 +167,8 @@ def load_config(path: str | os.PathLike[str]) -> CalibrationConfig:
     ------
     ConfigError
         The file is missing or invalid YAML, a key is unknown or missing, a value is out of range, a file it names
-        does not exist, a glob matches nothing.
+        does not exist, a glob matches nothing. The message starts with the config file's path and, where it can
+        be told, the line of the key at fault (``config.yaml line 4: target: unknown key 'sqaure' ...``).
     DataError
         The intrinsics file it names holds values that are not a valid camera.
     """
@@ -175,7 +177,26 @@ def load_config(path: str | os.PathLike[str]) -> CalibrationConfig:
     raw = parse_yaml(text, p.name)
     if raw is None:
         raise ConfigError(f"{p}: the config file is empty")
-    return parse_config(raw, base_dir=p.resolve().parent, config_path=p)
+    try:
+        return parse_config(raw, base_dir=p.resolve().parent, config_path=p)
+    except ConfigError as exc:
+        raise ConfigError(_in_config_file(str(exc), p, text)) from None
+
+
+def _in_config_file(message: str, path: Path, text: str) -> str:
+    """``message`` of a config error prefixed with the config file and the line of the key at fault: the unknown
+    key's own line for a typo, else the line of the top-level key the message starts with."""
+    line = None
+    typo = re.search(r"unknown key '([^']+)'", message)
+    if typo:
+        key = re.compile(r"(^|[\s{,])" + re.escape(typo.group(1)) + r"\s*:")
+        line = next((k + 1 for k, ln in enumerate(text.splitlines()) if key.search(ln.split("#", 1)[0])), None)
+    if line is None:
+        top = re.match(r"([A-Za-z_]+)", message)
+        line = yaml_line_numbers(text).get(top.group(1)) if top else None
+    if message.startswith("config: "):
+        message = message[len("config: "):]
+    return f"{path}{f' line {line}' if line else ''}: {message}"
 
 
 def parse_config(
@@ -213,7 +234,9 @@ def parse_config(
     camera, camera_model = _parse_camera(raw.get("camera"), base)
 
     if raw.get("robot_poses") is None:
-        raise ConfigError("robot_poses: missing; where the T_base_ee of each view is read from (docs/config.md)")
+        raise ConfigError(
+            "robot_poses: missing; where the T_base_ee of each view is read from (handeyecal config-help)"
+        )
     robot_poses = PoseSpec.from_config(raw["robot_poses"], base, "robot_poses")
     target_poses = PoseSpec.from_config(raw["target_poses"], base, "target_poses") if has_target_poses else None
 
@@ -263,6 +286,8 @@ def parse_config(
             refine["joint_offsets"] = _bool_value(block["joint_offsets"], "refine.joint_offsets")
         if "kinematics" in block:
             refine["kinematics"] = _kinematics_value(block["kinematics"])
+        if "systematic" in block:  # the correlated robot pose error's share of the uncertainty (no joints block)
+            refine["systematic"] = _bool_value(block["systematic"], "refine.systematic")
         if "view_dof" in block:  # the Student-t model of each view's robot pose error; "gaussian" turns it off
             v = block["view_dof"]
             if isinstance(v, str) and v.lower() == "gaussian":
