@@ -44,7 +44,7 @@ def report(tmp_path_factory) -> Path:
     return build_report(out)
 
 
-#: Measures the rendered page (evaluated over DevTools: the page itself has no script and forbids any).
+#: Measures the rendered page (evaluated over DevTools, outside the page's CSP; the page runs only the scene's script).
 _PROBE = """(() => {
   const imgs = Array.from(document.images);
   const top = s => { const e = document.querySelector(s); return e ? e.getBoundingClientRect().top + scrollY : -1; };
@@ -114,3 +114,75 @@ def test_layout_in_chromium(report, tmp_path, width, height, mobile):
     b_, g, r = (img[..., k].astype(int) for k in range(3))
     assert ((r > 180) & (g < 90) & (b_ < 90)).sum() > 100
     assert ((g > 150) & (r < 120) & (b_ < 120)).sum() > 100
+
+
+_SCENE_PROBE = """(() => {
+  const cv = document.querySelector("canvas.scene3d");
+  if (!cv) return null;
+  const out = {segments: cv.getAttribute("data-segments"), drawn: cv.getAttribute("data-drawn"), after: {}};
+  if (out.drawn === null) return out;
+  for (const b of document.querySelectorAll("#fig-scene button[data-view]")) {
+    cv.removeAttribute("data-drawn"); b.click(); out.after[b.dataset.view] = cv.getAttribute("data-drawn");
+  }
+  const r = cv.getBoundingClientRect();
+  cv.dispatchEvent(new PointerEvent("pointerdown", {clientX: r.left + 50, clientY: r.top + 50, pointerId: 1}));
+  cv.removeAttribute("data-drawn");
+  cv.dispatchEvent(new PointerEvent("pointermove", {clientX: r.left + 90, clientY: r.top + 80, pointerId: 1}));
+  cv.dispatchEvent(new PointerEvent("pointerup", {pointerId: 1}));
+  out.after.drag = cv.getAttribute("data-drawn");
+  cv.removeAttribute("data-drawn");
+  cv.dispatchEvent(new WheelEvent("wheel", {deltaY: -200, cancelable: true}));
+  out.after.wheel = cv.getAttribute("data-drawn");
+  return out;
+})()"""
+
+
+def _purple_pixels(shot: Path) -> int:
+    import cv2
+
+    img = cv2.imread(str(shot)).astype(int)
+    b, g, r = img[..., 0], img[..., 1], img[..., 2]
+    return int(((abs(r - 0x7B) < 40) & (abs(g - 0x3F) < 40) & (abs(b - 0xB5) < 40)).sum())
+
+
+def test_scene_script_runs_under_the_csp_and_draws(report, tmp_path):
+    """The rotatable scene's one inline script runs (its hash is in the CSP): no console message, every segment
+    drawn, redrawn by the view buttons, a drag and the wheel, the frusta on screen; a script that is not the hashed
+    one is refused (the CSP is enforced, not decorative)."""
+    with Browser(CHROMIUM, tmp_path / "profile") as b:
+        b.open(report.as_uri(), 1400, 900)
+        p = b.evaluate(_SCENE_PROBE)
+        b.open(report.as_uri(), 1400, 900)  # fresh, for the screenshot
+        b.screenshot(tmp_path / "drawn.png")
+        console = b.console()
+    assert console == [], console
+    assert p is not None and int(p["segments"]) > 50 and p["drawn"] == p["segments"], p
+    assert p["after"] == dict.fromkeys(("persp", "top", "front", "side", "drag", "wheel"), p["segments"]), p
+    # one character changed in the script: the browser refuses it
+    page = report.read_text(encoding="utf-8")
+    tampered = report.parent / "report_tampered.html"
+    tampered.write_text(page.replace('"use strict";', '"use strict"; ', 1), encoding="utf-8")
+    with Browser(CHROMIUM, tmp_path / "profile2") as b:
+        b.open(tampered.as_uri(), 1400, 900)
+        q = b.evaluate(_SCENE_PROBE)
+        b.screenshot(tmp_path / "refused.png")
+        console = b.console()
+    assert q is not None and q["drawn"] is None, q
+    assert any("Content Security Policy" in m for m in console), console
+    # the frusta's purple reached the screen: many more purple pixels than on the page whose script was refused
+    drawn, refused = _purple_pixels(tmp_path / "drawn.png"), _purple_pixels(tmp_path / "refused.png")
+    assert drawn > refused + 800, (drawn, refused)
+
+
+def test_figures_stay_readable_on_a_phone(report, tmp_path):
+    """At phone width each figure keeps a readable width (760 CSS px, or its own if smaller) and scrolls inside its
+    box instead of shrinking its text to a few pixels; the figures section does not scroll sideways."""
+    with Browser(CHROMIUM, tmp_path / "profile") as b:
+        b.open(report.as_uri(), 390, 844, mobile=True)
+        p = b.evaluate("""(() => {
+          const sec = document.getElementById("figures");
+          return {figs: Array.from(sec.querySelectorAll("figure img")).map(i => i.getBoundingClientRect().width),
+                  section: sec.scrollWidth, box: sec.clientWidth, canvas: sec.querySelector("canvas").clientWidth};
+        })()""")
+    assert len(p["figs"]) >= 5 and all(w >= 600 for w in p["figs"]), p
+    assert p["section"] <= p["box"] and 0 < p["canvas"] <= p["box"], p  # wide figures scroll in their own boxes

@@ -2,7 +2,8 @@
 
 Built from the results alone (``result.json``, ``thumbs/`` and, if the thumbnail index is missing, the detection
 cache): no detection, no solving, no network. The page has inline CSS, images as ``data:`` URIs (thumbnails as
-JPEG, figures as SVG) and no script; a Content-Security-Policy forbids the browser to load anything else.
+JPEG, figures as SVG) and one inline script, the 3D scene's (``report/scene.py``), which the Content-Security-Policy
+allows by its hash; the policy forbids the browser to load or run anything else.
 
 Order: the title (with the config's ``description``) and a table of contents; the verdict, each reason with its
 value, limit, likely cause and advice (``verdict.details``; plain ``reasons`` for an older result.json); the views
@@ -30,6 +31,7 @@ import numpy as np
 
 from .._version import __version__
 from ..errors import DataError
+from .scene import SCENE_SCRIPT_CSP
 from .thumbnails import (
     THUMBS_DIR,
     ViewCorners,
@@ -43,7 +45,8 @@ __all__ = ["REPORT_NAME", "build_report", "collect_findings", "render_report"]
 #: File name of the report inside the output folder.
 REPORT_NAME = "report.html"
 
-_CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'"
+# the one script allowed is the 3D scene's (report/scene.py), by its hash
+_CSP = f"default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src {SCENE_SCRIPT_CSP}"
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -807,7 +810,10 @@ def _views_section(
     corners: Mapping[int, ViewCorners],
     thumbnails: Mapping[int, str],
     findings: list[dict[str, Any]],
+    overlays: Mapping[int, str] | None = None,
+    magnification: float | None = None,
 ) -> str:
+    overlays = overlays or {}
     views = list(result.get("views", []))
     by_view: dict[int, list[dict[str, Any]]] = {}
     for f in findings:
@@ -822,7 +828,11 @@ def _views_section(
             '<p class="legend"><span class="sw green">○</span> detected corners '
             '<span class="sw blue">+</span> projected with the view\'s own PnP pose '
             '<span class="sw red">×</span> projected with the pose predicted through the robot and the calibration'
-            "</p>"
+            + (f' <span style="color:#ff8c00">→</span> residual from the detected corner to its prediction, '
+               f"magnified {magnification:g}×" if magnification else "")
+            + (" · click a thumbnail for the full-size overlay (a file in thumbs/ beside this report)"
+               if overlays else "")
+            + "</p>"
         )
     elif corners:
         parts.append('<p class="muted">No thumbnails were written for this result (the images were not available '
@@ -860,8 +870,10 @@ def _views_section(
         thumb = ""
         if thumbnails:
             src = thumbnails.get(i)
-            thumb = (f'<td class="thumb"><img src="{src}" alt="view {i}"></td>' if src
-                     else '<td class="thumb muted">no image</td>')
+            img = f'<img src="{src}" alt="view {i}">'
+            if overlays.get(i):
+                img = f'<a href="{_e(overlays[i])}" title="full-size overlay of view {i}">{img}</a>'
+            thumb = f'<td class="thumb">{img}</td>' if src else '<td class="thumb muted">no image</td>'
         residual = "—"
         if v.get("residual_rotation_deg") is not None:
             residual = f"{_num(v.get('residual_rotation_deg'), 3)} / {_num(v.get('residual_translation_mm'), 2)}"
@@ -896,24 +908,48 @@ def _views_section(
     return "\n".join(parts)
 
 
+#: Narrowest width a figure is shown at (CSS px): below it, it scrolls sideways inside its box.
+_FIGURE_MIN_PX = 760
+
+
 def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorners],
                      findings: list[dict[str, Any]]) -> str:
-    from .figures import reprojection_figure, residuals_figure, scene_figure, svg_data_uri
+    from .figures import (
+        consistency_figure,
+        corner_residuals_figure,
+        coverage_figure,
+        reprojection_figure,
+        residuals_figure,
+        rotation_axes_figure,
+        svg_data_uri,
+    )
+    from .scene import scene_html
 
     flagged = {v for f in findings if _severity_class(f["severity"]) in ("bad", "warn") for v in f["views"]}
     loo = _loo_per_view(result)
     figs = [
-        ("fig-residuals", "Residuals per view (rotation in degrees, translation in millimetres)",
-         residuals_figure(result, flagged, loo)),
-        ("fig-reprojection", "Corner reprojection error per view (pixels)", reprojection_figure(result, corners, loo)),
-        ("fig-scene", "The calibrated scene in the robot base frame", scene_figure(result)),
+        ("fig-residuals", "Residuals per view (rotation in degrees, translation in millimetres); excluded views "
+         "grey, the RMS line over the used views only", residuals_figure(result, flagged, loo)),
+        ("fig-consistency", "Consistency of the fixed transform: each view against the used views' mean "
+         "(degrees, millimetres); the RMS over the used views only", consistency_figure(result)),
+        ("fig-reprojection", "Corner reprojection error per view (pixels), all views",
+         reprojection_figure(result, corners, loo)),
+        ("fig-corner-residuals", "Per-corner reprojection residuals (pixels) against the refinement's pixel sigma",
+         corner_residuals_figure(result, corners)),
+        ("fig-coverage", "Image coverage of the detected corners (pixels), all views",
+         coverage_figure(result, corners)),
+        ("fig-rotation-axes", "Rotation-axis diversity of the robot's motions between the used views",
+         rotation_axes_figure(result)),
     ]
     parts = ['<section id="figures"><h2>Figures</h2>']
     for fid, caption, fig in figs:
         if fig is None:
             continue
-        parts.append(f'<figure id="{fid}"><div class="scroll"><img src="{svg_data_uri(fig)}" alt="{_e(caption)}">'
-                     f"</div><figcaption>{_e(caption)}</figcaption></figure>")
+        # on a phone the figure keeps a readable width and scrolls inside its box; the page does not overflow
+        min_px = min(_FIGURE_MIN_PX, round(96 * fig.get_figwidth()))
+        parts.append(f'<figure id="{fid}"><div class="scroll"><img src="{svg_data_uri(fig)}" alt="{_e(caption)}" '
+                     f'style="min-width:{min_px}px"></div><figcaption>{_e(caption)}</figcaption></figure>')
+    parts.append(scene_html(result))
     parts.append("</section>")
     return "\n".join(parts)
 
@@ -1164,6 +1200,8 @@ def render_report(
     *,
     corners: Mapping[int, ViewCorners] | None = None,
     thumbnails: Mapping[int, str] | None = None,
+    overlays: Mapping[int, str] | None = None,
+    residual_magnification: float | None = None,
 ) -> str:
     """The report page for a ``result.json`` dictionary.
 
@@ -1175,11 +1213,15 @@ def render_report(
         Per-view detected and reprojected corners (:func:`handeyecal.report.thumbnails.view_corners`).
     thumbnails : mapping of int to str, optional
         View index -> ``data:`` URI of its thumbnail.
+    overlays : mapping of int to str, optional
+        View index -> relative link to its full-size overlay (``thumbs/view_000_full.jpg``).
+    residual_magnification : float, optional
+        The magnification of the residual arrows drawn in the thumbnails (``thumbs/views.json``).
 
     Returns
     -------
     str
-        A complete HTML document that needs nothing else (no network, no script).
+        A complete HTML document that needs nothing else (no network; one inline script, allowed by its hash).
     """
     corners = corners or {}
     thumbnails = thumbnails or {}
@@ -1229,12 +1271,12 @@ def render_report(
         _unused_section(result, names),
         _result_section(result),
         _checks_section(result, findings),
-        _views_section(result, corners, thumbnails, findings),
+        _views_section(result, corners, thumbnails, findings, overlays, residual_magnification),
         _figures_section(result, corners, findings),
         _details_section(result),
         f"<footer>Generated by handeyecal {_e(__version__)} from result.json. Self-contained page: no network "
-        "access, no script. Frames and units: docs/conventions.md (T_a_b is the pose of b in a and maps points "
-        "b → a; metres and radians, residuals in degrees and millimetres).</footer>",
+        "access; one inline script (the 3D scene). Frames and units: docs/conventions.md (T_a_b is the pose of b "
+        "in a and maps points b → a; metres and radians, residuals in degrees and millimetres).</footer>",
     ]
     return (
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
@@ -1305,6 +1347,8 @@ def build_report(out_dir: str | os.PathLike[str]) -> Path:
     result = _read_result(out)
     index = read_thumbnail_index(out)
     thumbs: dict[int, str] = {}
+    overlays: dict[int, str] = {}
+    magnification = None
     if index is not None:
         dets: Mapping[int, Any] = index
         for i, entry in index.items():
@@ -1313,11 +1357,17 @@ def build_report(out_dir: str | os.PathLike[str]) -> Path:
                 uri = _data_uri(out / THUMBS_DIR / name)
                 if uri is not None:
                     thumbs[i] = uri
+            full = entry.get("overlay")
+            if full and "/" not in full and "\\" not in full and (out / THUMBS_DIR / full).is_file():
+                overlays[i] = f"{THUMBS_DIR}/{full}"
+            if isinstance(entry.get("residual_magnification"), int | float):
+                magnification = float(entry["residual_magnification"])
     else:
         dets = detections_from_cache(out, result)
     try:
         corners = view_corners(result, dets)
     except DataError as exc:
         raise DataError(f"{out / 'result.json'}: {exc}") from exc
-    page = render_report(result, corners=corners, thumbnails=thumbs)
+    page = render_report(result, corners=corners, thumbnails=thumbs, overlays=overlays,
+                         residual_magnification=magnification)
     return atomic_write_text(out / REPORT_NAME, page)
