@@ -184,3 +184,26 @@ def test_a_view_predicted_far_off_in_pixels_is_named_with_the_figures():
     px = np.array([2.0, 6.8, 8.5, 7.9, 7.0, 4.5, 2.6, 19.6])
     out, limit, rest = _outlier_views(px, 1.0)
     assert out.tolist() == [7] and rest == pytest.approx(8.5) and limit == pytest.approx(LOO_GAP * 8.5)
+
+
+def test_a_pair_check_error_on_views_the_refinement_weighs_is_a_warning():
+    """Views the Student-t view model kept (and weighs by their fit) make a pair-consistency warning that gives
+    their weights, not a "do not use" error: the check's threshold on kept views no longer flips the verdict. With
+    the Gaussian model (no weights) the error stays."""
+    from handeyecal.diagnose import diagnose
+
+    ds = simulate_poses("eye_in_hand", 20, OUTLIERS, rng=0)
+    plain = diagnose(ds.T_base_ee, ds.T_cam_target, "eye_in_hand")
+    err = next(f for f in plain.checks.findings if f.code == "pair_inconsistency")
+    assert err.severity == "error" and plain.verdict.level == "do_not_use"
+    weights = np.linspace(0.3, 1.0, 20)
+    weighed = diagnose(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", view_weights=weights)
+    f = next(f for f in weighed.checks.findings if f.code == "pair_inconsistency")
+    assert f.severity == "warning" and f.views == err.views
+    assert f"weights {weights[err.views[0]]:.2f}" in f.message
+    assert any(r.code == "pair_inconsistency" and r.grade == "usable" for r in weighed.verdict.details)
+    assert not any(r.code == "pair_inconsistency" and r.grade == "do_not_use" for r in weighed.verdict.details)
+    # a view the refinement excluded is not "weighed": the excluded-views rule applies to it instead
+    mixed = diagnose(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", view_weights=weights,
+                     excluded_views=err.views[:1])
+    assert next(f for f in mixed.checks.findings if f.code == "pair_inconsistency").severity == "error"

@@ -648,9 +648,20 @@ def _diagnose(
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
         check_distortion=check_distortion, T_base_ee_model=T_base_ee_model,
-        excluded_views=excluded,
+        excluded_views=excluded, view_weights=_student_weights(config, result),
     )
     return _remap_views(d.to_dict(), idx), d.uncertainty
+
+
+def _student_weights(config: CalibrationConfig, result: HandEyeResult) -> list[float] | None:
+    """The views' weights under the refinement's Student-t view model (``refine.view_dof``), or None when it used
+    the Gaussian one or did not run."""
+    from .refine.reprojection import VIEW_DOF
+
+    w = result.refinement.get("view_weights")
+    if not w or config.refine.get("view_dof", VIEW_DOF) is None:
+        return None
+    return [float(v) for v in w]
 
 
 def _view_names(images: list[str]) -> list[str]:

@@ -1076,6 +1076,23 @@ def _excluded_views_demoted(checks: CheckReport, excluded_views: Sequence[int]) 
     return CheckReport(_by_severity(found), checks.figures)
 
 
+def _weighed_views_demoted(checks: CheckReport, weights: Sequence[float], excluded_views: Sequence[int]
+                           ) -> CheckReport:
+    """The checks with a pair-consistency error that names only used views turned into a warning with those views'
+    weights in the refinement (see :func:`diagnose`)."""
+    w = np.asarray(weights, dtype=np.float64)
+    out = {int(i) for i in excluded_views}
+    found = []
+    for f in checks.findings:
+        if (f.code == "pair_inconsistency" and f.severity == "error" and f.views and not set(f.views) & out
+                and max(f.views) < w.size):
+            each = ", ".join(f"{_fmt(float(w[v]), 2)}" for v in f.views)
+            f = replace(f, severity="warning", message=f"{f.message}; the refinement weighs them by their fit "
+                                                       f"(weights {each}; 1 = as the noise says)")
+        found.append(f)
+    return CheckReport(_by_severity(found), checks.figures)
+
+
 def _by_severity(findings: Sequence[Finding]) -> tuple[Finding, ...]:
     """Findings with the most severe first (stable: equal severities keep their order)."""
     return tuple(sorted(findings, key=lambda f: -SEVERITIES.index(f.severity)))
@@ -1217,6 +1234,7 @@ def diagnose(
     check_distortion: bool = False,
     T_base_ee_model: ArrayLike | None = None,
     excluded_views: Sequence[int] = (),
+    view_weights: Sequence[float] | None = None,
     model_uncertainty: Uncertainty | None = None,
     tolerance_mm: float = GOOD_MM,
     tolerance_deg: float = GOOD_DEG,
@@ -1253,6 +1271,12 @@ def diagnose(
     excluded_views : sequence of int
         Positions of views the calibration left out (the refinement's view test). An error finding that names only
         such views becomes a warning that says so: the result does not rest on them, but they are worth a look.
+    view_weights : sequence of float, optional
+        Each view's weight in the refinement under a heavy-tailed view model (``refinement.view_weights``: below 1
+        for a view that fits worse than the noise says). With it, a pair-consistency error naming only used views
+        becomes a warning that gives their weights: the refinement weighs such views by their fit instead of
+        trusting them (and the jackknife covers what they do to the result), so a view's pair test passing or
+        failing near its threshold does not flip the verdict to "do not use".
     model_uncertainty : Uncertainty, optional
         The calibration's uncertainty from its noise model. With it (and ``fold_fit``, the estimator that made the
         result) the leave-one-out folds of the used views give the jackknife over views: the uncertainty is scaled
@@ -1277,6 +1301,8 @@ def diagnose(
                                                                              "distortion": dist.figures})
     if len(excluded_views):
         checks = _excluded_views_demoted(checks, excluded_views)
+    if view_weights is not None:
+        checks = _weighed_views_demoted(checks, view_weights, excluded_views)
     C_s = C  # the poses of a target of the measured size, for the figures that compare them with X
     if measured_scale is not None:
         C_s = C.copy()
