@@ -220,7 +220,11 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
     if verdict:
         colour = {"good": "green", "usable": "yellow", "do_not_use": "red"}.get(verdict["level"], "white")
         say(f"  verdict           [bold {colour}]{verdict['level'].upper().replace('_', ' ')}[/]")
-        for text, cause, advice in verdict_details(verdict, skip_codes=codes)[:4]:
+        # the reasons that decided a verdict below "good" come first, findings among them (then not repeated below)
+        deciding = {d.get("code") for d in verdict.get("details") or []
+                    if verdict["level"] != "good" and d.get("grade") == verdict["level"]}
+        findings = [f for f in findings if f["code"] not in deciding]
+        for text, cause, advice in verdict_details(verdict, skip_codes=codes - deciding)[:4]:
             say(f"                    - {escape(text)}")
             if cause:
                 say(f"                      likely cause: {escape(cause)}")
