@@ -483,7 +483,13 @@ def sim_corners(setup: str, seed: int, jack: bool, args) -> dict:
         return refine_reprojection(obs, E[m], data.camera, setup, T_cam_target=C[m])
 
     full = fit(np.ones(keep.size, bool))
-    out = truth_errors(full.X, data.scene.X, full.uncertainty)
+    unc = full.uncertainty
+    if not args.no_systematic:  # as the pipeline does without joints (refine.systematic)
+        from handeyecal.refine.systematic import systematic_robot_error
+
+        used = np.asarray(full.views.used, bool)
+        unc = unc.with_systematic(systematic_robot_error(setup, full.X, full.Y, E[used], C[used]))
+    out = truth_errors(full.X, data.scene.X, unc)
     out["verdict"] = "-"
     out["sigma_px"] = float(full.uncertainty.sigma_px)
     out["n_used"] = int(np.sum(full.views.used))
@@ -497,7 +503,7 @@ def sim_corners(setup: str, seed: int, jack: bool, args) -> dict:
                 names.append(f"view {int(keep[k])}")
             except HandEyeError:
                 continue
-        out["jack"] = jackknife(full.X, full.uncertainty, Xs, names)
+        out["jack"] = jackknife(full.X, unc, Xs, names)
         out["jz"] = jack_z(full.X, data.scene.X, out["jack"])
     return out
 
@@ -591,6 +597,9 @@ def main() -> int:
                     help="refine.joint_offsets: false for the datasets with a joints block (the Franka set)")
     ap.add_argument("--folds-table", action="store_true", help="print every fold of every real dataset")
     ap.add_argument("--quick", action="store_true", help="4 seeds, 1 jackknifed (a smoke run)")
+    ap.add_argument("--no-systematic", action="store_true",
+                    help="corners level: without the correlated robot error model (refine.systematic: false); the "
+                         "images level reads the config, so set it there")
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--no-sim", action="store_true")
     args = ap.parse_args()
