@@ -1,8 +1,8 @@
-"""Command line: ``handeyecal demo | calibrate | report | simulate | config-help``.
+"""Command line: ``handeyecal demo | calibrate | batch | report | simulate | config-help``.
 
 A thin layer: it parses arguments, calls library functions and maps typed errors to exit codes and one clear line
-(0 success, 2 usage or configuration error, 3 data not usable). Heavy imports happen after argument parsing so that
-``--help`` is instant.
+(0 success, 2 usage or configuration error, 3 data not usable; ``batch`` also 4: drift beyond the threshold).
+Heavy imports happen after argument parsing so that ``--help`` is instant.
 """
 
 from __future__ import annotations
@@ -11,6 +11,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .batch import BatchResult
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -43,6 +47,34 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true",
                    help="write into --out even when the verdict is 'do not use' and --out holds a previous result "
                    "that was not (by default that previous result is kept and the new run goes to OUT/rejected/)")
+
+    b = sub.add_parser(
+        "batch", help="calibrate many datasets on Dask workers: one summary, an index page, drift alerts",
+        description="Calibrate many dataset configs, each exactly as 'handeyecal calibrate CONFIG --out "
+        "OUT/<name>' would (name: the config's stem, or its folder's name for config.yaml; made unique), one "
+        "dataset per task on dask.distributed: local worker processes by default, or the cluster of --scheduler "
+        "(its workers must see the configs, images and OUT under the same paths). A dataset that fails is "
+        "reported and the others go on. Writes OUT/summary.csv and OUT/summary.json (per config: status, "
+        "verdict, X as translation m and quaternion wxyz, 1-sigma per axis deg/mm, median held-out error, views "
+        "used, seconds, error message) and OUT/index.html linking each report. With --previous, the move of each "
+        "dataset's X since that batch (same name), in degrees, mm and sigmas of both runs' covariances (the "
+        "Gaussian sigma with the chance of the 6-dof Mahalanobis distance), flagged DRIFT beyond --drift-sigma.",
+        epilog="Exit codes: 0 every dataset calibrated with verdict good or usable and no drift; 3 a dataset "
+        "failed or has verdict 'do not use'; 4 all usable but an X drifted beyond --drift-sigma; 2 usage error.",
+    )
+    b.add_argument("configs", nargs="+", metavar="CONFIG", help="dataset config YAML files")
+    b.add_argument("--out", required=True, help="output folder: OUT/<name>/ per dataset, summary and index.html")
+    b.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: one per core, at most one per dataset)")
+    b.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running Dask scheduler (for example tcp://10.0.0.5:8786) to run on instead")
+    b.add_argument("--previous", default=None, metavar="DIR",
+                   help="the OUT folder of an earlier batch: report how far each dataset's X moved since then")
+    b.add_argument("--drift-sigma", type=float, default=3.0, metavar="Z",
+                   help="flag a move beyond Z equivalent Gaussian sigmas as DRIFT (default: %(default)s)")
+    b.add_argument("--no-report", action="store_true", help="do not write each dataset's report.html")
+    b.add_argument("--force", action="store_true", help="as calibrate --force, for every dataset")
+    b.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
     sub.add_parser("config-help", help="print the dataset config reference (every key, pose format and unit)",
                    description="Print the dataset config reference (Markdown), shipped with the package.")
@@ -331,6 +363,56 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     return EXIT_DATA if (data.get("verdict") or {}).get("level") == "do_not_use" else EXIT_OK
 
 
+def _run_batch(args: argparse.Namespace) -> int:
+    from .batch import run_batch
+
+    res = run_batch(args.configs, args.out, workers=args.workers, scheduler=args.scheduler,
+                    previous=args.previous, drift_threshold=args.drift_sigma, report=not args.no_report,
+                    force=args.force, progress=not args.quiet, command=["handeyecal", *args.argv])
+    if not args.quiet:
+        _print_batch(res, args.previous is not None)
+    for r in res.rows:
+        if r["status"] != "ok":
+            print(f"handeyecal: error: {r['name']} ({_shown_path(r['config'])}): {r['error']}", file=sys.stderr)
+    return res.exit_code
+
+
+def _print_batch(res: BatchResult, drift: bool) -> None:
+    """One line per dataset, then where the summary is."""
+    from rich.console import Console
+    from rich.markup import escape
+
+    con = Console(highlight=False, soft_wrap=True)
+    colour = {"good": "green", "usable": "yellow", "do_not_use": "red"}
+    width = max(len(r["name"]) for r in res.rows)
+    for r in res.rows:
+        if r["status"] != "ok":
+            con.print(f"{escape(r['name']):<{width}}  [bold red]FAILED[/]       {escape(r['error'])}")
+            continue
+        lvl = r["verdict"] or "none"
+        text = f"{escape(r['name']):<{width}}  [{colour.get(lvl, 'white')}]{lvl.upper().replace('_', ' '):<11}[/]"
+        if r.get("sigma_tx_mm") is not None:
+            st = max(r["sigma_tx_mm"], r["sigma_ty_mm"], r["sigma_tz_mm"])
+            sr = max(r["sigma_rx_deg"], r["sigma_ry_deg"], r["sigma_rz_deg"])
+            text += f"  1-sigma <= {st:.2f} mm, {sr:.3f} deg"
+        if r.get("heldout_median_mm") is not None:
+            text += f"; held-out {r['heldout_median_mm']:.2f} mm"
+        text += f"; {r['n_used']}/{r['n_views']} views; {r['seconds']:.1f} s"
+        if drift and r.get("drift"):
+            d = r["drift"]
+            if r.get("drift_rotation_deg") is not None:
+                sig = "" if r.get("drift_sigma") is None else f", {r['drift_sigma']:.1f} sigma"
+                d = (f"[{'bold red' if d == 'DRIFT' else 'green'}]{d}[/] moved {r['drift_rotation_deg']:.3f} deg, "
+                     f"{r['drift_translation_mm']:.2f} mm{sig}")
+            text += f"; drift: {d}"
+        con.print(text)
+    c = res.counts()
+    con.print(f"{c['datasets']} datasets in {res.seconds:.1f} s: {c['good']} good, {c['usable']} usable, "
+              f"{c['do_not_use']} do not use, {c['error']} failed" + (f", {c['drift']} drifted" if drift else ""))
+    con.print(f"summary: {escape(_shown_path(res.out_dir / 'summary.csv'))} (and summary.json); "
+              f"index: {escape(_shown_path(res.out_dir / 'index.html'))}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``handeyecal`` command; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -343,6 +425,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run_demo(args)
         if args.command == "calibrate":
             return _run_calibrate(args)
+        if args.command == "batch":
+            return _run_batch(args)
         if args.command == "report":
             from .report import build_report
 
