@@ -120,10 +120,12 @@ def dataset_names(configs: Sequence[str | os.PathLike[str]]) -> list[str]:
     depth = [1] * len(paths)
     names = [_clean("-".join(c[: depth[i]][::-1])) for i, c in enumerate(comps)]
     for _ in range(max(len(c) for c in comps) if comps else 0):
-        counts: dict[str, int] = {}
-        for n in names:
-            counts[n] = counts.get(n, 0) + 1
-        clash = [i for i, n in enumerate(names) if counts[n] > 1 and depth[i] < len(comps[i])]
+        groups: dict[str, list[int]] = {}
+        for i, n in enumerate(names):
+            groups.setdefault(n.lower(), []).append(i)
+        # a clash of different paths takes a parent folder more; the same config twice is left to the suffix
+        clash = [i for g in groups.values() if len({tuple(comps[j]) for j in g}) > 1
+                 for i in g if depth[i] < len(comps[i])]
         if not clash:
             break
         for i in clash:
