@@ -470,6 +470,11 @@ def run_batch(
     out = Path(os.path.normpath(os.path.abspath(out_dir)))
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out_dir}: expected a folder, found a file")
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise UsageError("batch: needs dask.distributed, which is not installed; install it with "
+                         "pip install 'handeyecal[batch]' (or: pip install dask distributed)") from None
     prev_rows = _read_previous(Path(previous)) if previous is not None else None
     paths = [os.path.normpath(os.path.abspath(c)) for c in configs]
     names = dataset_names(paths)
