@@ -478,17 +478,20 @@ def run_batch(
     prev_rows = _read_previous(Path(previous)) if previous is not None else None
     paths = [os.path.normpath(os.path.abspath(c)) for c in configs]
     names = dataset_names(paths)
-    out.mkdir(parents=True, exist_ok=True)
     cmd = list(command) if command is not None else ["handeyecal", "batch", *map(str, configs)]
     n_workers = min(workers or os.cpu_count() or 1, len(paths))
 
-    prog = _Progress(len(paths), progress)
-    where = f"the Dask scheduler at {scheduler}" if scheduler else f"{n_workers} local worker processes" \
-        if processes else f"{n_workers} local worker threads"
-    prog.line(f"calibrating {len(paths)} datasets on {where}")
     rows: dict[int, dict[str, Any]] = {}
     client, cluster = _client(scheduler, n_workers, processes)
+    prog = _Progress(len(paths), progress)
     try:
+        out.mkdir(parents=True, exist_ok=True)
+        if scheduler:
+            n_remote = len(client.scheduler_info().get("workers", {}))
+            where = f"the Dask scheduler at {scheduler} ({n_remote} worker{'s' if n_remote != 1 else ''} now)"
+        else:
+            where = f"{n_workers} local worker {'processes' if processes else 'threads'}"
+        prog.line(f"calibrating {len(paths)} dataset{'s' if len(paths) != 1 else ''} on {where}")
         from distributed import as_completed
 
         futures = {
