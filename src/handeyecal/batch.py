@@ -232,7 +232,7 @@ def _gaussian_sigma(d2: float, dof: int) -> float:
     p = float(chdtrc(dof, d2))
     if p <= 0.0:  # beyond double precision: the asymptotic deviate of the chi-square tail
         return math.sqrt(max(d2 - (dof - 2) * math.log(max(d2, 1.0)), 0.0))
-    return float(-ndtri(p / 2.0))
+    return max(0.0, float(-ndtri(p / 2.0)))  # never -0.0
 
 
 def drift_between(X_prev: Any, cov_prev: Any, X_now: Any, cov_now: Any,
@@ -559,8 +559,10 @@ def summary_csv(rows: Sequence[dict[str, Any]]) -> str:
 # the index page
 # ----------------------------------------------------------------------------------------------------------------
 _INDEX_CSS = """
-.grid td.err{color:var(--bad);max-width:420px;overflow-wrap:anywhere}
+.grid td.err{color:var(--bad);overflow-wrap:anywhere}
+main{max-width:1600px}
 .grid td.name{font-weight:600;white-space:nowrap}
+.grid td.name div{font-weight:normal}
 """
 
 
@@ -602,17 +604,17 @@ def index_html(rows: Sequence[dict[str, Any]], meta: dict[str, Any]) -> str:
             "1σ translation [mm]", "held-out median", "views used", "time [s]"]
     if drift_cols:
         head += ["drift", "moved", "σ"]
-    head.append("error")
     body = []
     for r in rows:
         name = _e(r["name"])
         link = f'<a href="{_e(r["report"])}">{name}</a>' if r.get("report") else name
         cfg = f'<div class="muted small">{_e(r["config"])}</div>'
-        if r["status"] == "ok":
-            lvl = r.get("verdict")
-            verdict = f'<span class="badge {badge.get(lvl, "info")}">{_e((lvl or "none").replace("_", " "))}</span>'
-        else:
-            verdict = '<span class="badge bad">failed</span>'
+        if r["status"] != "ok":  # the error takes the row's width
+            body.append(f'<tr class="failed"><td class="name">{link}{cfg}</td><td><span class="badge bad">failed'
+                        f'</span></td><td class="err" colspan="{len(head) - 2}">{_e(r.get("error"))}</td></tr>')
+            continue
+        lvl = r.get("verdict")
+        verdict = f'<span class="badge {badge.get(lvl, "info")}">{_e((lvl or "none").replace("_", " "))}</span>'
         t = [r.get(k) for k in ("tx_m", "ty_m", "tz_m")]
         q = [r.get(k) for k in ("qw", "qx", "qy", "qz")]
         sr = [r.get(k) for k in ("sigma_rx_deg", "sigma_ry_deg", "sigma_rz_deg")]
@@ -635,7 +637,6 @@ def index_html(rows: Sequence[dict[str, Any]], meta: dict[str, Any]) -> str:
             mark = "" if d is None else f'<span class="badge {cls}">{_e(d)}</span>'
             cells += [f"<td>{mark}</td>", f'<td class="num">{moved}</td>',
                       f'<td class="num">{_n(r.get("drift_sigma"), 1)}</td>']
-        cells.append(f'<td class="err">{_e(r.get("error"))}</td>')
         body.append("<tr>" + "".join(cells) + "</tr>")
     drift_note = ""
     if drift_cols:
