@@ -204,3 +204,33 @@ def test_usage_errors_are_one_line_with_exit_code_2(cells, tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     code = main(["batch", cells["configs"][0], "--out", str(tmp_path / "file")])
     assert code == 2 and "expected a folder, found a file" in capsys.readouterr().err
+
+
+def test_exit_code_and_counts_follow_calibrate_semantics():
+    from handeyecal.batch import BatchResult, _exit_code
+
+    def row(status="ok", verdict="good", drift=None):
+        return {"status": status, "verdict": verdict, "drift": drift}
+
+    assert _exit_code([row(), row(verdict="usable")]) == 0
+    assert _exit_code([row(), row(verdict="do_not_use")]) == 3
+    assert _exit_code([row(), row(status="error", verdict=None)]) == 3
+    assert _exit_code([row(drift="DRIFT"), row(drift="ok")]) == EXIT_DRIFT
+    assert _exit_code([row(drift="DRIFT"), row(verdict="do_not_use")]) == 3  # unusable takes precedence
+    res = BatchResult([row(), row(verdict="do_not_use", drift="DRIFT"), row(status="error", verdict=None)], 3,
+                      Path("."), 1.0)
+    assert res.counts() == {"datasets": 3, "ok": 2, "error": 1, "good": 1, "usable": 0, "do_not_use": 1,
+                            "drift": 1}
+
+
+def test_an_unexpected_exception_is_that_dataset_s_error(cells, tmp_path, monkeypatch):
+    import handeyecal.pipeline
+    from handeyecal.batch import calibrate_one
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("something\nbroke")
+
+    monkeypatch.setattr(handeyecal.pipeline, "run_calibration", boom)
+    row = calibrate_one(cells["configs"][0], str(tmp_path / "x"), "x", out_root=str(tmp_path))
+    assert row["status"] == "error" and row["error"] == "internal error: RuntimeError: something broke"
+    assert row["seconds"] >= 0 and not (tmp_path / "x" / "result.json").exists()
