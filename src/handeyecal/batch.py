@@ -145,7 +145,7 @@ def dataset_names(configs: Sequence[str | os.PathLike[str]]) -> list[str]:
 # ----------------------------------------------------------------------------------------------------------------
 def _empty_row(name: str, config: str) -> dict[str, Any]:
     row: dict[str, Any] = dict.fromkeys(SUMMARY_COLUMNS)
-    row.update(name=name, config=config, status="error", error="")
+    row.update(name=name, config=config, status="error", error="", matrix=None, cov=None)
     return row
 
 
@@ -377,7 +377,7 @@ class _Progress:
 
     def done(self, row: dict[str, Any]) -> None:
         self.k += 1
-        what = (f"{row['verdict'] or 'no verdict'}" if row["status"] == "ok" else f"ERROR: {row['error']}")
+        what = f"{row['verdict'] or 'no verdict'}" if row["status"] == "ok" else "FAILED"
         text = f"{self.k}/{self.total} {row['name']}: {what} ({row['seconds']:.1f} s)"
         if self.bar is not None:
             self.bar.console.print(f"  {text}", highlight=False, markup=False)
@@ -490,7 +490,8 @@ def run_batch(
             n_remote = len(client.scheduler_info().get("workers", {}))
             where = f"the Dask scheduler at {scheduler} ({n_remote} worker{'s' if n_remote != 1 else ''} now)"
         else:
-            where = f"{n_workers} local worker {'processes' if processes else 'threads'}"
+            kind = ("process" if processes else "thread") + ("es" if processes and n_workers != 1 else "")
+            where = f"{n_workers} local worker {kind}{'s' if not processes and n_workers != 1 else ''}"
         prog.line(f"calibrating {len(paths)} dataset{'s' if len(paths) != 1 else ''} on {where}")
         from distributed import as_completed
 
