@@ -490,8 +490,8 @@ def run_batch(
             n_remote = len(client.scheduler_info().get("workers", {}))
             where = f"the Dask scheduler at {scheduler} ({n_remote} worker{'s' if n_remote != 1 else ''} now)"
         else:
-            kind = ("process" if processes else "thread") + ("es" if processes and n_workers != 1 else "")
-            where = f"{n_workers} local worker {kind}{'s' if not processes and n_workers != 1 else ''}"
+            kind = (("process", "processes") if processes else ("thread", "threads"))[n_workers != 1]
+            where = f"{n_workers} local worker {kind}"
         prog.line(f"calibrating {len(paths)} dataset{'s' if len(paths) != 1 else ''} on {where}")
         from distributed import as_completed
 
