@@ -457,6 +457,12 @@ def run_batch(
     ------
     UsageError
         No configs, a bad option, an unreadable ``previous``, an unreachable scheduler, ``out_dir`` a file.
+
+    Notes
+    -----
+    The local cluster starts its worker processes with ``spawn``: a script that calls this function must do so
+    under ``if __name__ == "__main__":``. Each dataset runs with ``workers=1`` (detection in the worker process)
+    and without progress output of its own.
     """
     from .io.atomic import atomic_write_text
 
@@ -507,7 +513,8 @@ def run_batch(
                 row = fut.result()
             except Exception as exc:  # the worker died (killed, out of memory): that dataset failed, not the batch
                 row = _empty_row(names[i], paths[i])
-                row["error"] = f"worker failed: {type(exc).__name__}: {' '.join(str(exc).split())}"
+                hint = "; is handeyecal installed on the Dask workers?" if isinstance(exc, ImportError) else ""
+                row["error"] = f"worker failed: {type(exc).__name__}: {' '.join(str(exc).split())}{hint}"
             if prev_rows is not None:
                 _apply_drift(row, prev_rows.get(row["name"]), drift_threshold)
             rows[i] = row
