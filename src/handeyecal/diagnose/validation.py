@@ -770,6 +770,36 @@ CAUSES: dict[str, str] = {
 }
 
 
+#: A finding's headline in the verdict, by code (the code follows in parentheses).
+TITLES: dict[str, str] = {
+    "pair_inconsistency": "robot and camera motions disagree",
+    "inverted_robot_poses": "robot poses inverted",
+    "inverted_target_poses": "target poses inverted",
+    "inverted_robot_and_target_poses": "robot and target poses inverted",
+    "swapped_setup": "wrong setup",
+    "negative_target_depth": "targets behind the camera",
+    "scale_mismatch": "target size or length unit wrong",
+    "too_few_views": "too few views",
+    "insufficient_rotation": "too little rotation",
+    "degenerate_axis": "rotation axes all alike",
+    "weak_axis_spread": "rotation axes barely spread",
+    "small_rotations": "small rotations",
+    "time_offset": "robot and camera clocks offset",
+    "time_skew": "poses from another moment",
+    "distortion_mismatch": "lens distortion missing from the intrinsics",
+    "loo_outlier": "views predicted much worse than the others",
+    "loo_fold_failed": "views that cannot be left out",
+    "solver_disagreement": "closed-form solvers disagree",
+    "rests_on_one_view": "the result rests on one view",
+    "model_error": "views disagree beyond the noise model",
+}
+
+
+def _finding_title(code: str) -> str:
+    """``"views predicted much worse than the others (loo_outlier)"``, or the code alone when it has no title."""
+    return f"{TITLES[code]} ({code})" if code in TITLES else code
+
+
 @dataclass(frozen=True)
 class Reason:
     """One reason of a verdict, with the figure and the limit it was graded against.
@@ -1002,7 +1032,8 @@ def verdict(
             findings += list(src.findings)
     for f in findings:
         if f.severity == "error":
-            reasons.append((2, Reason("do_not_use", f.code, f.code, f.message, None, CAUSES.get(f.code),
+            reasons.append((2, Reason("do_not_use", f.code, _finding_title(f.code), f.message, None,
+                                      CAUSES.get(f.code),
                                       f.advice, f.views)))
     sig = _sigma_norms(uncertainty)
     if loo_report is not None:
@@ -1048,7 +1079,8 @@ def verdict(
                                   f"{_fmt(sig[0], 3)} deg", limits, cause, advice, views)))
     for f in findings:
         if f.severity == "warning":
-            reasons.append((1, Reason("usable", f.code, f.code, f.message, None, CAUSES.get(f.code), f.advice,
+            reasons.append((1, Reason("usable", f.code, _finding_title(f.code), f.message, None, CAUSES.get(f.code),
+                                      f.advice,
                                       f.views)))
     level = max([g for g, _ in reasons], default=0)
     level = max(level, 0)
