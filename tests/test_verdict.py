@@ -203,7 +203,8 @@ def test_a_pair_check_error_on_views_the_refinement_weighs_is_a_warning():
     assert f"weights {weights[err.views[0]]:.2f}" in f.message
     assert any(r.code == "pair_inconsistency" and r.grade == "usable" for r in weighed.verdict.details)
     assert not any(r.code == "pair_inconsistency" and r.grade == "do_not_use" for r in weighed.verdict.details)
-    # a view the refinement excluded is not "weighed": the excluded-views rule applies to it instead
+    # some of the named views excluded, the others weighed: a warning that says which is which
     mixed = diagnose(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", view_weights=weights,
                      excluded_views=err.views[:1])
-    assert next(f for f in mixed.checks.findings if f.code == "pair_inconsistency").severity == "error"
+    f = next(f for f in mixed.checks.findings if f.code == "pair_inconsistency")
+    assert f.severity == "warning" and "weights excluded, " in f.message

@@ -1110,15 +1110,14 @@ def _excluded_views_demoted(checks: CheckReport, excluded_views: Sequence[int]) 
 
 def _weighed_views_demoted(checks: CheckReport, weights: Sequence[float], excluded_views: Sequence[int]
                            ) -> CheckReport:
-    """The checks with a pair-consistency error that names only used views turned into a warning with those views'
-    weights in the refinement (see :func:`diagnose`)."""
+    """The checks with a pair-consistency error turned into a warning with the named views' weights in the refinement
+    (those it excluded say so; see :func:`diagnose`)."""
     w = np.asarray(weights, dtype=np.float64)
     out = {int(i) for i in excluded_views}
     found = []
     for f in checks.findings:
-        if (f.code == "pair_inconsistency" and f.severity == "error" and f.views and not set(f.views) & out
-                and max(f.views) < w.size):
-            each = ", ".join(f"{_fmt(float(w[v]), 2)}" for v in f.views)
+        if f.code == "pair_inconsistency" and f.severity == "error" and f.views and max(f.views) < w.size:
+            each = ", ".join("excluded" if v in out else _fmt(float(w[v]), 2) for v in f.views)
             f = replace(f, severity="warning", message=f"{f.message}; the refinement weighs them by their fit "
                                                        f"(weights {each}; 1 = as the noise says)")
         found.append(f)
@@ -1305,10 +1304,10 @@ def diagnose(
         such views becomes a warning that says so: the result does not rest on them, but they are worth a look.
     view_weights : sequence of float, optional
         Each view's weight in the refinement under a heavy-tailed view model (``refinement.view_weights``: below 1
-        for a view that fits worse than the noise says). With it, a pair-consistency error naming only used views
-        becomes a warning that gives their weights: the refinement weighs such views by their fit instead of
-        trusting them (and the jackknife covers what they do to the result), so a view's pair test passing or
-        failing near its threshold does not flip the verdict to "do not use".
+        for a view that fits worse than the noise says). With it, a pair-consistency error becomes a warning that
+        gives the named views' weights (or says they were excluded): the refinement weighs such views by their
+        fit instead of trusting them (and the jackknife covers what they do to the result), so a view's pair test
+        passing or failing near its threshold does not flip the verdict to "do not use".
     model_uncertainty : Uncertainty, optional
         The calibration's uncertainty from its noise model. With it (and ``fold_fit``, the estimator that made the
         result) the leave-one-out folds of the used views give the jackknife over views: the uncertainty is scaled
