@@ -125,6 +125,9 @@ def test_a_large_uncertainty_names_the_least_determined_axis_or_the_model_error(
     model = verdict(None, None, uncertainty=sig, frame="ee", stability=_stability(9.0, 3.0))
     r = next(r for r in model.details if r.code == "uncertainty")
     assert "disagree" in r.cause and "scaled by 3.0" in r.cause and "joint angles" in r.advice
+    shared = verdict(None, None, uncertainty=sig, frame="ee", uncertainty_source="noise model + correlated robot error")
+    r = next(r for r in shared.details if r.code == "uncertainty")
+    assert "share an error" in r.cause and "joint angles" in r.advice
     good = verdict(None, None, uncertainty=sig / 20, frame="ee")
     r = next(r for r in good.details if r.code == "uncertainty")
     # without a leave-one-out report nothing was predicted: at best usable, and that reason says why

@@ -902,9 +902,11 @@ def _uncertainty_cause(
     sig_axes: Array, limits: tuple[float, float, float, float], stability: StabilityReport | None,
     loo_report: LooReport | None, pnp_rms_px: float | None, frame: str | None,
     names: Sequence[str] | None = None,
+    correlated: bool = False,
 ) -> tuple[str, str, tuple[int, ...]]:
     """Likely cause, advice and views for an uncertainty of X above the "good" limits: model error (the views
-    disagree: scaled by the jackknife) or the noise over the motions given (the least determined axis)."""
+    disagree: scaled by the jackknife), a robot pose error the views share (``correlated``: the uncertainty includes
+    :mod:`handeyecal.refine.systematic`'s share) or the noise over the motions given (the least determined axis)."""
     tol_mm, tol_deg, _, _ = limits
     r_deg, t_mm = np.rad2deg(sig_axes[:3]), 1e3 * sig_axes[3:]
     rot_bad = float(np.linalg.norm(r_deg)) / tol_deg >= float(np.linalg.norm(t_mm)) / tol_mm
@@ -935,6 +937,13 @@ def _uncertainty_cause(
                   "are estimated")
         if views:
             advice += "; look first at the views named"
+        return cause, advice, views
+    if correlated:
+        cause = (f"the robot poses share an error that changes smoothly from pose to pose (an arm's kinematic "
+                 f"errors; the hand-eye transform absorbs part of it without a trace), estimated from the views' "
+                 f"flange corrections; the least determined is the {weak}")
+        advice = ("give the joint angles (joints block) so the arm's kinematic errors are estimated rather than "
+                  "covered, and spread the views over more of the arm's workspace")
         return cause, advice, views
     cause = f"the measurement noise over the motions given: the least determined is the {weak}"
     advice = ("add views with larger rotations between them (30 deg or more, about different axes), with the "
@@ -1073,7 +1082,7 @@ def verdict(
             axes = np.sqrt(np.diag(u)) if u.shape == (6, 6) else u
             cause, advice, views = _uncertainty_cause(axes, (tolerance_mm, tolerance_deg, usable_mm, usable_deg),
                                                       stability, loo_report, pnp_rms_px, frame,
-                                                      view_names)
+                                                      view_names, "correlated robot error" in uncertainty_source)
         reasons.append((g, Reason(LEVELS[g], "uncertainty", f"uncertainty of the hand-eye transform (norm of the "
                                   f"per-axis sigmas; {uncertainty_source})", f"{_fmt(sig[1], 3)} mm and "
                                   f"{_fmt(sig[0], 3)} deg", limits, cause, advice, views)))
