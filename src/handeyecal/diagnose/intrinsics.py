@@ -27,8 +27,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
-from scipy.stats import f as f_dist
 
+from .._stats import f_sf
 from ..camera import CameraModel
 from ..errors import InvalidInputError
 from ..se3 import as_transforms, se3_exp
@@ -144,7 +144,7 @@ def check_distortion(
     rms0, rms1 = math.sqrt(rss0 / (m / 2)), math.sqrt(rss1 / (m / 2))  # per corner (both axes)
     s2 = rss1 / dof
     F = max(rss0 - rss1, 0.0) / max(s2, 1e-300)
-    p_value = float(f_dist.sf(F, 1, dof))
+    p_value = float(f_sf(F, 1, dof))
     J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
     try:
         cov_k1 = float(np.linalg.inv(J.T @ J)[-1, -1]) * s2

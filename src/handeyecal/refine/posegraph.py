@@ -50,8 +50,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
+from .._stats import chi2_ppf
 from ..camera import CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
 from ..se3 import as_transforms, invert, se3_exp, se3_log, skew, so3_left_jacobian, so3_log
@@ -327,7 +327,7 @@ def _pose_view_tests(model: _PoseModel, scales: Array, alpha: float, cov_xy: Arr
         "p": chi2_sf(c1, 6),
         "corr_deg": np.rad2deg(np.linalg.norm(se3_log(corr)[:, :3], axis=1)),
         "corr_mm": 1e3 * np.linalg.norm(corr[:, :3, 3], axis=1),
-        "fail": c1 > stats.chi2.ppf(1.0 - alpha, 6),
+        "fail": c1 > chi2_ppf(1.0 - alpha, 6),
     }
 
 

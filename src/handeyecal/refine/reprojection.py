@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
+from .._stats import chi2_ppf
 from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import DegenerateDataError, InvalidInputError
 from ..formulation import SETUPS, frame_names
@@ -564,7 +564,7 @@ def _view_tests(
         "corner_rms": corner_rms,
         "corner_scale": corner_scale,
         "C_fit": C_fit,
-        "fail_innov": innovation > stats.chi2.ppf(1.0 - alpha, 6),
+        "fail_innov": innovation > chi2_ppf(1.0 - alpha, 6),
         "fail_corner": corner_scale > corner_scale_limit,
         "gross": (corr_deg >= GROSS_ROBOT_ERROR[0]) | (corr_mm >= GROSS_ROBOT_ERROR[1]),
     }
@@ -1034,7 +1034,7 @@ class _ImageRefinement:
         }
         if self.kin is not None:
             self.noise["kinematics.prior"] = NoiseGroup(self.kin.prior_sigma, False, 0.0)
-        self.corner_cut = float(stats.chi2.ppf(1.0 - opts.corner_alpha, 2))
+        self.corner_cut = float(chi2_ppf(1.0 - opts.corner_alpha, 2))
         self.tests: dict[str, Array] | None = None
         self.model: _ReprojectionModel | None = None
         self.idx = np.zeros(0, np.intp)

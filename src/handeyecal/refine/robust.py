@@ -25,8 +25,10 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import integrate, sparse, stats
+from scipy import integrate, sparse
 
+from .._stats import chi2_ppf
+from .._stats import chi2_sf as _chi2_sf
 from ..errors import DegenerateDataError, InvalidInputError
 from ..se3 import as_transforms
 
@@ -478,7 +480,7 @@ def chi2_sf(x: Array, dof: int) -> Array:
     x = np.asarray(x, dtype=float)
     out = np.full(x.shape, np.nan)
     ok = np.isfinite(x)
-    out[ok] = stats.chi2.sf(np.maximum(x[ok], 0.0), dof)
+    out[ok] = _chi2_sf(np.maximum(x[ok], 0.0), dof)
     return out
 
 
@@ -525,7 +527,7 @@ def best_closed_form(T_base_ee: Array, T_cam_target: Array, setup: str):
 
 
 #: Median of the chi distribution with 3 degrees of freedom (the length of a 3-vector of unit Gaussians).
-_CHI3_MEDIAN = float(np.sqrt(stats.chi2.ppf(0.5, 3)))
+_CHI3_MEDIAN = float(np.sqrt(chi2_ppf(0.5, 3)))
 
 
 def _view_discrepancy(A: Array, B: Array, X: Array, Y: Array) -> tuple[Array, Array]:
@@ -617,7 +619,7 @@ def ransac_views(
     else:
         order = None
     seen: set[tuple[int, ...]] = set()
-    limit = stats.chi2.ppf(1.0 - alpha, 6)
+    limit = chi2_ppf(1.0 - alpha, 6)
     rots: list[Array] = []
     transs: list[Array] = []
     norm = None

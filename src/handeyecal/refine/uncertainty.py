@@ -24,8 +24,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import optimize, sparse, stats
+from scipy import optimize, sparse
 
+from .._stats import chi2_cdf, chi2_ppf, norm_ppf
 from ..errors import DegenerateDataError, InvalidInputError
 from ..se3 import as_transforms, invert, se3_log, skew
 
@@ -315,16 +316,16 @@ def quadratic_form_quantile(eigenvalues: ArrayLike, level: float = 0.95) -> floa
         return 0.0
     k = lam.size
     if k == 1 or np.allclose(lam, lam[0], rtol=1e-12):
-        return float(np.sqrt(lam.max() * stats.chi2.ppf(level, k)))
+        return float(np.sqrt(lam.max() * chi2_ppf(level, k)))
     scale = lam.max()
     pts, W = _sphere_rule(k)
     q = np.clip((pts**2) @ (lam / scale), 1e-300, None)
 
     def cdf(x: float) -> float:
-        return float(W @ stats.chi2.cdf(x / q, k))
+        return float(W @ chi2_cdf(x / q, k))
 
-    lo = float(stats.chi2.ppf(level, k) * (lam.min() / scale))
-    hi = float(stats.chi2.ppf(level, k))  # the isotropic bounds bracket the root
+    lo = float(chi2_ppf(level, k) * (lam.min() / scale))
+    hi = float(chi2_ppf(level, k))  # the isotropic bounds bracket the root
     x = optimize.brentq(lambda x: cdf(x) - level, lo * (1 - 1e-9), hi * (1 + 1e-9), xtol=1e-14, rtol=1e-12)
     return float(np.sqrt(x * scale))
 
@@ -602,7 +603,7 @@ class Uncertainty:
         """
         self._block(which)
         if not self._mixed:
-            return float(stats.chi2.ppf(level, 6))
+            return float(chi2_ppf(level, 6))
         y = self._predictive(which)
         return float(np.quantile(np.sum(y * y, axis=1), level))
 
@@ -611,7 +612,7 @@ class Uncertainty:
         ``level`` (1.96 at 95% with given noise scales; a little more with estimated ones)."""
         self._block(which)
         if not self._mixed:
-            return np.full(6, float(stats.norm.ppf(0.5 + 0.5 * level)))
+            return np.full(6, float(norm_ppf(0.5 + 0.5 * level)))
         e = self._predictive(which) @ self._whiten_root(which)
         sl = slice(0, 6) if which == "X" else slice(6, 12)
         return np.quantile(np.abs(e) / np.sqrt(np.diag(self.cov[sl, sl])), level, axis=0)
