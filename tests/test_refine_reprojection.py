@@ -194,6 +194,32 @@ def test_noise_scales_are_estimated_and_error_is_within_the_reported_uncertainty
 
 
 @pytest.mark.parametrize("setup", SETUPS)
+def test_a_fold_started_from_the_full_fit_reaches_the_cold_folds_optimum(setup):
+    # the pipeline's leave-one-out folds start from the full fit: its X, Y, noise scales and flange corrections
+    scene, obs, E = simulate(setup, n_views=14, sigma_px=0.3, robot=(0.03, 0.15), seed=3)
+    X0, Y0 = start(scene, 3)
+    full = refine_reprojection(obs, E, CAM, setup, X0, Y0, view_dof=VIEW_DOF, reject_views=False)
+    keep = np.arange(14) != 5
+    sel = keep[obs.view]
+    fold_obs = CornerObservations(np.cumsum(keep)[obs.view[sel]] - 1, obs.xyz_target[sel], obs.uv[sel])
+    kw = dict(view_dof=VIEW_DOF, reject_views=False)
+    cold = refine_reprojection(fold_obs, E[keep], CAM, setup, full.X, full.Y, **kw)
+    noise = (full.sigma_px, full.sigma_robot_rotation_rad, full.sigma_robot_translation_m)
+    warm = refine_reprojection(fold_obs, E[keep], CAM, setup, full.X, full.Y, **kw, noise_start=noise,
+                               T_base_ee_start=full.T_base_ee[keep])
+    assert cold.converged and warm.converged
+    assert warm.n_vce_iterations < cold.n_vce_iterations
+    # the same optimum to well within the solver's tolerance on the scales (1e-3): X and Y to 1e-3 of their sigma
+    sd = np.sqrt(np.diag(cold.uncertainty.cov))
+    assert np.all(np.abs(tangent_error(warm.X, cold.X)) < 1e-3 * sd[:6])
+    assert np.all(np.abs(tangent_error(warm.Y, cold.Y)) < 1e-3 * sd[6:])
+    assert warm.sigma_px == pytest.approx(cold.sigma_px, rel=1e-3)
+    assert warm.sigma_robot_rotation_rad == pytest.approx(cold.sigma_robot_rotation_rad, rel=2e-3)
+    assert warm.sigma_robot_translation_m == pytest.approx(cold.sigma_robot_translation_m, rel=2e-3)
+    np.testing.assert_allclose(warm.uncertainty.cov, cold.uncertainty.cov, rtol=5e-3, atol=1e-3 * sd.min() ** 2)
+
+
+@pytest.mark.parametrize("setup", SETUPS)
 def test_modelling_robot_noise_beats_taking_robot_poses_as_exact(setup):
     # the documented motivation for the default: over a few seeds, the median error of X is smaller
     errs_model, errs_exact = [], []

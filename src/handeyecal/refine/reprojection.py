@@ -846,6 +846,8 @@ def refine_reprojection(
     max_rounds: int = 6,
     rng: np.random.Generator | int | None = 0,
     view_dof: float | None = None,
+    noise_start: tuple[float, float, float] | None = None,
+    T_base_ee_start: ArrayLike | None = None,
 ) -> RefinementResult:
     """Joint maximum-likelihood refinement of X and Y on corner reprojection error, with robot pose error modelled.
 
@@ -932,6 +934,14 @@ def refine_reprojection(
         noise is Gaussian (about 1.2x in variance). ``None`` (default): the Gaussian prior (with ``robust_loss``
         on its components), at the Cramer-Rao bound when the noise is Gaussian, and views excluded by the test at
         ``alpha``.
+    noise_start : (float, float, float), optional
+        Start values of the estimated noise scales: ``(sigma_px, sigma_robot_rotation_rad,
+        sigma_robot_translation_m)`` (default 0.5 px, 0.05 deg, 0.2 mm). With ``X0``, ``Y0`` and
+        ``T_base_ee_start`` from a fit of more views (the leave-one-out folds, from the full fit), the adjustment
+        starts near its optimum and needs a fraction of the iterations; the optimum is the same.
+    T_base_ee_start : array_like, shape (N, 4, 4), optional
+        Flange poses the flange corrections start from (a fit's ``RefinementResult.T_base_ee`` of these views);
+        default: the recorded poses (no correction).
 
     Returns
     -------
@@ -957,7 +967,8 @@ def refine_reprojection(
         estimate_target_scale=estimate_target_scale, corner_scale_limit=corner_scale_limit,
         corner_alpha=corner_alpha,
     )
-    level = _ImageRefinement(obs, T_base_ee, camera, setup, X0, Y0, T_cam_target, opts)
+    level = _ImageRefinement(obs, T_base_ee, camera, setup, X0, Y0, T_cam_target, opts, noise_start,
+                             T_base_ee_start)
     rounds = run_rounds(level, level.selection, opts.reject_views, opts.max_rounds)
     return level.result(rounds, time.perf_counter() - t_start)
 
@@ -969,7 +980,8 @@ class _ImageRefinement:
 
     def __init__(self, obs: CornerObservations, T_base_ee: ArrayLike, camera: CameraModel, setup: str,
                  X0: ArrayLike | None, Y0: ArrayLike | None, T_cam_target: ArrayLike | None,
-                 opts: RefineOptions) -> None:
+                 opts: RefineOptions, noise_start: tuple[float, float, float] | None = None,
+                 T_base_ee_start: ArrayLike | None = None) -> None:
         _check_setup(setup)
         if not isinstance(obs, CornerObservations):
             raise InvalidInputError(f"obs: expected CornerObservations, got {type(obs).__name__}")
@@ -1022,14 +1034,21 @@ class _ImageRefinement:
         self.s_target = float(opts.target_scale)
         self.dq = np.zeros(0 if self.kin is None else self.kin.free.size)
         self.d_all = np.zeros((n, 6))
+        if T_base_ee_start is not None:
+            E0 = as_transforms(T_base_ee_start, "T_base_ee_start")
+            if E0.shape[0] != n:
+                raise InvalidInputError(f"T_base_ee_start has {E0.shape[0]} poses but T_base_ee has {n}")
+            self.d_all = se3_log(invert(E_rep) @ E0)
         # noise groups: the corners, the robot's rotation and translation (given or estimated), the kinematic
         # prior (its sigma given); the problem uses those its blocks have
         sp, est, fixed = opts.sigma_px, opts.estimate_noise, s_rob is not None and robot_free
+        px0, rot0, trans0 = noise_start if noise_start is not None else (0.5, np.deg2rad(0.05), 2e-4)
+        if not all(np.isfinite(v) and v > 0 for v in (px0, rot0, trans0)):
+            raise InvalidInputError(f"noise_start: expected three positive scales, got {noise_start}")
         self.noise = {
-            "corners": NoiseGroup(sp if sp is not None else 0.5, sp is None and est, SIGMA_FLOORS["px"]),
-            "robot.rotation": NoiseGroup(s_rob[0] if fixed else np.deg2rad(0.05), s_rob is None and est,
-                                         SIGMA_FLOORS["rot"]),
-            "robot.translation": NoiseGroup(s_rob[1] if fixed else 2e-4, s_rob is None and est,
+            "corners": NoiseGroup(sp if sp is not None else px0, sp is None and est, SIGMA_FLOORS["px"]),
+            "robot.rotation": NoiseGroup(s_rob[0] if fixed else rot0, s_rob is None and est, SIGMA_FLOORS["rot"]),
+            "robot.translation": NoiseGroup(s_rob[1] if fixed else trans0, s_rob is None and est,
                                             SIGMA_FLOORS["trans"]),
         }
         if self.kin is not None:
