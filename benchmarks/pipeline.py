@@ -21,12 +21,22 @@ The last two columns give how far the plain script's X is from handeyecal's (rot
 that the plain script produced a comparable answer; neither is ground truth.
 
 Times are medians over ``--repeat`` runs; nothing is cached between runs (``cache_dir=None``).
+
+The whole-run table (``--tables whole``; the chessboard datasets) times each as a fresh process, the way a user
+runs it, interleaved in each repeat (the machine's load varies): the plain script (``python benchmarks/pipeline.py
+--plain CONFIG``), ``handeyecal calibrate CONFIG --out DIR`` without a detection cache, and the re-run with the
+cache the first run wrote. It prints wall and CPU seconds (the children's user + system time) and the goals'
+ratios: calibrate / plain script (goal <= 1) and the cached re-run / half the plain script (goal <= 1).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
+import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -183,16 +193,72 @@ def bench_dataset(name: str, tmp: Path, repeat: int) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    from handeyecal.detect.batch import _default_workers
+# ----------------------------------------------------------------------------------------------------------------
+# the whole run as fresh processes
+# ----------------------------------------------------------------------------------------------------------------
+def _timed_process(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system, the process and its children) of running ``cmd`` to completion."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode not in (0, 3):  # 3: the result's verdict is "do not use", still a complete run
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
 
+
+def bench_whole_run(name: str, tmp: Path, repeat: int) -> dict:
+    """Medians of the plain script, ``handeyecal calibrate`` (no cache) and its cached re-run, as fresh processes,
+    interleaved in each repeat."""
+    cfg_path = dataset_config(name, tmp / name)
+    out = tmp / name / "whole"
+    # the children import the repository's sources
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")])}
+    py = sys.executable
+    plain = [py, str(Path(__file__).resolve()), "--plain", str(cfg_path)]
+    ours = [py, "-m", "handeyecal", "calibrate", str(cfg_path), "--out", str(out), "--quiet", "--force"]
+    times: dict[str, list[tuple[float, float]]] = {"plain": [], "ours": [], "cached": []}
+    for _ in range(repeat):
+        times["plain"].append(_timed_process(plain, env))
+        shutil.rmtree(out, ignore_errors=True)
+        times["ours"].append(_timed_process(ours, env))
+        times["cached"].append(_timed_process(ours, env))
+    med = {k: (statistics.median(w for w, _ in v), statistics.median(c for _, c in v)) for k, v in times.items()}
+    return {"name": name, **med}
+
+
+def _print_whole(rows: list[dict], repeat: int) -> None:
+    print()
+    print(f"Whole run as fresh processes (imports included), wall / CPU s, median of {repeat} interleaved repeat(s).")
+    print("ratio = handeyecal calibrate / plain script (goal <= 1); cached = the re-run with the detection cache / "
+          "half the plain script (goal <= 1).")
+    head = (f"{'dataset':<22} | {'plain s':>12} | {'calibrate s':>12} {'ratio':>6} | {'cached s':>12} "
+            f"{'ratio':>6} | {'CPU ratios':>11}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        (pw, pc), (ow, oc), (cw, cc) = r["plain"], r["ours"], r["cached"]
+        print(f"{r['name']:<22} | {pw:>5.2f} / {pc:<4.2f} | {ow:>5.2f} / {oc:<4.2f} {ow / pw:>6.2f} | "
+              f"{cw:>5.2f} / {cc:<4.2f} {cw / (pw / 2):>6.2f} | {oc / pc:>5.2f} {cc / (pc / 2):>5.2f}")
+
+
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--datasets", nargs="+", choices=sorted(DATASETS), default=list(DATASETS), metavar="NAME",
                    help=f"datasets to run (default: all of {', '.join(DATASETS)})")
     p.add_argument("--repeat", type=int, default=1, help="runs per measurement; the median is reported")
+    p.add_argument("--tables", nargs="+", choices=("inprocess", "whole"), default=["inprocess", "whole"],
+                   help="the in-process table (stages, accuracy) and/or the whole-run table (fresh processes)")
+    p.add_argument("--plain", metavar="CONFIG", help=argparse.SUPPRESS)  # one run of the plain script
     args = p.parse_args(argv)
+    if args.plain:
+        X, n = _opencv_run(Path(args.plain))
+        print(np.array2string(X, precision=6), n)
+        return 0
 
-    rows = []
+    rows, whole = [], []
     with tempfile.TemporaryDirectory(prefix="handeyecal-bench-") as tmpdir:
         for name in args.datasets:
             root = (DATASETS_DIR / DATASETS[name][0]).resolve()
@@ -200,11 +266,23 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"skipping {name}: dataset not available at {root}")
                 continue
             print(f"{name} ...", flush=True)
-            rows.append(bench_dataset(name, Path(tmpdir), args.repeat))
+            if "inprocess" in args.tables:
+                rows.append(bench_dataset(name, Path(tmpdir), args.repeat))
+            if "whole" in args.tables and DATASETS[name][1]["target"]["type"] == "chessboard":
+                whole.append(bench_whole_run(name, Path(tmpdir), args.repeat))
+    if rows:
+        _print_inprocess(rows, args.repeat)
+    if whole:
+        _print_whole(whole, args.repeat)
+    return 0
+
+
+def _print_inprocess(rows: list[dict], repeat: int) -> None:
+    from handeyecal.detect.batch import _default_workers
 
     nw = _default_workers()
     print()
-    print(f"handeyecal vs a plain OpenCV {cv2.__version__} script; median of {args.repeat} run(s); "
+    print(f"handeyecal vs a plain OpenCV {cv2.__version__} script; median of {repeat} run(s); "
           f"N = {nw} detection workers (default).")
     print("handeyecal's whole run includes the maximum-likelihood refinement, leave-one-out validation, checks, "
           "verdict, exports and thumbnails,")
@@ -220,7 +298,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['name']:<22} {r['images']:>6} {r['used']:>3}/{r['used_cv']:<3} | {r['det1']:>13.1f} "
               f"{r['detn']:>7.1f} {r['detcv']:>7.1f} | {r['run']:>6.2f} {r['run_rep']:>7.2f} {r['cv']:>7.3f} "
               f"{r['run'] / r['cv']:>6.1f} | {r['dR']:>6.2f} {r['dt']:>6.1f}")
-    return 0
 
 
 if __name__ == "__main__":
