@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Any
 
 from ._version import __version__
-from .camera import CameraModel
 from .errors import (
     ConfigError,
     DataError,
@@ -20,12 +19,18 @@ from .errors import (
     InvalidInputError,
     UsageError,
 )
-from .problem import HandEyeResult, calibrate_poses
-from .solvers import AXXB_METHODS, AXYB_METHODS, solve_axxb, solve_axyb
-from .targets import TargetSpec
 
-# The image side (OpenCV, YAML) is imported on first use, so that ``import handeyecal`` stays light.
+# Everything else is imported on first use: ``import handeyecal`` imports no numpy, scipy or OpenCV (the command
+# line sets its BLAS thread default before numpy loads, ``handeyecal.cli.main``).
 _LAZY = {
+    "CameraModel": ("handeyecal.camera", "CameraModel"),
+    "HandEyeResult": ("handeyecal.problem", "HandEyeResult"),
+    "calibrate_poses": ("handeyecal.problem", "calibrate_poses"),
+    "AXXB_METHODS": ("handeyecal.solvers", "AXXB_METHODS"),
+    "AXYB_METHODS": ("handeyecal.solvers", "AXYB_METHODS"),
+    "solve_axxb": ("handeyecal.solvers", "solve_axxb"),
+    "solve_axyb": ("handeyecal.solvers", "solve_axyb"),
+    "TargetSpec": ("handeyecal.targets", "TargetSpec"),
     "load_config": ("handeyecal.io.config", "load_config"),
     "run_calibration": ("handeyecal.pipeline", "run_calibration"),
     "write_outputs": ("handeyecal.pipeline", "write_outputs"),
@@ -46,6 +51,10 @@ def __getattr__(name: str) -> Any:
         module, attr = _LAZY[name]
         return getattr(importlib.import_module(module), attr)
     raise AttributeError(f"module 'handeyecal' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
 
 
 __all__ = [

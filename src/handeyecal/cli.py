@@ -8,6 +8,7 @@ A thin layer: it parses arguments, calls library functions and maps typed errors
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -15,6 +16,7 @@ from pathlib import Path
 EXIT_OK = 0
 EXIT_USAGE = 2
 EXIT_DATA = 3
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # numpy's and scipy's BLAS (see main)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -332,7 +334,15 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``handeyecal`` command; returns the exit code."""
+    """Entry point of the ``handeyecal`` command; returns the exit code.
+
+    BLAS runs single-threaded unless the environment says otherwise (``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS``): the
+    command's linear algebra is on small matrices (up to a few hundred rows), where BLAS threads only cost, and on
+    a busy machine they stall: a threaded product of two 84 x 84 matrices took 8 ms instead of 30 us, the REML
+    of the correlated robot error 1.7 s instead of 0.06 s (pumpkin). Takes effect when numpy is not yet loaded.
+    """
+    for var in _BLAS_THREAD_VARS:
+        os.environ.setdefault(var, "1")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = _parser().parse_args(argv)
     args.argv = argv
