@@ -290,7 +290,7 @@ def run_calibration(
                 + ("RANSAC over views and the maximum-likelihood refinement" if config.method == "auto"
                    else f"the {config.method} solver"))
     try:
-        result, full_fit = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None,
+        result = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None,
                         None if joints is None else joints[idx], None if cov_cam is None else cov_cam[idx])
     except DegenerateDataError as exc:
         raise DegenerateDataError(f"{len(idx)} usable views: {exc}", quantity=exc.quantity, value=exc.value) from exc
@@ -315,7 +315,7 @@ def run_calibration(
                           check_distortion=source == "given" and not config.refine.get("intrinsics", False),
                           T_base_ee_model=None if E_model is None else E_model[idx],
                           cov_cam=None if cov_cam is None else cov_cam[idx],
-                          on_fold=stages.counter("leave-one-view-out fold", len(idx)), full_fit=full_fit)
+                          on_fold=stages.counter("leave-one-view-out fold", len(idx)))
     t_end = stages.elapsed()
     stages.line(f"done in {t_end:.1f} s (detection and poses {t_solve:.1f} s, solve {t_check - t_solve:.1f} s, "
                 f"checks and validation {t_end - t_check:.1f} s)")
@@ -419,9 +419,8 @@ def _solve(
     detections: list[Any] | None,
     joints: Array | None = None,
     cov_cam: Array | None = None,
-) -> tuple[HandEyeResult, Any]:
-    """The calibration of the usable views, and the refinement's :class:`~handeyecal.refine.RefinementResult`
-    (None when none ran): the leave-one-out folds start from it.
+) -> HandEyeResult:
+    """The calibration of the usable views.
 
     ``method: auto`` with images: the closed forms (for the record and the agreement check), then the joint
     maximum-likelihood adjustment on the corner reprojection error with the robot poses as nuisance parameters and
@@ -442,7 +441,7 @@ def _solve(
         if "kinematics" in res.refinement:  # pose level (target_poses) with the arm's joint offsets
             kin_summary = {"model": config.joints.model, **res.refinement["kinematics"]}
             res = replace(res, refinement={**res.refinement, "kinematics": kin_summary})
-        return res, None
+        return res
     closed = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method="closed_form")
     opts = config.refine
     try:
@@ -450,7 +449,7 @@ def _solve(
     except DegenerateDataError as exc:
         # The views do not fit one rigid model (a wrong square size, swapped inputs): keep the closed form, say
         # why the refinement could not run; the checks and the verdict then tell the user what to fix.
-        return replace(closed, refinement={"start": closed.method, "error": str(exc)}), None
+        return replace(closed, refinement={"start": closed.method, "error": str(exc)})
     estimate_scale = ref.target_scale_sigma is not None
     C = T_cam_target.copy()
     C[:, :3, 3] *= ref.target_scale  # the PnP poses of a target of the size the refinement used
@@ -474,7 +473,7 @@ def _solve(
         summary["camera"] = ref.camera.to_dict()
         summary["camera_sigma"] = ref.uncertainty.to_dict().get("intrinsics", {})
     return HandEyeResult(config.setup, ref.X, ref.Y, "ml_reprojection", r, t * 1e3, closed.candidates,
-                         ref.uncertainty, summary), ref
+                         ref.uncertainty, summary)
 
 
 def refine_views(
@@ -593,13 +592,11 @@ def _diagnose(
     T_base_ee_model: Array | None = None,
     cov_cam: Array | None = None,
     on_fold: Callable[[], None] | None = None,
-    full_fit: Any = None,
 ) -> tuple[dict[str, Any], Uncertainty | None]:
     """Checks, leave-one-out validation, jackknife and verdict over the used views, with view indices of the
     dataset (``check_distortion``, ``T_base_ee_model``: as for :func:`handeyecal.diagnose.diagnose`; ``cov_cam``:
     the tracker poses' covariances, for the pose-level folds; ``on_fold``: called after each leave-one-out fold,
-    for the progress line; ``full_fit``: the result's ``RefinementResult``, which the image-level folds start
-    from); and the result's uncertainty with model error included (None without one).
+    for the progress line); and the result's uncertainty with model error included (None without one).
 
     The folds refit the result's estimator without each view, on the views the result used: views the refinement
     excluded stay out of every fold (a fold never re-admits what the full fit rejected)."""
@@ -619,7 +616,7 @@ def _diagnose(
     fold_fit = None
     excluded = result.refinement.get("excluded_views", [])
     if result.method == "ml_reprojection" and detections is not None and camera is not None:
-        fold_fit = _reprojection_fold_fit(config, T_base_ee, camera, detections, result, joints, full_fit)
+        fold_fit = _reprojection_fold_fit(config, T_base_ee, camera, detections, result, joints)
     elif result.method == "ml_poses":
         fold_fit = _pose_fold_fit(config, T_base_ee, T_cam_target, result,
                                   joints if "kinematics" in result.refinement else None, cov_cam)
@@ -670,13 +667,11 @@ def _view_names(images: list[str]) -> list[str]:
 
 def _reprojection_fold_fit(
     config: CalibrationConfig, T_base_ee: Array, camera: CameraModel, detections: list[Any], result: HandEyeResult,
-    joints: Array | None = None, full_fit: Any = None,
+    joints: Array | None = None,
 ) -> Any:
     """Leave-one-out folds of the reprojection refinement: the same estimator as the result, on the kept views'
-    corners, started from the full solution (no RANSAC; X, Y and, from ``full_fit``, the noise scales and the
-    flange corrections: a fold then needs about a third of the iterations of a start at the default scales, and
-    reaches the same optimum), with the noise scales estimated again (unless the config fixes them) and the
-    target's scale too when the run estimated it. The folds are the jackknife's input: with
+    corners, started from the full solution (no RANSAC), with the noise scales estimated again (unless the config
+    fixes them) and the target's scale too when the run estimated it. The folds are the jackknife's input: with
     the full run's noise scales held, they moved less than the whole estimator does (pumpkin's jackknife over
     re-runs of ``calibrate`` was 1.53x the reported sigma then, 1.26x now; ``benchmarks/stability.py``)."""
     from .refine import refine_reprojection
@@ -685,16 +680,9 @@ def _reprojection_fold_fit(
     scale = result.refinement.get("target", {})
     opts = config.refine
 
-    noise0 = E0 = None
-    if full_fit is not None:
-        noise0 = (full_fit.sigma_px, full_fit.sigma_robot_rotation_rad, full_fit.sigma_robot_translation_m)
-        noise0 = noise0 if all(np.isfinite(v) and v > 0 for v in noise0) else None
-        E0 = full_fit.T_base_ee if full_fit.kinematics is None else None  # corrections relative to recorded poses
-
     def reprojection_refinement(keep: NDArray[np.bool_]) -> Any:
         obs = _observations(config, [d for d, k in zip(detections, keep, strict=True) if k])
         return refine_reprojection(obs, T_base_ee[keep], camera, config.setup, result.X, result.Y, ransac=False,
-                                   noise_start=noise0, T_base_ee_start=None if E0 is None else E0[keep],
                                    view_dof=opts.get("view_dof", VIEW_DOF), sigma_px=opts.get("sigma_px"),
                                    sigma_robot=_fixed_robot_noise(opts), reject_views=False,
                                    refine_intrinsics=opts.get("intrinsics", False),
