@@ -388,7 +388,8 @@ def test_the_summary_piped_has_stage_lines_whole_lines_and_each_finding_once(dem
     assert "handeyecal: leave-one-view-out fold 1/13" in err and "handeyecal: leave-one-view-out fold 13/13" in err
     assert "handeyecal: done in" in err
     data = json.loads((tmp_path / "o" / "result.json").read_text())
-    assert any("(pair_inconsistency): " in r for r in data["verdict"]["reasons"])
+    assert any(r.startswith("pair_inconsistency:") for r in data["verdict"]["reasons"])
+    assert any(d["title"] == "robot and camera motions disagree" for d in data["verdict"]["details"])
     assert out.count("pair_inconsistency") == 1, out
     assert any(len(line) > 100 for line in out.splitlines())  # not hard-wrapped at 80 columns
     # the unused view's image name whole, on one line with its view number, relative to the config's folder

@@ -166,6 +166,8 @@ def verdict_details(
         if d.get("code") in skip_codes:
             continue
         text = str(d.get("what") or d.get("code") or "")
+        if d.get("title"):  # a finding: its plain headline, then its code
+            text = f"{d['title']} ({text})"
         if d.get("value") not in (None, ""):
             text += f": {d['value']}"
         if d.get("limit") not in (None, ""):

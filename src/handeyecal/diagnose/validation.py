@@ -770,7 +770,7 @@ CAUSES: dict[str, str] = {
 }
 
 
-#: A finding's headline in the verdict, by code (the code follows in parentheses).
+#: A finding's plain-language headline in the verdict (``Reason.title``), by code.
 TITLES: dict[str, str] = {
     "pair_inconsistency": "robot and camera motions disagree",
     "inverted_robot_poses": "robot poses inverted",
@@ -793,11 +793,6 @@ TITLES: dict[str, str] = {
     "rests_on_one_view": "the result rests on one view",
     "model_error": "views disagree beyond the noise model",
 }
-
-
-def _finding_title(code: str) -> str:
-    """``"views predicted much worse than the others (loo_outlier)"``, or the code alone when it has no title."""
-    return f"{TITLES[code]} ({code})" if code in TITLES else code
 
 
 @dataclass(frozen=True)
@@ -823,6 +818,8 @@ class Reason:
         What to do.
     views : tuple of int
         The views it names.
+    title : str or None
+        A plain-language headline for a finding's reason (``TITLES``; ``what`` is then the finding's code).
     """
 
     grade: str
@@ -833,6 +830,7 @@ class Reason:
     cause: str | None = None
     advice: str | None = None
     views: tuple[int, ...] = ()
+    title: str | None = None
 
     @property
     def text(self) -> str:
@@ -842,7 +840,7 @@ class Reason:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary."""
-        return {"grade": self.grade, "code": self.code, "what": self.what, "value": self.value,
+        return {"grade": self.grade, "code": self.code, "what": self.what, "title": self.title, "value": self.value,
                 "limit": self.limit, "cause": self.cause, "advice": self.advice, "views": list(self.views)}
 
 
@@ -1041,9 +1039,8 @@ def verdict(
             findings += list(src.findings)
     for f in findings:
         if f.severity == "error":
-            reasons.append((2, Reason("do_not_use", f.code, _finding_title(f.code), f.message, None,
-                                      CAUSES.get(f.code),
-                                      f.advice, f.views)))
+            reasons.append((2, Reason("do_not_use", f.code, f.code, f.message, None, CAUSES.get(f.code), f.advice,
+                                      f.views, TITLES.get(f.code))))
     sig = _sigma_norms(uncertainty)
     if loo_report is not None:
         s = loo_report.summary()
@@ -1088,9 +1085,8 @@ def verdict(
                                   f"{_fmt(sig[0], 3)} deg", limits, cause, advice, views)))
     for f in findings:
         if f.severity == "warning":
-            reasons.append((1, Reason("usable", f.code, _finding_title(f.code), f.message, None, CAUSES.get(f.code),
-                                      f.advice,
-                                      f.views)))
+            reasons.append((1, Reason("usable", f.code, f.code, f.message, None, CAUSES.get(f.code), f.advice,
+                                      f.views, TITLES.get(f.code))))
     level = max([g for g, _ in reasons], default=0)
     level = max(level, 0)
     # the reasons that decided the level first, then the rest (most serious first)

@@ -262,8 +262,11 @@ def _verdict_reasons(verdict: Any) -> list[dict[str, Any]]:
             if not isinstance(d, Mapping):
                 continue
             views = d.get("views") or []
+            what = str(d.get("what") or "")
+            if d.get("title"):  # a finding: its plain headline, then its code
+                what = f"{d['title']} ({what})"
             out.append({
-                "grade": str(d.get("grade") or "info"), "code": d.get("code"), "what": str(d.get("what") or ""),
+                "grade": str(d.get("grade") or "info"), "code": d.get("code"), "what": what,
                 "value": d.get("value"), "limit": d.get("limit"), "cause": d.get("cause"),
                 "advice": d.get("advice"), "views": [int(v) for v in views if isinstance(v, (int, np.integer))],
             })
