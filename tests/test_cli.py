@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from demo_edits import invert_robot_poses, shift_robot_pose
 from handeyecal.cli import main
 from handeyecal.refine import tangent_error
 from handeyecal.se3 import rotation_distance, translation_distance
@@ -252,18 +253,8 @@ def test_target_scale_mode_is_checked(demo_copy, tmp_path, capsys):
 def test_inverted_robot_poses_are_named_and_the_advised_key_fixes_them(demo_copy, tmp_path, capsys):
     # the controller exported the base in the flange frame (T_ee_base): the checks say so and name the fix,
     # robot_poses: {invert: true}, which gives the ground truth back
-    from scipy.spatial.transform import Rotation
-
-    from handeyecal.io.poses import load_poses
-    from handeyecal.se3 import invert
-
     cfg = demo_copy / "config.yaml"
-    poses = load_poses({"file": str(demo_copy / "robot_poses.csv"), "format": "xyz_quat", "quaternion_order": "wxyz"})
-    Ti = invert(poses.T)
-    q = Rotation.from_matrix(Ti[:, :3, :3]).as_quat(scalar_first=True)
-    rows = ["x,y,z,qw,qx,qy,qz"] + [",".join(f"{v:.12g}" for v in (*t, *qq))
-                                    for t, qq in zip(Ti[:, :3, 3], q, strict=True)]
-    (demo_copy / "robot_poses.csv").write_text("\n".join(rows) + "\n")
+    invert_robot_poses(demo_copy)
     code, _, _ = _run(["calibrate", str(cfg), "--out", str(tmp_path / "bad"), "--quiet", "--no-report"], capsys)
     data = json.loads((tmp_path / "bad" / "result.json").read_text())
     assert code == 3
@@ -282,13 +273,7 @@ def test_a_wrong_robot_pose_is_excluded_and_the_verdict_rests_on_the_rest(demo_c
     """One recorded pose 36 mm off (a pose table out of step): the pair check names the view, the refinement
     excludes it with its evidence, and the verdict is "usable" (the result does not use that view, but it is
     worth a look), not "do not use"; X stays at the truth."""
-    poses = demo_copy / "robot_poses.csv"
-    lines = poses.read_text().splitlines()
-    row = [float(v) for v in lines[6].split(",")]  # view 5 (line 0 is the header)
-    row[0] += 0.03
-    row[2] -= 0.02
-    lines[6] = ",".join(repr(v) for v in row)
-    poses.write_text("\n".join(lines) + "\n")
+    shift_robot_pose(demo_copy)  # view 5, 36 mm off
     out = tmp_path / "out"
     code, _, err = _run(["calibrate", str(demo_copy / "config.yaml"), "--out", str(out), "--quiet", "--no-report"],
                         capsys)
@@ -374,13 +359,7 @@ def test_the_summary_piped_has_stage_lines_whole_lines_and_each_finding_once(dem
     (demo_copy / "images").rename(demo_copy / long_dir)
     cfg = demo_copy / "config.yaml"
     cfg.write_text(cfg.read_text().replace("images: images/*.png", f"images: {long_dir}/*.png"))
-    poses = demo_copy / "robot_poses.csv"  # one pose 36 mm off: a pair_inconsistency warning, verdict usable
-    lines = poses.read_text().splitlines()
-    row = [float(v) for v in lines[6].split(",")]
-    row[0] += 0.03
-    row[2] -= 0.02
-    lines[6] = ",".join(repr(v) for v in row)
-    poses.write_text("\n".join(lines) + "\n")
+    shift_robot_pose(demo_copy)  # one pose 36 mm off: a pair_inconsistency warning, verdict usable
     code, out, err = _run(["calibrate", str(cfg), "--out", str(tmp_path / "o"), "--no-report", "--workers", "1"],
                           capsys)
     assert code == 0, err
@@ -485,18 +464,8 @@ def test_a_single_apriltag_without_tag_id_uses_the_one_id_seen_and_says_so(tmp_p
 def test_the_inversion_fix_is_one_line_to_paste(demo_copy, tmp_path, capsys):
     """Robot poses exported inverted: the summary prints the config's robot_poses line with invert: true, and
     pasting it over the config's own line gives the ground truth back."""
-    from scipy.spatial.transform import Rotation
-
-    from handeyecal.io.poses import load_poses
-    from handeyecal.se3 import invert
-
     cfg = demo_copy / "config.yaml"
-    poses = load_poses({"file": str(demo_copy / "robot_poses.csv"), "format": "xyz_quat", "quaternion_order": "wxyz"})
-    Ti = invert(poses.T)
-    q = Rotation.from_matrix(Ti[:, :3, :3]).as_quat(scalar_first=True)
-    rows = ["x,y,z,qw,qx,qy,qz"] + [",".join(f"{v:.12g}" for v in (*t, *qq))
-                                    for t, qq in zip(Ti[:, :3, 3], q, strict=True)]
-    (demo_copy / "robot_poses.csv").write_text("\n".join(rows) + "\n")
+    invert_robot_poses(demo_copy)
     code, out, _ = _run(["calibrate", str(cfg), "--out", str(tmp_path / "bad"), "--no-report"], capsys)
     assert code == 3
     lines = out.splitlines()

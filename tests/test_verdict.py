@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from demo_edits import shift_robot_pose
 from handeyecal.cli import main
 from handeyecal.diagnose.validation import (
     LOO_GAP,
@@ -41,13 +42,7 @@ def bad_pose_run(tmp_path_factory) -> dict:
     tmp = tmp_path_factory.mktemp("verdict")
     data = tmp / "data"
     shutil.copytree(ensure_demo_dataset(), data)
-    poses = data / "robot_poses.csv"
-    lines = poses.read_text().splitlines()
-    row = [float(v) for v in lines[6].split(",")]  # view 5 (line 0 is the header)
-    row[0] += 0.03
-    row[2] -= 0.02
-    lines[6] = ",".join(repr(v) for v in row)
-    poses.write_text("\n".join(lines) + "\n")
+    shift_robot_pose(data)  # view 5, 36 mm off
     out = tmp / "out"
     assert main(["calibrate", str(data / "config.yaml"), "--out", str(out), "--quiet", "--no-report"]) == 0
     return json.loads((out / "result.json").read_text())

@@ -170,18 +170,11 @@ def _summary_findings(data: dict) -> list[dict]:
 
 
 def _image_names(views: list[dict]) -> tuple[dict[int, str], str | None]:
-    """Each view's image name for the summary: as in result.json (relative to the config's folder) when the images
-    lie under it; else relative to the folder they share, which is returned too (None when not needed). The names
-    are those the findings use (:func:`handeyecal.pipeline._view_names`)."""
-    import os
+    """Each view's image name for the summary, and the folder they are relative to when it is not the config's
+    (:func:`handeyecal.pipeline.image_names`, as the findings name them)."""
+    from .pipeline import image_names
 
-    from .pipeline import _view_names
-
-    raw = [v["image"] for v in views]
-    names = _view_names(raw)
-    folder = None
-    if names != raw:
-        folder = os.path.commonpath([os.path.dirname(i) for i in raw if os.path.isabs(i)])
+    names, folder = image_names([v["image"] for v in views])
     return {v["index"]: n for v, n in zip(views, names, strict=True)}, folder
 
 

@@ -640,7 +640,7 @@ def _diagnose(
     scale = result.refinement.get("target", {})
     d = diagnose(
         T_base_ee, np.stack(T_cam_target), config.setup, X=result.X, camera=camera, corners=corners,
-        target_center_m=center, view_names=_view_names([images[i] for i in idx]), square_m=square,
+        target_center_m=center, view_names=image_names([images[i] for i in idx])[0], square_m=square,
         fold_fit=fold_fit,
         measured_scale=(scale["scale"], scale["scale_sigma"]) if scale.get("estimated") else None,
         joints=joints if "kinematics" in result.refinement else None,
@@ -664,16 +664,19 @@ def _student_weights(config: CalibrationConfig, result: HandEyeResult) -> list[f
     return [float(v) for v in w]
 
 
-def _view_names(images: list[str]) -> list[str]:
-    """Names of the views for the findings' messages: the images as shown (relative to the config's folder), or,
-    where they lie outside it, relative to the folder they share (the file name is never lost)."""
+def image_names(images: list[str]) -> tuple[list[str], str | None]:
+    """Names of the views' images for messages and the summary: as shown (relative to the config's folder), or,
+    where they lie outside it, relative to the folder they share, which is returned too (None when the names are
+    the images as given). The file name is never lost."""
     if not any(os.path.isabs(i) for i in images):
-        return images
+        return images, None
     try:
         common = os.path.commonpath([os.path.dirname(i) for i in images])
     except ValueError:  # mixed drives or relative and absolute paths
-        return images
-    return [os.path.relpath(i, common) if common else i for i in images]
+        return images, None
+    if not common:
+        return images, None
+    return [os.path.relpath(i, common) for i in images], common
 
 
 def _reprojection_fold_fit(

@@ -743,56 +743,59 @@ def solver_agreement(
 # ----------------------------------------------------------------------------------------------------------------
 # verdict
 # ----------------------------------------------------------------------------------------------------------------
-#: What a finding that decides the verdict usually means, by code (the finding's message has the evidence and its
-#: advice what to do).
-CAUSES: dict[str, str] = {
-    "pair_inconsistency": "robot and camera motions that do not match: a wrong robot pose for an image, a pose read "
-                          "while the arm was moving, or a camera or target that moved",
-    "inverted_robot_poses": "the robot poses are given the other way round (T_ee_base instead of T_base_ee)",
-    "inverted_target_poses": "the target poses are given the other way round (T_target_cam instead of T_cam_target)",
-    "inverted_robot_and_target_poses": "both pose sets are given the other way round",
-    "swapped_setup": "the config's setup (eye_in_hand / eye_to_hand) is the wrong one",
-    "negative_target_depth": "target poses behind the camera: inverted target poses or a wrong PnP solution",
-    "scale_mismatch": "a wrong square size in the config, or robot translations in another unit than declared",
-    "too_few_views": "too few views to determine the transform",
-    "insufficient_rotation": "the robot rotated too little between views to determine the rotation",
-    "degenerate_axis": "every motion rotates about nearly the same axis, which leaves a translation undetermined",
-    "weak_axis_spread": "the motions' rotation axes span a narrow cone, so one direction is poorly determined",
-    "small_rotations": "small rotations between views: the rotation and the translation along the axes are weak",
-    "time_offset": "robot poses and images recorded at different times",
-    "time_skew": "robot poses and images recorded at different times",
-    "distortion_mismatch": "the given intrinsics lack the lens distortion the corners show",
-    "loo_outlier": "these views' robot poses or detections do not agree with the rest",
-    "loo_fold_failed": "some views carry the only information about a direction",
-    "solver_disagreement": "data that do not fit one rigid hand-eye model",
-    "rests_on_one_view": "one view decides the result: the others do not constrain what it does",
-    "model_error": "systematic errors the noise model lacks (robot kinematics, intrinsics, target flatness)",
+#: Per finding code: its plain-language headline in the verdict (``Reason.title``) and what it usually means
+#: (``Reason.cause``; the finding's message has the evidence and its advice what to do).
+FINDING_TEXT: dict[str, tuple[str, str]] = {
+    "pair_inconsistency": ("robot and camera motions disagree",
+        "robot and camera motions that do not match: a wrong robot pose for an image, a pose read "
+        "while the arm was moving, or a camera or target that moved"),
+    "inverted_robot_poses": ("robot poses inverted",
+        "the robot poses are given the other way round (T_ee_base instead of T_base_ee)"),
+    "inverted_target_poses": ("target poses inverted",
+        "the target poses are given the other way round (T_target_cam instead of T_cam_target)"),
+    "inverted_robot_and_target_poses": ("robot and target poses inverted",
+        "both pose sets are given the other way round"),
+    "swapped_setup": ("wrong setup",
+        "the config's setup (eye_in_hand / eye_to_hand) is the wrong one"),
+    "negative_target_depth": ("targets behind the camera",
+        "target poses behind the camera: inverted target poses or a wrong PnP solution"),
+    "scale_mismatch": ("target size or length unit wrong",
+        "a wrong square size in the config, or robot translations in another unit than declared"),
+    "too_few_views": ("too few views",
+        "too few views to determine the transform"),
+    "insufficient_rotation": ("too little rotation",
+        "the robot rotated too little between views to determine the rotation"),
+    "degenerate_axis": ("rotation axes all alike",
+        "every motion rotates about nearly the same axis, which leaves a translation undetermined"),
+    "weak_axis_spread": ("rotation axes barely spread",
+        "the motions' rotation axes span a narrow cone, so one direction is poorly determined"),
+    "small_rotations": ("small rotations",
+        "small rotations between views: the rotation and the translation along the axes are weak"),
+    "time_offset": ("robot and camera clocks offset",
+        "robot poses and images recorded at different times"),
+    "time_skew": ("poses from another moment",
+        "robot poses and images recorded at different times"),
+    "distortion_mismatch": ("lens distortion missing from the intrinsics",
+        "the given intrinsics lack the lens distortion the corners show"),
+    "loo_outlier": ("views predicted much worse than the others",
+        "these views' robot poses or detections do not agree with the rest"),
+    "loo_fold_failed": ("views that cannot be left out",
+        "some views carry the only information about a direction"),
+    "solver_disagreement": ("closed-form solvers disagree",
+        "data that do not fit one rigid hand-eye model"),
+    "rests_on_one_view": ("the result rests on one view",
+        "one view decides the result: the others do not constrain what it does"),
+    "model_error": ("views disagree beyond the noise model",
+        "systematic errors the noise model lacks (robot kinematics, intrinsics, target flatness)"),
 }
 
 
-#: A finding's plain-language headline in the verdict (``Reason.title``), by code.
-TITLES: dict[str, str] = {
-    "pair_inconsistency": "robot and camera motions disagree",
-    "inverted_robot_poses": "robot poses inverted",
-    "inverted_target_poses": "target poses inverted",
-    "inverted_robot_and_target_poses": "robot and target poses inverted",
-    "swapped_setup": "wrong setup",
-    "negative_target_depth": "targets behind the camera",
-    "scale_mismatch": "target size or length unit wrong",
-    "too_few_views": "too few views",
-    "insufficient_rotation": "too little rotation",
-    "degenerate_axis": "rotation axes all alike",
-    "weak_axis_spread": "rotation axes barely spread",
-    "small_rotations": "small rotations",
-    "time_offset": "robot and camera clocks offset",
-    "time_skew": "poses from another moment",
-    "distortion_mismatch": "lens distortion missing from the intrinsics",
-    "loo_outlier": "views predicted much worse than the others",
-    "loo_fold_failed": "views that cannot be left out",
-    "solver_disagreement": "closed-form solvers disagree",
-    "rests_on_one_view": "the result rests on one view",
-    "model_error": "views disagree beyond the noise model",
-}
+def _title(code: str) -> str | None:
+    return FINDING_TEXT[code][0] if code in FINDING_TEXT else None
+
+
+def _cause(code: str) -> str | None:
+    return FINDING_TEXT[code][1] if code in FINDING_TEXT else None
 
 
 @dataclass(frozen=True)
@@ -819,7 +822,7 @@ class Reason:
     views : tuple of int
         The views it names.
     title : str or None
-        A plain-language headline for a finding's reason (``TITLES``; ``what`` is then the finding's code).
+        A plain-language headline for a finding's reason (``FINDING_TEXT``; ``what`` is then the finding's code).
     """
 
     grade: str
@@ -1039,8 +1042,8 @@ def verdict(
             findings += list(src.findings)
     for f in findings:
         if f.severity == "error":
-            reasons.append((2, Reason("do_not_use", f.code, f.code, f.message, None, CAUSES.get(f.code), f.advice,
-                                      f.views, TITLES.get(f.code))))
+            reasons.append((2, Reason("do_not_use", f.code, f.code, f.message, None, _cause(f.code), f.advice,
+                                      f.views, _title(f.code))))
     sig = _sigma_norms(uncertainty)
     if loo_report is not None:
         s = loo_report.summary()
@@ -1085,8 +1088,8 @@ def verdict(
                                   f"{_fmt(sig[0], 3)} deg", limits, cause, advice, views)))
     for f in findings:
         if f.severity == "warning":
-            reasons.append((1, Reason("usable", f.code, f.code, f.message, None, CAUSES.get(f.code), f.advice,
-                                      f.views, TITLES.get(f.code))))
+            reasons.append((1, Reason("usable", f.code, f.code, f.message, None, _cause(f.code), f.advice,
+                                      f.views, _title(f.code))))
     level = max([g for g, _ in reasons], default=0)
     level = max(level, 0)
     # the reasons that decided the level first, then the rest (most serious first)

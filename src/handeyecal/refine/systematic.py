@@ -132,7 +132,8 @@ def _implied_flange(setup: str, X: Array, Y: Array, C: Array) -> Array:
 
 
 def _corrections(setup: str, X: Array, Y: Array, C: Array, E: Array) -> Array:
-    """Each view's implied flange pose against the recorded one: (N, 6) rotation vector and origin shift, base frame."""
+    """Each view's implied flange pose against the recorded one, (N, 6): rotation vector (rad) and origin shift (m),
+    both in the base frame."""
     F = _implied_flange(setup, X, Y, C)
     w = Rotation.from_matrix(F[:, :3, :3] @ np.transpose(E[:, :3, :3], (0, 2, 1))).as_rotvec()
     return np.hstack([w, F[:, :3, 3] - E[:, :3, 3]])
@@ -156,7 +157,8 @@ def _jacobian(setup: str, X: Array, Y: Array, C: Array, E: Array, h: float = 1e-
 
 
 def _kernel(E: Array, length_m: float, length_rad: float) -> Array:
-    """Prior correlation (N, N) of the views' errors from their flange poses."""
+    """Prior correlation (N, N), unitless, of the views' errors from their flange poses ``T_base_ee`` (N, 4, 4),
+    metres; ``length_m`` in metres, ``length_rad`` in radians."""
     p = E[:, :3, 3]
     d2 = np.sum((p[:, None] - p[None]) ** 2, axis=-1) / length_m**2
     rel = np.einsum("iab,jcb->ijac", E[:, :3, :3], E[:, :3, :3])
