@@ -20,7 +20,13 @@ The math core: never imports OpenCV. Conventions: ``docs/conventions.md``.
 from __future__ import annotations
 
 from .posegraph import crlb_poses, pnp_covariance, refine_poses
-from .reprojection import CornerObservations, RefinementResult, crlb_reprojection, refine_reprojection
+from .reprojection import (
+    CornerObservations,
+    RefinementResult,
+    crlb_reprojection,
+    refine_reprojection,
+    view_information,
+)
 from .robust import RansacResult, RobustLoss, ViewDiagnostics, ransac_views
 from .uncertainty import PositionError, Uncertainty, point_covariance, quadratic_form_quantile, tangent_error
 
@@ -41,4 +47,5 @@ __all__ = [
     "refine_poses",
     "refine_reprojection",
     "tangent_error",
+    "view_information",
 ]

@@ -1213,6 +1213,17 @@ def crlb_reprojection(
     ndarray, shape (12, 12)
         Lower bound on the covariance of ``(xi_X, xi_Y)`` (left tangent, rotation first).
     """
+    N, _ = _crlb_normal_blocks(obs, T_base_ee_true, camera, setup, X_true, Y_true, sigma_px, sigma_robot,
+                               refine_intrinsics)
+    return marginal_covariance(N).gg[:12, :12]
+
+
+def _crlb_normal_blocks(obs: CornerObservations, T_base_ee_true: ArrayLike, camera: CameraModel, setup: str,
+                        X_true: ArrayLike, Y_true: ArrayLike, sigma_px: float,
+                        sigma_robot: tuple[float, float] | None,
+                        refine_intrinsics: bool | Sequence[str] = False) -> tuple[NormalBlocks, Array]:
+    """The whitened normal blocks of the reprojection model at the truth (:func:`crlb_reprojection`), and each
+    view's own global-global block (nv, ng, ng) (for :func:`view_information`)."""
     _check_setup(setup)
     E = as_transforms(T_base_ee_true, "T_base_ee_true")
     X = as_transforms(X_true, "X_true", single=True)
@@ -1226,6 +1237,56 @@ def crlb_reprojection(
     Jg = Jg / s[:, None]
     Jl = Jl / s[:, None] if robot_free else None
     S = view_indicator(model.row_view, model.nv) if robot_free else None
-    N: NormalBlocks = normal_blocks(Jg, Jl, S, np.ones(model.m), model.nv)
-    return marginal_covariance(N).gg[:12, :12]
+    N = normal_blocks(Jg, Jl, S, np.ones(model.m), model.nv)
+    ng = Jg.shape[1]
+    Sv = view_indicator(model.row_view, E.shape[0])  # (no kinematic prior rows here: every row is a view's)
+    gg_views = np.asarray(Sv @ (Jg[:, :, None] * Jg[:, None, :]).reshape(-1, ng * ng)).reshape(-1, ng, ng)
+    return N, gg_views
 
+
+def view_information(
+    obs: CornerObservations,
+    T_base_ee_true: ArrayLike,
+    camera: CameraModel,
+    setup: str,
+    X_true: ArrayLike,
+    Y_true: ArrayLike,
+    sigma_px: float,
+    sigma_robot: tuple[float, float] | None,
+) -> Array:
+    """Each view's Fisher information on (X, Y) in the reprojection model with robot pose noise.
+
+    The model of :func:`crlb_reprojection` (corners with noise ``sigma_px``, each view's flange pose error a
+    nuisance with prior ``sigma_robot``) at the given poses. The nuisance of view i is its own, so marginalising it
+    (Schur complement on the view's 6x6 block) leaves an information ``I_i`` of view i alone, and the information
+    of any set of views is the sum of theirs: ``crlb_reprojection`` of a set is ``inv(sum_i I_i)``. This is what
+    the pose planner (:mod:`handeyecal.plan`) adds up.
+
+    Parameters
+    ----------
+    obs : CornerObservations
+        The corners each view sees (``obs.view`` indexes ``T_base_ee_true``).
+    T_base_ee_true : array_like, shape (N, 4, 4)
+        Flange poses, metres.
+    camera : CameraModel
+        Intrinsics (held fixed).
+    setup : {"eye_in_hand", "eye_to_hand"}
+    X_true, Y_true : array_like, shape (4, 4)
+        The two unknown transforms (``docs/conventions.md``), metres.
+    sigma_px : float
+        Corner noise per image axis, pixels.
+    sigma_robot : (float, float) or None
+        Flange noise per axis (rotation_rad, translation_m); None for exact robot poses.
+
+    Returns
+    -------
+    ndarray, shape (N, 12, 12)
+        ``I_i`` in the left tangent of ``(X, Y)``, rotation first (1/rad², 1/(rad m), 1/m²); zero for a view
+        without corners.
+    """
+    N, gg_views = _crlb_normal_blocks(obs, T_base_ee_true, camera, setup, X_true, Y_true, sigma_px, sigma_robot)
+    info = gg_views[:, :12, :12].copy()
+    if N.ll.shape[0]:
+        gl = N.gl[:, :12, :]
+        info -= gl @ np.linalg.solve(N.ll, np.swapaxes(gl, 1, 2))
+    return 0.5 * (info + np.swapaxes(info, 1, 2))
