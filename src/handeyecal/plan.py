@@ -1,0 +1,657 @@
+"""Pose planning: flange poses that minimise the predicted error of the hand-eye transform X.
+
+``handeyecal plan CONFIG --views N --out poses.csv`` and its ``--next`` mode (``docs/conventions.md`` for frames):
+
+1. **Candidates.** Look-at views around the target (the simulator's sampling,
+   :func:`handeyecal.simulate.poses.look_at`): the camera centre at a distance within the focus range
+   (``distance_m``) from the target's centre, on the cap of directions within ``max_tilt_deg`` of the target's
+   normal, aimed at a point of the target, rolled about the optical axis. A candidate is kept when the whole
+   target (every point and the corners of its printed extent) projects inside the image with ``margin_px``, its
+   line of sight to the target centre is within ``max_tilt_deg`` of the target normal (not too oblique), its
+   distance is within the focus range, its smallest feature spans ``min_feature_px`` and the flange pose is in the
+   workspace (a box of flange positions and a cone of flange z axes) when one is given.
+2. **Information.** Each candidate's Fisher information on (X, Y) in the maximum-likelihood model the refinement
+   fits (:func:`handeyecal.refine.view_information`: corner pixels with noise ``sigma_px``, the flange pose's
+   error a per-view nuisance with the robot noise, marginalised). Information adds over views.
+3. **Selection.** Greedy: add the candidate that most improves the criterion on X alone (Y marginalised: the
+   Schur complement of its block), ``D`` (maximise ``log det`` of X's information: the volume of its error
+   ellipsoid) or ``A`` (minimise the summed variances of X's six components in deg² and mm²), among candidates at
+   least ``min_separation_deg`` *or* ``min_separation_mm`` from every pose already chosen, then swap passes that
+   replace a chosen pose by a candidate while the criterion improves. Reachability is checked when a candidate
+   is about to be chosen: with an arm (``robot``), inverse kinematics within its joint limits and away from the
+   wrist singularity (:func:`handeyecal.simulate.robot.solve_configurations`).
+4. **Prediction.** The one-sigma of X per axis (rotation deg, translation mm) is the square root of the diagonal
+   of the Cramér-Rao bound ``inv(sum_i I_i)`` (X's 6x6 block), in X's left tangent (``docs/conventions.md``).
+
+Next best pose (``--next``): the information of the views already taken is computed the same way from their
+detected corners and recorded poses at the current estimate of X and Y (and its estimated noise), and the one
+candidate that lowers the criterion most is proposed, with the predicted one-sigma now and after it. When it
+would improve neither the rotation nor the translation one-sigma (root-sum-square over the axes) by more than
+:data:`STOP_FRACTION`, more poses stop helping: the error left is then dominated by what no number of views
+averages out (the robot's kinematic errors, the intrinsics, the target's flatness and size), not by noise.
+
+The math here never imports OpenCV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .camera import CameraModel
+from .errors import DegenerateDataError, InvalidInputError
+from .kinematics import DHRobot
+from .problem import SETUPS, frame_names
+from .se3 import invert, rotation_distance, transform_points
+from .targets import TAG_TYPES, TargetSpec
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "CRITERIA",
+    "STOP_FRACTION",
+    "NextPose",
+    "Plan",
+    "PlanSetup",
+    "Workspace",
+    "candidate_views",
+    "next_best_pose",
+    "plan_poses",
+    "predicted_sigma",
+    "sigma_curve",
+    "view_checks",
+    "views_information",
+]
+
+#: Selection criteria: D-optimal (log det of X's information) or A-optimal (summed variances, deg² and mm²).
+CRITERIA = ("D", "A")
+#: ``--next`` says more poses stop helping when the best pose improves the predicted one-sigma of X (rotation and
+#: translation, each the root-sum-square over the axes) by less than this fraction.
+STOP_FRACTION = 0.05
+#: Weak prior on (X, Y) used only to rank the first few views of a plan, before the information has full rank:
+#: one-sigma 0.5 rad and 0.5 m per axis.
+_SELECTION_PRIOR = np.eye(12) / 0.5**2
+_DEG = 180.0 / np.pi
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Where the flange may go when no arm model is given.
+
+    Parameters
+    ----------
+    lo, hi : ndarray, shape (3,)
+        Corners of the box of flange positions in the robot base, metres.
+    cone_axis : ndarray, shape (3,)
+        Unit direction (base frame) the flange z axis may deviate from.
+    cone_deg : float
+        Largest angle between the flange z axis and ``cone_axis``, degrees.
+    """
+
+    lo: Array
+    hi: Array
+    cone_axis: Array
+    cone_deg: float
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.lo, float).reshape(3), np.asarray(self.hi, float).reshape(3)
+        if not np.all(hi > lo):
+            raise InvalidInputError(f"workspace: expected max > min on every axis, got min {lo} and max {hi}")
+        axis = np.asarray(self.cone_axis, float).reshape(3)
+        if not np.linalg.norm(axis) > 0:
+            raise InvalidInputError("workspace: the orientation cone's axis is zero")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        object.__setattr__(self, "cone_axis", axis / np.linalg.norm(axis))
+
+    def contains(self, T_base_ee: Array) -> NDArray[np.bool_]:
+        """Which flange poses (N, 4, 4) are in the box and the cone, shape (N,)."""
+        p = T_base_ee[:, :3, 3]
+        in_box = np.all((p >= self.lo) & (p <= self.hi), axis=1)
+        cos = T_base_ee[:, :3, 2] @ self.cone_axis
+        return in_box & (cos >= np.cos(np.deg2rad(self.cone_deg)))
+
+
+@dataclass(frozen=True)
+class PlanSetup:
+    """Everything the planner needs: the rough setup, its constraints and noise.
+
+    Parameters
+    ----------
+    setup : {"eye_in_hand", "eye_to_hand"}
+    camera : CameraModel
+        Intrinsics (known or a guess).
+    target : TargetSpec
+    X, Y : ndarray, shape (4, 4)
+        Approximate hand-eye transform and the other unknown (``T_ee_cam``, ``T_base_target`` eye-in-hand;
+        ``T_base_cam``, ``T_ee_target`` eye-to-hand), metres.
+    robot : DHRobot, optional
+        The arm: candidates must be reachable by inverse kinematics within its joint limits.
+    workspace : Workspace, optional
+        Without an arm: the box of flange positions and the cone of flange orientations.
+    distance_m : (float, float)
+        Focus range: camera-to-target-centre distance, metres.
+    max_tilt_deg : float
+        Largest angle between the target normal and the line of sight to its centre, degrees.
+    min_separation_deg, min_separation_mm : float
+        Two poses closer than both (flange rotation, degrees; flange position, mm) are nearly equal.
+    sigma_px : float
+        Corner noise per image axis, pixels.
+    sigma_robot : (float, float)
+        Flange pose noise per axis (rotation rad, translation m).
+    criterion : {"D", "A"}
+    margin_px : float
+        Distance the target must keep from the image border, pixels.
+    min_feature_px : float
+        Smallest projected feature (square side, tag half-side), pixels.
+    n_candidates : int
+        Look-at views sampled.
+    q_start : ndarray, shape (J,), optional
+        A joint configuration near which the arm's solutions are sought (its elbow and wrist signs are kept).
+    """
+
+    setup: str
+    camera: CameraModel
+    target: TargetSpec
+    X: Array
+    Y: Array
+    robot: DHRobot | None = None
+    workspace: Workspace | None = None
+    distance_m: tuple[float, float] = (0.3, 0.7)
+    max_tilt_deg: float = 40.0
+    min_separation_deg: float = 5.0
+    min_separation_mm: float = 20.0
+    sigma_px: float = 0.3
+    sigma_robot: tuple[float, float] = (float(np.deg2rad(0.02)), 0.15e-3)
+    criterion: str = "D"
+    margin_px: float = 10.0
+    min_feature_px: float = 8.0
+    n_candidates: int = 600
+    q_start: Array | None = None
+
+    def __post_init__(self) -> None:
+        if self.setup not in SETUPS:
+            raise InvalidInputError(f"setup: expected one of {', '.join(SETUPS)}, got {self.setup!r}")
+        if self.criterion not in CRITERIA:
+            raise InvalidInputError(f"criterion: expected D or A, got {self.criterion!r}")
+        lo, hi = self.distance_m
+        if not 0 < lo < hi:
+            raise InvalidInputError(f"distance_m: expected 0 < near < far, got {self.distance_m}")
+        if not 0 < self.max_tilt_deg < 90:
+            raise InvalidInputError(f"max_tilt_deg: expected between 0 and 90 degrees, got {self.max_tilt_deg}")
+        if not (self.sigma_px > 0 and min(self.sigma_robot) >= 0):
+            raise InvalidInputError("sigma_px must be positive and the robot noise non-negative")
+
+    @property
+    def X_name(self) -> str:
+        """Frame name of X (``T_ee_cam`` or ``T_base_cam``)."""
+        return frame_names(self.setup)[0]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Planned flange poses and their predicted error.
+
+    Attributes
+    ----------
+    T_base_ee : ndarray, shape (N, 4, 4)
+        The flange poses, metres, in the order to visit them.
+    T_cam_target : ndarray, shape (N, 4, 4)
+        The target pose each gives (from the approximate X and Y).
+    q : ndarray, shape (N, J) or None
+        Joint angles reaching them (radians), with an arm model.
+    info : ndarray, shape (N, 12, 12)
+        Each pose's Fisher information on (X, Y).
+    sigma_rotation_deg, sigma_translation_mm : ndarray, shape (3,)
+        Predicted one-sigma of X per axis of its left tangent.
+    curve : list of (int, float, float)
+        ``(n, rotation_deg, translation_mm)``: the predicted one-sigma (root-sum-square over the axes) with the
+        first n poses, for n from 3 on (NaN while X is not determined).
+    n_candidates : int
+        Candidates that passed the view constraints.
+    """
+
+    T_base_ee: Array
+    T_cam_target: Array
+    q: Array | None
+    info: Array
+    sigma_rotation_deg: Array
+    sigma_translation_mm: Array
+    curve: list[tuple[int, float, float]] = field(default_factory=list)
+    n_candidates: int = 0
+
+    @property
+    def n_views(self) -> int:
+        """Number of poses N."""
+        return int(self.T_base_ee.shape[0])
+
+
+@dataclass(frozen=True)
+class NextPose:
+    """The next best pose for a partial dataset.
+
+    Attributes
+    ----------
+    T_base_ee : ndarray, shape (4, 4)
+        The proposed flange pose, metres.
+    q : ndarray, shape (J,) or None
+        Joint angles reaching it, radians.
+    sigma_now, sigma_after : (ndarray (3,), ndarray (3,))
+        Predicted one-sigma of X per axis (rotation deg, translation mm) with the views taken, and with the
+        proposed one added.
+    improvement : (float, float)
+        ``1 - after / now`` of the rotation and translation one-sigma (root-sum-square over the axes).
+    stop : bool
+        Both improvements are below :data:`STOP_FRACTION`.
+    message : str
+        What to tell the user.
+    """
+
+    T_base_ee: Array
+    q: Array | None
+    sigma_now: tuple[Array, Array]
+    sigma_after: tuple[Array, Array]
+    improvement: tuple[float, float]
+    stop: bool
+    message: str
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# view constraints
+# ----------------------------------------------------------------------------------------------------------------
+def _target_center(target: TargetSpec) -> Array:
+    x0, y0, x1, y1 = target.extent()
+    return np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+
+
+def _outline(target: TargetSpec) -> Array:
+    """The target's points and the corners of its printed extent, (P + 4, 3), target frame, metres."""
+    x0, y0, x1, y1 = target.extent()
+    corners = np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
+    return np.vstack([target.object_points(), corners])
+
+
+def _feature_px(target: TargetSpec, uv: Array) -> float:
+    """Smallest projected feature: the distance between neighbouring grid points, or half a tag's side."""
+    if target.type in TAG_TYPES:
+        quads = uv.reshape(-1, 4, 2)
+        return float(np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=-1).min() / 2.0)
+    cols = int(target.cols) - (1 if target.type == "charuco" else 0)
+    if target.type == "circles" and target.asymmetric:
+        d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
+        return float(np.min(d + np.eye(len(uv)) * 1e9))
+    grid = uv.reshape(-1, cols, 2)
+    dx = np.linalg.norm(np.diff(grid, axis=1), axis=-1).min() if cols > 1 else np.inf
+    dy = np.linalg.norm(np.diff(grid, axis=0), axis=-1).min() if grid.shape[0] > 1 else np.inf
+    return float(min(dx, dy))
+
+
+def view_checks(ps: PlanSetup, T_cam_target: Array) -> dict[str, Array]:
+    """The view constraints of target poses.
+
+    Parameters
+    ----------
+    ps : PlanSetup
+    T_cam_target : ndarray, shape (N, 4, 4)
+        Target poses in the camera frame, metres.
+
+    Returns
+    -------
+    dict
+        ``in_view`` (N,) bool: every target point and the corners of its printed extent in front of the camera and
+        inside the image by ``margin_px``; ``tilt_deg`` (N,): the angle between the target normal and the line of
+        sight to the target's centre; ``distance_m`` (N,): camera to target centre; ``feature_px`` (N,); and
+        ``ok`` (N,) bool: all constraints met.
+    """
+    T = np.asarray(T_cam_target, float).reshape(-1, 4, 4)
+    cam = ps.camera
+    pts = _outline(ps.target)
+    p = np.einsum("nij,pj->npi", T[:, :3, :3], pts) + T[:, None, :3, 3]
+    uv = cam.project(p)
+    m = ps.margin_px
+    in_view = (np.all(p[..., 2] > 0, axis=1) & np.all(np.isfinite(uv), axis=(1, 2))
+               & np.all((uv[..., 0] >= m) & (uv[..., 0] <= cam.width - 1 - m), axis=1)
+               & np.all((uv[..., 1] >= m) & (uv[..., 1] <= cam.height - 1 - m), axis=1))
+    c = transform_points(T, _target_center(ps.target)[None])[:, 0]
+    dist = np.linalg.norm(c, axis=1)
+    normal = T[:, :3, 2]
+    tilt = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ni,ni->n", normal, c)) / dist, 0.0, 1.0)))
+    facing = np.einsum("ni,ni->n", normal, T[:, :3, 3]) > 0  # the printed face (z into the board) towards us
+    n_pts = ps.target.object_points().shape[0]
+    feat = np.array([_feature_px(ps.target, uv[k, :n_pts]) if in_view[k] else 0.0 for k in range(T.shape[0])])
+    ok = (in_view & facing & (tilt <= ps.max_tilt_deg) & (dist >= ps.distance_m[0]) & (dist <= ps.distance_m[1])
+          & (feat >= ps.min_feature_px))
+    return {"in_view": in_view, "tilt_deg": tilt, "distance_m": dist, "feature_px": feat, "ok": ok}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# candidates
+# ----------------------------------------------------------------------------------------------------------------
+def _flange_poses(ps: PlanSetup, T_cam_target: Array) -> Array:
+    """``T_base_ee`` that gives each target pose, from the approximate X and Y."""
+    if ps.setup == "eye_in_hand":  # T_base_ee X T_cam_target = Y
+        return ps.Y @ invert(T_cam_target) @ invert(ps.X)
+    return ps.X @ T_cam_target @ invert(ps.Y)  # T_base_ee Y = X T_cam_target
+
+
+def _sample_views(ps: PlanSetup, rng: np.random.Generator, n: int) -> Array:
+    """``n`` look-at target poses ``T_cam_target`` within the distance and tilt limits (before the checks)."""
+    from .simulate.poses import look_at
+
+    c = _target_center(ps.target)
+    x0, y0, x1, y1 = ps.target.extent()
+    tilts = np.deg2rad(ps.max_tilt_deg) * np.sqrt(rng.uniform(0.0, 1.0, n))
+    az = rng.uniform(0.0, 2 * np.pi, n)
+    dists = rng.uniform(*ps.distance_m, n)
+    rolls = rng.uniform(-np.pi, np.pi, n)
+    aims = c + np.column_stack([rng.uniform(-0.25, 0.25, n) * (x1 - x0), rng.uniform(-0.25, 0.25, n) * (y1 - y0),
+                                np.zeros(n)])
+    out = np.empty((n, 4, 4))
+    for i in range(n):
+        d = np.array([np.sin(tilts[i]) * np.cos(az[i]), np.sin(tilts[i]) * np.sin(az[i]), np.cos(tilts[i])])
+        eye = c - dists[i] * d  # the camera on the side the printed face looks to (-z)
+        out[i] = invert(look_at(eye, aims[i], np.array([0.0, -1.0, 0.0]), roll=float(rolls[i])))
+    return out
+
+
+@dataclass
+class _Candidates:
+    T_base_ee: Array
+    T_cam_target: Array
+    info: Array
+    reach: NDArray[np.int8]  # 1 reachable, 0 unknown, -1 not
+    q: Array | None
+
+
+def candidate_views(ps: PlanSetup, rng: np.random.Generator | int | None = 0) -> tuple[Array, Array, Array]:
+    """Candidate views that meet the view and workspace constraints (reachability by an arm is checked later).
+
+    Returns
+    -------
+    T_base_ee : ndarray, shape (C, 4, 4)
+    T_cam_target : ndarray, shape (C, 4, 4)
+    info : ndarray, shape (C, 12, 12)
+        Each candidate's information on (X, Y) (:func:`views_information`).
+    """
+    rng = np.random.default_rng(rng)
+    C = _sample_views(ps, rng, ps.n_candidates)
+    keep = view_checks(ps, C)["ok"]
+    E = _flange_poses(ps, C)
+    if ps.workspace is not None:
+        keep &= ps.workspace.contains(E)
+    C, E = C[keep], E[keep]
+    if C.shape[0] == 0:
+        raise DegenerateDataError(
+            f"plan: none of {ps.n_candidates} sampled views meets the constraints (whole target in the image with "
+            f"{ps.margin_px:g} px margin, tilt <= {ps.max_tilt_deg:g} deg, distance {ps.distance_m[0]:g}-"
+            f"{ps.distance_m[1]:g} m, features >= {ps.min_feature_px:g} px"
+            + (", flange in the workspace box and cone" if ps.workspace is not None else "")
+            + "); widen the distance range or the tilt, or check the approximate X and Y"
+        )
+    return E, C, views_information(ps, E, C)
+
+
+def views_information(ps: PlanSetup, T_base_ee: Array, T_cam_target: Array) -> Array:
+    """Fisher information on (X, Y) of views that see every target point, shape (N, 12, 12).
+
+    The corners are the projections of the target's points at ``T_cam_target``; the model is
+    :func:`handeyecal.refine.view_information` with ``ps.sigma_px`` and ``ps.sigma_robot``.
+    """
+    from .refine import CornerObservations, view_information
+
+    P = ps.target.object_points()
+    n = T_cam_target.shape[0]
+    uv = ps.camera.project(np.einsum("nij,pj->npi", T_cam_target[:, :3, :3], P) + T_cam_target[:, None, :3, 3])
+    obs = CornerObservations(np.repeat(np.arange(n), P.shape[0]), np.tile(P, (n, 1)), uv.reshape(-1, 2))
+    robot = ps.sigma_robot if min(ps.sigma_robot) > 0 else None
+    return view_information(obs, T_base_ee, ps.camera, ps.setup, ps.X, ps.Y, ps.sigma_px, robot)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# criteria
+# ----------------------------------------------------------------------------------------------------------------
+def _x_information(info: Array) -> Array:
+    """Information on X alone, Y marginalised (Schur complement), (..., 6, 6)."""
+    A, B, D = info[..., :6, :6], info[..., :6, 6:], info[..., 6:, 6:]
+    S = A - B @ np.linalg.solve(D, np.swapaxes(B, -1, -2))
+    return 0.5 * (S + np.swapaxes(S, -1, -2))
+
+
+def _score(info: Array, criterion: str) -> Array:
+    """Criterion of total informations (..., 12, 12): larger is better."""
+    S = _x_information(info)
+    if criterion == "D":
+        sign, logdet = np.linalg.slogdet(S)
+        return np.where(sign > 0, logdet, -np.inf)
+    w = np.r_[[_DEG] * 3, [1e3] * 3]  # variances in deg² and mm²
+    cov = np.linalg.inv(S)
+    return -np.einsum("...ii->...", cov * np.outer(w, w))
+
+
+def predicted_sigma(info_total: Array) -> tuple[Array, Array]:
+    """One-sigma of X per axis from a total information on (X, Y) (12, 12): (rotation deg (3,), translation mm (3,)).
+
+    Raises
+    ------
+    DegenerateDataError
+        The information does not determine X (fewer than 3 well-spread views).
+    """
+    S = _x_information(np.asarray(info_total, float))
+    ev = np.linalg.eigvalsh(S / np.sqrt(np.outer(np.diag(S), np.diag(S)) + 1e-300))
+    if not ev[0] > 1e-12 * ev[-1]:
+        raise DegenerateDataError("the views do not determine X (their information is singular)")
+    var = np.diag(np.linalg.inv(S))
+    return np.sqrt(var[:3]) * _DEG, np.sqrt(var[3:]) * 1e3
+
+
+def _rss(s: tuple[Array, Array]) -> tuple[float, float]:
+    return float(np.sqrt(np.sum(s[0] ** 2))), float(np.sqrt(np.sum(s[1] ** 2)))
+
+
+def sigma_curve(info: Array, start: int = 3) -> list[tuple[int, float, float]]:
+    """Predicted one-sigma of X (root-sum-square over the axes: deg, mm) with the first n views, n = start..N.
+
+    Parameters
+    ----------
+    info : ndarray, shape (N, 12, 12)
+        Each view's information, in order.
+    """
+    out = []
+    cum = np.cumsum(info, axis=0)
+    for n in range(start, info.shape[0] + 1):
+        try:
+            r, t = _rss(predicted_sigma(cum[n - 1]))
+        except DegenerateDataError:
+            r, t = float("nan"), float("nan")
+        out.append((n, r, t))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# selection
+# ----------------------------------------------------------------------------------------------------------------
+def _far_enough(ps: PlanSetup, E_cand: Array, E_sel: Array) -> NDArray[np.bool_]:
+    """Candidates (C, 4, 4) that differ from every pose of ``E_sel`` (K, 4, 4) by the separation, shape (C,)."""
+    if E_sel.shape[0] == 0:
+        return np.ones(E_cand.shape[0], bool)
+    rot = np.degrees(rotation_distance(E_cand[:, None, :3, :3], E_sel[None, :, :3, :3]))
+    trans = np.linalg.norm(E_cand[:, None, :3, 3] - E_sel[None, :, :3, 3], axis=-1) * 1e3
+    near = (rot < ps.min_separation_deg) & (trans < ps.min_separation_mm)
+    return ~near.any(axis=1)
+
+
+def _reachable(ps: PlanSetup, cand: _Candidates, k: int, rng: np.random.Generator) -> bool:
+    if ps.robot is None:
+        return True
+    if cand.reach[k] == 0:
+        from .simulate.robot import solve_configurations
+
+        views = solve_configurations(ps.robot, cand.T_base_ee[k][None], ps.q_start, rng=rng)
+        cand.reach[k] = 1 if views.ok[0] else -1
+        assert cand.q is not None
+        cand.q[k] = views.q[0]
+    return bool(cand.reach[k] == 1)
+
+
+def _best(ps: PlanSetup, cand: _Candidates, base: Array, eligible: NDArray[np.bool_], rng: np.random.Generator,
+          floor: float = -np.inf) -> int | None:
+    """The eligible reachable candidate whose information added to ``base`` scores best (above ``floor``)."""
+    idx = np.flatnonzero(eligible & (cand.reach >= 0))
+    if idx.size == 0:
+        return None
+    scores = _score(base + cand.info[idx], ps.criterion)
+    for j in np.argsort(-scores):
+        if not scores[j] > floor:
+            return None
+        if _reachable(ps, cand, int(idx[j]), rng):
+            return int(idx[j])
+    return None
+
+
+def _select(ps: PlanSetup, cand: _Candidates, n: int, rng: np.random.Generator, info_fixed: Array,
+            E_fixed: Array, swap_passes: int = 2) -> list[int]:
+    """Greedy selection of ``n`` candidates (on top of fixed views), then swap passes."""
+    C = cand.T_base_ee.shape[0]
+    chosen: list[int] = []
+    total = info_fixed + _SELECTION_PRIOR
+    for _ in range(n):
+        eligible = np.ones(C, bool)
+        eligible[chosen] = False
+        eligible &= _far_enough(ps, cand.T_base_ee, np.concatenate([E_fixed, cand.T_base_ee[chosen]]))
+        k = _best(ps, cand, total, eligible, rng)
+        if k is None:
+            break
+        chosen.append(k)
+        total = total + cand.info[k]
+    for _ in range(swap_passes):
+        improved = False
+        for pos in range(len(chosen)):
+            others = chosen[:pos] + chosen[pos + 1:]
+            base = total - cand.info[chosen[pos]]
+            current = float(_score(total, ps.criterion))
+            eligible = np.ones(C, bool)
+            eligible[chosen] = False
+            eligible &= _far_enough(ps, cand.T_base_ee, np.concatenate([E_fixed, cand.T_base_ee[others]]))
+            k = _best(ps, cand, base, eligible, rng, floor=current + 1e-9 * max(1.0, abs(current)))
+            if k is not None:
+                chosen[pos] = k
+                total = base + cand.info[k]
+                improved = True
+        if not improved:
+            break
+    return chosen
+
+
+def _visit_order(E: Array, q: Array | None) -> list[int]:
+    """Nearest-neighbour tour from the first pose (joint distance with an arm, else flange rotation + position)."""
+    n = E.shape[0]
+    if q is not None:
+        D = np.abs(q[:, None, :] - q[None, :, :]).max(axis=-1)
+    else:
+        D = rotation_distance(E[:, None, :3, :3], E[None, :, :3, :3]) + np.linalg.norm(
+            E[:, None, :3, 3] - E[None, :, :3, 3], axis=-1) / 0.3
+    order, left = [0], set(range(1, n))
+    while left:
+        nxt = min(left, key=lambda j: D[order[-1], j])
+        order.append(nxt)
+        left.remove(nxt)
+    return order
+
+
+def _candidates(ps: PlanSetup, rng: np.random.Generator) -> tuple[PlanSetup, _Candidates, int]:
+    """The candidates, and the setup with a nominal arm configuration when none was given."""
+    E, C, info = candidate_views(ps, rng)
+    q = None if ps.robot is None else np.zeros((E.shape[0], ps.robot.n_joints))
+    if ps.robot is not None and ps.q_start is None:
+        from .simulate.dataset import _nominal_configuration
+
+        ps = replace(ps, q_start=_nominal_configuration(ps.robot, E[0], rng))
+    return ps, _Candidates(E, C, info, np.zeros(E.shape[0], np.int8), q), int(E.shape[0])
+
+
+def plan_poses(ps: PlanSetup, n_views: int, *, rng: np.random.Generator | int | None = 0) -> Plan:
+    """Propose ``n_views`` flange poses that minimise the predicted error of X (module docstring).
+
+    Parameters
+    ----------
+    ps : PlanSetup
+    n_views : int
+        Number of poses, at least 3.
+    rng : numpy.random.Generator or int or None
+        Seed of the candidate sampling and of the inverse kinematics' restarts.
+
+    Returns
+    -------
+    Plan
+
+    Raises
+    ------
+    DegenerateDataError
+        Fewer than ``n_views`` candidates meet every constraint and the separation (the message says how many).
+    """
+    if n_views < 3:
+        raise InvalidInputError(f"plan: expected at least 3 views, got {n_views}")
+    rng = np.random.default_rng(rng)
+    ps, cand, n_cand = _candidates(ps, rng)
+    chosen = _select(ps, cand, n_views, rng, np.zeros((12, 12)), np.zeros((0, 4, 4)))
+    if len(chosen) < n_views:
+        raise DegenerateDataError(
+            f"plan: only {len(chosen)} of {n_views} poses meet every constraint"
+            + (" and are reachable by the arm" if ps.robot is not None else "")
+            + f" at least {ps.min_separation_deg:g} deg or {ps.min_separation_mm:g} mm apart ({n_cand} candidate "
+            "views in the image); widen the distance range or the tilt, lower the separation or plan fewer poses"
+        )
+    q = None if cand.q is None else cand.q[chosen]
+    order = _visit_order(cand.T_base_ee[chosen], q)
+    chosen = [chosen[k] for k in order]
+    info = cand.info[chosen]
+    sig = predicted_sigma(info.sum(axis=0))
+    return Plan(T_base_ee=cand.T_base_ee[chosen], T_cam_target=cand.T_cam_target[chosen],
+                q=None if cand.q is None else cand.q[chosen], info=info, sigma_rotation_deg=sig[0],
+                sigma_translation_mm=sig[1], curve=sigma_curve(info), n_candidates=n_cand)
+
+
+def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
+                   rng: np.random.Generator | int | None = 0) -> NextPose:
+    """The one pose that lowers the predicted error of X most, given the views taken so far.
+
+    Parameters
+    ----------
+    ps : PlanSetup
+        With X and Y the current estimates and the noise the data showed.
+    info_taken : ndarray, shape (12, 12)
+        Total information on (X, Y) of the views taken (:func:`handeyecal.refine.view_information` summed).
+    T_base_ee_taken : ndarray, shape (K, 4, 4)
+        Their flange poses (the new pose keeps the separation from them).
+    rng : numpy.random.Generator or int or None
+
+    Returns
+    -------
+    NextPose
+    """
+    rng = np.random.default_rng(rng)
+    ps, cand, n_cand = _candidates(ps, rng)
+    E_taken = np.asarray(T_base_ee_taken, float).reshape(-1, 4, 4)
+    chosen = _select(ps, cand, 1, rng, np.asarray(info_taken, float), E_taken, swap_passes=0)
+    if not chosen:
+        raise DegenerateDataError(
+            f"plan --next: no candidate view ({n_cand} in the image) meets every constraint"
+            + (", is reachable" if ps.robot is not None else "")
+            + f" and is at least {ps.min_separation_deg:g} deg or {ps.min_separation_mm:g} mm from the poses taken"
+        )
+    k = chosen[0]
+    now = predicted_sigma(info_taken)
+    after = predicted_sigma(info_taken + cand.info[k])
+    (r0, t0), (r1, t1) = _rss(now), _rss(after)
+    imp = (1.0 - r1 / r0, 1.0 - t1 / t0)
+    stop = max(imp) < STOP_FRACTION
+    text = (f"predicted one-sigma of {ps.X_name}: now {r0:.4f} deg, {t0:.3f} mm; with the proposed pose "
+            f"{r1:.4f} deg, {t1:.3f} mm ({100 * imp[0]:.1f} % and {100 * imp[1]:.1f} % better)")
+    if stop:
+        text += (f". More poses stop helping: the best one improves neither by {100 * STOP_FRACTION:.0f} %; the "
+                 "error left is dominated by systematic errors (robot kinematics, intrinsics, the target's size and "
+                 "flatness), which more views do not average out")
+    return NextPose(T_base_ee=cand.T_base_ee[k], q=None if cand.q is None else cand.q[k].copy(), sigma_now=now,
+                    sigma_after=after, improvement=imp, stop=stop, message=text)
