@@ -17,6 +17,7 @@ dominant, rotation applied about the target origin), and optional outlier views.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +34,7 @@ __all__ = [
     "apply_outliers",
     "look_at",
     "make_scene",
+    "monte_carlo_x_errors",
     "perturb_camera",
     "perturb_robot",
     "simulate_poses",
@@ -353,3 +355,67 @@ def simulate_poses(
     T_base_ee, outliers = apply_outliers(T_base_ee, noise, rng)
     return PoseDataset(scene=scene, T_base_ee=T_base_ee, T_cam_target=T_cam_target, noise=noise,
                        outliers=outliers, seed=seed)
+
+
+def monte_carlo_x_errors(
+    setup: str,
+    T_base_ee: Array,
+    T_cam_target: Array,
+    X: Array,
+    Y: Array,
+    camera: Any,
+    object_points: Array,
+    sigma_px: float,
+    sigma_robot: tuple[float, float],
+    n_trials: int,
+    *,
+    rng: np.random.Generator | int | None = None,
+) -> Array:
+    """Errors of the maximum-likelihood X over simulated corner measurements of fixed true poses.
+
+    Each trial measures every target point of every view at its exact projection plus Gaussian noise
+    ``sigma_px`` per image axis (what a detector returns from the rendered images, without the rendering), and
+    records each flange pose with the robot noise (:func:`perturb_robot`); then estimates X and Y with
+    :func:`handeyecal.refine.refine_reprojection` (the pipeline's estimator, noise scales given, Gaussian loss,
+    started at the truth) and returns the error of X.
+
+    Parameters
+    ----------
+    setup : {"eye_in_hand", "eye_to_hand"}
+    T_base_ee, T_cam_target : ndarray, shape (N, 4, 4)
+        True flange and target poses satisfying the setup's equation with X and Y, metres.
+    X, Y : ndarray, shape (4, 4)
+        The true transforms (``docs/conventions.md``).
+    camera : CameraModel
+    object_points : ndarray, shape (P, 3)
+        The target's points, target frame, metres.
+    sigma_px : float
+        Corner noise, pixels.
+    sigma_robot : (float, float)
+        Flange noise per axis (rotation rad, translation m).
+    n_trials : int
+    rng : numpy.random.Generator or int or None
+
+    Returns
+    -------
+    ndarray, shape (n_trials, 6)
+        ``tangent_error(X_est, X)``: rotation (rad) then translation (m).
+    """
+    from ..refine import CornerObservations, refine_reprojection
+    from ..refine.uncertainty import tangent_error
+
+    rng = np.random.default_rng(rng)
+    P = np.asarray(object_points, float)
+    n = T_base_ee.shape[0]
+    uv0 = camera.project(np.einsum("nij,pj->npi", T_cam_target[:, :3, :3], P) + T_cam_target[:, None, :3, 3])
+    view = np.repeat(np.arange(n), P.shape[0])
+    xyz = np.tile(P, (n, 1))
+    out = np.empty((n_trials, 6))
+    for k in range(n_trials):
+        uv = uv0.reshape(-1, 2) + rng.normal(scale=sigma_px, size=(view.size, 2))
+        E = perturb_robot(T_base_ee, np.rad2deg(sigma_robot[0]), sigma_robot[1] * 1e3, rng)
+        res = refine_reprojection(CornerObservations(view, xyz, uv), E, camera, setup, X, Y, robust_loss=None,
+                                  sigma_px=sigma_px, sigma_robot=sigma_robot, estimate_noise=False,
+                                  reject_views=False, ransac=False, view_dof=None)
+        out[k] = tangent_error(res.X, X)
+    return out
