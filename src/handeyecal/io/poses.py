@@ -51,14 +51,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError, DataError
 from ..se3 import project_to_so3
 from . import expand_paths, natural_sort_key, parse_yaml, read_text, yaml_line_numbers
 
-__all__ = ["POSE_FORMATS", "PRESETS", "PoseSpec", "PoseTable", "load_poses"]
+__all__ = ["POSE_FORMATS", "PRESETS", "PoseSpec", "PoseTable", "load_poses", "pose_text"]
 
 Array = NDArray[np.float64]
 
@@ -1081,3 +1081,71 @@ def _check_euler(what: str, seq: Any) -> None:
             f"{what}: expected a scipy Euler convention, 3 letters from x, y, z, all lowercase (extrinsic) or all "
             f"uppercase (intrinsic), no axis twice in a row (for example xyz, ZYX, zyz), got {seq!r}"
         )
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# writing: the inverse of load_poses for one-file text layouts
+# ----------------------------------------------------------------------------------------------------------------
+def pose_text(T: ArrayLike, spec: PoseSpec, comments: Sequence[str] = ()) -> str:
+    """Poses as the text of a pose file that :func:`load_poses` with ``spec`` reads back to the same poses.
+
+    Parameters
+    ----------
+    T : array_like, shape (N, 4, 4)
+        The poses (``T_base_ee``), metres.
+    spec : PoseSpec
+        The layout: ``format`` (``matrix``, ``xyz_quat``, ``xyz_rotvec``, ``xyz_euler``), ``quaternion_order``,
+        ``euler``, ``matrix_order``, ``length_unit`` (default m), ``angle_unit`` (default rad), ``columns`` (the
+        header row; default the standard names), ``invert`` (the file holds the inverses). One file, many poses.
+    comments : sequence of str
+        Lines written first, each after ``# ``.
+
+    Returns
+    -------
+    str
+        ``#`` comment lines, a header row naming the columns (not for ``matrix``), one line per pose, numbers
+        separated by commas, written with 17 significant digits (the round trip is exact to the last bit of the
+        unit conversion).
+
+    Raises
+    ------
+    ConfigError
+        A layout that is not a single text file (``files:`` one pose per file, ``pose_vector_yaml``).
+    """
+    if spec.one_per_file or spec.format == "pose_vector_yaml":
+        raise ConfigError(
+            f"{spec.what}: poses can be written as one text file of format matrix, xyz_quat, xyz_rotvec or xyz_euler "
+            f"(a preset or 'file:'), not {'one pose per file' if spec.one_per_file else spec.format}"
+        )
+    T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
+    if spec.invert:
+        from ..se3 import invert
+
+        T = invert(T)
+    length = 1.0 / LENGTH_UNITS[spec.length_unit or "m"]
+    angle = 1.0 / ANGLE_UNITS[spec.angle_unit or "rad"]
+    t = T[:, :3, 3] * length
+    rot = Rotation.from_matrix(T[:, :3, :3])
+    header: list[str] = []
+    if spec.format == "matrix":
+        M = T.copy()
+        M[:, :3, 3] = t
+        rows = (np.swapaxes(M, 1, 2) if spec.matrix_order == "column_major" else M).reshape(-1, 16)
+    elif spec.format == "xyz_quat":
+        q = rot.as_quat(canonical=True, scalar_first=True)  # w x y z
+        order = spec.quaternion_order or "wxyz"
+        rows = np.column_stack([t, q[:, ["wxyz".index(c) for c in order]]])
+        header = ["x", "y", "z", *[f"q{c}" for c in order]]
+    elif spec.format == "xyz_rotvec":
+        rows = np.column_stack([t, rot.as_rotvec() * angle])
+        header = ["x", "y", "z", "rx", "ry", "rz"]
+    else:
+        rows = np.column_stack([t, rot.as_euler(spec.euler) * angle])
+        header = ["x", "y", "z", *[f"r{c.lower()}" for c in spec.euler]]
+    if spec.columns is not None and header:
+        header = list(spec.columns)
+    lines = [f"# {c}" for c in comments]
+    if header:
+        lines.append(",".join(header))
+    lines += [",".join(f"{float(v):.17g}" for v in row) for row in rows]
+    return "\n".join(lines) + "\n"
