@@ -249,49 +249,73 @@ class PoseSpec:
             paths = expand_paths(f, base_dir, f"{what}.file")
             if len(paths) != 1:
                 raise ConfigError(f"{what}.file: {f!r} matches {len(paths)} files; use 'files' for one pose per file")
-        fields: dict[str, Any] = {}
-        preset_name = block.get("preset")
-        if preset_name is not None:
-            _check_choice(f"{what}.preset", preset_name, tuple(PRESETS))
-            p = PRESETS[preset_name]
-            for key in ("format", "euler", "quaternion_order"):
-                given = block.get(key)
-                if given is not None and given != getattr(p, key):
-                    raise ConfigError(
-                        f"{what}: preset {preset_name} means {key} {getattr(p, key)!r}, but {key} {given!r} is "
-                        f"given; drop one of them"
-                    )
-            fields.update(
-                format=p.format,
-                euler=p.euler,
-                quaternion_order=p.quaternion_order,
-                length_unit=p.length_unit,
-                angle_unit=p.angle_unit,
-            )
-            if "columns" not in block:
-                fields["columns"] = p.columns
-        elif "format" not in block:
-            raise ConfigError(
-                f"{what}: missing 'format': one of {', '.join(POSE_FORMATS)}, or 'preset': one of {', '.join(PRESETS)}"
-            )
-        for key in ("format", "euler", "quaternion_order", "length_unit", "angle_unit", "matrix_order"):
-            if block.get(key) is not None:
-                fields[key] = block[key]
-        if "euler" in fields and fields["euler"] is not None and not isinstance(fields["euler"], str):
-            raise ConfigError(f"{what}.euler: expected a convention string such as 'xyz' or 'ZYX'")
-        if block.get("json_key") is not None:
-            jk = block["json_key"]
-            fields["json_key"] = jk if isinstance(jk, str) else tuple(jk) if isinstance(jk, Sequence) else jk
-        if "invert" in block:
-            if not isinstance(block["invert"], bool):
-                raise ConfigError(f"{what}.invert: expected true or false, got {block['invert']!r}")
-            fields["invert"] = block["invert"]
-        if block.get("columns") is not None:
-            cols = block["columns"]
-            if isinstance(cols, str) or not isinstance(cols, Sequence):
-                raise ConfigError(f"{what}.columns: expected a list of column names, got {cols!r}")
-            fields["columns"] = tuple(str(c) for c in cols)
+        preset_name, fields = _layout_fields(block, what)
         return cls(paths=paths, one_per_file=one_per_file, preset=preset_name, what=what, **fields)
+
+    @classmethod
+    def layout_from_config(
+        cls, block: Mapping[str, Any], path: str | os.PathLike[str], what: str = "robot_poses"
+    ) -> PoseSpec:
+        """The layout of a config block (format, preset, units, orders, columns, invert) for a file to be written
+        at ``path``; the block's own ``file``/``files`` are not read (they need not exist yet).
+
+        Raises
+        ------
+        ConfigError
+            As :meth:`from_config` for the layout keys.
+        """
+        if not isinstance(block, Mapping):
+            raise ConfigError(f"{what}: expected a mapping with 'format' or 'preset', got {block!r}")
+        check_keys(block, SPEC_KEYS, what)
+        preset_name, fields = _layout_fields(block, what)
+        return cls(paths=(Path(path),), one_per_file="files" in block, preset=preset_name, what=what, **fields)
+
+
+def _layout_fields(block: Mapping[str, Any], what: str) -> tuple[str | None, dict[str, Any]]:
+    """The preset name and the PoseSpec fields of a config block's layout keys."""
+    fields: dict[str, Any] = {}
+    preset_name = block.get("preset")
+    if preset_name is not None:
+        _check_choice(f"{what}.preset", preset_name, tuple(PRESETS))
+        p = PRESETS[preset_name]
+        for key in ("format", "euler", "quaternion_order"):
+            given = block.get(key)
+            if given is not None and given != getattr(p, key):
+                raise ConfigError(
+                    f"{what}: preset {preset_name} means {key} {getattr(p, key)!r}, but {key} {given!r} is "
+                    f"given; drop one of them"
+                )
+        fields.update(
+            format=p.format,
+            euler=p.euler,
+            quaternion_order=p.quaternion_order,
+            length_unit=p.length_unit,
+            angle_unit=p.angle_unit,
+        )
+        if "columns" not in block:
+            fields["columns"] = p.columns
+    elif "format" not in block:
+        raise ConfigError(
+            f"{what}: missing 'format': one of {', '.join(POSE_FORMATS)}, or 'preset': one of {', '.join(PRESETS)}"
+        )
+    for key in ("format", "euler", "quaternion_order", "length_unit", "angle_unit", "matrix_order"):
+        if block.get(key) is not None:
+            fields[key] = block[key]
+    if "euler" in fields and fields["euler"] is not None and not isinstance(fields["euler"], str):
+        raise ConfigError(f"{what}.euler: expected a convention string such as 'xyz' or 'ZYX'")
+    if block.get("json_key") is not None:
+        jk = block["json_key"]
+        fields["json_key"] = jk if isinstance(jk, str) else tuple(jk) if isinstance(jk, Sequence) else jk
+    if "invert" in block:
+        if not isinstance(block["invert"], bool):
+            raise ConfigError(f"{what}.invert: expected true or false, got {block['invert']!r}")
+        fields["invert"] = block["invert"]
+    if block.get("columns") is not None:
+        cols = block["columns"]
+        if isinstance(cols, str) or not isinstance(cols, Sequence):
+            raise ConfigError(f"{what}.columns: expected a list of column names, got {cols!r}")
+        fields["columns"] = tuple(str(c) for c in cols)
+    return preset_name, fields
 
 
 @dataclass(frozen=True)
