@@ -37,7 +37,9 @@ __all__ = [
     "CONFIG_KEYS",
     "SETUPS",
     "CalibrationConfig",
+    "PlanConfig",
     "load_config",
+    "load_plan_config",
     "load_pose_tables",
     "load_timestamps",
     "parse_config",
@@ -58,7 +60,14 @@ CONFIG_KEYS = (
     "timestamps",
     "joints",
     "description",
+    "plan",
 )
+#: Keys of the ``plan:`` block (``handeyecal plan``: pose planning).
+PLAN_KEYS = ("robot", "workspace", "X", "Y", "distance_m", "max_tilt_deg", "min_separation_deg",
+             "min_separation_mm", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "criterion",
+             "q_start", "candidates", "margin_px", "min_feature_px")
+WORKSPACE_KEYS = ("min", "max", "cone_axis", "cone_deg")
+TRANSFORM_KEYS = ("xyz", "rotvec_deg", "matrix")
 #: Keys of the ``refine:`` block (the maximum-likelihood refinement of ``method: auto``).
 REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale",
                "joint_offsets", "kinematics", "view_dof", "systematic")
@@ -596,3 +605,196 @@ def _parse_camera(block: Any, base: Path) -> tuple[CameraModel | None, str]:
     else:
         return None, model or "pinhole"
     return cam, cam.model
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the plan: block (handeyecal plan)
+# ----------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlanConfig:
+    """A checked config for ``handeyecal plan`` (the ``plan:`` block and what it needs of the rest).
+
+    Parameters
+    ----------
+    setup : {"eye_in_hand", "eye_to_hand"}
+    target : TargetSpec
+    camera : CameraModel
+        Known intrinsics or a guess (``camera:`` with ``intrinsics`` or inline ``K``, ``dist``, ``width``,
+        ``height``).
+    layout : dict
+        The ``robot_poses`` block: the layout the planned poses are written in.
+    X, Y : ndarray, shape (4, 4) or None
+        The approximate transforms (``plan.X``: ``T_ee_cam`` / ``T_base_cam``; ``plan.Y``: ``T_base_target`` /
+        ``T_ee_target``), metres. Required unless the next pose is planned from data (then estimated).
+    options : dict
+        The other ``plan:`` values, in the library's units: ``robot`` (a DHRobot), ``workspace`` (lo, hi,
+        cone_axis, cone_deg), ``distance_m``, ``max_tilt_deg``, ``min_separation_deg``, ``min_separation_mm``,
+        ``sigma_px``, ``sigma_robot`` (rad, m), ``criterion``, ``q_start`` (rad), ``n_candidates``, ``margin_px``,
+        ``min_feature_px``.
+    data : CalibrationConfig or None
+        The whole dataset config (images and the poses taken), for the next best pose.
+    config_path : Path
+    """
+
+    setup: str
+    target: TargetSpec
+    camera: CameraModel
+    layout: Mapping[str, Any]
+    X: NDArray[np.float64] | None
+    Y: NDArray[np.float64] | None
+    options: dict[str, Any]
+    data: CalibrationConfig | None
+    config_path: Path
+
+
+def load_plan_config(path: str | os.PathLike[str], *, with_data: bool = False) -> PlanConfig:
+    """Read and check a config for ``handeyecal plan`` (``handeyecal config-help``, section ``plan``).
+
+    Parameters
+    ----------
+    path : path
+        The config file.
+    with_data : bool
+        Also check it as a dataset config (images and the poses taken so far must exist): ``plan --next``.
+
+    Raises
+    ------
+    ConfigError
+        With the config file, the line of the key at fault and what was expected and found.
+    """
+    p = Path(path)
+    text = read_text(p, "config")
+    raw = parse_yaml(text, p.name)
+    if raw is None:
+        raise ConfigError(f"{p}: the config file is empty")
+    try:
+        return _parse_plan_config(raw, p.resolve().parent, p, with_data)
+    except ConfigError as exc:
+        raise ConfigError(_in_config_file(str(exc), p, text)) from None
+
+
+def _parse_plan_config(raw: Any, base: Path, path: Path, with_data: bool) -> PlanConfig:
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"config: expected a mapping of keys ({', '.join(CONFIG_KEYS)}), got {type(raw).__name__}")
+    check_keys(raw, CONFIG_KEYS, "config")
+    data = parse_config(raw, base, path) if with_data else None
+    setup = raw.get("setup")
+    if setup not in SETUPS:
+        given = "nothing" if setup is None else repr(setup)
+        raise ConfigError(f"setup: expected eye_in_hand or eye_to_hand, got {given}")
+    if raw.get("target") is None:
+        raise ConfigError(f"target: missing; planning needs the target (type: {', '.join(TARGET_TYPES)})")
+    target = _parse_target(raw["target"])
+    camera, _ = _parse_camera(raw.get("camera"), base)
+    if camera is None:
+        raise ConfigError("camera: missing; planning needs intrinsics, known or a guess: {intrinsics: file} or "
+                          "{K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dist: [], width: W, height: H}")
+    if raw.get("robot_poses") is None:
+        raise ConfigError("robot_poses: missing; the layout the planned poses are written in ({preset: ur}, "
+                          "{format: xyz_quat, quaternion_order: wxyz, length_unit: mm}, ...)")
+    layout = raw["robot_poses"]
+    PoseSpec.layout_from_config(layout, path, "robot_poses")  # checked now; the file is written later
+    block = raw.get("plan")
+    if not isinstance(block, Mapping):
+        raise ConfigError("plan: missing or not a mapping; expected keys " + ", ".join(PLAN_KEYS))
+    check_keys(block, PLAN_KEYS, "plan")
+    opts: dict[str, Any] = {}
+    if ("robot" in block) == ("workspace" in block):
+        raise ConfigError("plan: give exactly one of 'robot' (a built-in arm: ur5e, ur10e, panda, fr3) or "
+                          "'workspace' ({min: [x, y, z], max: [x, y, z], cone_axis: [x, y, z], cone_deg: a})")
+    if "robot" in block:
+        from ..kinematics import ROBOTS
+
+        name = block["robot"]
+        if not isinstance(name, str) or name.strip().lower() not in ROBOTS:
+            raise ConfigError(f"plan.robot: expected one of {', '.join(sorted(ROBOTS))}, got {name!r}")
+        opts["robot"] = ROBOTS[name.strip().lower()]
+    else:
+        ws = block["workspace"]
+        if not isinstance(ws, Mapping):
+            raise ConfigError(f"plan.workspace: expected a mapping with {', '.join(WORKSPACE_KEYS)}, got {ws!r}")
+        check_keys(ws, WORKSPACE_KEYS, "plan.workspace")
+        lo = _vector(ws.get("min"), 3, "plan.workspace.min", "metres, base frame")
+        hi = _vector(ws.get("max"), 3, "plan.workspace.max", "metres, base frame")
+        if not np.all(hi > lo):
+            raise ConfigError(f"plan.workspace: expected max > min on every axis, got min {lo.tolist()} and max "
+                              f"{hi.tolist()}")
+        axis = _vector(ws.get("cone_axis", [0.0, 0.0, -1.0]), 3, "plan.workspace.cone_axis", "a direction")
+        if not np.linalg.norm(axis) > 0:
+            raise ConfigError("plan.workspace.cone_axis: expected a non-zero direction, got [0, 0, 0]")
+        cone = to_float(ws.get("cone_deg", 45.0), "plan.workspace.cone_deg")
+        if not 0 < cone <= 180:
+            raise ConfigError(f"plan.workspace.cone_deg: expected an angle in (0, 180] degrees, got {cone}")
+        opts["workspace"] = (lo, hi, axis, cone)
+    X = _transform(block["X"], "plan.X") if "X" in block else None
+    Y = _transform(block["Y"], "plan.Y") if "Y" in block else None
+    if not with_data and (X is None or Y is None):
+        names = ("T_ee_cam", "T_base_target") if setup == "eye_in_hand" else ("T_base_cam", "T_ee_target")
+        raise ConfigError(f"plan: needs the approximate X ({names[0]}) and Y ({names[1]}) as plan.X and plan.Y, "
+                          "each {xyz: [x, y, z] (metres), rotvec_deg: [rx, ry, rz]} or {matrix: 4x4}")
+    if "distance_m" in block:
+        d = _vector(block["distance_m"], 2, "plan.distance_m", "[near, far] in metres")
+        if not 0 < d[0] < d[1]:
+            raise ConfigError(f"plan.distance_m: expected 0 < near < far, got {d.tolist()}")
+        opts["distance_m"] = (float(d[0]), float(d[1]))
+    limits = {"max_tilt_deg": (0, 90), "min_separation_deg": (0, 180), "min_separation_mm": (0, 1e4),
+              "sigma_px": (0, 100), "sigma_robot_rotation_deg": (0, 10), "sigma_robot_translation_mm": (0, 100),
+              "margin_px": (0, 1e4), "min_feature_px": (0, 1e4)}
+    for key, (lo_v, hi_v) in limits.items():
+        if key in block:
+            v = to_float(block[key], f"plan.{key}")
+            if not lo_v <= v <= hi_v or (key in ("max_tilt_deg", "sigma_px") and v == 0):
+                opening = "(" if key in ("max_tilt_deg", "sigma_px") else "["
+                raise ConfigError(f"plan.{key}: expected a value in {opening}{lo_v:g}, {hi_v:g}], got {block[key]!r}")
+            opts[key] = v
+    if ("sigma_robot_rotation_deg" in opts) != ("sigma_robot_translation_mm" in opts):
+        raise ConfigError("plan: give both sigma_robot_rotation_deg and sigma_robot_translation_mm, or neither")
+    if "sigma_robot_rotation_deg" in opts:
+        opts["sigma_robot"] = (math.radians(opts.pop("sigma_robot_rotation_deg")),
+                               opts.pop("sigma_robot_translation_mm") * 1e-3)
+    if "criterion" in block:
+        if block["criterion"] not in ("D", "A"):
+            raise ConfigError(f"plan.criterion: expected D (log det of X's information) or A (summed variances), "
+                              f"got {block['criterion']!r}")
+        opts["criterion"] = block["criterion"]
+    if "candidates" in block:
+        opts["n_candidates"] = _int_value(block["candidates"], "plan.candidates")
+        if opts["n_candidates"] < 10:
+            raise ConfigError(f"plan.candidates: expected at least 10 sampled views, got {opts['n_candidates']}")
+    if "q_start" in block:
+        if "robot" not in opts:
+            raise ConfigError("plan.q_start: only with plan.robot (a joint configuration of the arm, radians)")
+        opts["q_start"] = _vector(block["q_start"], opts["robot"].n_joints, "plan.q_start", "joint angles in radians")
+    return PlanConfig(setup=setup, target=target, camera=camera, layout=dict(layout), X=X, Y=Y, options=opts,
+                      data=data, config_path=path)
+
+
+def _vector(v: Any, n: int, what: str, unit: str) -> NDArray[np.float64]:
+    if isinstance(v, (str, bytes)) or not isinstance(v, Sequence) or len(v) != n:
+        raise ConfigError(f"{what}: expected {n} numbers ({unit}), got {v!r}")
+    return np.array([to_float(x, what) for x in v], dtype=np.float64)
+
+
+def _transform(v: Any, what: str) -> NDArray[np.float64]:
+    """A transform from ``{xyz: [m], rotvec_deg: [deg]}`` or ``{matrix: 4x4}`` (metres)."""
+    if not isinstance(v, Mapping):
+        raise ConfigError(f"{what}: expected {{xyz: [x, y, z], rotvec_deg: [rx, ry, rz]}} or {{matrix: 4x4}}, "
+                          f"got {v!r}")
+    check_keys(v, TRANSFORM_KEYS, what)
+    from ..errors import InvalidInputError
+    from ..se3 import as_transforms, make_transform, so3_exp
+
+    if "matrix" in v:
+        if "xyz" in v or "rotvec_deg" in v:
+            raise ConfigError(f"{what}: give either matrix or xyz and rotvec_deg, not both")
+        rows = v["matrix"]
+        if isinstance(rows, (str, bytes)) or not isinstance(rows, Sequence) or len(rows) != 4:
+            raise ConfigError(f"{what}.matrix: expected 4 rows of 4 numbers, got {rows!r}")
+        M = np.array([_vector(r, 4, f"{what}.matrix", "a row") for r in rows])
+        try:
+            return as_transforms(M, what, single=True, tol=1e-4)
+        except InvalidInputError as exc:
+            raise ConfigError(str(exc)) from None
+    xyz = _vector(v.get("xyz"), 3, f"{what}.xyz", "metres")
+    rv = _vector(v.get("rotvec_deg", [0.0, 0.0, 0.0]), 3, f"{what}.rotvec_deg", "a rotation vector, degrees")
+    return make_transform(so3_exp(np.deg2rad(rv)), xyz)
