@@ -1,4 +1,4 @@
-"""Command line: ``handeyecal demo | calibrate | batch | report | simulate | config-help``.
+"""Command line: ``handeyecal demo | calibrate | batch | report | plan | simulate | config-help``.
 
 A thin layer: it parses arguments, calls library functions and maps typed errors to exit codes and one clear line
 (0 success, 2 usage or configuration error, 3 data not usable; ``batch`` also 4: drift beyond the threshold).
@@ -88,6 +88,26 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="handeyecal-demo", help="output folder (default: ./handeyecal-demo)")
     d.add_argument("--json", action="store_true", help="print the result as JSON")
     d.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+    pl = sub.add_parser(
+        "plan", help="propose flange poses that minimise the predicted error of X (or the next best one)",
+        description="Propose N flange poses from a rough setup (the config's setup, target, camera, robot_poses "
+        "layout and plan: block; 'handeyecal config-help', section plan) that minimise the predicted error of the "
+        "hand-eye transform X, subject to the target in view, not too oblique, in the focus range, reachable and no "
+        "two poses nearly equal; written in the robot_poses layout (or --format) with the predicted one-sigma of X "
+        "in the first lines. With --next the config is a partial dataset (images and the poses taken): the one pose "
+        "that lowers the predicted error most, and whether more poses still help.",
+    )
+    pl.add_argument("config", help="config YAML with a plan: block")
+    pl.add_argument("--views", type=int, default=None, metavar="N", help="number of poses to plan")
+    pl.add_argument("--next", action="store_true", help="propose the next best pose for the dataset taken so far")
+    pl.add_argument("--out", required=True, help="pose file to write (a sidecar OUT.plan.json has the details)")
+    pl.add_argument("--format", default=None, metavar="FORMAT",
+                    help="write in this layout instead of the config's robot_poses: a preset (ur, kuka, abb, fanuc) "
+                    "or a format (matrix, xyz_quat = x y z qw qx qy qz, xyz_rotvec, xyz_euler = x y z + extrinsic "
+                    "xyz angles in degrees), metres unless the preset says mm")
+    pl.add_argument("--seed", type=int, default=0, help="seed of the candidate sampling (default: %(default)s)")
+    pl.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
     from .simulate.dataset import add_simulate_arguments
 
@@ -440,6 +460,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             path = build_report(args.dir)
             print(f"report: {path}")
             return EXIT_OK
+        if args.command == "plan":
+            from .plan import run_plan
+
+            return run_plan(args)
         if args.command == "config-help":
             sys.stdout.write(config_reference())
             return EXIT_OK

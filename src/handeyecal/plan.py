@@ -655,3 +655,213 @@ def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
                  "flatness), which more views do not average out")
     return NextPose(T_base_ee=cand.T_base_ee[k], q=None if cand.q is None else cand.q[k].copy(), sigma_now=now,
                     sigma_after=after, improvement=imp, stop=stop, message=text)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# from a config, from data, to files
+# ----------------------------------------------------------------------------------------------------------------
+def plan_setup(pc: object, X: Array | None = None, Y: Array | None = None, **overrides: object) -> PlanSetup:
+    """A :class:`PlanSetup` from a :class:`handeyecal.io.config.PlanConfig` (X and Y from it unless given)."""
+    opts: dict = {"setup": pc.setup, "camera": pc.camera, "target": pc.target,  # type: ignore[attr-defined]
+                  "X": pc.X if X is None else X, "Y": pc.Y if Y is None else Y, **pc.options}  # type: ignore[attr-defined]
+    if opts.get("workspace") is not None:
+        opts["workspace"] = Workspace(*opts["workspace"])
+    opts.update(overrides)
+    return PlanSetup(**opts)
+
+
+@dataclass(frozen=True)
+class TakenViews:
+    """What the views taken so far say, for the next best pose and the report.
+
+    Attributes
+    ----------
+    X, Y : ndarray, shape (4, 4)
+        The maximum-likelihood estimates, metres.
+    T_base_ee : ndarray, shape (K, 4, 4)
+        The recorded flange poses of the K views used.
+    info : ndarray, shape (K, 12, 12)
+        Each used view's Fisher information on (X, Y) from its detected corners, at the estimates.
+    sigma_px : float
+    sigma_robot : (float, float)
+        The noise the refinement estimated (rad, m).
+    camera : CameraModel
+    n_views : int
+        Views in the dataset (used or not).
+    """
+
+    X: Array
+    Y: Array
+    T_base_ee: Array
+    info: Array
+    sigma_px: float
+    sigma_robot: tuple[float, float]
+    camera: CameraModel
+    n_views: int
+
+
+def refinement_information(refinement: object, obs: object, camera: CameraModel, setup: str) -> Array:
+    """Each view's information on (X, Y) from a refinement's own data, shape (N, 12, 12).
+
+    Parameters
+    ----------
+    refinement : handeyecal.refine.RefinementResult
+        Its X, Y, estimated flange poses, noise, corner inliers and used views.
+    obs : CornerObservations
+        The corners it was fitted to.
+    camera : CameraModel
+    setup : {"eye_in_hand", "eye_to_hand"}
+
+    Returns
+    -------
+    ndarray, shape (N, 12, 12)
+        Zero for views the refinement did not use; the gross corner outliers are left out.
+    """
+    from .refine import CornerObservations, view_information
+
+    r = refinement
+    keep = np.ones(obs.n_points, bool) if r.corner_inliers is None else np.asarray(r.corner_inliers, bool)  # type: ignore[attr-defined]
+    keep &= np.asarray(r.views.used, bool)[obs.view]  # type: ignore[attr-defined]
+    sub = CornerObservations(obs.view[keep], obs.xyz_target[keep], obs.uv[keep])  # type: ignore[attr-defined]
+    s_rob = (float(r.sigma_robot_rotation_rad), float(r.sigma_robot_translation_m))  # type: ignore[attr-defined]
+    cam = r.camera if r.camera is not None else camera  # type: ignore[attr-defined]
+    return view_information(sub, r.T_base_ee, cam, setup, r.X, r.Y, float(r.sigma_px),  # type: ignore[attr-defined]
+                            s_rob if min(s_rob) > 0 else None)
+
+
+def taken_views(config: object, *, progress: bool = False, workers: int | None = None) -> TakenViews:
+    """Detect, pose and refine the views of a (partial) dataset config: the pipeline's load, detect, target pose,
+    solve and refine steps (:func:`handeyecal.pipeline.image_views`, :func:`handeyecal.pipeline.refine_views`).
+
+    Raises
+    ------
+    DataError
+        Fewer than 3 usable views (the estimate and its information need them).
+    """
+    from .errors import DataError
+    from .io.config import load_pose_tables
+    from .pipeline import _observations, image_views, refine_views
+
+    robot, _ = load_pose_tables(config)  # type: ignore[arg-type]
+    camera, _, _, detections, poses = image_views(config, robot.T, None, progress, workers)  # type: ignore[arg-type]
+    idx = [i for i, p in enumerate(poses) if p.ok]
+    if len(idx) < 3:
+        raise DataError(f"plan --next: only {len(idx)} of {len(poses)} views are usable; take at least 3 first "
+                        "(plan them with 'handeyecal plan CONFIG --views N')")
+    E = robot.T[idx]
+    C = np.stack([poses[i].T_cam_target for i in idx])
+    dets = [detections[i] for i in idx]
+    res = refine_views(config, E, C, camera, dets)  # type: ignore[arg-type]
+    info = refinement_information(res, _observations(config, dets), camera, config.setup)  # type: ignore[attr-defined]
+    return TakenViews(X=res.X, Y=res.Y, T_base_ee=E, info=info, sigma_px=float(res.sigma_px),
+                      sigma_robot=(float(res.sigma_robot_rotation_rad), float(res.sigma_robot_translation_m)),
+                      camera=res.camera if res.camera is not None else camera, n_views=len(poses))
+
+
+def _fmt3(v: Array, digits: int) -> str:
+    return " ".join(f"{x:.{digits}f}" for x in v)
+
+
+def plan_header(ps: PlanSetup, n: int, sigma: tuple[Array, Array], layout: object, when: str = "") -> list[str]:
+    """The comment lines that open a planned pose file: what the poses are and their predicted error."""
+    spec = layout
+    units = f"{spec.length_unit or 'm'}, {spec.angle_unit or 'rad'}"  # type: ignore[attr-defined]
+    r, t = _rss(sigma)
+    robot = (f"{ps.robot.name} within its joint limits" if ps.robot is not None
+             else "the workspace box and orientation cone")
+    return [
+        f"handeyecal plan: {n} flange pose{'s' if n != 1 else ''} T_base_ee (the flange in the robot base), "
+        f"{ps.setup}, format {spec.preset or spec.format}, {units}",  # type: ignore[attr-defined]
+        f"predicted one-sigma of X = {ps.X_name}{when}: rotation {_fmt3(sigma[0], 4)} deg (rss {r:.4f}), translation "
+        f"{_fmt3(sigma[1], 3)} mm (rss {t:.3f}) per axis of its left tangent",
+        f"model: corners {ps.sigma_px:.3g} px, robot {np.rad2deg(ps.sigma_robot[0]):.3g} deg / "
+        f"{ps.sigma_robot[1] * 1e3:.3g} mm per axis; {ps.criterion}-optimal; target in view with {ps.margin_px:g} px "
+        f"margin, tilt <= {ps.max_tilt_deg:g} deg, distance {ps.distance_m[0]:g}-{ps.distance_m[1]:g} m, "
+        f"poses >= {ps.min_separation_deg:g} deg or {ps.min_separation_mm:g} mm apart, reachable by {robot}",
+    ]
+
+
+_FORMAT_LAYOUTS = {
+    "matrix": {"format": "matrix"},
+    "xyz_quat": {"format": "xyz_quat", "quaternion_order": "wxyz"},
+    "xyz_rotvec": {"format": "xyz_rotvec"},
+    "xyz_euler": {"format": "xyz_euler", "euler": "xyz", "angle_unit": "deg"},
+}
+
+
+def _layout(pc: object, out: str, fmt: str | None) -> object:
+    from .errors import UsageError
+    from .io.poses import PRESETS, PoseSpec
+
+    if fmt is None:
+        block = pc.layout  # type: ignore[attr-defined]
+    elif fmt in PRESETS:
+        block = {"preset": fmt}
+    elif fmt in _FORMAT_LAYOUTS:
+        block = _FORMAT_LAYOUTS[fmt]
+    else:
+        raise UsageError(f"--format: expected a preset ({', '.join(PRESETS)}) or a format "
+                         f"({', '.join(_FORMAT_LAYOUTS)}), got {fmt!r}")
+    spec = PoseSpec.layout_from_config(block, out, "robot_poses")
+    from .io.poses import pose_text
+
+    pose_text(np.eye(4)[None], spec)  # a layout that cannot be written fails before the planning
+    return spec
+
+
+def run_plan(args: object) -> int:
+    """``handeyecal plan``: plan N poses, or the next best one (``--next``); returns the exit code."""
+    import json
+    from pathlib import Path
+
+    from .errors import UsageError
+    from .io.atomic import atomic_write_text
+    from .io.config import load_plan_config
+    from .io.poses import pose_text
+
+    a = args
+    if a.next == (a.views is not None):  # type: ignore[attr-defined]
+        raise UsageError("plan: give exactly one of --views N (plan N poses) or --next (the next best pose)")
+    out = Path(a.out)  # type: ignore[attr-defined]
+    if not out.parent.is_dir():
+        raise UsageError(f"--out: folder {out.parent} does not exist")
+    pc = load_plan_config(a.config, with_data=a.next)  # type: ignore[attr-defined]
+    spec = _layout(pc, str(out), a.format)  # type: ignore[attr-defined]
+    say = (lambda text: None) if a.quiet else print  # type: ignore[attr-defined]
+    sidecar = out.with_name(out.name + ".plan.json")
+    if not a.next:  # type: ignore[attr-defined]
+        ps = plan_setup(pc)
+        plan = plan_poses(ps, int(a.views), rng=a.seed)  # type: ignore[attr-defined]
+        sigma = (plan.sigma_rotation_deg, plan.sigma_translation_mm)
+        header = plan_header(ps, plan.n_views, sigma, spec)
+        detail = {"what": "handeyecal plan", "setup": ps.setup, "X_name": ps.X_name, "n_views": plan.n_views,
+                  "criterion": ps.criterion, "n_candidates": plan.n_candidates,
+                  "predicted_sigma": {"rotation_deg": sigma[0].tolist(), "translation_mm": sigma[1].tolist()},
+                  "predicted_sigma_by_n": [{"n": n, "rotation_deg": r, "translation_mm": t} for n, r, t in plan.curve],
+                  "T_base_ee": plan.T_base_ee.tolist(), "joints_rad": None if plan.q is None else plan.q.tolist()}
+        atomic_write_text(out, pose_text(plan.T_base_ee, spec, header))  # type: ignore[arg-type]
+        atomic_write_text(sidecar, json.dumps(detail, indent=1) + "\n")
+        for line in header:
+            say(line)
+        say(f"wrote {out} ({plan.n_views} poses) and {sidecar.name}")
+        return 0
+    taken = taken_views(pc.data, progress=not a.quiet)  # type: ignore[attr-defined]
+    ps = plan_setup(pc, taken.X, taken.Y, sigma_px=taken.sigma_px, sigma_robot=taken.sigma_robot,
+                    camera=taken.camera)
+    nxt = next_best_pose(ps, taken.info.sum(axis=0), taken.T_base_ee, rng=a.seed)  # type: ignore[attr-defined]
+    header = plan_header(ps, 1, nxt.sigma_after, spec, " with the views taken and this pose")
+    header.append(f"next best pose after {taken.info.shape[0]} usable views: {nxt.message}")
+    detail = {"what": "handeyecal plan --next", "setup": ps.setup, "X_name": ps.X_name,
+              "n_views_taken": int(taken.info.shape[0]), "stop": nxt.stop, "stop_fraction": STOP_FRACTION,
+              "improvement": {"rotation": nxt.improvement[0], "translation": nxt.improvement[1]},
+              "predicted_sigma_now": {"rotation_deg": nxt.sigma_now[0].tolist(),
+                                      "translation_mm": nxt.sigma_now[1].tolist()},
+              "predicted_sigma_after": {"rotation_deg": nxt.sigma_after[0].tolist(),
+                                        "translation_mm": nxt.sigma_after[1].tolist()},
+              "message": nxt.message, "T_base_ee": nxt.T_base_ee.tolist(),
+              "joints_rad": None if nxt.q is None else nxt.q.tolist()}
+    atomic_write_text(out, pose_text(nxt.T_base_ee[None], spec, header))  # type: ignore[arg-type]
+    atomic_write_text(sidecar, json.dumps(detail, indent=1) + "\n")
+    say(nxt.message)
+    say(f"wrote {out} (1 pose) and {sidecar.name}")
+    return 0
