@@ -321,6 +321,13 @@ def run_calibration(
                 f"checks and validation {t_end - t_check:.1f} s)")
     if honest is not None:  # the uncertainty with the model error the jackknife over views measured
         result = replace(result, uncertainty=honest)
+    if diagnosis is not None:
+        from .diagnose.coverage import coverage_summary
+
+        kept = [k for k, i in enumerate(idx) if used[i]]
+        uv = [detections[idx[k]].uv for k in kept] if detections else None
+        diagnosis["coverage"] = coverage_summary(config.setup, E_used[kept], uv,
+                                                 None if camera is None else (camera.width, camera.height))
 
     res_r = dict(zip(idx, result.residual_rotation_deg.tolist(), strict=True))
     res_t = dict(zip(idx, result.residual_translation_mm.tolist(), strict=True))
@@ -457,6 +464,7 @@ def _solve(
     A, B = absolute_form(config.setup, E, C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
     summary = refinement_summary(ref, closed.method)
+    summary["predicted_sigma_by_n"] = _predicted_sigma_by_n(config, ref, camera, detections)
     square = config.target.square or config.target.marker if config.target is not None else None
     summary["target"] = {
         "mode": opts.get("target_scale", "auto"),
@@ -882,6 +890,20 @@ def inputs_digest(config: CalibrationConfig) -> str:
             for chunk in iter(lambda: fh.read(1 << 20), b""):
                 h.update(chunk)
     return h.hexdigest()
+
+
+def _predicted_sigma_by_n(config: CalibrationConfig, ref: Any, camera: CameraModel,
+                          detections: list[Any]) -> list[dict[str, Any]] | None:
+    """The predicted one-sigma of X with the first n used views (``handeyecal.diagnose.coverage.sigma_by_n``), from
+    the refinement's own information; None when it cannot be computed (a singular information)."""
+    from .diagnose.coverage import refinement_information, sigma_by_n
+
+    try:
+        info = refinement_information(ref, _observations(config, detections), camera, config.setup)
+    except (np.linalg.LinAlgError, DegenerateDataError):
+        return None
+    used = np.asarray(ref.views.used, bool)
+    return sigma_by_n(info[used])
 
 
 def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> dict[str, Any]:

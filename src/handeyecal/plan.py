@@ -700,35 +700,6 @@ class TakenViews:
     n_views: int
 
 
-def refinement_information(refinement: object, obs: object, camera: CameraModel, setup: str) -> Array:
-    """Each view's information on (X, Y) from a refinement's own data, shape (N, 12, 12).
-
-    Parameters
-    ----------
-    refinement : handeyecal.refine.RefinementResult
-        Its X, Y, estimated flange poses, noise, corner inliers and used views.
-    obs : CornerObservations
-        The corners it was fitted to.
-    camera : CameraModel
-    setup : {"eye_in_hand", "eye_to_hand"}
-
-    Returns
-    -------
-    ndarray, shape (N, 12, 12)
-        Zero for views the refinement did not use; the gross corner outliers are left out.
-    """
-    from .refine import CornerObservations, view_information
-
-    r = refinement
-    keep = np.ones(obs.n_points, bool) if r.corner_inliers is None else np.asarray(r.corner_inliers, bool)  # type: ignore[attr-defined]
-    keep &= np.asarray(r.views.used, bool)[obs.view]  # type: ignore[attr-defined]
-    sub = CornerObservations(obs.view[keep], obs.xyz_target[keep], obs.uv[keep])  # type: ignore[attr-defined]
-    s_rob = (float(r.sigma_robot_rotation_rad), float(r.sigma_robot_translation_m))  # type: ignore[attr-defined]
-    cam = r.camera if r.camera is not None else camera  # type: ignore[attr-defined]
-    return view_information(sub, r.T_base_ee, cam, setup, r.X, r.Y, float(r.sigma_px),  # type: ignore[attr-defined]
-                            s_rob if min(s_rob) > 0 else None)
-
-
 def taken_views(config: object, *, progress: bool = False, workers: int | None = None) -> TakenViews:
     """Detect, pose and refine the views of a (partial) dataset config: the pipeline's load, detect, target pose,
     solve and refine steps (:func:`handeyecal.pipeline.image_views`, :func:`handeyecal.pipeline.refine_views`).
@@ -738,6 +709,7 @@ def taken_views(config: object, *, progress: bool = False, workers: int | None =
     DataError
         Fewer than 3 usable views (the estimate and its information need them).
     """
+    from .diagnose.coverage import refinement_information
     from .errors import DataError
     from .io.config import load_pose_tables
     from .pipeline import _observations, image_views, refine_views

@@ -11,7 +11,8 @@
   pixels, as a scatter and a histogram against the refinement's pixel sigma;
 - :func:`coverage_figure`: the detected corners of all views in the image, pixels (used vs. excluded views);
 - :func:`rotation_axes_figure`: the axes and angles (degrees) of the robot's relative rotations between the used
-  views.
+  views;
+- :func:`sigma_by_n_figure`: the predicted one-sigma of X (degrees, millimetres) with the first n views.
 
 The 3D scene is not a matplotlib figure: :mod:`handeyecal.report.scene` draws it, rotatable, in the page.
 
@@ -53,6 +54,7 @@ __all__ = [
     "reprojection_figure",
     "residuals_figure",
     "rotation_axes_figure",
+    "sigma_by_n_figure",
     "svg_data_uri",
     "svg_text",
     "verdict_limits",
@@ -741,4 +743,45 @@ def rotation_axes_figure(result: Mapping[str, Any]) -> Figure | None:
         axh.set_title(f"median {float(np.median(angles)):.3g} deg, max {float(angles.max()):.3g} deg", fontsize=8)
         _suptitle(fig, f"Rotation-axis diversity of the robot's motions: all {len(pairs)} pairs of the {n_used} "
                   "used views")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# predicted error against the number of views
+# ----------------------------------------------------------------------------------------------------------------
+def sigma_by_n_figure(result: Mapping[str, Any]) -> Figure | None:
+    """Predicted one-sigma of X (rotation deg, translation mm; root-sum-square over the axes) with the first n
+    used views, from ``result.json`` ``refinement.predicted_sigma_by_n``.
+
+    A dashed line continues the last value as ``sigma_N sqrt(N / n)`` up to 2N: what further views as informative
+    as the average one would give. Gids: ``sigma-n-rotation``, ``sigma-n-translation``.
+
+    Returns
+    -------
+    Figure or None
+        None when the result has no such curve (closed-form or pose-level results).
+    """
+    curve = [c for c in ((result.get("refinement") or {}).get("predicted_sigma_by_n") or [])
+             if c.get("rotation_deg") is not None and c.get("translation_mm") is not None]
+    if len(curve) < 2:
+        return None
+    n = np.array([c["n"] for c in curve], dtype=float)
+    x_name = (result.get("hand_eye") or {}).get("name", "X")
+    with rc_context(_RC):
+        fig, grid = _new_figure(7.2, 3.0, left=0.75, wspace=0.85, cols=2, bottom=0.95, top=0.55)
+        axes = fig.subplots(1, 2, gridspec_kw=grid)
+        for ax, key, unit, gid in ((axes[0], "rotation_deg", "deg", "sigma-n-rotation"),
+                                   (axes[1], "translation_mm", "mm", "sigma-n-translation")):
+            s = np.array([c[key] for c in curve], dtype=float)
+            (line,) = ax.plot(n, s, "o-", color=_BLUE, ms=3, lw=1.2, label="with the first n views taken")
+            line.set_gid(gid)
+            n_more = np.arange(n[-1], 2 * n[-1] + 1)
+            ax.plot(n_more, s[-1] * np.sqrt(n[-1] / n_more), "--", color=_GREY, lw=1.0,
+                    label="more views like the average one")
+            ax.set_xlabel("number of views n")
+            ax.set_ylabel(f"one-sigma [{unit}]")
+            ax.set_ylim(bottom=0)
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        _legend(fig, fontsize=7.5, ncols=2)
+        _suptitle(fig, f"Predicted one-sigma of {x_name} against the number of views (noise only)")
     return fig
