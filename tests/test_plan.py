@@ -255,3 +255,46 @@ def test_cli_plan_next_on_a_partial_dataset(tmp_path, capsys):
     np.testing.assert_allclose(back[0], np.array(side["T_base_ee"]), atol=1e-12)
     assert "predicted one-sigma of T_ee_cam: now" in capsys.readouterr().out
     assert main(["plan", str(data / "config.yaml"), "--out", str(out)]) == 2  # neither --views nor --next
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# coverage (result.json coverage, the report's Coverage section)
+# ----------------------------------------------------------------------------------------------------------------
+def test_rotation_axis_coverage_one_axis_and_all_axes():
+    from handeyecal.diagnose.coverage import rotation_axis_coverage
+    from handeyecal.se3 import make_transform, so3_exp
+
+    rng = np.random.default_rng(0)
+    axis = np.array([0.0, 0.6, 0.8])
+    E1 = np.stack([make_transform(so3_exp(axis * a), rng.normal(size=3)) for a in np.linspace(-0.6, 0.6, 7)])
+    one = rotation_axis_coverage("eye_in_hand", E1)
+    assert one["frame"] == "flange" and one["n_motions"] == 21
+    np.testing.assert_allclose(one["eigenvalues"], [1.0, 0.0, 0.0], atol=1e-9)
+    assert abs(np.dot(one["least_covered_axis"], axis)) < 1e-6
+    E3 = np.stack([make_transform(so3_exp(rng.normal(scale=0.5, size=3)), rng.normal(size=3)) for _ in range(12)])
+    spread = rotation_axis_coverage("eye_to_hand", E3)
+    assert spread["frame"] == "base" and min(spread["eigenvalues"]) > 0.15
+    np.testing.assert_allclose(sum(spread["eigenvalues"]), 1.0, atol=1e-12)
+
+
+def test_image_coverage_counts_cells_and_hull():
+    from handeyecal.diagnose.coverage import image_coverage
+
+    # corners filling exactly the top-left quarter of a 1200 x 900 image (12 x 9 cells of 100 px)
+    u, v = np.meshgrid(np.arange(0, 600, 10.0) + 0.5, np.arange(0, 450, 10.0) + 0.5)
+    out = image_coverage([np.column_stack([u.ravel(), v.ravel()])], 1200, 900)
+    assert out["grid"] == [12, 9]
+    assert out["covered_fraction"] == pytest.approx(6 * 5 / 108)  # rows 0-4 (450 px reaches into the 5th)
+    assert out["hull_fraction"] == pytest.approx((590 * 440) / (1200 * 900), rel=1e-9)
+
+
+def test_sigma_by_n_never_increases_and_ends_at_the_total(plan8):
+    from handeyecal.diagnose.coverage import sigma_by_n
+
+    curve = sigma_by_n(plan8.info)
+    assert [c["n"] for c in curve] == list(range(3, 9))
+    r = [c["rotation_deg"] for c in curve if c["rotation_deg"] is not None]
+    t = [c["translation_mm"] for c in curve if c["translation_mm"] is not None]
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(r, r[1:])) and all(b <= a * (1 + 1e-12) for a, b in zip(t, t[1:]))
+    assert r[-1] == pytest.approx(np.linalg.norm(plan8.sigma_rotation_deg), rel=1e-9)
+    assert t[-1] == pytest.approx(np.linalg.norm(plan8.sigma_translation_mm), rel=1e-9)

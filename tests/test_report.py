@@ -659,3 +659,24 @@ def test_findings_and_reasons_name_images_as_the_views_table_does(sim_run, tmp_p
     assert folder not in page.split('id="views"')[0]  # the folder is said once, in the views table's heading
     assert f"images/{Path(result['views'][1]['image']).name} is predicted 20 px off" in page
     assert f"images/{Path(result['views'][1]['image']).name} (1 of 5 used views)" in page
+
+
+def test_coverage_section_reads_the_result(sim_run):
+    """The Coverage section shows result.json's rotation-axis and image coverage and the predicted one-sigma of X
+    against the number of views; the axis spread is the one the used views' flange poses give."""
+    from handeyecal.diagnose.coverage import rotation_axis_coverage
+
+    result = json.loads((sim_run / "result.json").read_text())
+    cov = result["coverage"]
+    used = [v for v in result["views"] if v["used"]]
+    again = rotation_axis_coverage(result["setup"], np.array([v["T_base_ee"] for v in used]))
+    np.testing.assert_allclose(cov["rotation_axes"]["eigenvalues"], again["eigenvalues"], atol=1e-12)
+    assert 0 < cov["image"]["covered_fraction"] <= 1 and 0 < cov["image"]["hull_fraction"] <= 1
+    curve = result["refinement"]["predicted_sigma_by_n"]
+    assert curve[-1]["n"] == len(used)
+    page = build_report(sim_run).read_text(encoding="utf-8")
+    section = page[page.index('<section id="coverage"'):page.index("</section>", page.index('id="coverage"'))]
+    assert f"{100 * cov['image']['covered_fraction']:.0f} % of the 12 × " in section
+    assert f"{cov['rotation_axes']['eigenvalues'][0]:.2f}" in section
+    assert f"with all {len(used)} used views" in section and 'id="fig-sigma-n"' in section
+    assert 'href="#coverage"' in page

@@ -773,11 +773,13 @@ def sigma_by_n_figure(result: Mapping[str, Any]) -> Figure | None:
         for ax, key, unit, gid in ((axes[0], "rotation_deg", "deg", "sigma-n-rotation"),
                                    (axes[1], "translation_mm", "mm", "sigma-n-translation")):
             s = np.array([c[key] for c in curve], dtype=float)
-            (line,) = ax.plot(n, s, "o-", color=_BLUE, ms=3, lw=1.2, label="with the first n views taken")
+            first = ax is axes[0]
+            (line,) = ax.plot(n, s, "o-", color=_BLUE, ms=3, lw=1.2,
+                              label="with the first n views taken" if first else None)
             line.set_gid(gid)
             n_more = np.arange(n[-1], 2 * n[-1] + 1)
             ax.plot(n_more, s[-1] * np.sqrt(n[-1] / n_more), "--", color=_GREY, lw=1.0,
-                    label="more views like the average one")
+                    label="more views like the average one" if first else None)
             ax.set_xlabel("number of views n")
             ax.set_ylabel(f"one-sigma [{unit}]")
             ax.set_ylim(bottom=0)
