@@ -283,7 +283,8 @@ def test_report_is_self_contained_and_complete(sim_run):
     imgs = [a["src"] for t, a in doc.tags if t == "img"]
     assert sum(s.startswith("data:image/jpeg;base64,") for s in imgs) == len(views)
     svgs = [base64.b64decode(s.split(",", 1)[1]).decode() for s in imgs if s.startswith("data:image/svg+xml")]
-    assert len(svgs) == 6  # residuals, consistency, reprojection, corner residuals, coverage, rotation axes
+    # residuals, consistency, reprojection, corner residuals, coverage, rotation axes; sigma against n (Coverage)
+    assert len(svgs) == 7
     residual_svg = svgs[0]
     assert "rotation [deg]" in residual_svg and "translation [mm]" in residual_svg
     assert "rotation [m]" not in residual_svg and "translation [rad]" not in residual_svg
@@ -399,7 +400,7 @@ def test_report_rebuilds_from_results_alone(sim_run, tmp_path):
             assert from_cache[i].rms_pred_px == pytest.approx(c.rms_pred_px, abs=1e-3)
     page = build_report(out).read_text(encoding="utf-8")
     assert "data:image/jpeg" not in page and "No thumbnails were written" in page
-    assert page.count("data:image/svg+xml") == 6
+    assert page.count("data:image/svg+xml") == 7  # the six figures and the predicted sigma against n
 
 
 def test_build_report_errors(tmp_path):
