@@ -30,9 +30,9 @@ Strategies, same N:
   (poses visited again: their information adds).
 
 Figures per N: the predicted one-sigma of X (Cramér-Rao bound of the refinement's model,
-``handeyecal.refine.view_information``; root-sum-square over the three axes, rotation deg and translation mm), and
-the simulated error: the RMS (root-sum-square over the axes) of the maximum-likelihood X
-(``handeyecal.simulate.poses.monte_carlo_x_errors``: exact corner projections plus the pixel noise, recorded
+``handeyecal.refine.view_information``; root-sum-square over the three axes, rotation deg and the translation of
+X's origin mm, as ``result.json`` quotes them), and the simulated error: the RMS (root-sum-square over the axes)
+of the maximum-likelihood X (``handeyecal.simulate.poses.monte_carlo_x_errors``: exact corner projections plus the pixel noise, recorded
 poses with the robot noise, ``refine_reprojection``) over ``--trials`` trials. Ratios planned/random and
 planned/star, of the simulated errors (rotation, translation). Then, for each random N, the smallest planned N
 whose predicted rotation *and* translation one-sigma are both at or below the random set's (goal: at most half).
@@ -50,7 +50,14 @@ import time
 import numpy as np
 
 from handeyecal.kinematics import get_robot
-from handeyecal.plan import PlanSetup, plan_poses, predicted_sigma, view_checks, views_information
+from handeyecal.plan import (
+    PlanSetup,
+    origin_jacobian,
+    plan_poses,
+    predicted_sigma,
+    view_checks,
+    views_information,
+)
 from handeyecal.se3 import invert, make_transform, so3_exp
 from handeyecal.simulate.dataset import _plan_views, _robot_placement, default_camera, default_target
 from handeyecal.simulate.poses import look_at, monte_carlo_x_errors
@@ -66,7 +73,7 @@ def _rss(s: tuple[np.ndarray, np.ndarray]) -> tuple[float, float]:
 
 def _simulated(ps: PlanSetup, E: np.ndarray, C: np.ndarray, trials: int, seed: int) -> tuple[float, float]:
     e = monte_carlo_x_errors(ps.setup, E, C, ps.X, ps.Y, ps.camera, ps.target.object_points(), ps.sigma_px,
-                             ps.sigma_robot, trials, rng=seed)
+                             ps.sigma_robot, trials, rng=seed) @ origin_jacobian(ps.X).T  # (omega, origin error)
     return float(np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1))) * DEG), float(
         np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1))) * 1e3)
 
@@ -125,8 +132,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--random-sets", type=int, default=5)
     ap.add_argument("--trials", type=int, default=40)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--criterion", default="D", choices=("D", "A"), help="the planner's criterion (default D)")
+    ap.add_argument("--candidates", type=int, default=600, help="look-at views the planner samples (default 600)")
+    ap.add_argument("--ns", type=int, nargs="+", default=None, help="the N to compare (default 6 8 10 15 20 30)")
     args = ap.parse_args(argv)
-    ns = (6, 10, 20) if args.quick else NS
+    ns = tuple(args.ns) if args.ns else (6, 10, 20) if args.quick else NS
     n_sets = 2 if args.quick else args.random_sets
     trials = 15 if args.quick else args.trials
     t0 = time.time()
@@ -135,11 +145,12 @@ def main(argv: list[str] | None = None) -> int:
     target = default_target("chessboard")
     X, Y = _robot_placement(args.setup, target, robot, np.random.default_rng(0))
     ps = PlanSetup(args.setup, default_camera(), target, X, Y, robot=robot, distance_m=(0.35, 0.65),
-                   max_tilt_deg=40.0, sigma_px=0.3, sigma_robot=(float(np.deg2rad(0.02)), 0.15e-3))
+                   max_tilt_deg=40.0, sigma_px=0.3, sigma_robot=(float(np.deg2rad(0.02)), 0.15e-3),
+                   criterion=args.criterion, n_candidates=args.candidates)
     rng = np.random.default_rng(7)
     E_star, C_star, delta = star_views(ps, rng)
-    print(f"handeyecal planning benchmark: {args.setup}, UR5e, chessboard 9x6 25 mm, 0.3 px, robot 0.02 deg / "
-          f"0.15 mm; star pattern delta {delta:g} deg, t 0.1 m; {n_sets} random sets; {trials} Monte Carlo trials")
+    print(f"handeyecal planning benchmark: {args.setup}, {args.criterion}-optimal, UR5e, chessboard 9x6 25 mm, "
+          f"0.3 px, robot 0.02 deg / 0.15 mm; star pattern delta {delta:g} deg, t 0.1 m; {n_sets} random sets; {trials} Monte Carlo trials")
     print(f"{'N':>3} | {'predicted rot deg / trans mm':^38} | {'simulated rot deg / trans mm':^38} | "
           f"{'planned/random':^13} | {'planned/star':^13}")
     print(f"{'':>3} | {'planned':>12} {'random':>12} {'star':>12} | {'planned':>12} {'random':>12} {'star':>12} | "
@@ -155,14 +166,14 @@ def main(argv: list[str] | None = None) -> int:
         pr, sr = [], []
         for k in range(n_sets):
             E, C = random_views(ps, n, np.random.default_rng(1000 * n + k))
-            pr.append(_rss(predicted_sigma(views_information(ps, E, C).sum(0))))
+            pr.append(_rss(predicted_sigma(views_information(ps, E, C).sum(0), ps.X)))
             sr.append(_simulated(ps, E, C, trials, 200 + 10 * n + k))
         p_rand = tuple(np.mean(pr, axis=0))
         s_rand = tuple(np.mean(sr, axis=0))
         pred_rand[n] = p_rand
         idx = np.arange(n) % E_star.shape[0]
         Es, Cs = E_star[idx], C_star[idx]
-        p_star = _rss(predicted_sigma(views_information(ps, Es, Cs).sum(0)))
+        p_star = _rss(predicted_sigma(views_information(ps, Es, Cs).sum(0), ps.X))
         s_star = _simulated(ps, Es, Cs, trials, 300 + n)
         beats_star &= s_plan[0] < s_star[0] and s_plan[1] < s_star[1]
 

@@ -121,9 +121,17 @@ def test_predicted_sigma_matches_monte_carlo(plan8, setup_ur5e):
     cov = np.linalg.inv(plan8.info.sum(0))[:6, :6]
     total = _mahalanobis(e, cov).sum()
     assert chi2.ppf(0.0005, 6 * K) < total < chi2.ppf(0.9995, 6 * K)
-    # the reported sigmas are that covariance's diagonal, in degrees and millimetres
+    # the reported sigmas: rotation (deg) and X's origin (mm), against the simulated origin error t_est - t_true
     np.testing.assert_allclose(plan8.sigma_rotation_deg, np.degrees(np.sqrt(np.diag(cov)[:3])), rtol=1e-9)
-    np.testing.assert_allclose(plan8.sigma_translation_mm, np.sqrt(np.diag(cov)[3:]) * 1e3, rtol=1e-9)
+    from handeyecal.se3 import se3_exp
+
+    X_est = se3_exp(e) @ ps.X
+    dt = X_est[:, :3, 3] - ps.X[:3, 3]
+    t = ps.X[:3, 3]
+    J = np.hstack([-np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]), np.eye(3)])
+    cov_t = J @ cov @ J.T  # dt = v + omega x t
+    np.testing.assert_allclose(plan8.sigma_translation_mm, np.sqrt(np.diag(cov_t)) * 1e3, rtol=1e-9)
+    assert chi2.ppf(0.0005, 3 * K) < _mahalanobis(dt, cov_t).sum() < chi2.ppf(0.9995, 3 * K)
 
 
 def test_planned_beats_random_at_the_same_n(plan8, setup_ur5e):
@@ -143,7 +151,7 @@ def test_planned_beats_random_at_the_same_n(plan8, setup_ur5e):
         ratio = np.sum(e_plan[:, sl] ** 2) / np.sum(e_rand[:, sl] ** 2)
         assert ratio < bound < 1.0
     # and the prediction says so too
-    p_rand = predicted_sigma(views_information(ps, scene.T_base_ee, scene.T_cam_target).sum(0))
+    p_rand = predicted_sigma(views_information(ps, scene.T_base_ee, scene.T_cam_target).sum(0), ps.X)
     assert np.linalg.norm(plan8.sigma_rotation_deg) < np.linalg.norm(p_rand[0])
     assert np.linalg.norm(plan8.sigma_translation_mm) < np.linalg.norm(p_rand[1])
 
@@ -174,12 +182,12 @@ def test_next_best_pose_reduces_the_error_and_says_when_to_stop(plan8, setup_ur5
     assert np.linalg.norm(nxt.sigma_after[0]) < np.linalg.norm(nxt.sigma_now[0])
     assert np.linalg.norm(nxt.sigma_after[1]) < np.linalg.norm(nxt.sigma_now[1])
     assert not nxt.stop and "stop helping" not in nxt.message
-    np.testing.assert_allclose(nxt.sigma_now[0], predicted_sigma(few)[0])
+    np.testing.assert_allclose(nxt.sigma_now[0], predicted_sigma(few, ps.X)[0])
     # the pose proposed is one the arm reaches, and its information is what the prediction added
     np.testing.assert_allclose(ps.robot.fk(nxt.q), nxt.T_base_ee, atol=1e-7)
     C = invert(ps.X) @ invert(nxt.T_base_ee) @ ps.Y
     added = views_information(ps, nxt.T_base_ee[None], C[None])[0]
-    np.testing.assert_allclose(nxt.sigma_after[0], predicted_sigma(few + added)[0], rtol=1e-9)
+    np.testing.assert_allclose(nxt.sigma_after[0], predicted_sigma(few + added, ps.X)[0], rtol=1e-9)
     # a session as informative as 100 times the plan: one more pose changes the error by far less than 5 %
     many = 100 * plan8.info.sum(0)
     done = next_best_pose(ps, many, plan8.T_base_ee, rng=2)
@@ -288,13 +296,14 @@ def test_image_coverage_counts_cells_and_hull():
     assert out["hull_fraction"] == pytest.approx((590 * 440) / (1200 * 900), rel=1e-9)
 
 
-def test_sigma_by_n_never_increases_and_ends_at_the_total(plan8):
+def test_sigma_by_n_never_increases_and_ends_at_the_total(plan8, setup_ur5e):
     from handeyecal.diagnose.coverage import sigma_by_n
 
-    curve = sigma_by_n(plan8.info)
+    curve = sigma_by_n(plan8.info, setup_ur5e.X)
     assert [c["n"] for c in curve] == list(range(3, 9))
     r = [c["rotation_deg"] for c in curve if c["rotation_deg"] is not None]
     t = [c["translation_mm"] for c in curve if c["translation_mm"] is not None]
-    assert all(b <= a * (1 + 1e-12) for a, b in zip(r, r[1:])) and all(b <= a * (1 + 1e-12) for a, b in zip(t, t[1:]))
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(r, r[1:], strict=False))
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(t, t[1:], strict=False))
     assert r[-1] == pytest.approx(np.linalg.norm(plan8.sigma_rotation_deg), rel=1e-9)
     assert t[-1] == pytest.approx(np.linalg.norm(plan8.sigma_translation_mm), rel=1e-9)

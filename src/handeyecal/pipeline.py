@@ -903,7 +903,7 @@ def _predicted_sigma_by_n(config: CalibrationConfig, ref: Any, camera: CameraMod
     except (np.linalg.LinAlgError, DegenerateDataError):
         return None
     used = np.asarray(ref.views.used, bool)
-    return sigma_by_n(info[used])
+    return sigma_by_n(info[used], ref.X)
 
 
 def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> dict[str, Any]:

@@ -20,8 +20,9 @@
    replace a chosen pose by a candidate while the criterion improves. Reachability is checked when a candidate
    is about to be chosen: with an arm (``robot``), inverse kinematics within its joint limits and away from the
    wrist singularity (:func:`handeyecal.simulate.robot.solve_configurations`).
-4. **Prediction.** The one-sigma of X per axis (rotation deg, translation mm) is the square root of the diagonal
-   of the Cramér-Rao bound ``inv(sum_i I_i)`` (X's 6x6 block), in X's left tangent (``docs/conventions.md``).
+4. **Prediction.** The one-sigma of X per axis is the square root of the diagonal of the Cramér-Rao bound
+   ``inv(sum_i I_i)`` (X's 6x6 block): of its rotation (deg, left tangent, ``docs/conventions.md``) and of its
+   origin (mm, :func:`origin_jacobian`), as ``result.json`` quotes X's uncertainty.
 
 Next best pose (``--next``): the information of the views already taken is computed the same way from their
 detected corners and recorded poses at the current estimate of X and Y (and its estimated noise), and the one
@@ -36,6 +37,7 @@ The math here never imports OpenCV.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +48,12 @@ from .kinematics import DHRobot
 from .problem import SETUPS, frame_names
 from .se3 import invert, rotation_distance, transform_points
 from .targets import TAG_TYPES, TargetSpec
+
+if TYPE_CHECKING:
+    import argparse
+
+    from .io.config import CalibrationConfig, PlanConfig
+    from .io.poses import PoseSpec
 
 Array = NDArray[np.float64]
 
@@ -58,6 +66,7 @@ __all__ = [
     "Workspace",
     "candidate_views",
     "next_best_pose",
+    "origin_jacobian",
     "plan_poses",
     "predicted_sigma",
     "sigma_curve",
@@ -205,7 +214,7 @@ class Plan:
     info : ndarray, shape (N, 12, 12)
         Each pose's Fisher information on (X, Y).
     sigma_rotation_deg, sigma_translation_mm : ndarray, shape (3,)
-        Predicted one-sigma of X per axis of its left tangent.
+        Predicted one-sigma of X's rotation and origin per axis of its parent frame.
     curve : list of (int, float, float)
         ``(n, rotation_deg, translation_mm)``: the predicted one-sigma (root-sum-square over the axes) with the
         first n poses, for n from 3 on (NaN while X is not determined).
@@ -419,19 +428,44 @@ def _x_information(info: Array) -> Array:
     return 0.5 * (S + np.swapaxes(S, -1, -2))
 
 
-def _score(info: Array, criterion: str) -> Array:
+def origin_jacobian(X: Array) -> Array:
+    """``J`` (6, 6) taking X's left-tangent error ``(omega, v)`` to ``(omega, dt)``, ``dt`` the error of X's origin
+    ``t`` (metres): ``dt = v + omega x t`` to first order, so ``J = [[I, 0], [-skew(t), I]]``. The one-sigma of
+    X's translation the library quotes is that of ``dt`` (``Uncertainty.sigma_X_translation_mm``)."""
+    t = np.asarray(X, float)[:3, 3]
+    J = np.eye(6)
+    J[3:, :3] = -np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    return J
+
+
+def _score(info: Array, criterion: str, X: Array) -> Array:
     """Criterion of total informations (..., 12, 12): larger is better."""
     S = _x_information(info)
-    if criterion == "D":
+    if criterion == "D":  # det J = 1: the same for the tangent and the origin error
         sign, logdet = np.linalg.slogdet(S)
         return np.where(sign > 0, logdet, -np.inf)
     w = np.r_[[_DEG] * 3, [1e3] * 3]  # variances in deg² and mm²
-    cov = np.linalg.inv(S)
+    J = origin_jacobian(X)
+    cov = J @ np.linalg.inv(S) @ J.T
     return -np.einsum("...ii->...", cov * np.outer(w, w))
 
 
-def predicted_sigma(info_total: Array) -> tuple[Array, Array]:
-    """One-sigma of X per axis from a total information on (X, Y) (12, 12): (rotation deg (3,), translation mm (3,)).
+def predicted_sigma(info_total: Array, X: Array) -> tuple[Array, Array]:
+    """One-sigma of X per axis from a total information on (X, Y) (12, 12).
+
+    Parameters
+    ----------
+    info_total : ndarray, shape (12, 12)
+        Information on (X, Y), left tangent (rotation first).
+    X : ndarray, shape (4, 4)
+        The hand-eye transform (its origin enters the translation error, :func:`origin_jacobian`).
+
+    Returns
+    -------
+    rotation_deg : ndarray, shape (3,)
+        One-sigma of X's rotation about each axis of its parent frame, degrees.
+    translation_mm : ndarray, shape (3,)
+        One-sigma of X's origin along each axis of its parent frame, millimetres.
 
     Raises
     ------
@@ -442,7 +476,8 @@ def predicted_sigma(info_total: Array) -> tuple[Array, Array]:
     ev = np.linalg.eigvalsh(S / np.sqrt(np.outer(np.diag(S), np.diag(S)) + 1e-300))
     if not ev[0] > 1e-12 * ev[-1]:
         raise DegenerateDataError("the views do not determine X (their information is singular)")
-    var = np.diag(np.linalg.inv(S))
+    J = origin_jacobian(X)
+    var = np.diag(J @ np.linalg.inv(S) @ J.T)
     return np.sqrt(var[:3]) * _DEG, np.sqrt(var[3:]) * 1e3
 
 
@@ -450,19 +485,21 @@ def _rss(s: tuple[Array, Array]) -> tuple[float, float]:
     return float(np.sqrt(np.sum(s[0] ** 2))), float(np.sqrt(np.sum(s[1] ** 2)))
 
 
-def sigma_curve(info: Array, start: int = 3) -> list[tuple[int, float, float]]:
+def sigma_curve(info: Array, X: Array, start: int = 3) -> list[tuple[int, float, float]]:
     """Predicted one-sigma of X (root-sum-square over the axes: deg, mm) with the first n views, n = start..N.
 
     Parameters
     ----------
     info : ndarray, shape (N, 12, 12)
         Each view's information, in order.
+    X : ndarray, shape (4, 4)
+        The hand-eye transform (:func:`predicted_sigma`).
     """
     out = []
     cum = np.cumsum(info, axis=0)
     for n in range(start, info.shape[0] + 1):
         try:
-            r, t = _rss(predicted_sigma(cum[n - 1]))
+            r, t = _rss(predicted_sigma(cum[n - 1], X))
         except DegenerateDataError:
             r, t = float("nan"), float("nan")
         out.append((n, r, t))
@@ -501,7 +538,7 @@ def _best(ps: PlanSetup, cand: _Candidates, base: Array, eligible: NDArray[np.bo
     idx = np.flatnonzero(eligible & (cand.reach >= 0))
     if idx.size == 0:
         return None
-    scores = _score(base + cand.info[idx], ps.criterion)
+    scores = _score(base + cand.info[idx], ps.criterion, ps.X)
     for j in np.argsort(-scores):
         if not scores[j] > floor:
             return None
@@ -530,7 +567,7 @@ def _select(ps: PlanSetup, cand: _Candidates, n: int, rng: np.random.Generator, 
         for pos in range(len(chosen)):
             others = chosen[:pos] + chosen[pos + 1:]
             base = total - cand.info[chosen[pos]]
-            current = float(_score(total, ps.criterion))
+            current = float(_score(total, ps.criterion, ps.X))
             eligible = np.ones(C, bool)
             eligible[chosen] = False
             eligible &= _far_enough(ps, cand.T_base_ee, np.concatenate([E_fixed, cand.T_base_ee[others]]))
@@ -607,10 +644,10 @@ def plan_poses(ps: PlanSetup, n_views: int, *, rng: np.random.Generator | int | 
     order = _visit_order(cand.T_base_ee[chosen], q)
     chosen = [chosen[k] for k in order]
     info = cand.info[chosen]
-    sig = predicted_sigma(info.sum(axis=0))
+    sig = predicted_sigma(info.sum(axis=0), ps.X)
     return Plan(T_base_ee=cand.T_base_ee[chosen], T_cam_target=cand.T_cam_target[chosen],
                 q=None if cand.q is None else cand.q[chosen], info=info, sigma_rotation_deg=sig[0],
-                sigma_translation_mm=sig[1], curve=sigma_curve(info), n_candidates=n_cand)
+                sigma_translation_mm=sig[1], curve=sigma_curve(info, ps.X), n_candidates=n_cand)
 
 
 def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
@@ -642,8 +679,8 @@ def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
             + f" and is at least {ps.min_separation_deg:g} deg or {ps.min_separation_mm:g} mm from the poses taken"
         )
     k = chosen[0]
-    now = predicted_sigma(info_taken)
-    after = predicted_sigma(info_taken + cand.info[k])
+    now = predicted_sigma(info_taken, ps.X)
+    after = predicted_sigma(info_taken + cand.info[k], ps.X)
     (r0, t0), (r1, t1) = _rss(now), _rss(after)
     imp = (1.0 - r1 / r0, 1.0 - t1 / t0)
     stop = max(imp) < STOP_FRACTION
@@ -660,14 +697,14 @@ def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
 # ----------------------------------------------------------------------------------------------------------------
 # from a config, from data, to files
 # ----------------------------------------------------------------------------------------------------------------
-def plan_setup(pc: object, X: Array | None = None, Y: Array | None = None, **overrides: object) -> PlanSetup:
+def plan_setup(pc: PlanConfig, X: Array | None = None, Y: Array | None = None, **overrides: object) -> PlanSetup:
     """A :class:`PlanSetup` from a :class:`handeyecal.io.config.PlanConfig` (X and Y from it unless given)."""
-    opts: dict = {"setup": pc.setup, "camera": pc.camera, "target": pc.target,  # type: ignore[attr-defined]
-                  "X": pc.X if X is None else X, "Y": pc.Y if Y is None else Y, **pc.options}  # type: ignore[attr-defined]
+    opts: dict[str, object] = {"setup": pc.setup, "camera": pc.camera, "target": pc.target,
+                  "X": pc.X if X is None else X, "Y": pc.Y if Y is None else Y, **pc.options}
     if opts.get("workspace") is not None:
         opts["workspace"] = Workspace(*opts["workspace"])
     opts.update(overrides)
-    return PlanSetup(**opts)
+    return PlanSetup(**opts)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -700,7 +737,7 @@ class TakenViews:
     n_views: int
 
 
-def taken_views(config: object, *, progress: bool = False, workers: int | None = None) -> TakenViews:
+def taken_views(config: CalibrationConfig, *, progress: bool = False, workers: int | None = None) -> TakenViews:
     """Detect, pose and refine the views of a (partial) dataset config: the pipeline's load, detect, target pose,
     solve and refine steps (:func:`handeyecal.pipeline.image_views`, :func:`handeyecal.pipeline.refine_views`).
 
@@ -714,8 +751,8 @@ def taken_views(config: object, *, progress: bool = False, workers: int | None =
     from .io.config import load_pose_tables
     from .pipeline import _observations, image_views, refine_views
 
-    robot, _ = load_pose_tables(config)  # type: ignore[arg-type]
-    camera, _, _, detections, poses = image_views(config, robot.T, None, progress, workers)  # type: ignore[arg-type]
+    robot, _ = load_pose_tables(config)
+    camera, _, _, detections, poses = image_views(config, robot.T, None, progress, workers)
     idx = [i for i, p in enumerate(poses) if p.ok]
     if len(idx) < 3:
         raise DataError(f"plan --next: only {len(idx)} of {len(poses)} views are usable; take at least 3 first "
@@ -723,8 +760,8 @@ def taken_views(config: object, *, progress: bool = False, workers: int | None =
     E = robot.T[idx]
     C = np.stack([poses[i].T_cam_target for i in idx])
     dets = [detections[i] for i in idx]
-    res = refine_views(config, E, C, camera, dets)  # type: ignore[arg-type]
-    info = refinement_information(res, _observations(config, dets), camera, config.setup)  # type: ignore[attr-defined]
+    res = refine_views(config, E, C, camera, dets)
+    info = refinement_information(res, _observations(config, dets), camera, config.setup)
     return TakenViews(X=res.X, Y=res.Y, T_base_ee=E, info=info, sigma_px=float(res.sigma_px),
                       sigma_robot=(float(res.sigma_robot_rotation_rad), float(res.sigma_robot_translation_m)),
                       camera=res.camera if res.camera is not None else camera, n_views=len(poses))
@@ -734,18 +771,18 @@ def _fmt3(v: Array, digits: int) -> str:
     return " ".join(f"{x:.{digits}f}" for x in v)
 
 
-def plan_header(ps: PlanSetup, n: int, sigma: tuple[Array, Array], layout: object, when: str = "") -> list[str]:
+def plan_header(ps: PlanSetup, n: int, sigma: tuple[Array, Array], layout: PoseSpec, when: str = "") -> list[str]:
     """The comment lines that open a planned pose file: what the poses are and their predicted error."""
     spec = layout
-    units = f"{spec.length_unit or 'm'}, {spec.angle_unit or 'rad'}"  # type: ignore[attr-defined]
+    units = f"{spec.length_unit or 'm'}, {spec.angle_unit or 'rad'}"
     r, t = _rss(sigma)
     robot = (f"{ps.robot.name} within its joint limits" if ps.robot is not None
              else "the workspace box and orientation cone")
     return [
         f"handeyecal plan: {n} flange pose{'s' if n != 1 else ''} T_base_ee (the flange in the robot base), "
-        f"{ps.setup}, format {spec.preset or spec.format}, {units}",  # type: ignore[attr-defined]
+        f"{ps.setup}, format {spec.preset or spec.format}, {units}",
         f"predicted one-sigma of X = {ps.X_name}{when}: rotation {_fmt3(sigma[0], 4)} deg (rss {r:.4f}), translation "
-        f"{_fmt3(sigma[1], 3)} mm (rss {t:.3f}) per axis of its left tangent",
+        f"{_fmt3(sigma[1], 3)} mm (rss {t:.3f}) per axis (rotation and origin, in the frame of its parent)",
         f"model: corners {ps.sigma_px:.3g} px, robot {np.rad2deg(ps.sigma_robot[0]):.3g} deg / "
         f"{ps.sigma_robot[1] * 1e3:.3g} mm per axis; {ps.criterion}-optimal; target in view with {ps.margin_px:g} px "
         f"margin, tilt <= {ps.max_tilt_deg:g} deg, distance {ps.distance_m[0]:g}-{ps.distance_m[1]:g} m, "
@@ -761,12 +798,12 @@ _FORMAT_LAYOUTS = {
 }
 
 
-def _layout(pc: object, out: str, fmt: str | None) -> object:
+def _layout(pc: PlanConfig, out: str, fmt: str | None) -> PoseSpec:
     from .errors import UsageError
     from .io.poses import PRESETS, PoseSpec
 
     if fmt is None:
-        block = pc.layout  # type: ignore[attr-defined]
+        block = pc.layout
     elif fmt in PRESETS:
         block = {"preset": fmt}
     elif fmt in _FORMAT_LAYOUTS:
@@ -781,7 +818,7 @@ def _layout(pc: object, out: str, fmt: str | None) -> object:
     return spec
 
 
-def run_plan(args: object) -> int:
+def run_plan(args: argparse.Namespace) -> int:
     """``handeyecal plan``: plan N poses, or the next best one (``--next``); returns the exit code."""
     import json
     from pathlib import Path
@@ -792,18 +829,18 @@ def run_plan(args: object) -> int:
     from .io.poses import pose_text
 
     a = args
-    if a.next == (a.views is not None):  # type: ignore[attr-defined]
+    if a.next == (a.views is not None):
         raise UsageError("plan: give exactly one of --views N (plan N poses) or --next (the next best pose)")
-    out = Path(a.out)  # type: ignore[attr-defined]
+    out = Path(a.out)
     if not out.parent.is_dir():
         raise UsageError(f"--out: folder {out.parent} does not exist")
-    pc = load_plan_config(a.config, with_data=a.next)  # type: ignore[attr-defined]
-    spec = _layout(pc, str(out), a.format)  # type: ignore[attr-defined]
-    say = (lambda text: None) if a.quiet else print  # type: ignore[attr-defined]
+    pc = load_plan_config(a.config, with_data=a.next)
+    spec = _layout(pc, str(out), a.format)
+    say = (lambda text: None) if a.quiet else print
     sidecar = out.with_name(out.name + ".plan.json")
-    if not a.next:  # type: ignore[attr-defined]
+    if not a.next:
         ps = plan_setup(pc)
-        plan = plan_poses(ps, int(a.views), rng=a.seed)  # type: ignore[attr-defined]
+        plan = plan_poses(ps, int(a.views), rng=a.seed)
         sigma = (plan.sigma_rotation_deg, plan.sigma_translation_mm)
         header = plan_header(ps, plan.n_views, sigma, spec)
         detail = {"what": "handeyecal plan", "setup": ps.setup, "X_name": ps.X_name, "n_views": plan.n_views,
@@ -811,16 +848,16 @@ def run_plan(args: object) -> int:
                   "predicted_sigma": {"rotation_deg": sigma[0].tolist(), "translation_mm": sigma[1].tolist()},
                   "predicted_sigma_by_n": [{"n": n, "rotation_deg": r, "translation_mm": t} for n, r, t in plan.curve],
                   "T_base_ee": plan.T_base_ee.tolist(), "joints_rad": None if plan.q is None else plan.q.tolist()}
-        atomic_write_text(out, pose_text(plan.T_base_ee, spec, header))  # type: ignore[arg-type]
+        atomic_write_text(out, pose_text(plan.T_base_ee, spec, header))
         atomic_write_text(sidecar, json.dumps(detail, indent=1) + "\n")
         for line in header:
             say(line)
         say(f"wrote {out} ({plan.n_views} poses) and {sidecar.name}")
         return 0
-    taken = taken_views(pc.data, progress=not a.quiet)  # type: ignore[attr-defined]
+    taken = taken_views(pc.data, progress=not a.quiet)
     ps = plan_setup(pc, taken.X, taken.Y, sigma_px=taken.sigma_px, sigma_robot=taken.sigma_robot,
                     camera=taken.camera)
-    nxt = next_best_pose(ps, taken.info.sum(axis=0), taken.T_base_ee, rng=a.seed)  # type: ignore[attr-defined]
+    nxt = next_best_pose(ps, taken.info.sum(axis=0), taken.T_base_ee, rng=a.seed)
     header = plan_header(ps, 1, nxt.sigma_after, spec, " with the views taken and this pose")
     header.append(f"next best pose after {taken.info.shape[0]} usable views: {nxt.message}")
     detail = {"what": "handeyecal plan --next", "setup": ps.setup, "X_name": ps.X_name,
@@ -832,7 +869,7 @@ def run_plan(args: object) -> int:
                                         "translation_mm": nxt.sigma_after[1].tolist()},
               "message": nxt.message, "T_base_ee": nxt.T_base_ee.tolist(),
               "joints_rad": None if nxt.q is None else nxt.q.tolist()}
-    atomic_write_text(out, pose_text(nxt.T_base_ee[None], spec, header))  # type: ignore[arg-type]
+    atomic_write_text(out, pose_text(nxt.T_base_ee[None], spec, header))
     atomic_write_text(sidecar, json.dumps(detail, indent=1) + "\n")
     say(nxt.message)
     say(f"wrote {out} (1 pose) and {sidecar.name}")
