@@ -32,9 +32,9 @@ Strategies, same N:
 Figures per N: the predicted one-sigma of X (Cramér-Rao bound of the refinement's model,
 ``handeyecal.refine.view_information``; root-sum-square over the three axes, rotation deg and the translation of
 X's origin mm, as ``result.json`` quotes them), and the simulated error: the RMS (root-sum-square over the axes)
-of the maximum-likelihood X (``handeyecal.simulate.poses.monte_carlo_x_errors``: exact corner projections plus the pixel noise, recorded
-poses with the robot noise, ``refine_reprojection``) over ``--trials`` trials. Ratios planned/random and
-planned/star, of the simulated errors (rotation, translation). Then, for each random N, the smallest planned N
+of the maximum-likelihood X (``handeyecal.simulate.poses.monte_carlo_x_errors``: exact corner projections plus
+the pixel noise, recorded poses with the robot noise, ``refine_reprojection``) over ``--trials`` trials. Ratios
+planned/random and planned/star, of the simulated errors (rotation, translation). Then, for each random N, the smallest planned N
 whose predicted rotation *and* translation one-sigma are both at or below the random set's (goal: at most half).
 
 Goals: the planned set reaches the random set's error with half the poses; it beats the star pattern (simulated
@@ -150,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(7)
     E_star, C_star, delta = star_views(ps, rng)
     print(f"handeyecal planning benchmark: {args.setup}, {args.criterion}-optimal, UR5e, chessboard 9x6 25 mm, "
-          f"0.3 px, robot 0.02 deg / 0.15 mm; star pattern delta {delta:g} deg, t 0.1 m; {n_sets} random sets; {trials} Monte Carlo trials")
+          f"0.3 px, robot 0.02 deg / 0.15 mm; star pattern delta {delta:g} deg, t 0.1 m; {n_sets} random sets; "
+          f"{trials} Monte Carlo trials")
     print(f"{'N':>3} | {'predicted rot deg / trans mm':^38} | {'simulated rot deg / trans mm':^38} | "
           f"{'planned/random':^13} | {'planned/star':^13}")
     print(f"{'':>3} | {'planned':>12} {'random':>12} {'star':>12} | {'planned':>12} {'random':>12} {'star':>12} | "

@@ -3,6 +3,7 @@ planned against random poses, the pose writer, the next best pose and the comman
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -303,7 +304,7 @@ def test_sigma_by_n_never_increases_and_ends_at_the_total(plan8, setup_ur5e):
     assert [c["n"] for c in curve] == list(range(3, 9))
     r = [c["rotation_deg"] for c in curve if c["rotation_deg"] is not None]
     t = [c["translation_mm"] for c in curve if c["translation_mm"] is not None]
-    assert all(b <= a * (1 + 1e-12) for a, b in zip(r, r[1:], strict=False))
-    assert all(b <= a * (1 + 1e-12) for a, b in zip(t, t[1:], strict=False))
+    assert all(b <= a * (1 + 1e-12) for a, b in itertools.pairwise(r))
+    assert all(b <= a * (1 + 1e-12) for a, b in itertools.pairwise(t))
     assert r[-1] == pytest.approx(np.linalg.norm(plan8.sigma_rotation_deg), rel=1e-9)
     assert t[-1] == pytest.approx(np.linalg.norm(plan8.sigma_translation_mm), rel=1e-9)
