@@ -34,8 +34,9 @@ Figures per N: the predicted one-sigma of X (Cramér-Rao bound of the refinement
 X's origin mm, as ``result.json`` quotes them), and the simulated error: the RMS (root-sum-square over the axes)
 of the maximum-likelihood X (``handeyecal.simulate.poses.monte_carlo_x_errors``: exact corner projections plus
 the pixel noise, recorded poses with the robot noise, ``refine_reprojection``) over ``--trials`` trials. Ratios
-planned/random and planned/star, of the simulated errors (rotation, translation). Then, for each random N, the smallest planned N
-whose predicted rotation *and* translation one-sigma are both at or below the random set's (goal: at most half).
+planned/random and planned/star, of the simulated errors (rotation, translation). Then, for each random N, the
+smallest planned N whose predicted rotation *and* translation one-sigma are both at or below the random set's
+(goal: at most half).
 
 Goals: the planned set reaches the random set's error with half the poses; it beats the star pattern (simulated
 error, rotation and translation) at every N from 6 to 30.
