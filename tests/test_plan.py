@@ -308,3 +308,36 @@ def test_sigma_by_n_never_increases_and_ends_at_the_total(plan8, setup_ur5e):
     assert all(b <= a * (1 + 1e-12) for a, b in itertools.pairwise(t))
     assert r[-1] == pytest.approx(np.linalg.norm(plan8.sigma_rotation_deg), rel=1e-9)
     assert t[-1] == pytest.approx(np.linalg.norm(plan8.sigma_translation_mm), rel=1e-9)
+
+
+def test_cli_plan_impossible_constraints_are_one_line(tmp_path, setup_ur5e, capsys):
+    """A focus range at which the board's squares are too small to detect: no candidate, a data error (exit 3)."""
+    cfg = _plan_config(tmp_path, setup_ur5e, distance_m=[4.0, 5.0])
+    code = main(["plan", str(cfg), "--views", "6", "--out", str(tmp_path / "p.csv")])
+    err = capsys.readouterr().err.strip()
+    assert code == 3 and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "none of 200 sampled views meets the constraints" in err and "distance 4-5 m" in err
+    assert not (tmp_path / "p.csv").exists()
+
+
+def test_eye_to_hand_plan_with_a_workspace(setup_ur5e):
+    """Eye-to-hand (camera fixed, target on the flange), no arm model: a box and a cone (the flange z axis within
+    60 deg of pointing back at the camera); the target poses follow
+    from X = T_base_cam and Y = T_ee_target, and the prediction holds against simulation."""
+    from dataclasses import replace
+
+    robot = get_robot("ur5e")
+    X, Y = _robot_placement("eye_to_hand", setup_ur5e.target, robot, np.random.default_rng(1))
+    ps = replace(setup_ur5e, setup="eye_to_hand", X=X, Y=Y, robot=None, n_candidates=800,
+                 workspace=Workspace(np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 1.0]), -X[:3, 2], 60.0))
+    plan = plan_poses(ps, 6, rng=2)
+    E, C = plan.T_base_ee, plan.T_cam_target
+    np.testing.assert_allclose(E @ Y, X @ C, atol=1e-9)  # T_base_ee T_ee_target = T_base_cam T_cam_target
+    cos = E[:, :3, 2] @ -X[:3, 2]  # the flange faces the camera: its z within 60 deg of minus the optical axis
+    assert np.all(np.degrees(np.arccos(np.clip(cos, -1, 1))) <= 60.0 + 1e-9)
+    assert np.all((E[:, :3, 3] >= -1.0) & (E[:, :3, 3] <= 1.0)) and np.all(E[:, 2, 3] >= 0.0)
+    K = 40
+    e = monte_carlo_x_errors(ps.setup, E, C, X, Y, ps.camera, ps.target.object_points(), ps.sigma_px,
+                             ps.sigma_robot, K, rng=5)
+    cov = np.linalg.inv(plan.info.sum(0))[:6, :6]
+    assert chi2.ppf(0.0005, 6 * K) < _mahalanobis(e, cov).sum() < chi2.ppf(0.9995, 6 * K)

@@ -751,6 +751,11 @@ def taken_views(config: CalibrationConfig, *, progress: bool = False, workers: i
     from .io.config import load_pose_tables
     from .pipeline import _observations, image_views, refine_views
 
+    if config.target_poses is not None:
+        from .errors import ConfigError
+
+        raise ConfigError("plan --next: needs the images of the views taken (the corners give their information); "
+                          "this config has target_poses instead")
     robot, _ = load_pose_tables(config)
     camera, _, _, detections, poses = image_views(config, robot.T, None, progress, workers)
     idx = [i for i, p in enumerate(poses) if p.ok]
