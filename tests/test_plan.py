@@ -196,6 +196,28 @@ def test_next_best_pose_reduces_the_error_and_says_when_to_stop(plan8, setup_ur5
     assert "More poses stop helping" in done.message and "systematic" in done.message
 
 
+@pytest.mark.parametrize("block, suffix", [
+    ({"files": "poses/pose_*.yaml", "format": "pose_vector_yaml"}, ".yaml"),  # ViSP: one vpPoseVector per file
+    ({"files": "poses/pose_*.json", "format": "matrix", "matrix_order": "column_major", "json_key": "O_T_EE"},
+     ".json"),  # libfranka's O_T_EE, column-major, one JSON per view
+    ({"files": "poses/pose_*.txt", "preset": "ur"}, ".txt"),
+    ({"file": "poses.json", "format": "xyz_quat", "quaternion_order": "xyzw"}, ".json"),
+    ({"file": "poses.yaml", "preset": "abb", "json_key": "poses"}, ".yaml"),
+])
+def test_written_pose_files_read_back_the_same(tmp_path, plan8, setup_ur5e, block, suffix):
+    """Every file kind the reader takes: one file per pose (a folder), JSON and YAML with or without a key."""
+    from handeyecal.io.poses import write_poses
+
+    spec_block = {k: v for k, v in block.items() if k not in ("file", "files")}
+    out = tmp_path / ("poses" if "files" in block else block["file"])
+    spec = PoseSpec.layout_from_config({**spec_block, **({"files": "x"} if "files" in block else {})}, out)
+    header = plan_header(setup_ur5e, 8, (plan8.sigma_rotation_deg, plan8.sigma_translation_mm), spec)
+    written = write_poses(out, plan8.T_base_ee, spec, header)
+    assert len(written) == (8 if "files" in block else 1) and all(p.suffix == suffix for p in written)
+    back = load_poses(block, base_dir=tmp_path, what="robot_poses").T
+    np.testing.assert_allclose(back, plan8.T_base_ee, atol=1e-12)
+
+
 def _plan_config(tmp_path: Path, ps: PlanSetup, **plan_extra) -> Path:
     cam = {"K": ps.camera.K.tolist(), "dist": ps.camera.dist.tolist(), "width": ps.camera.width,
            "height": ps.camera.height}

@@ -817,9 +817,9 @@ def _layout(pc: PlanConfig, out: str, fmt: str | None) -> PoseSpec:
         raise UsageError(f"--format: expected a preset ({', '.join(PRESETS)}) or a format "
                          f"({', '.join(_FORMAT_LAYOUTS)}), got {fmt!r}")
     spec = PoseSpec.layout_from_config(block, out, "robot_poses")
-    from .io.poses import pose_text
+    from .io.poses import pose_file_suffix, pose_text
 
-    pose_text(np.eye(4)[None], spec)  # a layout that cannot be written fails before the planning
+    pose_text(np.eye(4)[None], spec, suffix=pose_file_suffix(out, spec))  # an unwritable layout fails before planning
     return spec
 
 
@@ -831,7 +831,7 @@ def run_plan(args: argparse.Namespace) -> int:
     from .errors import UsageError
     from .io.atomic import atomic_write_text
     from .io.config import load_plan_config
-    from .io.poses import pose_text
+    from .io.poses import write_poses
 
     a = args
     if a.next == (a.views is not None):
@@ -841,6 +841,8 @@ def run_plan(args: argparse.Namespace) -> int:
         raise UsageError(f"--out: folder {out.parent} does not exist")
     pc = load_plan_config(a.config, with_data=a.next)
     spec = _layout(pc, str(out), a.format)
+    if out.is_dir() and not spec.one_per_file:
+        raise UsageError(f"--out: {out} is a folder; the robot_poses layout is one file ('file:'), give its name")
     say = (lambda text: None) if a.quiet else print
     sidecar = out.with_name(out.name + ".plan.json")
     if not a.next:
@@ -853,11 +855,12 @@ def run_plan(args: argparse.Namespace) -> int:
                   "predicted_sigma": {"rotation_deg": sigma[0].tolist(), "translation_mm": sigma[1].tolist()},
                   "predicted_sigma_by_n": [{"n": n, "rotation_deg": r, "translation_mm": t} for n, r, t in plan.curve],
                   "T_base_ee": plan.T_base_ee.tolist(), "joints_rad": None if plan.q is None else plan.q.tolist()}
-        atomic_write_text(out, pose_text(plan.T_base_ee, spec, header))
+        written = write_poses(out, plan.T_base_ee, spec, header)
         atomic_write_text(sidecar, json.dumps(detail, indent=1) + "\n")
         for line in header:
             say(line)
-        say(f"wrote {out} ({plan.n_views} poses) and {sidecar.name}")
+        say(f"wrote {out}{'' if len(written) == 1 else f'/ ({len(written)} files)'} ({plan.n_views} poses) and "
+            f"{sidecar.name}")
         return 0
     taken = taken_views(pc.data, progress=not a.quiet)
     ps = plan_setup(pc, taken.X, taken.Y, sigma_px=taken.sigma_px, sigma_robot=taken.sigma_robot,
@@ -874,7 +877,7 @@ def run_plan(args: argparse.Namespace) -> int:
                                         "translation_mm": nxt.sigma_after[1].tolist()},
               "message": nxt.message, "T_base_ee": nxt.T_base_ee.tolist(),
               "joints_rad": None if nxt.q is None else nxt.q.tolist()}
-    atomic_write_text(out, pose_text(nxt.T_base_ee[None], spec, header))
+    write_poses(out, nxt.T_base_ee[None], spec, header)
     atomic_write_text(sidecar, json.dumps(detail, indent=1) + "\n")
     say(nxt.message)
     say(f"wrote {out} (1 pose) and {sidecar.name}")

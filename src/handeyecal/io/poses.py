@@ -58,7 +58,17 @@ from ..errors import ConfigError, DataError
 from ..se3 import project_to_so3
 from . import expand_paths, natural_sort_key, parse_yaml, read_text, yaml_line_numbers
 
-__all__ = ["POSE_FORMATS", "PRESETS", "PoseSpec", "PoseTable", "load_poses", "pose_text"]
+__all__ = [
+    "POSE_FORMATS",
+    "PRESETS",
+    "PoseSpec",
+    "PoseTable",
+    "load_poses",
+    "pose_file_suffix",
+    "pose_rows",
+    "pose_text",
+    "write_poses",
+]
 
 Array = NDArray[np.float64]
 
@@ -1110,37 +1120,24 @@ def _check_euler(what: str, seq: Any) -> None:
 # ----------------------------------------------------------------------------------------------------------------
 # writing: the inverse of load_poses for one-file text layouts
 # ----------------------------------------------------------------------------------------------------------------
-def pose_text(T: ArrayLike, spec: PoseSpec, comments: Sequence[str] = ()) -> str:
-    """Poses as the text of a pose file that :func:`load_poses` with ``spec`` reads back to the same poses.
+def pose_rows(T: ArrayLike, spec: PoseSpec) -> tuple[list[str], Array]:
+    """The numbers of each pose in ``spec``'s layout and units, and the names of the columns.
 
     Parameters
     ----------
     T : array_like, shape (N, 4, 4)
-        The poses (``T_base_ee``), metres.
+        The poses, metres.
     spec : PoseSpec
-        The layout: ``format`` (``matrix``, ``xyz_quat``, ``xyz_rotvec``, ``xyz_euler``), ``quaternion_order``,
-        ``euler``, ``matrix_order``, ``length_unit`` (default m), ``angle_unit`` (default rad), ``columns`` (the
-        header row; default the standard names), ``invert`` (the file holds the inverses). One file, many poses.
-    comments : sequence of str
-        Lines written first, each after ``# ``.
+        ``format`` (``matrix`` with ``matrix_order``, ``xyz_quat`` with ``quaternion_order``, ``xyz_rotvec``,
+        ``xyz_euler`` with ``euler``, ``pose_vector_yaml``), ``length_unit`` (default m), ``angle_unit`` (default
+        rad), ``columns``, ``invert`` (the file holds the inverses).
 
     Returns
     -------
-    str
-        ``#`` comment lines, a header row naming the columns (not for ``matrix``), one line per pose, numbers
-        separated by commas, written with 17 significant digits (the round trip is exact to the last bit of the
-        unit conversion).
-
-    Raises
-    ------
-    ConfigError
-        A layout that is not a single text file (``files:`` one pose per file, ``pose_vector_yaml``).
+    columns : list of str
+        The header names (``columns`` when given; empty for ``matrix``).
+    rows : ndarray, shape (N, 16), (N, 7) or (N, 6)
     """
-    if spec.one_per_file or spec.format == "pose_vector_yaml":
-        raise ConfigError(
-            f"{spec.what}: poses can be written as one text file of format matrix, xyz_quat, xyz_rotvec or xyz_euler "
-            f"(a preset or 'file:'), not {'one pose per file' if spec.one_per_file else spec.format}"
-        )
     T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
     if spec.invert:
         from ..se3 import invert
@@ -1160,7 +1157,7 @@ def pose_text(T: ArrayLike, spec: PoseSpec, comments: Sequence[str] = ()) -> str
         order = spec.quaternion_order or "wxyz"
         rows = np.column_stack([t, q[:, ["wxyz".index(c) for c in order]]])
         header = ["x", "y", "z", *[f"q{c}" for c in order]]
-    elif spec.format == "xyz_rotvec":
+    elif spec.format in ("xyz_rotvec", "pose_vector_yaml"):
         rows = np.column_stack([t, rot.as_rotvec() * angle])
         header = ["x", "y", "z", "rx", "ry", "rz"]
     else:
@@ -1168,8 +1165,117 @@ def pose_text(T: ArrayLike, spec: PoseSpec, comments: Sequence[str] = ()) -> str
         header = ["x", "y", "z", *[f"r{c.lower()}" for c in spec.euler]]
     if spec.columns is not None and header:
         header = list(spec.columns)
+    return header, rows
+
+
+def pose_text(T: ArrayLike, spec: PoseSpec, comments: Sequence[str] = (), *, suffix: str = ".txt") -> str:
+    """Poses as the text of a pose file that :func:`load_poses` with ``spec`` reads back to the same poses.
+
+    Parameters
+    ----------
+    T : array_like, shape (N, 4, 4)
+        The poses (``T_base_ee``), metres; N = 1 for a one-pose-per-file layout (``files:``).
+    spec : PoseSpec
+        The layout (:func:`pose_rows`), and ``json_key`` for JSON/YAML files.
+    comments : sequence of str
+        Lines written first, each after ``# `` (not in JSON, which has no comments).
+    suffix : str
+        The file kind: ``.json``, ``.yaml``/``.yml`` or text (anything else).
+
+    Returns
+    -------
+    str
+        Text files: ``#`` comment lines, a header row naming the columns (not for ``matrix``), one line per pose,
+        numbers separated by commas. JSON/YAML: a list of poses (a single pose for ``files:``), each a list of
+        numbers, under ``json_key`` when given (a list of keys splits a 6-number pose into translation and
+        rotation); ``pose_vector_yaml``: ViSP's ``data: [tx, ty, tz, tux, tuy, tuz]``. Numbers are written with
+        17 significant digits (the round trip is exact to the last bit of the unit conversion).
+
+    Raises
+    ------
+    ConfigError
+        A layout this kind of file cannot hold (``pose_vector_yaml`` in a text or JSON file, several poses in a
+        one-pose-per-file layout).
+    """
+    import json
+
+    header, rows = pose_rows(T, spec)
+    suffix = suffix.lower()
+    if spec.one_per_file and rows.shape[0] != 1:
+        raise ConfigError(f"{spec.what}: one pose per file ('files:'), but {rows.shape[0]} poses to write in one")
+    if spec.format == "pose_vector_yaml" and suffix not in (".yaml", ".yml"):
+        raise ConfigError(f"{spec.what}: format pose_vector_yaml is a .yaml/.yml file, not {suffix or 'text'}")
+    if suffix in (".json", ".yaml", ".yml"):
+        poses: list[Any] = [[float(v) for v in row] for row in rows]  # JSON and YAML write repr: exact
+        if spec.format == "pose_vector_yaml":
+            doc: Any = {"rows": 6, "cols": 1, "data": poses[0]} if spec.one_per_file else [
+                {"data": p} for p in poses]
+        else:
+            doc = poses[0] if spec.one_per_file else poses
+        if spec.json_key is not None:
+            keys = (spec.json_key,) if isinstance(spec.json_key, str) else tuple(spec.json_key)
+            if len(keys) == 1:
+                doc = {keys[0]: doc}
+            elif len(keys) == 2 and rows.shape[1] == 6:  # ("tvec", "rvec")
+                doc = {keys[0]: poses[0][:3], keys[1]: poses[0][3:]}
+            else:
+                raise ConfigError(f"{spec.what}.json_key: cannot split a pose of {rows.shape[1]} numbers over "
+                                  f"{len(keys)} keys")
+        if suffix == ".json":
+            return json.dumps(doc, indent=1) + "\n"
+        import yaml
+
+        return "".join(f"# {c}\n" for c in comments) + yaml.safe_dump(doc, default_flow_style=None, width=4096,
+                                                                      sort_keys=False)
+    if spec.json_key is not None:
+        raise ConfigError(f"{spec.what}: json_key applies to JSON/YAML files; write a .json or .yaml file")
     lines = [f"# {c}" for c in comments]
     if header:
         lines.append(",".join(header))
     lines += [",".join(f"{float(v):.17g}" for v in row) for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def pose_file_suffix(out: str | os.PathLike[str], spec: PoseSpec, suffix: str | None = None) -> str:
+    """The kind of file :func:`write_poses` writes: ``suffix`` if given; for one file, ``out``'s suffix; for one
+    file per pose, ``.yaml`` for ``pose_vector_yaml``, ``.json`` with a ``json_key``, else ``.txt``."""
+    if suffix is not None:
+        return suffix
+    if not spec.one_per_file:
+        return Path(out).suffix
+    return ".yaml" if spec.format == "pose_vector_yaml" else ".json" if spec.json_key is not None else ".txt"
+
+
+def write_poses(out: str | os.PathLike[str], T: ArrayLike, spec: PoseSpec, comments: Sequence[str] = (),
+                suffix: str | None = None) -> list[Path]:
+    """Write poses in ``spec``'s layout, atomically: one file, or one file per pose in the folder ``out``.
+
+    Parameters
+    ----------
+    out : path
+        The file (one-file layouts), or the folder (``files:`` layouts: ``pose_00<suffix>``, ``pose_01<suffix>``,
+        ..., natural order = pose order). The folder is created.
+    T : array_like, shape (N, 4, 4)
+    spec : PoseSpec
+    comments : sequence of str
+    suffix : str, optional
+        Kind of the per-pose files (default: ``out``'s own suffix for a file; ``.yaml`` for
+        ``pose_vector_yaml``, ``.json`` with a ``json_key``, else ``.txt``, for a folder).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    from .atomic import atomic_write_text
+
+    out = Path(out)
+    T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
+    suffix = pose_file_suffix(out, spec, suffix)
+    if not spec.one_per_file:
+        return [atomic_write_text(out, pose_text(T, spec, comments, suffix=suffix))]
+    out.mkdir(parents=True, exist_ok=True)
+    width = max(2, len(str(T.shape[0] - 1)))
+    return [atomic_write_text(out / f"pose_{i:0{width}d}{suffix}", pose_text(T[i : i + 1], spec, comments,
+                                                                             suffix=suffix))
+            for i in range(T.shape[0])]
