@@ -33,3 +33,23 @@ def test_the_pipeline_imports_no_scipy_stats():
 def test_every_public_name_resolves():
     for name in handeyecal.__all__:
         assert getattr(handeyecal, name) is not None, name
+
+
+def test_planning_imports_no_opencv():
+    """The planner is math: sampling, kinematics and Fisher information, no OpenCV (docs/conventions.md)."""
+    code = (
+        "import numpy as np\n"
+        "from handeyecal.camera import CameraModel\n"
+        "from handeyecal.kinematics import get_robot\n"
+        "from handeyecal.plan import PlanSetup, plan_poses\n"
+        "from handeyecal.se3 import make_transform, so3_exp\n"
+        "from handeyecal.targets import TargetSpec\n"
+        "cam = CameraModel(np.array([[800.0, 0, 640], [0, 800, 480], [0, 0, 1]]), np.zeros(5), 1280, 960)\n"
+        "X = make_transform(so3_exp([0, 0, 0.3]), [0.035, -0.03, 0.055])\n"
+        "Y = make_transform(so3_exp([np.pi, 0, 0]), [-0.6, 0.1, -0.05])\n"
+        "ps = PlanSetup('eye_in_hand', cam, TargetSpec('chessboard', cols=9, rows=6, square=0.025), X, Y,\n"
+        "               robot=get_robot('ur5e'), distance_m=(0.35, 0.6), n_candidates=80)\n"
+        "plan_poses(ps, 4)"
+    )
+    mods = _modules_after(code)
+    assert "cv2" not in mods and "matplotlib" not in mods
