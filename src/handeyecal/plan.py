@@ -15,18 +15,20 @@
    error a per-view nuisance with the robot noise, marginalised). Information adds over views.
 3. **Selection.** Greedy: add the candidate that most improves the criterion on X alone (Y marginalised: the
    Schur complement of its block), ``D`` (maximise ``log det`` of X's information: the volume of its error
-   ellipsoid) or ``A`` (minimise the summed variances of X's six components in deg² and mm²), among candidates at
+   ellipsoid) or ``A`` (minimise the summed variances of X's rotation and origin, deg² and mm²), among candidates at
    least ``min_separation_deg`` *or* ``min_separation_mm`` from every pose already chosen, then swap passes that
    replace a chosen pose by a candidate while the criterion improves. Reachability is checked when a candidate
    is about to be chosen: with an arm (``robot``), inverse kinematics within its joint limits and away from the
-   wrist singularity (:func:`handeyecal.simulate.robot.solve_configurations`).
+   wrist singularity (:func:`handeyecal.simulate.robot.solve_configurations`). The chosen poses are ordered
+   for a short tour (nearest neighbour, in joint space with an arm).
 4. **Prediction.** The one-sigma of X per axis is the square root of the diagonal of the Cramér-Rao bound
    ``inv(sum_i I_i)`` (X's 6x6 block): of its rotation (deg, left tangent, ``docs/conventions.md``) and of its
    origin (mm, :func:`origin_jacobian`), as ``result.json`` quotes X's uncertainty.
 
-Next best pose (``--next``): the information of the views already taken is computed the same way from their
-detected corners and recorded poses at the current estimate of X and Y (and its estimated noise), and the one
-candidate that lowers the criterion most is proposed, with the predicted one-sigma now and after it. When it
+Next best pose (``--next``; the information-gain choice of the next view, as in Yang, Rebello and Waslander,
+2023): the information of the views already taken is computed the same way from their detected corners (gross
+outliers left out) at the refinement's estimates of X, Y, the flange poses and the noise, and the one candidate
+that lowers the criterion most is proposed, with the predicted one-sigma now and after it. When it
 would improve neither the rotation nor the translation one-sigma (root-sum-square over the axes) by more than
 :data:`STOP_FRACTION`, more poses stop helping: the error left is then dominated by what no number of views
 averages out (the robot's kinematic errors, the intrinsics, the target's flatness and size), not by noise.
