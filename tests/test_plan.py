@@ -284,8 +284,11 @@ def test_cli_plan_next_on_a_partial_dataset(tmp_path, capsys):
     assert side["stop"] == (max(side["improvement"].values()) < STOP_FRACTION)
     back = load_poses({**cfg["robot_poses"], "file": "next.csv"}, base_dir=tmp_path).T
     np.testing.assert_allclose(back[0], np.array(side["T_base_ee"]), atol=1e-12)
-    assert "predicted one-sigma of T_ee_cam: now" in capsys.readouterr().out
+    assert "predicted one-sigma of T_ee_cam (root-sum-square over the axes): now" in capsys.readouterr().out
     assert main(["plan", str(data / "config.yaml"), "--out", str(out)]) == 2  # neither --views nor --next
+    assert "give exactly one of --views N" in capsys.readouterr().err
+    assert main(["plan", str(data / "config.yaml"), "--views", "2", "--out", str(out)]) == 2
+    assert "--views: expected at least 3 poses" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -686,8 +686,9 @@ def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
     (r0, t0), (r1, t1) = _rss(now), _rss(after)
     imp = (1.0 - r1 / r0, 1.0 - t1 / t0)
     stop = max(imp) < STOP_FRACTION
-    text = (f"predicted one-sigma of {ps.X_name}: now {r0:.4f} deg, {t0:.3f} mm; with the proposed pose "
-            f"{r1:.4f} deg, {t1:.3f} mm ({100 * imp[0]:.1f} % and {100 * imp[1]:.1f} % better)")
+    text = (f"predicted one-sigma of {ps.X_name} (root-sum-square over the axes): now {r0:.4f} deg, {t0:.3f} mm; "
+            f"with the proposed pose {r1:.4f} deg, {t1:.3f} mm ({100 * imp[0]:.1f} % and {100 * imp[1]:.1f} % "
+            "better)")
     if stop:
         text += (f". More poses stop helping: the best one improves neither by {100 * STOP_FRACTION:.0f} %; the "
                  "error left is dominated by systematic errors (robot kinematics, intrinsics, the target's size and "
@@ -838,6 +839,8 @@ def run_plan(args: argparse.Namespace) -> int:
     a = args
     if a.next == (a.views is not None):
         raise UsageError("plan: give exactly one of --views N (plan N poses) or --next (the next best pose)")
+    if a.views is not None and a.views < 3:
+        raise UsageError(f"--views: expected at least 3 poses (X and Y need three views), got {a.views}")
     out = Path(a.out)
     if not out.parent.is_dir():
         raise UsageError(f"--out: folder {out.parent} does not exist")
