@@ -366,3 +366,16 @@ def test_eye_to_hand_plan_with_a_workspace(setup_ur5e):
                              ps.sigma_robot, K, rng=5)
     cov = np.linalg.inv(plan.info.sum(0))[:6, :6]
     assert chi2.ppf(0.0005, 6 * K) < _mahalanobis(e, cov).sum() < chi2.ppf(0.9995, 6 * K)
+
+
+def test_ik_of_a_redundant_arm():
+    """The Panda has 7 joints for 6 pose residuals: its inverse kinematics (the planner's reachability) works."""
+    robot = get_robot("panda")
+    rng = np.random.default_rng(3)
+    q_true = np.array(robot.q_home) + rng.uniform(-0.3, 0.3, 7)
+    T = robot.fk(q_true)
+    q, ok = robot.ik(T, robot.q_home, rng=1)
+    assert ok and q.shape == (7,)
+    np.testing.assert_allclose(robot.fk(q), T, atol=1e-8)
+    lo, hi = np.array(robot.joint_limits).T
+    assert np.all(q >= lo) and np.all(q <= hi)

@@ -302,7 +302,10 @@ class DHRobot:
         best_q, best_cost = q0.copy(), np.inf
         starts = [q0] + [q0 + rng.uniform(-0.5, 0.5, q0.size) for _ in range(int(restarts))]
         for start in starts:
-            sol = least_squares(residual, start, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=400)
+            # Levenberg-Marquardt needs at least as many residuals (6) as joints; a redundant arm (Panda: 7) the
+            # trust-region method
+            sol = least_squares(residual, start, method="lm" if start.size <= 6 else "trf", xtol=1e-15, ftol=1e-15,
+                                gtol=1e-15, max_nfev=400)
             q = q0 + (sol.x - q0 + np.pi) % (2 * np.pi) - np.pi
             E = T_goal_inv @ self.fk(q)
             rot_err = float(np.linalg.norm(so3_log(E[:3, :3])))
