@@ -14,7 +14,8 @@ views (``result.json`` ``coverage``, the report's Coverage section).
   and translation mm) with the first n used views, n = 3 .. N, from each view's Fisher information in the
   refinement's model at its estimate and estimated noise (:func:`handeyecal.refine.view_information`, the views
   in dataset order; ``refinement.predicted_sigma_by_n``): noise only, without the model error the reported
-  uncertainty adds. The last view's relative improvement tells whether more views are still worth taking
+  uncertainty adds; with a ``joints`` block the arm's kinematic parameters are held at their estimates in it (the
+  curve is then a little optimistic). The last view's relative improvement tells whether more views are still worth taking
   (:data:`handeyecal.plan.STOP_FRACTION`; ``handeyecal plan --next`` proposes the best one).
 """
 
