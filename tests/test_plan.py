@@ -379,3 +379,29 @@ def test_ik_of_a_redundant_arm():
     np.testing.assert_allclose(robot.fk(q), T, atol=1e-8)
     lo, hi = np.array(robot.joint_limits).T
     assert np.all(q >= lo) and np.all(q <= hi)
+
+
+def test_the_information_of_data_is_the_refinements_own():
+    """The per-view information the report's curve and ``plan --next`` use (at the refinement's estimates and
+    noise) adds up to the refinement's own covariance of X, and the predicted one-sigma is the one the result
+    quotes (rotation, and X's origin)."""
+    from handeyecal.diagnose.coverage import refinement_information
+    from handeyecal.refine import refine_reprojection
+    from handeyecal.simulate.poses import make_scene, perturb_robot
+
+    cam, tg = default_camera(distortion="none"), default_target()
+    sc = make_scene("eye_in_hand", 12, rng=4, distance_m=(0.4, 0.6), tilt_max_deg=35)
+    P, n = tg.object_points(), 12
+    rng = np.random.default_rng(0)
+    uv = cam.project(np.einsum("nij,pj->npi", sc.T_cam_target[:, :3, :3], P) + sc.T_cam_target[:, None, :3, 3])
+    uv = uv.reshape(-1, 2) + rng.normal(scale=0.3, size=(n * len(P), 2))
+    obs = CornerObservations(np.repeat(np.arange(n), len(P)), np.tile(P, (n, 1)), uv)
+    E = perturb_robot(sc.T_base_ee, 0.02, 0.15, rng)
+    res = refine_reprojection(obs, E, cam, "eye_in_hand", sc.X, sc.Y, view_dof=None, robust_loss=None, ransac=False)
+    info = refinement_information(res, obs, cam, "eye_in_hand")
+    d = np.sqrt(np.diag(res.uncertainty.cov_X))  # compared in units of the sigmas (correlations to 1e-3)
+    np.testing.assert_allclose(np.linalg.inv(info.sum(0))[:6, :6] / np.outer(d, d),
+                               res.uncertainty.cov_X / np.outer(d, d), atol=1e-3)
+    rot, trans = predicted_sigma(info.sum(0), res.X)
+    np.testing.assert_allclose(rot, res.uncertainty.sigma_X_rotation_deg, rtol=1e-4)
+    np.testing.assert_allclose(trans, res.uncertainty.sigma_X_translation_mm, rtol=1e-4)
