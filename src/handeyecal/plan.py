@@ -712,7 +712,7 @@ def plan_setup(pc: PlanConfig, X: Array | None = None, Y: Array | None = None, *
 
 @dataclass(frozen=True)
 class TakenViews:
-    """What the views taken so far say, for the next best pose and the report.
+    """What the views taken so far say, for the next best pose (``plan --next``).
 
     Attributes
     ----------
