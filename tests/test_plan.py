@@ -277,7 +277,9 @@ def test_cli_plan_next_on_a_partial_dataset(tmp_path, capsys):
     cfg["plan"] = {"robot": "ur5e", "distance_m": [0.37, 0.7], "max_tilt_deg": 35, "candidates": 200}
     (data / "config.yaml").write_text(yaml.safe_dump(cfg))
     out = tmp_path / "next.csv"
-    assert main(["plan", str(data / "config.yaml"), "--next", "--out", str(out)]) == 0
+    assert main(["plan", str(data / "config.yaml"), "--next", "--out", str(out), "--cache",
+                 str(tmp_path / "cache")]) == 0
+    assert any((tmp_path / "cache").iterdir())  # the detections are kept for the next run
     side = json.loads((tmp_path / "next.csv.plan.json").read_text())
     now, after = side["predicted_sigma_now"], side["predicted_sigma_after"]
     assert np.linalg.norm(after["rotation_deg"]) < np.linalg.norm(now["rotation_deg"])

@@ -106,6 +106,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="write in this layout instead of the config's robot_poses: a preset (ur, kuka, abb, fanuc) "
                     "or a format (matrix, xyz_quat = x y z qw qx qy qz, xyz_rotvec, xyz_euler = x y z + extrinsic "
                     "xyz angles in degrees), metres unless the preset says mm")
+    pl.add_argument("--cache", default=None, metavar="DIR",
+                    help="with --next: keep the detections in DIR (as calibrate's OUT/cache), so that the next run "
+                    "detects only the images added")
     pl.add_argument("--seed", type=int, default=0, help="seed of the candidate sampling (default: %(default)s)")
     pl.add_argument("--quiet", action="store_true", help="print nothing but errors")
 

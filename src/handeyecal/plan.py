@@ -740,9 +740,11 @@ class TakenViews:
     n_views: int
 
 
-def taken_views(config: CalibrationConfig, *, progress: bool = False, workers: int | None = None) -> TakenViews:
+def taken_views(config: CalibrationConfig, *, cache_dir: str | None = None, progress: bool = False,
+                workers: int | None = None) -> TakenViews:
     """Detect, pose and refine the views of a (partial) dataset config: the pipeline's load, detect, target pose,
-    solve and refine steps (:func:`handeyecal.pipeline.image_views`, :func:`handeyecal.pipeline.refine_views`).
+    solve and refine steps (:func:`handeyecal.pipeline.image_views`, :func:`handeyecal.pipeline.refine_views`);
+    ``cache_dir`` keeps the detections.
 
     Raises
     ------
@@ -760,7 +762,7 @@ def taken_views(config: CalibrationConfig, *, progress: bool = False, workers: i
         raise ConfigError("plan --next: needs the images of the views taken (the corners give their information); "
                           "this config has target_poses instead")
     robot, _ = load_pose_tables(config)
-    camera, _, _, detections, poses = image_views(config, robot.T, None, progress, workers)
+    camera, _, _, detections, poses = image_views(config, robot.T, cache_dir, progress, workers)
     idx = [i for i, p in enumerate(poses) if p.ok]
     if len(idx) < 3:
         raise DataError(f"plan --next: only {len(idx)} of {len(poses)} views are usable; take at least 3 first "
@@ -867,7 +869,7 @@ def run_plan(args: argparse.Namespace) -> int:
         say(f"wrote {out}{'' if len(written) == 1 else f'/ ({len(written)} files)'} ({plan.n_views} poses) and "
             f"{sidecar.name}")
         return 0
-    taken = taken_views(pc.data, progress=not a.quiet)
+    taken = taken_views(pc.data, cache_dir=a.cache, progress=not a.quiet)
     ps = plan_setup(pc, taken.X, taken.Y, sigma_px=taken.sigma_px, sigma_robot=taken.sigma_robot,
                     camera=taken.camera)
     nxt = next_best_pose(ps, taken.info.sum(axis=0), taken.T_base_ee, rng=a.seed)

@@ -15,8 +15,9 @@ views (``result.json`` ``coverage``, the report's Coverage section).
   refinement's model at its estimate and estimated noise (:func:`handeyecal.refine.view_information`, the views
   in dataset order; ``refinement.predicted_sigma_by_n``): noise only, without the model error the reported
   uncertainty adds; with a ``joints`` block the arm's kinematic parameters are held at their estimates in it (the
-  curve is then a little optimistic). The last view's relative improvement tells whether more views are still worth taking
-  (:data:`handeyecal.plan.STOP_FRACTION`; ``handeyecal plan --next`` proposes the best one).
+  curve is then a little optimistic). Its slope shows whether more views of the same kind are worth taking;
+  ``handeyecal plan --next`` finds the best next one and says when more stop helping
+  (:data:`handeyecal.plan.STOP_FRACTION`).
 """
 
 from __future__ import annotations
