@@ -30,7 +30,7 @@ from .dataset import (
     simulate_dataset,
     write_dataset,
 )
-from .poses import NoiseModel, PoseDataset, PoseScene, make_scene, simulate_poses
+from .poses import LOW_DOF_ROBOTS, NoiseModel, PoseDataset, PoseScene, make_lowdof_scene, make_scene, simulate_poses
 from .render import ImageModel, Renderer, render_reflectance
 from .robot import UR5E, UR10E, DHRobot, KinematicErrors, get_robot
 from .texture import TargetTexture, make_texture
@@ -55,6 +55,8 @@ __all__ = [
     "demo_dataset_path",
     "ensure_demo_dataset",
     "get_robot",
+    "LOW_DOF_ROBOTS",
+    "make_lowdof_scene",
     "make_scene",
     "make_texture",
     "noise_preset",

@@ -31,7 +31,9 @@ __all__ = [
     "PoseDataset",
     "PoseScene",
     "apply_outliers",
+    "LOW_DOF_ROBOTS",
     "look_at",
+    "make_lowdof_scene",
     "make_scene",
     "perturb_camera",
     "perturb_robot",
@@ -181,6 +183,8 @@ def make_scene(
     aim_jitter_m: float = 0.03,
     X: Array | None = None,
     Y: Array | None = None,
+    robot: str = "arm",
+    wobble_deg: float = 0.0,
 ) -> PoseScene:
     """Make a seeded scene of ``n_views`` true poses for either setup.
 
@@ -202,6 +206,11 @@ def make_scene(
         Standard deviation of the aim point around the target centre, metres.
     X, Y : ndarray, shape (4, 4), optional
         Ground-truth transforms; random realistic ones by default (see :class:`PoseScene`).
+    robot : {"arm", "scara", "five_axis"}
+        ``"arm"`` (default): a 6-axis arm (look-at views as above). The others: :func:`make_lowdof_scene` (which
+        then takes ``distance_m``, ``X``, ``Y`` and ``wobble_deg``, not the look-at parameters).
+    wobble_deg : float
+        Low-DOF robots only (:func:`make_lowdof_scene`).
 
     Returns
     -------
@@ -209,6 +218,9 @@ def make_scene(
     """
     if setup not in SETUPS:
         raise ValueError(f"setup: expected one of {SETUPS}, got {setup!r}")
+    if robot != "arm":
+        return make_lowdof_scene(setup, n_views, robot, rng=rng, distance_m=distance_m, wobble_deg=wobble_deg,
+                                 X=X, Y=Y)
     rng = np.random.default_rng(rng)
     c = np.asarray(target_center, dtype=float)
     # Viewing directions on the cap around the target normal. The target's z points into the board, so the camera
@@ -253,6 +265,107 @@ def make_scene(
             )
         T_base_ee = X @ T_cam_target @ invert(Y)
     return PoseScene(setup=setup, X=np.asarray(X, float), Y=np.asarray(Y, float), T_base_ee=T_base_ee,
+                     T_cam_target=T_cam_target)
+
+
+#: Low-DOF robots of :func:`make_lowdof_scene`.
+LOW_DOF_ROBOTS = ("scara", "five_axis")
+
+
+def make_lowdof_scene(
+    setup: str = "eye_in_hand",
+    n_views: int = 20,
+    robot: str = "scara",
+    *,
+    rng: np.random.Generator | int | None = None,
+    distance_m: tuple[float, float] = (0.35, 0.6),
+    wobble_deg: float = 0.0,
+    yaw_range_deg: float = 90.0,
+    pitch_range_deg: float = 30.0,
+    X: Array | None = None,
+    Y: Array | None = None,
+) -> PoseScene:
+    """True poses of a low-DOF robot (pose level): a SCARA / 4-axis palletiser, or a 5-axis arm.
+
+    Flange orientations (base frame), the flange's z axis pointing down:
+
+    - ``"scara"``: ``Rz(yaw_i) @ Rx(pi)``, yaw uniform in +- ``yaw_range_deg``: every rotation is about the base
+      z axis, so the translation of X (and Y) along it is not determined by the motion
+      (``handeyecal.lowdof``). ``wobble_deg`` > 0 tilts each flange by a random rotation about the base x and y
+      axes (normal, that sigma per axis, degrees): a nearly-SCARA motion whose rotation axes span a few degrees;
+    - ``"five_axis"``: ``Rz(yaw_i) @ Ry(pitch_i) @ Rx(pi) @ Rz(roll_i)``: base yaw, a wrist pitch uniform in
+      +- ``pitch_range_deg`` and a tool roll (a 5-axis arm's J1, J2+J3+J4 and J5): rotations about several axes,
+      every component determined.
+
+    Positions follow the orientations so that the camera sees the target: eye-in-hand, the camera (on the flange,
+    looking along its z, down) is placed on its optical axis at ``distance_m`` from the target centre on a table;
+    eye-to-hand, the camera looks up from below the workspace and the target (under the flange, face down) is
+    placed on the camera's line of sight, within 5 degrees of its optical axis.
+
+    Parameters
+    ----------
+    setup : {"eye_in_hand", "eye_to_hand"}
+    n_views : int
+    robot : {"scara", "five_axis"}
+    rng : numpy.random.Generator or int or None
+    distance_m : (float, float)
+        Range of camera-to-target-centre distances, metres.
+    wobble_deg, yaw_range_deg, pitch_range_deg : float
+        Degrees (above).
+    X, Y : ndarray, shape (4, 4), optional
+        Ground truth; realistic random ones by default (see :class:`PoseScene`).
+
+    Returns
+    -------
+    PoseScene
+    """
+    if setup not in SETUPS:
+        raise ValueError(f"setup: expected one of {SETUPS}, got {setup!r}")
+    if robot not in LOW_DOF_ROBOTS:
+        raise ValueError(f"robot: expected 'arm' or one of {LOW_DOF_ROBOTS}, got {robot!r}")
+    rng = np.random.default_rng(rng)
+    down = so3_exp([np.pi, 0.0, 0.0])
+    yaw = np.deg2rad(yaw_range_deg) * rng.uniform(-1.0, 1.0, n_views)
+    R = so3_exp(np.c_[np.zeros((n_views, 2)), yaw]) @ down
+    if robot == "five_axis":
+        pitch = np.deg2rad(pitch_range_deg) * rng.uniform(-1.0, 1.0, n_views)
+        roll = rng.uniform(-np.pi, np.pi, n_views)
+        R = (so3_exp(np.c_[np.zeros((n_views, 2)), yaw]) @ so3_exp(np.c_[np.zeros(n_views), pitch,
+                                                                           np.zeros(n_views)])
+             @ down @ so3_exp(np.c_[np.zeros((n_views, 2)), roll]))
+    if wobble_deg > 0:
+        R = so3_exp(np.c_[rng.normal(scale=np.deg2rad(wobble_deg), size=(n_views, 2)), np.zeros(n_views)]) @ R
+    dists = rng.uniform(*distance_m, n_views)
+    c_t = np.array([0.1, 0.07, 0.0])  # the target point the camera aims at (target frame)
+    E = np.tile(np.eye(4), (n_views, 1, 1))
+    E[:, :3, :3] = R
+    if setup == "eye_in_hand":
+        if X is None:  # camera a few cm off the flange axis, looking along the flange z, small tilt, any roll
+            X = make_transform(_random_rotation_near(rng, [0.0, 0.0, rng.uniform(-np.pi, np.pi)], 4.0),
+                               rng.normal([0.05, -0.02, 0.08], 0.02))
+        if Y is None:  # target on the table, printed face up (its z points down, into the table)
+            Y = make_transform(so3_exp([np.pi, 0.0, 0.0]) @ so3_exp([0.0, 0.0, rng.uniform(-np.pi, np.pi)]),
+                               rng.normal([0.4, 0.1, 0.0], [0.05, 0.05, 0.01]))
+        c_base = Y[:3, :3] @ c_t + Y[:3, 3]
+        R_cam = R @ X[:3, :3]
+        aim = c_base + np.c_[rng.normal(scale=0.03, size=(n_views, 2)), np.zeros(n_views)]
+        p_cam = aim - dists[:, None] * R_cam[:, :, 2]
+        E[:, :3, 3] = p_cam - R @ X[:3, 3]
+        T_cam_target = invert(E @ X) @ Y
+    else:
+        if X is None:  # camera below the workspace looking up (base z), any roll
+            X = make_transform(so3_exp([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+                               @ so3_exp(rng.normal(scale=np.deg2rad(2.0), size=3)),
+                               rng.normal([0.35, 0.0, -0.1], 0.02))
+        if Y is None:  # target under the flange, face down (its z points up, into the board, away from the camera)
+            R_Y = so3_exp([np.pi, 0.0, 0.0]) @ so3_exp([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+            Y = make_transform(R_Y, rng.normal([0.0, 0.0, 0.06], [0.01, 0.01, 0.01]) - R_Y @ c_t)
+        # line of sight within 5 deg of the optical axis (base frame)
+        u = so3_exp(np.c_[rng.normal(scale=np.deg2rad(5.0), size=(n_views, 2)), np.zeros(n_views)]) @ X[:3, 2]
+        c_goal = X[:3, 3] + dists[:, None] * u  # where the target centre goes (base)
+        E[:, :3, 3] = c_goal - R @ (Y[:3, :3] @ c_t + Y[:3, 3])
+        T_cam_target = invert(X) @ E @ Y
+    return PoseScene(setup=setup, X=np.asarray(X, float), Y=np.asarray(Y, float), T_base_ee=E,
                      T_cam_target=T_cam_target)
 
 
