@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .errors import DegenerateDataError
 from .formulation import (
     AUTO_CANDIDATES,
     SETUPS,
@@ -24,8 +25,23 @@ from .formulation import (
     motion_form,
     view_residuals,
 )
+from .lowdof import (
+    SIGMA_LIMIT_M,
+    _prior_rows,
+    analyse_one_axis,
+    component_sources,
+    covering_prior,
+    data_sigma,
+    gauge_row,
+    make_priors,
+    one_axis_closed_form,
+    require_determined,
+    undetermined_message,
+)
 from .refine import refine_poses
 from .se3 import as_transforms
+from .solvers.degeneracy import check_motions
+from .solvers.pairing import make_pairs
 
 __all__ = [
     "AUTO_CANDIDATES",
@@ -59,6 +75,7 @@ def calibrate_poses(
     robot: Any = None,
     cov_cam: ArrayLike | None = None,
     kinematics: Any = "offsets",
+    prior: Any = None,
 ) -> HandEyeResult:
     """Hand-eye calibration from pose pairs.
 
@@ -96,17 +113,28 @@ def calibrate_poses(
         noise with it.
     kinematics : {"offsets", "dh"} or KinematicOptions
         With ``joints``: which kinematic errors the refinement estimates (``refine_poses``).
+    prior : mapping or sequence of handeyecal.lowdof.ComponentPrior, optional
+        With ``method="auto"``: the user's values for translation components of X and Y, metres, e.g.
+        ``{"T_ee_cam": {"tz": 0.085}}`` (given) or ``{"T_ee_cam": {"tz": (0.085, 0.002)}}`` (with a sigma)
+        (:func:`handeyecal.lowdof.make_priors`). Low-DOF robots (every rotation about one axis: a SCARA) do not
+        determine the translation of X along the axis; one such value answers them.
 
     Returns
     -------
     HandEyeResult
+        With priors or for motion about one axis, ``refinement["components"]`` says which translation
+        components came from the data and which from the user (:func:`handeyecal.lowdof.component_sources`),
+        and for one-axis motion ``refinement["low_dof"]`` gives the axis, the tilt test and the sigma of the
+        translation along the axis from the data alone.
 
     Raises
     ------
     InvalidInputError
         Bad shapes, non-finite values, invalid rotations, unequal counts, unknown setup or method.
     DegenerateDataError
-        Fewer than 3 poses, no rotation, or rotations about a single axis; the message gives the measured figure.
+        Fewer than 3 poses, no rotation; with a closed-form method, rotations about a single axis; with
+        ``method="auto"``, motion about one axis whose translation along it no prior gives (the message names the
+        component and the config key). The message gives the measured figure.
 
     Examples
     --------
@@ -117,20 +145,74 @@ def calibrate_poses(
     >>> bool(abs(res.T_ee_cam - ds.scene.X).max() < 1e-9)
     True
     """
-    cf = calibrate_closed_form(T_base_ee, T_cam_target, setup, "closed_form" if method == "auto" else method,
-                               pairing=pairing, rng=rng)
-    if method != "auto":
+    priors = make_priors(setup, prior)
+    try:
+        cf = calibrate_closed_form(T_base_ee, T_cam_target, setup, "closed_form" if method == "auto" else method,
+                                   pairing=pairing, rng=rng)
+    except DegenerateDataError as exc:
+        if exc.quantity != "axis_spread_deg":
+            raise
+        if method != "auto":
+            raise DegenerateDataError(f"{exc}; method: auto answers motion about one axis (SCARA, 4-axis), with "
+                                      "`prior:` in the config for the translation along the axis",
+                                      quantity=exc.quantity, value=exc.value) from None
+        cf = None
+    if cf is not None and method != "auto":
         return cf
     E = as_transforms(T_base_ee, "T_base_ee")
     C = as_transforms(T_cam_target, "T_cam_target")
     A, B = absolute_form(setup, E, C)
-    ref = refine_poses(E, C, setup, ransac=True, rng=rng, alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot,
-                       cov_cam=cov_cam, kinematics=kinematics)
+    kw = dict(alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot, cov_cam=cov_cam, kinematics=kinematics,
+              priors=priors)
+    if cf is None:  # motion about one axis (nearly): its own start, the tilt test, the priors
+        pairs = make_pairs(A, strategy=pairing, rng=rng)
+        X0, Y0 = one_axis_closed_form(A, B, pairs, priors)
+        motion = analyse_one_axis(A, B, X0, Y0, pairs, check_motions(*motion_form(A, B, pairs)).axis_spread_deg)
+        require_determined(setup, motion, priors)
+        ref = refine_poses(E, C, setup, X0, Y0, ransac=False, rng=rng, **kw)
+        start, candidates = "one_axis", {}
+    else:
+        motion = None
+        ref = refine_poses(E, C, setup, ransac=True, rng=rng, **kw)
+        start, candidates = cf.method, cf.candidates
+    summary = refinement_summary(ref, start)
+    summary.update(low_dof_summary(setup, ref.X, ref.Y, ref.uncertainty.cov, priors, motion))
     if ref.joint_offsets is not None:
         A, B = absolute_form(setup, ref.kinematic_flange_poses(E, np.asarray(joints, dtype=np.float64)), C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
-    return HandEyeResult(setup, ref.X, ref.Y, "ml_poses", r, t * 1e3, cf.candidates, ref.uncertainty,
-                         refinement_summary(ref, cf.method))
+    return HandEyeResult(setup, ref.X, ref.Y, "ml_poses", r, t * 1e3, candidates, ref.uncertainty, summary)
+
+
+def low_dof_summary(setup: str, X: Any, Y: Any, cov: Any, priors: Any, motion: Any) -> dict[str, Any]:
+    """``{"components": ..., "low_dof": ...}`` for ``HandEyeResult.refinement`` (empty without priors and for
+    motion about several axes): which components came from the data and which from the user
+    (:func:`handeyecal.lowdof.component_sources`), and for one-axis motion the axis, the tilt test and the sigma
+    of X's translation along the axis from the data alone, against the limit beyond which it counts as not
+    determined.
+
+    Raises
+    ------
+    DegenerateDataError
+        One-axis motion without a covering prior whose translation along the axis the data determine only to
+        more than :data:`handeyecal.lowdof.SIGMA_LIMIT_M`.
+    """
+    out: dict[str, Any] = {}
+    if priors or motion is not None:
+        out["components"] = component_sources(setup, X, Y, cov, priors)
+    if motion is not None:
+        row = gauge_row(motion, X)
+        sd = data_sigma(cov, _prior_rows(priors, X, Y), row) if priors else float(np.sqrt(row @ cov @ row))
+        cover = covering_prior(priors, motion)
+        if cover is None and not sd <= SIGMA_LIMIT_M:
+            raise DegenerateDataError(
+                undetermined_message(setup, motion, f"its sigma from the data is {sd:.3g} m, above "
+                                                    f"{SIGMA_LIMIT_M:g} m"), quantity="sigma_along_axis_m",
+                value=sd)
+        out["low_dof"] = {**motion.to_dict(), "data_sigma_along_axis_mm": 1e3 * sd if np.isfinite(sd) else None,
+                          "sigma_limit_mm": 1e3 * SIGMA_LIMIT_M,
+                          "sigma_along_axis_mm": 1e3 * float(np.sqrt(row @ cov @ row)),
+                          "covered_by": None if cover is None else cover.key}
+    return out
 
 
 def _finite_or_none(x: float) -> float | None:

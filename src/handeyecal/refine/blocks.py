@@ -41,6 +41,7 @@ from .robust import StudentBlocks
 Array = NDArray[np.float64]
 
 __all__ = [
+    "ComponentPriorBlock",
     "KinematicPrior",
     "Linearization",
     "LogScaleParameter",
@@ -345,6 +346,38 @@ class KinematicPrior:
 
     def linearize(self, state: State) -> Linearization:
         return Linearization(np.asarray(state[self.param], dtype=np.float64), J={self.param: self._J})
+
+
+class ComponentPriorBlock:
+    """The user's values for translation components of X and Y (low-DOF robots, ``handeyecal.lowdof``).
+
+    One row per prior ``p`` (a :class:`handeyecal.lowdof.ComponentPrior`: ``which`` "X" or "Y", unit ``direction``
+    (3,) in the transform's parent frame, ``value_m``, ``sigma``), whitened: ``(a . t - value) / sigma`` with ``t``
+    the translation of the transform (metres). Under the left perturbation ``exp((omega, v)) T`` the translation
+    moves by ``omega x t + v``, so the row's Jacobian is ``(t x a, a) / sigma``. One noise group, scale 1 (held:
+    the rows are whitened by the user's sigmas); not robust.
+    """
+
+    group_names = ("prior.components",)
+    student_dof = None
+    robust = False
+
+    def __init__(self, priors: Any) -> None:
+        self.priors = tuple(priors)
+        k = len(self.priors)
+        self.row_view = np.zeros(k, np.intp)
+        self.group = np.zeros(k, np.intp)
+
+    def linearize(self, state: State) -> Linearization:
+        k = len(self.priors)
+        r = np.empty(k)
+        J = {"X": np.zeros((k, 6)), "Y": np.zeros((k, 6))}
+        for j, p in enumerate(self.priors):
+            T = state[p.which]
+            a, t = p.direction, T[:3, 3]
+            r[j] = (a @ t - p.value_m) / p.sigma
+            J[p.which][j] = np.r_[np.cross(t, a), a] / p.sigma
+        return Linearization(r, J)
 
 
 # ----------------------------------------------------------------------------------------------------------------

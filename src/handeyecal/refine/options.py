@@ -74,6 +74,9 @@ class RefineOptions:
     estimate_target_scale : bool
     corner_scale_limit, corner_alpha : float
         Image level: the per-view corner test and the gross-corner cut.
+    priors : tuple of handeyecal.lowdof.ComponentPrior
+        The user's values for translation components of X and Y (a residual block,
+        :class:`handeyecal.refine.blocks.ComponentPriorBlock`).
     """
 
     loss: RobustLoss | None = _HUBER
@@ -96,6 +99,7 @@ class RefineOptions:
     estimate_target_scale: bool = False
     corner_scale_limit: float = 3.0
     corner_alpha: float = 1e-5
+    priors: tuple = ()
 
     @classmethod
     def of(cls, robust_loss: str | RobustLoss | None = "huber", robust_threshold: float = 2.5,
@@ -109,6 +113,12 @@ class RefineOptions:
             raise InvalidInputError(f"target_scale: expected a positive number, got {self.target_scale!r}")
         if self.sigma_px is not None and not (np.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise InvalidInputError(f"sigma_px: expected a positive number of pixels, got {self.sigma_px}")
+
+    def prior_blocks(self) -> list:
+        """The residual block of the priors (a list of one), or [] without priors."""
+        from .blocks import ComponentPriorBlock
+
+        return [ComponentPriorBlock(self.priors)] if self.priors else []
 
     def kinematic_model(self, E_rep: np.ndarray) -> _Kinematics | None:
         """The kinematic-error model of the views with recorded flange poses ``E_rep`` (n, 4, 4), or None."""

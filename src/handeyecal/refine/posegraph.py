@@ -250,7 +250,7 @@ class _PoseModel(Problem):
 
     def __init__(self, setup, E_rep, C_meas, X_ref, Y_ref, L_inv: Array | None, robot_free: bool = True,
                  pooled: bool = False, kin: _Kinematics | None = None, dq_ref: Array | None = None,
-                 robust: bool = True) -> None:
+                 robust: bool = True, extra: Sequence[Any] = ()) -> None:
         self.C_meas = C_meas
         self.nq = 0 if kin is None else kin.free.size
         self.camera = TrackerPoseBlock(C_meas, L_inv, pooled, robust)
@@ -261,6 +261,7 @@ class _PoseModel(Problem):
         if kin is not None:
             params.append(VectorParameter("kinematics", np.zeros(self.nq) if dq_ref is None else dq_ref, kin.names))
             blocks.append(KinematicPrior("kinematics", self.nq))
+        blocks.extend(extra)  # more residual blocks on the globals (the user's component priors)
         super().__init__(setup, E_rep, params, blocks, robot_free, kin)
 
     @property
@@ -368,6 +369,7 @@ def refine_poses(
     joint_offsets: bool | Sequence[int] = True,
     joint_offset_prior_deg: float | None = None,
     kinematics: str | KinematicOptions = "offsets",
+    priors: Sequence[Any] = (),
 ) -> RefinementResult:
     """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), with the noise of the robot and of the camera modelled.
 
@@ -408,6 +410,9 @@ def refine_poses(
         built-in name): the arm's joint zero offsets (``kinematics="dh"``: every identifiable DH parameter) are
         estimated with X and Y, as in :func:`handeyecal.refine.refine_reprojection` (same model, prior and
         checks).
+    priors : sequence of handeyecal.lowdof.ComponentPrior
+        The user's values for translation components of X and Y, one residual row each
+        (:class:`handeyecal.refine.blocks.ComponentPriorBlock`; low-DOF robots, ``handeyecal.lowdof``).
 
     Returns
     -------
@@ -430,7 +435,7 @@ def refine_poses(
         robust_loss, robust_threshold, sigma_robot=sigma_robot, estimate_noise=estimate_noise,
         reject_views=reject_views, alpha=alpha, ransac=ransac, max_rounds=max_rounds, rng=rng, joints=joints,
         robot=robot, joint_offsets=joint_offsets, joint_offset_prior_deg=joint_offset_prior_deg,
-        kinematics=kinematics,
+        kinematics=kinematics, priors=tuple(priors),
     )
     level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts)
     rounds = run_rounds(level, (level.active,), opts.reject_views, opts.max_rounds)
@@ -520,12 +525,15 @@ class _PoseRefinement:
                       for g, a, e, f in zip(names, scales, estimate, floors, strict=True)}
         if kin is not None:  # the joint-offset prior: a group of its own, with its sigma given
             self.noise["kinematics.prior"] = NoiseGroup(kin.prior_sigma, False, 0.0)
+        if self.opts.priors:  # the user's component priors, whitened by their sigmas
+            self.noise["prior.components"] = NoiseGroup(1.0, False, 0.0)
 
     def _model(self, idx: NDArray[np.intp] | slice) -> _PoseModel:
         kin = self.kin
         return _PoseModel(self.setup, self.E_rep[idx], self.C_meas[idx], self.X, self.Y,
                           None if self.L_inv is None else self.L_inv[idx], True, self.pooled,
-                          None if kin is None else (kin.subset(idx) if isinstance(idx, np.ndarray) else kin), self.dq)
+                          None if kin is None else (kin.subset(idx) if isinstance(idx, np.ndarray) else kin), self.dq,
+                          extra=self.opts.prior_blocks())
 
     def fit(self, selection: tuple[NDArray[np.bool_]]) -> Any:
         idx = np.flatnonzero(selection[0])

@@ -37,6 +37,7 @@ from .texture import TargetTexture, make_texture
 
 __all__ = [
     "DEMO_SETTINGS",
+    "LOW_DOF_ROBOTS",
     "UR5E",
     "UR10E",
     "DHRobot",
@@ -55,7 +56,6 @@ __all__ = [
     "demo_dataset_path",
     "ensure_demo_dataset",
     "get_robot",
-    "LOW_DOF_ROBOTS",
     "make_lowdof_scene",
     "make_scene",
     "make_texture",

@@ -27,11 +27,11 @@ from ..se3 import invert, make_transform, se3_exp, so3_exp
 Array = NDArray[np.float64]
 
 __all__ = [
+    "LOW_DOF_ROBOTS",
     "NoiseModel",
     "PoseDataset",
     "PoseScene",
     "apply_outliers",
-    "LOW_DOF_ROBOTS",
     "look_at",
     "make_lowdof_scene",
     "make_scene",
