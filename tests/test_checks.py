@@ -248,12 +248,12 @@ def test_single_rotation_axis_names_the_undetermined_translation(setup):
     assert "degenerate_axis" in rep.codes()
     f = rep.by_code("degenerate_axis")[0]
     X_name = "T_ee_cam" if setup == "eye_in_hand" else "T_base_cam"
-    frame = "flange" if setup == "eye_in_hand" else "robot base"
+    frame = "ee" if setup == "eye_in_hand" else "base"
     assert f.severity == "error"
-    assert f"the translation of {X_name} along the common rotation axis (0.000, 0.000, 1.000) ({frame} frame)" in (
+    assert f"the translation of {X_name} along the rotation axis (0.000, 0.000, 1.000) in the {frame} frame" in (
         f.message
     )
-    assert "cannot be determined" in f.message
+    assert "is not determined" in f.message and f"`prior: {{{X_name}: {{tz_mm: <value>}}}}`" in f.message
     axis = np.array(rep.figures["degeneracy"]["common_axis"])
     assert abs(abs(axis[2]) - 1.0) < 1e-3  # the vertical axis of the flange (eye-in-hand) or base (eye-to-hand)
     assert rep.figures["inversion"].get("skipped")  # nothing to solve: no inversion claimed

@@ -363,7 +363,7 @@ def covering_prior(priors: Sequence[ComponentPrior], motion: OneAxisMotion) -> C
 
 
 def _fmt(v: Array) -> str:
-    return "(" + ", ".join(f"{x:.3f}" for x in v) + ")"
+    return "(" + ", ".join(f"{x + 0.0:.3f}" for x in np.round(v, 3)) + ")"
 
 
 def undetermined_message(setup: str, motion: OneAxisMotion, why: str) -> str:

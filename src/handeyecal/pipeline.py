@@ -437,15 +437,26 @@ def _solve(
         kin = _kinematics_args(config, joints) if config.method == "auto" else {}
         if config.method == "auto" and cov_cam is not None:
             kin["cov_cam"] = cov_cam
+        if config.method == "auto" and config.priors:
+            kin["prior"] = config.priors
         res = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method=config.method, **kin)
         if "kinematics" in res.refinement:  # pose level (target_poses) with the arm's joint offsets
             kin_summary = {"model": config.joints.model, **res.refinement["kinematics"]}
             res = replace(res, refinement={**res.refinement, "kinematics": kin_summary})
         return res
-    closed = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method="closed_form")
+    try:
+        closed = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method="closed_form")
+        start = None
+    except DegenerateDataError as exc:
+        if exc.quantity != "axis_spread_deg":
+            raise
+        # motion about one axis (a SCARA): the pose-level estimate with the priors is the start (it refuses, naming
+        # the config key, what neither the data nor a prior determine)
+        closed = start = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method="auto",
+                                         prior=config.priors)
     opts = config.refine
     try:
-        ref = refine_views(config, T_base_ee, T_cam_target, camera, detections, joints)
+        ref = refine_views(config, T_base_ee, T_cam_target, camera, detections, joints, start)
     except DegenerateDataError as exc:
         # The views do not fit one rigid model (a wrong square size, swapped inputs): keep the closed form, say
         # why the refinement could not run; the checks and the verdict then tell the user what to fix.
@@ -472,8 +483,27 @@ def _solve(
     if config.refine.get("intrinsics"):
         summary["camera"] = ref.camera.to_dict()
         summary["camera_sigma"] = ref.uncertainty.to_dict().get("intrinsics", {})
+    if start is not None:
+        summary["start"] = "one_axis"
+    summary.update(image_low_dof_summary(config, ref, start))
     return HandEyeResult(config.setup, ref.X, ref.Y, "ml_reprojection", r, t * 1e3, closed.candidates,
                          ref.uncertainty, summary)
+
+
+def image_low_dof_summary(config: CalibrationConfig, ref: Any, start: HandEyeResult | None) -> dict[str, Any]:
+    """``components`` and ``low_dof`` of the image-level result (:func:`handeyecal.problem.low_dof_summary`): the
+    components' sources from its covariance; the one-axis figures of the pose-level start, with the sigmas along
+    the axis recomputed from the image-level covariance."""
+    from .lowdof import OneAxisMotion
+    from .problem import low_dof_summary
+
+    motion = None
+    if start is not None and "low_dof" in start.refinement:
+        lo = start.refinement["low_dof"]
+        motion = OneAxisMotion(np.asarray(lo["axis_X"]), np.asarray(lo["axis_Y"]), lo["tilt_rms_deg"],
+                               float("inf") if lo["tilt_F"] is None else lo["tilt_F"], lo["tilt_F_crit"],
+                               lo["axis_spread_deg"])
+    return low_dof_summary(config.setup, ref.X, ref.Y, ref.uncertainty.cov[:12, :12], config.priors, motion)
 
 
 def refine_views(
@@ -483,6 +513,7 @@ def refine_views(
     camera: CameraModel,
     detections: Sequence[Any],
     joints: Array | None = None,
+    start: HandEyeResult | None = None,
 ) -> Any:
     """The pipeline's maximum-likelihood estimator on a set of posed views (``method: auto`` with images).
 
@@ -503,6 +534,9 @@ def refine_views(
         The N views' detections, in the same order.
     joints : ndarray, shape (N, J), optional
         The views' joint angles, radians (``config.joints`` names the arm).
+    start : HandEyeResult, optional
+        A start (the pose-level estimate, for motion about one axis, which RANSAC's closed forms cannot solve);
+        then no RANSAC. The config's ``prior:`` block is used in any case.
 
     Returns
     -------
@@ -515,8 +549,10 @@ def refine_views(
     opts = config.refine
     sigma_robot = _fixed_robot_noise(opts)
     s0, estimate_scale = _target_scale_start(config, T_base_ee, T_cam_target)
-    return refine_reprojection(_observations(config, list(detections)), T_base_ee, camera, config.setup,
-                               T_cam_target=T_cam_target, ransac=True, alpha=VIEW_TEST_ALPHA,
+    X0, Y0 = (None, None) if start is None else (start.X, start.Y)
+    return refine_reprojection(_observations(config, list(detections)), T_base_ee, camera, config.setup, X0, Y0,
+                               T_cam_target=T_cam_target, ransac=start is None, alpha=VIEW_TEST_ALPHA,
+                               priors=config.priors,
                                view_dof=opts.get("view_dof", VIEW_DOF),
                                refine_intrinsics=opts.get("intrinsics", False), sigma_px=opts.get("sigma_px"),
                                sigma_robot=sigma_robot, target_scale=s0, estimate_target_scale=estimate_scale,
@@ -648,7 +684,7 @@ def _diagnose(
         timestamps_robot=None if timestamps is None else timestamps[0],
         timestamps_camera=None if timestamps is None else timestamps[1],
         check_distortion=check_distortion, T_base_ee_model=T_base_ee_model,
-        excluded_views=excluded, view_weights=_student_weights(config, result),
+        excluded_views=excluded, view_weights=_student_weights(config, result), priors=config.priors,
     )
     return _remap_views(d.to_dict(), idx), d.uncertainty
 
@@ -701,7 +737,7 @@ def _reprojection_fold_fit(
                                    sigma_robot=_fixed_robot_noise(opts), reject_views=False,
                                    refine_intrinsics=opts.get("intrinsics", False),
                                    target_scale=scale.get("scale", 1.0),
-                                   estimate_target_scale=bool(scale.get("estimated")),
+                                   estimate_target_scale=bool(scale.get("estimated")), priors=config.priors,
                                    **_kinematics_args(config, None if joints is None else joints[keep]))
 
     return reprojection_refinement
@@ -726,7 +762,8 @@ def _pose_fold_fit(
     def pose_refinement(keep: NDArray[np.bool_]) -> Any:
         kin = {} if joints is None else _kinematics_args(config, joints[keep])
         return refine_poses(T_base_ee[keep], C[keep], config.setup, result.X, result.Y, ransac=False,
-                            reject_views=False, cov_cam=None if cov_cam is None else cov_cam[keep], **kin)
+                            reject_views=False, cov_cam=None if cov_cam is None else cov_cam[keep],
+                            priors=config.priors, **kin)
 
     return pose_refinement
 

@@ -932,8 +932,15 @@ def check_degeneracy(
     *,
     weak_axis_spread_deg: float = WEAK_AXIS_SPREAD_DEG,
     weak_rotation_deg: float = WEAK_ROTATION_DEG,
+    priors: Sequence[Any] = (),
 ) -> CheckReport:
     """Whether the motions determine the hand-eye transform, and what they cannot determine.
+
+    Motion about one axis (axis spread below the closed forms' 3 deg, a SCARA) is answered by the joint
+    estimate (``handeyecal.lowdof``) when the axes' tilt is more than pose noise or a prior (``priors``, the
+    config's ``prior:`` block) gives the translation along the axis: a ``low_dof_motion`` warning that gives the
+    tilt test's figures and where the translation along the axis comes from. Otherwise a ``degenerate_axis``
+    error that names the component and the config key.
 
     Uses :func:`handeyecal.solvers.degeneracy.check_motions` on the motions of every view pair: errors for data
     that do not determine X (too few views, no rotation, all rotation axes parallel, as for SCARA or planar robots
@@ -945,7 +952,7 @@ def check_degeneracy(
     -------
     CheckReport
         Findings ``"too_few_views"``, ``"insufficient_rotation"``, ``"degenerate_axis"`` (errors),
-        ``"weak_axis_spread"``, ``"small_rotations"`` (warnings). Figures: ``axis_spread_deg``,
+        ``"low_dof_motion"``, ``"weak_axis_spread"``, ``"small_rotations"`` (warnings). Figures: ``axis_spread_deg``,
         ``max_rotation_deg``, ``median_rotation_deg``, ``smallest_informative_rotation_deg``,
         ``rotation_condition``, ``n_informative``, ``common_axis``, ``undetermined``.
     """
@@ -953,7 +960,7 @@ def check_degeneracy(
 
     E, C = _inputs(T_base_ee, T_cam_target, setup)
     N = E.shape[0]
-    X_name, Y_name = frame_names(setup)
+    X_name = frame_names(setup)[0]
     if N < 3:
         return CheckReport(
             (
@@ -992,25 +999,13 @@ def check_degeneracy(
     findings: list[Finding] = []
     for issue in diag.issues:
         code = _DEGENERACY_CODES.get(issue.quantity, "degenerate_motions")
-        if code == "degenerate_axis" and diag.common_axis is not None:
-            ax = "(" + ", ".join(f"{v + 0.0:.3f}" for v in np.round(diag.common_axis, 3)) + ")"
-            message = (
-                f"rotation axes of the {diag.n_informative} motions span {_fmt(diag.axis_spread_deg, 2)} deg "
-                f"(need {diag.min_axis_spread_deg:g}): the translation of {X_name} along the common rotation axis "
-                f"{ax} ({frame} frame) and the matching translation of {Y_name} cannot be determined, nor, by the "
-                "closed-form solvers, the rotation about that axis"
-            )
-            advice = (
-                "tilt the flange about a second, non-parallel axis between views (by 10-30 deg); a robot that can "
-                "only rotate about one axis (SCARA, planar) cannot determine this translation: measure it and fix "
-                "it in a constrained solve"
-            )
-            unit = "deg"
-        else:
-            message = issue.message
-            advice = "rotate the flange by 10-30 deg about different axes between views"
-            unit = {"n_motions": "motions", "n_informative": "motions"}.get(issue.quantity, "deg")
-        if diag.undetermined and code != "degenerate_axis":
+        if code == "degenerate_axis":
+            findings.append(_one_axis_finding(A, B, P, setup, diag.axis_spread_deg, priors, figures))
+            break
+        message = issue.message
+        advice = "rotate the flange by 10-30 deg about different axes between views"
+        unit = {"n_motions": "motions", "n_informative": "motions"}.get(issue.quantity, "deg")
+        if diag.undetermined:
             message += "; undetermined: " + ", ".join(diag.undetermined)
         findings.append(Finding(code, "error", message, advice, value=issue.value, unit=unit))
         break  # the first issue is the most fundamental; the others follow from it
@@ -1042,6 +1037,42 @@ def check_degeneracy(
                 )
             )
     return CheckReport(tuple(findings), figures)
+
+
+def _one_axis_finding(A: Array, B: Array, pairs: Array, setup: str, spread_deg: float, priors: Sequence[Any],
+                      figures: dict[str, Any]) -> Finding:
+    """The finding for motion about one axis (:func:`check_degeneracy`); adds ``figures["low_dof"]``."""
+    from ..lowdof import (
+        analyse_one_axis,
+        covering_prior,
+        one_axis_closed_form,
+        parent_frame,
+        tilt_reason,
+        undetermined_message,
+    )
+
+    X0, Y0 = one_axis_closed_form(A, B, pairs, priors)
+    motion = analyse_one_axis(A, B, X0, Y0, pairs, spread_deg)
+    cover = covering_prior(priors, motion)
+    figures["low_dof"] = {**motion.to_dict(), "covered_by": None if cover is None else cover.key}
+    X_name = frame_names(setup)[0]
+    ax = "(" + ", ".join(f"{v + 0.0:.3f}" for v in motion.axis_X) + ")"
+    if cover is None and not motion.tilt_determines:
+        return Finding("degenerate_axis", "error", undetermined_message(setup, motion, tilt_reason(motion)),
+                       "give the translation along the axis in the config's `prior:` block, or tilt the flange "
+                       "about a second axis between views (by 10-30 deg)", value=float(spread_deg), unit="deg")
+    if cover is not None:
+        src = f"taken from the config's prior {cover.key} ({cover.source})"
+    else:
+        src = (f"determined by the axes' tilt of {motion.tilt_rms_deg:.2g} deg RMS (tilt statistic F = "
+               f"{motion.tilt_F:.3g}, refused below {motion.tilt_F_crit:.3g}), with a large sigma (result.json "
+               "refinement.low_dof)")
+    return Finding(
+        "low_dof_motion", "warning",
+        f"the motions rotate about one axis {ax} ({parent_frame(X_name)} frame; axis spread "
+        f"{_fmt(spread_deg, 2)} deg): the translation of {X_name} along it is {src}",
+        "check the value along the axis (result.json refinement.components); tilting the flange about a second "
+        "axis determines it from the data", value=float(spread_deg), unit="deg")
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -1164,8 +1195,9 @@ def run_checks(
     view_names: Sequence[str] | None = None,
     square_m: float | None = None,
     measured_scale: tuple[float, float | None] | None = None,
+    priors: Sequence[Any] = (),
 ) -> CheckReport:
-    """Every check of the data before solving.
+    """Every check of the data before solving (``priors``: the config's ``prior:`` block, for the degeneracy).
 
     Order: inversion first (:func:`check_inversion`, with the camera lengths divided by the screw-pitch scale
     ratio when that is significant); the other checks then run on the poses corrected as it says, so that one
@@ -1236,7 +1268,7 @@ def run_checks(
     findings += pairs.findings
     figures["pairs"] = pairs.figures
 
-    degeneracy = check_degeneracy(E2, C2, setup2)
+    degeneracy = check_degeneracy(E2, C2, setup2, priors=priors if setup2 == setup else ())
     findings += degeneracy.findings
     figures["degeneracy"] = degeneracy.figures
 

@@ -767,6 +767,8 @@ FINDING_TEXT: dict[str, tuple[str, str]] = {
         "the robot rotated too little between views to determine the rotation"),
     "degenerate_axis": ("rotation axes all alike",
         "every motion rotates about nearly the same axis, which leaves a translation undetermined"),
+    "low_dof_motion": ("motion about one axis",
+        "every motion rotates about one axis (a SCARA), so the translation along it rests on a prior or a small tilt"),
     "weak_axis_spread": ("rotation axes barely spread",
         "the motions' rotation axes span a narrow cone, so one direction is poorly determined"),
     "small_rotations": ("small rotations",
@@ -1279,6 +1281,7 @@ def diagnose(
     tolerance_deg: float = GOOD_DEG,
     usable_mm: float = USABLE_MM,
     usable_deg: float = USABLE_DEG,
+    priors: Sequence[Any] = (),
 ) -> Diagnosis:
     """Run the checks (:func:`run_checks`), the validation and the verdict on one data set.
 
@@ -1331,7 +1334,7 @@ def diagnose(
     """
     checks = run_checks(
         T_base_ee, T_cam_target, setup, timestamps_robot=timestamps_robot, timestamps_camera=timestamps_camera,
-        view_names=view_names, square_m=square_m, measured_scale=measured_scale,
+        view_names=view_names, square_m=square_m, measured_scale=measured_scale, priors=priors,
     )
     E, C = _inputs(T_base_ee, T_cam_target, setup)
     if check_distortion and camera is not None and corners is not None:

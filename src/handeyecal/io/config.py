@@ -25,7 +25,8 @@ from numpy.typing import NDArray
 
 from ..camera import FISHEYE_NAMES, PINHOLE_NAMES, CameraModel
 from ..errors import ConfigError, DataError
-from ..problem import SETUPS
+from ..lowdof import make_priors
+from ..problem import SETUPS, frame_names
 from ..targets import TARGET_TYPES, TargetSpec
 from . import expand_paths, parse_yaml, read_text, to_float, yaml_line_numbers
 from .covariance import CovarianceSpec, load_pose_covariances
@@ -57,8 +58,11 @@ CONFIG_KEYS = (
     "refine",
     "timestamps",
     "joints",
+    "prior",
     "description",
 )
+#: Components of a ``prior:`` entry: the translation of X or Y along its parent frame's axes, millimetres.
+PRIOR_KEYS = ("tx_mm", "ty_mm", "tz_mm")
 #: Keys of the ``refine:`` block (the maximum-likelihood refinement of ``method: auto``).
 REFINE_KEYS = ("intrinsics", "sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm", "target_scale",
                "joint_offsets", "kinematics", "view_dof", "systematic")
@@ -131,6 +135,9 @@ class CalibrationConfig:
     target_pose_covariance : CovarianceSpec or None
         Per-view covariances of the tracker poses (``target_pose_covariance`` block, only with ``target_poses``),
         for the pose-level adjustment.
+    priors : tuple of handeyecal.lowdof.ComponentPrior
+        The ``prior:`` block: the user's values (metres inside) for translation components of X and Y, for what
+        the motion cannot determine (low-DOF robots).
     """
 
     setup: str
@@ -147,6 +154,7 @@ class CalibrationConfig:
     timestamps_path: Path | None = None
     joints: JointSpec | None = None
     target_pose_covariance: CovarianceSpec | None = None
+    priors: tuple[Any, ...] = ()
     config_path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -334,6 +342,8 @@ def parse_config(
                               "covariances); with images the corners give the uncertainty")
         covariance = CovarianceSpec.from_config(raw["target_pose_covariance"], base)
 
+    priors = _parse_priors(raw.get("prior"), setup)
+
     return CalibrationConfig(
         setup=setup,
         image_paths=image_paths,
@@ -349,6 +359,7 @@ def parse_config(
         timestamps_path=timestamps_path,
         joints=joints,
         target_pose_covariance=covariance,
+        priors=priors,
         config_path=Path(config_path) if config_path is not None else None,
         raw=copy.deepcopy(dict(raw)),
     )
@@ -483,6 +494,42 @@ def _check_pairing(a: Sequence[Path], a_name: str, b: Sequence[Path], b_name: st
                 f"view {i}: {a_name} {a[i].name} (number {x}) is paired with {b_name} {b[i].name} (number {y}), but "
                 f"view 0 pairs {na[0]} with {nb[0]}; views are paired in natural order, so a file is missing or extra"
             )
+
+
+def _parse_priors(block: Any, setup: str) -> tuple[Any, ...]:
+    """The ``prior:`` block: ``{T_ee_cam: {tz_mm: 85}}`` (given) or ``{tz_mm: {value: 85, sigma: 2}}`` (mm)."""
+    from ..errors import InvalidInputError
+
+    if block is None:
+        return ()
+    names = frame_names(setup)
+    if not isinstance(block, Mapping):
+        raise ConfigError(f"prior: expected a mapping {{{names[0]}: {{tz_mm: <value>}}}}, got {block!r}")
+    check_keys(block, names, "prior")
+    spec: dict[str, dict[str, Any]] = {}
+    for name, comps in block.items():
+        if not isinstance(comps, Mapping):
+            raise ConfigError(f"prior.{name}: expected a mapping with keys {', '.join(PRIOR_KEYS)}, got {comps!r}")
+        check_keys(comps, PRIOR_KEYS, f"prior.{name}")
+        spec[name] = {}
+        for key, v in comps.items():
+            where = f"prior.{name}.{key}"
+            if isinstance(v, Mapping):
+                check_keys(v, ("value", "sigma"), where)
+                if "value" not in v:
+                    raise ConfigError(f"{where}: expected {{value: <mm>, sigma: <mm>}}, got {v!r}")
+                value = to_float(v["value"], f"{where}.value")
+                sigma = to_float(v["sigma"], f"{where}.sigma") if v.get("sigma") is not None else None
+                if sigma is not None and not sigma > 0:
+                    raise ConfigError(f"{where}.sigma: expected a positive number of mm, got {v['sigma']!r}")
+            else:
+                value, sigma = to_float(v, where), None
+            spec[name][key[:2]] = (1e-3 * value, None if sigma is None else 1e-3 * sigma)
+    try:
+        return make_priors(setup, {n: {k: (v if v[1] is not None else v[0]) for k, v in c.items()}
+                                   for n, c in spec.items()})
+    except InvalidInputError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _int_value(v: Any, what: str) -> int:

@@ -408,6 +408,7 @@ class _ReprojectionModel(Problem):
         dq_ref: Array | None = None,
         robust: bool = True,
         view_dof: float | None = None,
+        extra: Sequence[Any] = (),
     ) -> None:
         order = np.argsort(view, kind="stable")
         self.M = int(view.size)
@@ -420,6 +421,7 @@ class _ReprojectionModel(Problem):
             params.append(VectorParameter("kinematics", np.zeros(self.nq) if dq_ref is None else dq_ref, kin.names))
             blocks.append(KinematicPrior("kinematics", self.nq, robust))
         params.append(LogScaleParameter("target_scale", s_ref, scale_free, "target.log_scale"))
+        blocks.extend(extra)  # more residual blocks on the globals (the user's component priors)
         super().__init__(setup, E_rep, params, blocks, robot_free, kin)
 
     def joint_offsets(self, x: Array) -> Array:
@@ -848,6 +850,7 @@ def refine_reprojection(
     view_dof: float | None = None,
     noise_start: tuple[float, float, float] | None = None,
     T_base_ee_start: ArrayLike | None = None,
+    priors: Sequence[Any] = (),
 ) -> RefinementResult:
     """Joint maximum-likelihood refinement of X and Y on corner reprojection error, with robot pose error modelled.
 
@@ -942,6 +945,9 @@ def refine_reprojection(
     T_base_ee_start : array_like, shape (N, 4, 4), optional
         Flange poses the flange corrections start from (a fit's ``RefinementResult.T_base_ee`` of these views);
         default: the recorded poses (no correction).
+    priors : sequence of handeyecal.lowdof.ComponentPrior
+        The user's values for translation components of X and Y, one residual row each
+        (:class:`handeyecal.refine.blocks.ComponentPriorBlock`; low-DOF robots, ``handeyecal.lowdof``).
 
     Returns
     -------
@@ -965,7 +971,7 @@ def refine_reprojection(
         joints=joints, robot=robot, joint_offsets=joint_offsets, joint_offset_prior_deg=joint_offset_prior_deg,
         kinematics=kinematics, sigma_px=sigma_px, refine_intrinsics=refine_intrinsics, target_scale=target_scale,
         estimate_target_scale=estimate_target_scale, corner_scale_limit=corner_scale_limit,
-        corner_alpha=corner_alpha,
+        corner_alpha=corner_alpha, priors=tuple(priors),
     )
     level = _ImageRefinement(obs, T_base_ee, camera, setup, X0, Y0, T_cam_target, opts, noise_start,
                              T_base_ee_start)
@@ -1053,6 +1059,8 @@ class _ImageRefinement:
         }
         if self.kin is not None:
             self.noise["kinematics.prior"] = NoiseGroup(self.kin.prior_sigma, False, 0.0)
+        if opts.priors:  # the user's component priors, whitened by their sigmas
+            self.noise["prior.components"] = NoiseGroup(1.0, False, 0.0)
         self.corner_cut = float(chi2_ppf(1.0 - opts.corner_alpha, 2))
         self.tests: dict[str, Array] | None = None
         self.model: _ReprojectionModel | None = None
@@ -1069,6 +1077,7 @@ class _ImageRefinement:
             self.setup, obs.xyz_target[sel], obs.uv[sel], local[obs.view[sel]], self.E_rep[idx], self.intr,
             self.free, self.X, self.Y, self.robot_free, self.opts.estimate_target_scale, self.s_target,
             kin.subset(idx) if kin is not None else None, self.dq, view_dof=self.opts.view_dof,
+            extra=self.opts.prior_blocks(),
         )
         x0 = np.zeros(model.n_params)
         if self.robot_free:
