@@ -305,3 +305,38 @@ def test_cli_scara_names_the_key_then_uses_it(tmp_path, capsys):
     assert np.linalg.norm(X[:3, 3] - ds.scene.X[:3, 3]) * 1e3 < 1.0
     codes = [f["code"] for f in data["checks"]["findings"]]
     assert "low_dof_motion" in codes and "degenerate_axis" not in codes
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# image level: the reprojection adjustment carries the same prior block
+# ----------------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("setup", SETUPS)
+def test_image_level_scara_with_the_given_value(setup):
+    from handeyecal.camera import CameraModel
+    from handeyecal.refine import CornerObservations, refine_reprojection
+    from handeyecal.se3 import transform_points
+    from handeyecal.simulate.poses import make_lowdof_scene, perturb_robot
+    from handeyecal.targets import TargetSpec
+
+    cam = CameraModel(K=np.array([[1100.0, 0, 960], [0, 1100.0, 600], [0, 0, 1]]), dist=np.zeros(5), width=1920,
+                      height=1200)
+    board = TargetSpec("chessboard", 9, 6, 0.025).object_points()
+    rng = np.random.default_rng(11)
+    scene = make_lowdof_scene(setup, 15, "scara", rng=rng)
+    uv = cam.project(transform_points(scene.T_cam_target, board[None]))
+    assert (uv[..., 0] > 0).all() and (uv[..., 0] < 1920).all() and (uv[..., 1] > 0).all() and (uv[..., 1] < 1200).all()
+    uv = uv + rng.normal(scale=0.3, size=uv.shape)
+    obs = CornerObservations(np.repeat(np.arange(15), len(board)), np.tile(board, (15, 1)), uv.reshape(-1, 2))
+    E = perturb_robot(scene.T_base_ee, 0.02, 0.1, rng)
+    xn = frame_names(setup)[0]
+    given = float(scene.X[2, 3]) + 0.002
+    priors = make_priors(setup, {xn: {"tz": given}})
+    X0 = se3_exp(np.r_[0.005, -0.004, 0.006, 0.003, -0.002, 0.0]) @ scene.X
+    Y0 = se3_exp(np.r_[-0.004, 0.003, 0.005, 0.002, 0.003, 0.0]) @ scene.Y
+    X0[2, 3] = given  # a start with the given value (calibrate_poses' one-axis start gives one)
+    res = refine_reprojection(obs, E, cam, setup, X0, Y0, ransac=False, priors=priors)
+    assert abs(res.X[2, 3] - given) < 1e-8
+    sig = res.uncertainty.sigma_X_translation_mm
+    err = 1e3 * (res.X[:2, 3] - scene.X[:2, 3])
+    assert np.all(np.abs(err) < 4.5 * sig[:2]), (err, sig)
+    assert sig[2] < 1e-3  # the given component's sigma is the given one (1e-4 mm), the others sub-millimetre
