@@ -369,6 +369,8 @@ def _plan_views(
     min_feature_px: float,
     X: Array | None,
     Y: Array | None,
+    motion: str = "arm",
+    wobble_deg: float = 0.0,
 ) -> tuple[PoseScene, Array | None]:
     """Good views (and joint configurations with a robot): candidates from make_scene, filtered."""
     center = tuple(float(v) for v in _target_center(target))
@@ -384,7 +386,7 @@ def _plan_views(
         batch = max(2 * (n_views - len(kept_cam)), 8)
         sc = make_scene(setup, batch, rng=rng, distance_m=distance_m, tilt_max_deg=tilt_max_deg,
                         roll_max_deg=roll_max_deg, target_center=center, aim_jitter_m=0.1 * (distance_m[0]),
-                        X=X, Y=Y)
+                        X=X, Y=Y, robot=motion, wobble_deg=wobble_deg)
         X, Y = sc.X, sc.Y
         good = [i for i in range(batch) if _view_is_good(camera, target, sc.T_cam_target[i],
                                                          min_feature_px=min_feature_px, max_view_angle_deg=60.0)]
@@ -487,8 +489,14 @@ def render_dataset(
     min_feature_px: float = 12.0,
     X: Array | None = None,
     Y: Array | None = None,
+    motion: str = "arm",
+    wobble_deg: float = 0.0,
 ) -> SimulatedDataset:
-    """Plan, render and perturb a hand-eye dataset in memory (see :func:`simulate_dataset` for the parameters)."""
+    """Plan, render and perturb a hand-eye dataset in memory (see :func:`simulate_dataset` for the parameters).
+
+    ``motion``: ``"arm"`` (look-at views of a 6-axis arm) or a low-DOF robot's pose set, ``"scara"`` (every
+    rotation about the base z; ``wobble_deg`` tilts each flange a little) or ``"five_axis"``
+    (:func:`handeyecal.simulate.poses.make_lowdof_scene`); the low-DOF sets have no arm model (``robot`` None)."""
     if setup not in ("eye_in_hand", "eye_to_hand"):
         raise ConfigError(f"setup: expected eye_in_hand or eye_to_hand, got {setup!r}")
     if int(n_views) < 3:
@@ -515,9 +523,11 @@ def render_dataset(
     ss = np.random.SeedSequence(seed)
     s_scene, s_robot, s_fail, s_bg, s_img = ss.spawn(5)
     rng_scene = np.random.default_rng(s_scene)
+    if motion != "arm" and true_robot is not None:
+        raise ConfigError(f"motion {motion}: a pose set without an arm model; leave robot out")
     scene, q_true = _plan_views(setup, n_views, camera, tgt, rng_scene, robot=true_robot, distance_m=distance_m,
                                 tilt_max_deg=tilt_max_deg, roll_max_deg=roll_max_deg,
-                                min_feature_px=min_feature_px, X=X, Y=Y)
+                                min_feature_px=min_feature_px, X=X, Y=Y, motion=motion, wobble_deg=wobble_deg)
 
     # realistic failures
     rng_fail = np.random.default_rng(s_fail)
@@ -1039,6 +1049,10 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--robot", choices=["none", "ur5e", "ur10e"], default="none",
                    help="reach the views with this arm's kinematics and write its joint angles (default: none, "
                         "free look-at poses)")
+    p.add_argument("--motion", choices=["arm", "scara", "five_axis"], default="arm",
+                   help="the robot's motion: arm (6-axis look-at views), scara (every rotation about the base z: "
+                        "a SCARA or 4-axis palletiser) or five_axis (base yaw, wrist pitch, tool roll) "
+                        "(default: %(default)s)")
     p.add_argument("--joint-noise-deg", type=float, default=0.0,
                    help="joint encoder noise, deg (needs --robot) (default: %(default)s)")
     p.add_argument("--failures", type=int, default=1,
@@ -1087,6 +1101,7 @@ def run_simulate(args: argparse.Namespace) -> int:
             noise=noise_preset(args.noise),
             seed=args.seed,
             robot=robot,
+            motion=args.motion,
             kinematics=KinematicErrors(joint_noise_deg=args.joint_noise_deg),
             image=image,
             n_failures=args.failures,

@@ -220,7 +220,7 @@ def make_scene(
         raise ValueError(f"setup: expected one of {SETUPS}, got {setup!r}")
     if robot != "arm":
         return make_lowdof_scene(setup, n_views, robot, rng=rng, distance_m=distance_m, wobble_deg=wobble_deg,
-                                 X=X, Y=Y)
+                                 target_center=target_center, X=X, Y=Y)
     rng = np.random.default_rng(rng)
     c = np.asarray(target_center, dtype=float)
     # Viewing directions on the cap around the target normal. The target's z points into the board, so the camera
@@ -282,6 +282,7 @@ def make_lowdof_scene(
     wobble_deg: float = 0.0,
     yaw_range_deg: float = 90.0,
     pitch_range_deg: float = 30.0,
+    target_center: tuple[float, float, float] = (0.1, 0.07, 0.0),
     X: Array | None = None,
     Y: Array | None = None,
 ) -> PoseScene:
@@ -312,6 +313,8 @@ def make_lowdof_scene(
         Range of camera-to-target-centre distances, metres.
     wobble_deg, yaw_range_deg, pitch_range_deg : float
         Degrees (above).
+    target_center : (float, float, float)
+        The target point the camera aims at, target frame, metres.
     X, Y : ndarray, shape (4, 4), optional
         Ground truth; realistic random ones by default (see :class:`PoseScene`).
 
@@ -336,7 +339,7 @@ def make_lowdof_scene(
     if wobble_deg > 0:
         R = so3_exp(np.c_[rng.normal(scale=np.deg2rad(wobble_deg), size=(n_views, 2)), np.zeros(n_views)]) @ R
     dists = rng.uniform(*distance_m, n_views)
-    c_t = np.array([0.1, 0.07, 0.0])  # the target point the camera aims at (target frame)
+    c_t = np.asarray(target_center, dtype=float)  # the target point the camera aims at (target frame)
     E = np.tile(np.eye(4), (n_views, 1, 1))
     E[:, :3, :3] = R
     if setup == "eye_in_hand":
