@@ -54,10 +54,12 @@ __all__ = [
     "component_sources",
     "covering_prior",
     "data_sigma",
+    "gauge_direction",
     "gauge_row",
     "make_priors",
     "one_axis_closed_form",
     "parent_frame",
+    "prior_rows",
     "require_determined",
     "tilt_reason",
     "undetermined_message",
@@ -401,7 +403,7 @@ def _component_jacobian(T: Array, axis: Array) -> Array:
     return np.r_[np.cross(T[:3, 3], axis), axis]
 
 
-def _prior_rows(priors: Sequence[ComponentPrior], X: Array, Y: Array) -> Array:
+def prior_rows(priors: Sequence[ComponentPrior], X: Array, Y: Array) -> Array:
     """Whitened prior rows (k, 12) over (xi_X, xi_Y)."""
     J = np.zeros((len(priors), 12))
     for j, p in enumerate(priors):
@@ -410,10 +412,17 @@ def _prior_rows(priors: Sequence[ComponentPrior], X: Array, Y: Array) -> Array:
     return J
 
 
-def data_sigma(cov: Array, J_prior: Array, row: Array) -> float:
+def data_sigma(cov: Array, J_prior: Array, row: Array, null: Array | None = None) -> float:
     """Sigma of a linear function ``row`` (12,) of (xi_X, xi_Y) from the data alone (the prior's information
-    ``J_prior^T J_prior`` taken out of the inverse covariance); ``inf`` where the data do not determine it."""
+    ``J_prior^T J_prior`` taken out of the inverse covariance); ``inf`` where the data do not determine it.
+
+    ``null`` (12,): a direction of (xi_X, xi_Y) whose information is taken as zero (the translation along the
+    axis when the axes' tilt is pose noise: what the linearisation finds there is the noise's, not the data's).
+    """
     info = np.linalg.inv(cov) - J_prior.T @ J_prior
+    if null is not None:
+        Q = np.eye(12) - np.outer(null, null) / (null @ null)
+        info = Q @ info @ Q
     info = 0.5 * (info + info.T)
     d = np.sqrt(np.clip(np.diag(info), 1e-300, None))
     ev, V = np.linalg.eigh(info / np.outer(d, d))
@@ -425,8 +434,8 @@ def data_sigma(cov: Array, J_prior: Array, row: Array) -> float:
     return float(np.sqrt(np.sum(proj[keep] ** 2 / ev[keep])))
 
 
-def component_sources(setup: str, X: Array, Y: Array, cov: Array,
-                      priors: Sequence[ComponentPrior] = ()) -> list[dict[str, Any]]:
+def component_sources(setup: str, X: Array, Y: Array, cov: Array, priors: Sequence[ComponentPrior] = (),
+                      motion: OneAxisMotion | None = None) -> list[dict[str, Any]]:
     """Which translation components of X and Y came from the data and which from the user.
 
     Parameters
@@ -438,6 +447,9 @@ def component_sources(setup: str, X: Array, Y: Array, cov: Array,
         Its covariance (left tangent of X then Y, rotation first; ``handeyecal.refine.Uncertainty.cov``), with the
         priors' information in it.
     priors : sequence of ComponentPrior
+    motion : OneAxisMotion, optional
+        For motion about one axis whose tilt is pose noise: the data's sigmas are then computed with no
+        information along the axis (:func:`data_sigma`'s ``null``).
 
     Returns
     -------
@@ -449,7 +461,8 @@ def component_sources(setup: str, X: Array, Y: Array, cov: Array,
         component by more than 0.001 mm per mm: a component determined by the data only together with a given
         one follows it with 1).
     """
-    J_p = _prior_rows(priors, X, Y)
+    J_p = prior_rows(priors, X, Y)
+    null = gauge_direction(motion) if motion is not None and not motion.tilt_determines else None
     out = []
     for which, name in zip(("X", "Y"), frame_names(setup), strict=True):
         T = X if which == "X" else Y
@@ -459,7 +472,7 @@ def component_sources(setup: str, X: Array, Y: Array, cov: Array,
             row[off : off + 6] = _component_jacobian(T, np.eye(3)[ax])
             key = f"{name}.{COMPONENTS[ax]}"
             mine = [p for p in priors if p.key == key]
-            sd = data_sigma(cov, J_p, row) if priors else float(np.sqrt(row @ cov @ row))
+            sd = data_sigma(cov, J_p, row, null) if priors else float(np.sqrt(row @ cov @ row))
             follows = {}
             for j, p in enumerate(priors):
                 g = float(row @ cov @ J_p[j] / p.sigma)
@@ -474,6 +487,14 @@ def component_sources(setup: str, X: Array, Y: Array, cov: Array,
                 "user_sigma_mm": (None if mine[0].sigma_m is None else 1e3 * mine[0].sigma_m) if mine else None,
             })
     return out
+
+
+def gauge_direction(motion: OneAxisMotion) -> Array:
+    """The direction (12,) of (xi_X, xi_Y) that motion about one axis leaves undetermined: X moved along
+    ``axis_X`` and Y along ``axis_Y`` (left perturbations, pure translations)."""
+    g = np.zeros(12)
+    g[3:6], g[9:12] = motion.axis_X, motion.axis_Y
+    return g
 
 
 def gauge_row(motion: OneAxisMotion, X: Array) -> Array:

@@ -27,14 +27,15 @@ from .formulation import (
 )
 from .lowdof import (
     SIGMA_LIMIT_M,
-    _prior_rows,
     analyse_one_axis,
     component_sources,
     covering_prior,
     data_sigma,
+    gauge_direction,
     gauge_row,
     make_priors,
     one_axis_closed_form,
+    prior_rows,
     require_determined,
     undetermined_message,
 )
@@ -198,10 +199,11 @@ def low_dof_summary(setup: str, X: Any, Y: Any, cov: Any, priors: Any, motion: A
     """
     out: dict[str, Any] = {}
     if priors or motion is not None:
-        out["components"] = component_sources(setup, X, Y, cov, priors)
+        out["components"] = component_sources(setup, X, Y, cov, priors, motion)
     if motion is not None:
         row = gauge_row(motion, X)
-        sd = data_sigma(cov, _prior_rows(priors, X, Y), row) if priors else float(np.sqrt(row @ cov @ row))
+        null = None if motion.tilt_determines else gauge_direction(motion)
+        sd = data_sigma(cov, prior_rows(priors, X, Y), row, null) if priors else float(np.sqrt(row @ cov @ row))
         cover = covering_prior(priors, motion)
         if cover is None and not sd <= SIGMA_LIMIT_M:
             raise DegenerateDataError(

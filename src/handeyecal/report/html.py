@@ -478,6 +478,7 @@ def _result_section(result: Mapping[str, Any]) -> str:
         f'<pre class="code">{_e(full)}</pre></details>',
     ]
     parts.append(_uncertainty_block(unc, name, other.get("name", "")))
+    parts.append(_components_block(result.get("refinement") or {}))
     if other.get("matrix") is not None:
         To = np.asarray(other["matrix"], dtype=float)
         so_r, so_t = _sigma_block(unc, other.get("name", ""))
@@ -489,6 +490,51 @@ def _result_section(result: Mapping[str, Any]) -> str:
             "</details>",
         ]
     parts.append("</section>")
+    return "\n".join(parts)
+
+
+_SOURCE_TEXT = {"data": "from the data", "given": "given by you (config prior:)",
+                "prior": "your prior, combined with the data"}
+
+
+def _components_block(ref: Mapping[str, Any]) -> str:
+    """Which translation components came from the data and which from the user (``refinement.components``,
+    ``refinement.low_dof``; written for priors and for motion about one axis), or nothing."""
+    comps = ref.get("components")
+    if not comps:
+        return ""
+    rows = []
+    for c in comps:
+        src = c.get("source", "data")
+        text = _SOURCE_TEXT.get(src, src)
+        follows = {k: v for k, v in (c.get("follows") or {}).items() if k != c.get("name")}
+        if src == "data" and follows:
+            k, v = max(follows.items(), key=lambda kv: abs(kv[1]))
+            if abs(v) > 0.5:
+                text = f"from the data, together with {k} (moves {v:+.3g} mm per mm of it)"
+        cls = "warn" if src != "data" else ""
+        data_sigma = c.get("data_sigma_mm")
+        rows.append(
+            f'<tr class="{cls}"><td><code>{_e(c.get("name"))}</code> ({_e(c.get("frame"))} frame)</td>'
+            f'<td class="num">{_num(c.get("value_mm"), 3)}</td><td class="num">{_num(c.get("sigma_mm"), 3)}</td>'
+            f'<td class="num">{"not determined" if data_sigma is None else _num(data_sigma, 3)}</td>'
+            f"<td>{_e(text)}</td></tr>"
+        )
+    head = ("<tr><th>component</th><th>value, mm</th><th>1-sigma, mm</th><th>1-sigma from the data alone, mm</th>"
+            "<th>source</th></tr>")
+    parts = ['<h3 id="components">Where each translation component comes from</h3>']
+    lo = ref.get("low_dof")
+    if lo:
+        ax = ", ".join(f"{v + 0.0:.3f}" for v in lo.get("axis_X", []))
+        F, crit, sd = lo.get("tilt_F"), lo.get("tilt_F_crit"), lo.get("data_sigma_along_axis_mm")
+        parts.append(
+            f"<p>Every motion rotates about nearly one axis ({_e(ax)}; axis spread {_num(lo.get('axis_spread_deg'), 2)}"
+            f" deg): the translation along it is determined only by the axes' tilt ({_num(lo.get('tilt_rms_deg'), 3)}"
+            f" deg RMS; tilt statistic F = {'inf' if F is None else _num(F, 3)}, the data count as determining it "
+            f"above {_num(crit, 3)}) or by your value. Its sigma from the data alone: "
+            f"{'not determined' if sd is None else _num(sd, 3) + ' mm'}"
+            f" (refused above {_num(lo.get('sigma_limit_mm'), 4)} mm without a value).</p>")
+    parts.append(f'<table class="grid small"><thead>{head}</thead><tbody>{"".join(rows)}</tbody></table>')
     return "\n".join(parts)
 
 
