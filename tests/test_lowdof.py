@@ -49,7 +49,7 @@ def test_scara_without_a_value_names_the_component_and_the_config_key(setup):
     assert f"`prior: {{{xn}: {{tz_mm: <value>}}}}`" in msg and yn in msg and "\n" not in msg
     assert exc.value.quantity == "tilt_F" and exc.value.value < 2.8  # the figure, and how close it was
     # a closed-form method still refuses, and says that method: auto with a prior answers
-    with pytest.raises(DegenerateDataError, match="method: auto answers motion about one axis"):
+    with pytest.raises(DegenerateDataError, match="method: auto answers motion about one axis, a SCARA's"):
         calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup, method="park")
     # a prior on a component the motion determines does not help: still refused
     with pytest.raises(DegenerateDataError, match="tz_mm"):

@@ -154,9 +154,7 @@ def calibrate_poses(
         if exc.quantity != "axis_spread_deg":
             raise
         if method != "auto":
-            raise DegenerateDataError(f"{exc}; method: auto answers motion about one axis (SCARA, 4-axis), with "
-                                      "`prior:` in the config for the translation along the axis",
-                                      quantity=exc.quantity, value=exc.value) from None
+            raise
         cf = None
     if cf is not None and method != "auto":
         return cf

@@ -21,7 +21,9 @@ Measured quantities (every one a function of the set of motions, not of their or
 
 What cannot be determined when all axes are parallel (a SCARA robot, a turntable, a pan-only head): the translation
 of X along the common axis, whatever the solver, and, for the closed-form solvers that solve the rotation first
-(every AX=XB method here), the rotation of X about that axis.
+(every AX=XB method here), the rotation of X about that axis. :mod:`handeyecal.lowdof` solves such motion jointly
+(rotation and translation), tests whether the axes' small spread is more than pose noise, and takes the translation
+along the axis from the user's value when it is not.
 
 This module is part of the math core and never imports OpenCV.
 """
@@ -330,7 +332,9 @@ def _diagnose(
                 spread,
                 f"rotation axes of {n_inf} motions span {spread:.2g} deg (need {min_axis_spread_deg:g}); need "
                 "rotations about at least two non-parallel axes (tilt the camera about a different axis between "
-                f"poses); with one axis {ax} the translation of X along it cannot be determined",
+                f"poses); with one axis {ax} the translation of X along it cannot be determined (method: auto "
+                "answers motion about one axis, a SCARA's, with that translation from the config's `prior:` "
+                "block)",
             )
         )
         undetermined = (
