@@ -340,3 +340,21 @@ def test_image_level_scara_with_the_given_value(setup):
     err = 1e3 * (res.X[:2, 3] - scene.X[:2, 3])
     assert np.all(np.abs(err) < 4.5 * sig[:2]), (err, sig)
     assert sig[2] < 1e-3  # the given component's sigma is the given one (1e-4 mm), the others sub-millimetre
+
+
+def test_the_degeneracy_check_warns_where_the_calibration_answers_and_errs_where_it_refuses():
+    from handeyecal.diagnose.checks import check_degeneracy
+
+    ds = scara("eye_in_hand", 6)
+    rep = check_degeneracy(ds.T_base_ee, ds.T_cam_target, "eye_in_hand")
+    f = rep.findings[0]
+    assert f.code == "degenerate_axis" and f.severity == "error" and "prior: {T_ee_cam: {tz_mm:" in f.message
+    pri = make_priors("eye_in_hand", {"T_ee_cam": {"tz": 0.08}})
+    rep = check_degeneracy(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", priors=pri)
+    assert [(f.code, f.severity) for f in rep.findings] == [("low_dof_motion", "warning")]
+    assert rep.figures["low_dof"]["covered_by"] == "T_ee_cam.tz"
+    near = scara("eye_in_hand", 6, wobble=0.6)
+    rep = check_degeneracy(near.T_base_ee, near.T_cam_target, "eye_in_hand")
+    assert [(f.code, f.severity) for f in rep.findings] == [("low_dof_motion", "warning")]
+    lo = rep.figures["low_dof"]
+    assert lo["tilt_determines"] and lo["tilt_F"] > 10 * lo["tilt_F_crit"]  # how far from the refusal it was
