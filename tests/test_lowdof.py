@@ -294,9 +294,10 @@ def test_cli_scara_names_the_key_then_uses_it(tmp_path, capsys):
     assert code == 3 and "prior: {T_ee_cam: {tz_mm: <value>}}" in err and "Traceback" not in err
     tz = 1e3 * ds.scene.X[2, 3]
     cfg.write_text(base + f"prior: {{T_ee_cam: {{tz_mm: {tz:.6f}}}}}\n")
-    code = main(["calibrate", str(cfg), "--out", str(tmp_path / "b"), "--no-report", "--quiet"])
-    err = capsys.readouterr().err
+    code = main(["calibrate", str(cfg), "--out", str(tmp_path / "b"), "--no-report"])
+    out, err = capsys.readouterr()
     assert code == 0, err
+    assert f"from you          T_ee_cam.tz = {tz:.3f} mm (given)" in out
     data = json.loads((tmp_path / "b" / "result.json").read_text())
     comp = {c["name"]: c for c in data["refinement"]["components"]}
     assert comp["T_ee_cam.tz"]["source"] == "given" and comp["T_ee_cam.tx"]["source"] == "data"

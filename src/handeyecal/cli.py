@@ -288,6 +288,11 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         src = (data.get("uncertainty") or {}).get("source", "noise model")
         say(f"  1-sigma           rotation {sr[0]:.3f} {sr[1]:.3f} {sr[2]:.3f} deg, "
             f"translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (per axis; {src})")
+    for c in (data.get("refinement") or {}).get("components") or []:  # the user's values (low-DOF robots)
+        if c["source"] != "data":
+            say(f"  from you          {c['name']} = {c['value_mm']:.3f} mm ({c['source']}"
+                + (f", sigma {c['user_sigma_mm']:g} mm" if c.get("user_sigma_mm") is not None else "")
+                + "); the other components from the data (result.json refinement.components)")
     stab = val.get("stability")
     if stab:
         mv = stab["largest_move"]
