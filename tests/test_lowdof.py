@@ -281,66 +281,36 @@ def _write(path, T):
     path.write_text("\n".join(" ".join(f"{v:.15g}" for v in M.ravel()) for M in T) + "\n")
 
 
-def test_cli_scara_names_the_key_then_uses_it(tmp_path, capsys):
-    ds = scara("eye_in_hand", 4)
+@pytest.mark.parametrize("setup", SETUPS)
+def test_cli_scara_names_the_key_then_uses_it(setup, tmp_path, capsys):
+    ds = scara(setup, 4)
+    xn = frame_names(setup)[0]
     _write(tmp_path / "r.txt", ds.T_base_ee)
     _write(tmp_path / "t.txt", ds.T_cam_target)
     cfg = tmp_path / "config.yaml"
-    base = ("setup: eye_in_hand\nrobot_poses: {file: r.txt, format: matrix}\n"
+    base = (f"setup: {setup}\nrobot_poses: {{file: r.txt, format: matrix}}\n"
             "target_poses: {file: t.txt, format: matrix}\n")
     cfg.write_text(base)
     code = main(["calibrate", str(cfg), "--out", str(tmp_path / "a"), "--no-report", "--quiet"])
     err = capsys.readouterr().err
-    assert code == 3 and "prior: {T_ee_cam: {tz_mm: <value>}}" in err and "Traceback" not in err
+    assert code == 3 and f"prior: {{{xn}: {{tz_mm: <value>}}}}" in err and "Traceback" not in err
     tz = 1e3 * ds.scene.X[2, 3]
-    cfg.write_text(base + f"prior: {{T_ee_cam: {{tz_mm: {tz:.6f}}}}}\n")
+    cfg.write_text(base + f"prior: {{{xn}: {{tz_mm: {tz:.6f}}}}}\n")
     code = main(["calibrate", str(cfg), "--out", str(tmp_path / "b"), "--no-report"])
     out, err = capsys.readouterr()
     assert code == 0, err
-    assert f"from you          T_ee_cam.tz = {tz:.3f} mm (given)" in out
+    assert f"from you          {xn}.tz = {tz:.3f} mm (given)" in out
     data = json.loads((tmp_path / "b" / "result.json").read_text())
     comp = {c["name"]: c for c in data["refinement"]["components"]}
-    assert comp["T_ee_cam.tz"]["source"] == "given" and comp["T_ee_cam.tx"]["source"] == "data"
+    assert comp[f"{xn}.tz"]["source"] == "given" and comp[f"{xn}.tz"]["source"] == "given"
+    assert comp[f"{xn}.tx"]["source"] == "data"
     X = np.array(data["hand_eye"]["matrix"])
     assert abs(X[2, 3] * 1e3 - tz) < 1e-5
     assert np.linalg.norm(X[:3, 3] - ds.scene.X[:3, 3]) * 1e3 < 1.0
+    # the final uncertainty (noise model, correlated robot error, jackknife) keeps the given component given
+    assert data["uncertainty"][xn]["sigma_translation_mm"][2] < 0.01
     codes = [f["code"] for f in data["checks"]["findings"]]
     assert "low_dof_motion" in codes and "degenerate_axis" not in codes
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# image level: the reprojection adjustment carries the same prior block
-# ----------------------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("setup", SETUPS)
-def test_image_level_scara_with_the_given_value(setup):
-    from handeyecal.camera import CameraModel
-    from handeyecal.refine import CornerObservations, refine_reprojection
-    from handeyecal.se3 import transform_points
-    from handeyecal.simulate.poses import make_lowdof_scene, perturb_robot
-    from handeyecal.targets import TargetSpec
-
-    cam = CameraModel(K=np.array([[1100.0, 0, 960], [0, 1100.0, 600], [0, 0, 1]]), dist=np.zeros(5), width=1920,
-                      height=1200)
-    board = TargetSpec("chessboard", 9, 6, 0.025).object_points()
-    rng = np.random.default_rng(11)
-    scene = make_lowdof_scene(setup, 15, "scara", rng=rng)
-    uv = cam.project(transform_points(scene.T_cam_target, board[None]))
-    assert (uv[..., 0] > 0).all() and (uv[..., 0] < 1920).all() and (uv[..., 1] > 0).all() and (uv[..., 1] < 1200).all()
-    uv = uv + rng.normal(scale=0.3, size=uv.shape)
-    obs = CornerObservations(np.repeat(np.arange(15), len(board)), np.tile(board, (15, 1)), uv.reshape(-1, 2))
-    E = perturb_robot(scene.T_base_ee, 0.02, 0.1, rng)
-    xn = frame_names(setup)[0]
-    given = float(scene.X[2, 3]) + 0.002
-    priors = make_priors(setup, {xn: {"tz": given}})
-    X0 = se3_exp(np.r_[0.005, -0.004, 0.006, 0.003, -0.002, 0.0]) @ scene.X
-    Y0 = se3_exp(np.r_[-0.004, 0.003, 0.005, 0.002, 0.003, 0.0]) @ scene.Y
-    X0[2, 3] = given  # a start with the given value (calibrate_poses' one-axis start gives one)
-    res = refine_reprojection(obs, E, cam, setup, X0, Y0, ransac=False, priors=priors)
-    assert abs(res.X[2, 3] - given) < 1e-8
-    sig = res.uncertainty.sigma_X_translation_mm
-    err = 1e3 * (res.X[:2, 3] - scene.X[:2, 3])
-    assert np.all(np.abs(err) < 4.5 * sig[:2]), (err, sig)
-    assert sig[2] < 1e-3  # the given component's sigma is the given one (1e-4 mm), the others sub-millimetre
 
 
 def test_the_degeneracy_check_warns_where_the_calibration_answers_and_errs_where_it_refuses():

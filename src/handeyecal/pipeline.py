@@ -398,7 +398,11 @@ def _with_systematic(config: CalibrationConfig, result: HandEyeResult, T_base_ee
         return result
     C = T_cam_target[keep].copy()
     C[:, :3, 3] *= float(result.refinement.get("target", {}).get("scale", 1.0))  # PnP poses of the fitted size
-    err = systematic_robot_error(config.setup, result.X, result.Y, T_base_ee[keep], C)
+    from .lowdof import prior_rows
+
+    Jp = prior_rows(config.priors, result.X, result.Y)
+    err = systematic_robot_error(config.setup, result.X, result.Y, T_base_ee[keep], C,
+                                 prior_information=Jp.T @ Jp if config.priors else None)
     return replace(result, uncertainty=unc.with_systematic(err))
 
 

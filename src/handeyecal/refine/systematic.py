@@ -223,6 +223,7 @@ def systematic_robot_error(
     *,
     length_m: float = CORRELATION_LENGTH_M,
     length_rad: float = CORRELATION_LENGTH_RAD,
+    prior_information: ArrayLike | None = None,
 ) -> SystematicRobotError:
     """Estimate the correlated robot pose error of the views and what it adds to the covariance of X and Y.
 
@@ -237,6 +238,11 @@ def systematic_robot_error(
         Their target poses in the camera frame (of a target of the size the calibration used), metres.
     length_m, length_rad : float
         Correlation lengths of the prior (module docstring).
+    prior_information : array_like, shape (12, 12), optional
+        Information of the user's values for components of X and Y in ``(xi_X, xi_Y)`` (left tangent, rotation
+        first; ``J^T J`` of the whitened rows, :func:`handeyecal.lowdof.prior_rows`): the estimate's sensitivity
+        to the views' errors is that of the estimate with them (motion about one axis: no view error moves X along
+        the axis when the user gave that translation).
 
     Returns
     -------
@@ -288,6 +294,8 @@ def systematic_robot_error(
     # sensitivity of the weighted least-squares estimate to the views' errors, weighed as the model says
     Wd = 1.0 / np.where(reml.rot, wr + sr, wt + st)
     A = J.T @ (Wd[:, None] * J)
+    if prior_information is not None:
+        A = A + np.asarray(prior_information, dtype=np.float64)
     G = np.linalg.solve(A, J.T * Wd)  # (12, 6N)
     shares = np.stack([G @ (s * Kc) @ G.T for s, Kc in ((sr, reml.K_rot), (st, reml.K_tr))])
     log_cov = np.zeros((2, 2))

@@ -520,7 +520,8 @@ def _components_block(ref: Mapping[str, Any]) -> str:
             f'<td class="num">{"not determined" if data_sigma is None else _num(data_sigma, 3)}</td>'
             f"<td>{_e(text)}</td></tr>"
         )
-    head = ("<tr><th>component</th><th>value, mm</th><th>1-sigma, mm</th><th>1-sigma from the data alone, mm</th>"
+    head = ("<tr><th>component</th><th>value, mm</th><th>1-sigma (refinement), mm</th>"
+            "<th>1-sigma from the data alone, mm</th>"
             "<th>source</th></tr>")
     parts = ['<h3 id="components">Where each translation component comes from</h3>']
     lo = ref.get("low_dof")
