@@ -296,9 +296,12 @@ def test_cli_scara_names_the_key_then_uses_it(setup, tmp_path, capsys):
     assert code == 3 and f"prior: {{{xn}: {{tz_mm: <value>}}}}" in err and "Traceback" not in err
     tz = 1e3 * ds.scene.X[2, 3]
     cfg.write_text(base + f"prior: {{{xn}: {{tz_mm: {tz:.6f}}}}}\n")
-    code = main(["calibrate", str(cfg), "--out", str(tmp_path / "b"), "--no-report"])
+    code = main(["calibrate", str(cfg), "--out", str(tmp_path / "b")])
     out, err = capsys.readouterr()
     assert code == 0, err
+    html = (tmp_path / "b" / "report.html").read_text()
+    assert "Where each translation component comes from" in html
+    assert f"<code>{xn}.tz</code>" in html and "given by you (config prior:)" in html
     assert f"from you          {xn}.tz = {tz:.3f} mm (given)" in out
     data = json.loads((tmp_path / "b" / "result.json").read_text())
     comp = {c["name"]: c for c in data["refinement"]["components"]}
