@@ -332,3 +332,20 @@ def test_the_degeneracy_check_warns_where_the_calibration_answers_and_errs_where
     assert [(f.code, f.severity) for f in rep.findings] == [("low_dof_motion", "warning")]
     lo = rep.figures["low_dof"]
     assert lo["tilt_determines"] and lo["tilt_F"] > 10 * lo["tilt_F_crit"]  # how far from the refusal it was
+
+
+def test_scaling_one_functional_of_the_covariance():
+    from handeyecal.refine.uncertainty import Uncertainty
+
+    rng = np.random.default_rng(3)
+    L = rng.normal(size=(12, 12))
+    shares = np.stack([L[:, :6] @ L[:, :6].T, L[:, 6:] @ L[:, 6:].T])
+    unc = Uncertainty("eye_in_hand", np.eye(4), np.eye(4), shares.sum(axis=0), cov_shares=shares,
+                      log_scale_cov=np.zeros((2, 2)))
+    r = rng.normal(size=12)
+    q = rng.normal(size=12)
+    q -= (q @ unc.cov @ r) / (r @ unc.cov @ r) * r  # uncorrelated with r
+    out = unc.with_scaled_functional(r, 1.7)
+    assert r @ out.cov @ r == pytest.approx(1.7 * (r @ unc.cov @ r), rel=1e-12)
+    assert q @ out.cov @ q == pytest.approx(q @ unc.cov @ q, rel=1e-10)
+    assert np.allclose(out.cov_shares.sum(axis=0), out.cov)

@@ -435,7 +435,7 @@ def _solve(
     them. A solver name: that closed form
     alone.
     """
-    from .problem import absolute_form, refinement_summary, view_residuals
+    from .problem import absolute_form, one_axis_uncertainty, refinement_summary, view_residuals
 
     if config.method != "auto" or detections is None or camera is None:
         kin = _kinematics_args(config, joints) if config.method == "auto" else {}
@@ -465,6 +465,9 @@ def _solve(
         # The views do not fit one rigid model (a wrong square size, swapped inputs): keep the closed form, say
         # why the refinement could not run; the checks and the verdict then tell the user what to fix.
         return replace(closed, refinement={"start": closed.method, "error": str(exc)})
+    if start is not None and "low_dof" in start.refinement:  # the one-axis tilt's noise (problem.one_axis_uncertainty)
+        ref = replace(ref, uncertainty=one_axis_uncertainty(ref.uncertainty, _one_axis_motion(start), ref.X,
+                                                            config.priors))
     estimate_scale = ref.target_scale_sigma is not None
     C = T_cam_target.copy()
     C[:, :3, 3] *= ref.target_scale  # the PnP poses of a target of the size the refinement used
@@ -498,16 +501,20 @@ def image_low_dof_summary(config: CalibrationConfig, ref: Any, start: HandEyeRes
     """``components`` and ``low_dof`` of the image-level result (:func:`handeyecal.problem.low_dof_summary`): the
     components' sources from its covariance; the one-axis figures of the pose-level start, with the sigmas along
     the axis recomputed from the image-level covariance."""
-    from .lowdof import OneAxisMotion
     from .problem import low_dof_summary
 
-    motion = None
-    if start is not None and "low_dof" in start.refinement:
-        lo = start.refinement["low_dof"]
-        motion = OneAxisMotion(np.asarray(lo["axis_X"]), np.asarray(lo["axis_Y"]), lo["tilt_rms_deg"],
-                               float("inf") if lo["tilt_F"] is None else lo["tilt_F"], lo["tilt_F_crit"],
-                               lo["axis_spread_deg"])
+    motion = _one_axis_motion(start) if start is not None and "low_dof" in start.refinement else None
     return low_dof_summary(config.setup, ref.X, ref.Y, ref.uncertainty.cov[:12, :12], config.priors, motion)
+
+
+def _one_axis_motion(start: HandEyeResult) -> Any:
+    """The :class:`handeyecal.lowdof.OneAxisMotion` of a one-axis start's ``refinement.low_dof``."""
+    from .lowdof import OneAxisMotion
+
+    lo = start.refinement["low_dof"]
+    return OneAxisMotion(np.asarray(lo["axis_X"]), np.asarray(lo["axis_Y"]), lo["tilt_rms_deg"],
+                         float("inf") if lo["tilt_F"] is None else lo["tilt_F"], lo["tilt_F_crit"],
+                         lo["axis_spread_deg"])
 
 
 def refine_views(

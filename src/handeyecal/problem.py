@@ -8,6 +8,7 @@ refinement of :mod:`handeyecal.refine`, which builds on that module, so the depe
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -169,6 +170,7 @@ def calibrate_poses(
         motion = analyse_one_axis(A, B, X0, Y0, pairs, check_motions(*motion_form(A, B, pairs)).axis_spread_deg)
         require_determined(setup, motion, priors)
         ref = refine_poses(E, C, setup, X0, Y0, ransac=False, rng=rng, **kw)
+        ref = replace(ref, uncertainty=one_axis_uncertainty(ref.uncertainty, motion, ref.X, priors))
         start, candidates = "one_axis", {}
     else:
         motion = None
@@ -180,6 +182,21 @@ def calibrate_poses(
         A, B = absolute_form(setup, ref.kinematic_flange_poses(E, np.asarray(joints, dtype=np.float64)), C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
     return HandEyeResult(setup, ref.X, ref.Y, "ml_poses", r, t * 1e3, candidates, ref.uncertainty, summary)
+
+
+def one_axis_uncertainty(unc: Any, motion: Any, X: Any, priors: Any) -> Any:
+    """The refinement's uncertainty with the variance of X's translation along the axis scaled by
+    ``F / (F - 1)`` (F the tilt statistic, :class:`handeyecal.lowdof.OneAxisMotion`) when no prior covers it.
+
+    The linearised information along the axis is proportional to the tilt of the estimated flange poses, whose
+    squared size is the true tilt's plus its noise's: ``F - 1`` estimates ``4 |tilt|^2 / noise^2`` (the robot's
+    and the camera's tilt noise summed), and the estimate's tilt noise, about the average of the two, adds a
+    quarter of that noise, so the information is ``F / (F - 1)`` times the true one. Smooth in F: about 1.5 at
+    the refusal, 1.05 at F = 20. Measured on nearly-SCARA sets (``tests/test_lowdof.py``).
+    """
+    if unc is None or covering_prior(priors, motion) is not None or not np.isfinite(motion.tilt_F):
+        return unc
+    return unc.with_scaled_functional(gauge_row(motion, X), motion.tilt_F / (motion.tilt_F - 1.0))
 
 
 def low_dof_summary(setup: str, X: Any, Y: Any, cov: Any, priors: Any, motion: Any) -> dict[str, Any]:
@@ -211,7 +228,9 @@ def low_dof_summary(setup: str, X: Any, Y: Any, cov: Any, priors: Any, motion: A
         out["low_dof"] = {**motion.to_dict(), "data_sigma_along_axis_mm": 1e3 * sd if np.isfinite(sd) else None,
                           "sigma_limit_mm": 1e3 * SIGMA_LIMIT_M,
                           "sigma_along_axis_mm": 1e3 * float(np.sqrt(row @ cov @ row)),
-                          "covered_by": None if cover is None else cover.key}
+                          "covered_by": None if cover is None else cover.key,
+                          "tilt_noise_factor": (None if cover is not None or not np.isfinite(motion.tilt_F)
+                                                else motion.tilt_F / (motion.tilt_F - 1.0))}
     return out
 
 

@@ -530,6 +530,23 @@ class Uncertainty:
         return replace(self, cov=self.cov + error.cov, cov_shares=np.concatenate([shares, error.shares]),
                        log_scale_cov=lc, systematic=error.to_dict(), _cache={})
 
+    def with_scaled_functional(self, row: ArrayLike, factor: float) -> Uncertainty:
+        """This uncertainty with the variance of one linear function ``row . (xi_X, xi_Y)`` scaled by ``factor``
+        (> 0), and what correlates with it moved along: ``C' = M C M^T``, ``M = I + (sqrt(factor) - 1) C r r^T /
+        (r^T C r)``, so ``r^T C' r = factor r^T C r`` and every function uncorrelated with ``r`` keeps its variance.
+        The shares get the same ``M`` (they still add up to ``cov``). Used for motion about one axis, whose
+        linearised information along the axis counts the noise in the measured tilt as tilt
+        (``handeyecal.lowdof``)."""
+        r = np.asarray(row, dtype=float).reshape(12)
+        if not (np.isfinite(factor) and factor > 0):
+            raise InvalidInputError(f"factor: expected a positive number, got {factor!r}")
+        Cr = self.cov @ r
+        v = float(r @ Cr)
+        if v <= 0:
+            return self
+        M = np.eye(12) + (np.sqrt(factor) - 1.0) * np.outer(Cr, r) / v
+        return replace(self, cov=M @ self.cov @ M.T, cov_shares=M @ self.cov_shares @ M.T, _cache={})
+
     def with_model_error(self, factor: float, dof: float) -> Uncertainty:
         """This uncertainty with every covariance scaled by ``factor`` (>= 1), estimated with ``dof`` degrees of
         freedom (see :func:`jackknife_stability`)."""
