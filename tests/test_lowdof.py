@@ -351,26 +351,28 @@ def test_scaling_one_functional_of_the_covariance():
     assert np.allclose(out.cov_shares.sum(axis=0), out.cov)
 
 
-def test_rendered_scara_images_through_the_pipeline(tmp_path, capsys):
+@pytest.mark.parametrize("setup", SETUPS)
+def test_rendered_scara_images_through_the_pipeline(setup, tmp_path, capsys):
     """``handeyecal simulate --motion scara`` then ``calibrate``: refused naming the key, then answered at the image
     level (the pose-level one-axis estimate as the start, the reprojection adjustment with the prior block)."""
     from handeyecal.simulate import simulate_dataset
     from handeyecal.simulate.dataset import read_ground_truth
 
-    simulate_dataset(tmp_path / "d", setup="eye_in_hand", n_views=10, seed=3, motion="scara")
+    simulate_dataset(tmp_path / "d", setup=setup, n_views=10, seed=3, motion="scara")
     truth = read_ground_truth(tmp_path / "d")
+    xn = frame_names(setup)[0]
     cfg = tmp_path / "d" / "config.yaml"
     code = main(["calibrate", str(cfg), "--out", str(tmp_path / "a"), "--no-report", "--quiet"])
-    assert code == 3 and "prior: {T_ee_cam: {tz_mm: <value>}}" in capsys.readouterr().err
+    assert code == 3 and f"prior: {{{xn}: {{tz_mm: <value>}}}}" in capsys.readouterr().err
     tz = 1e3 * truth.X[2, 3] + 0.5  # the user's measurement, half a millimetre off
-    cfg.write_text(cfg.read_text() + f"prior: {{T_ee_cam: {{tz_mm: {tz:.6f}}}}}\n")
+    cfg.write_text(cfg.read_text() + f"prior: {{{xn}: {{tz_mm: {tz:.6f}}}}}\n")
     code = main(["calibrate", str(cfg), "--out", str(tmp_path / "b"), "--no-report", "--quiet"])
     assert code == 0, capsys.readouterr().err
     data = json.loads((tmp_path / "b" / "result.json").read_text())
     assert data["method"] == "ml_reprojection" and data["refinement"]["start"] == "one_axis"
     X = np.array(data["hand_eye"]["matrix"])
     assert abs(1e3 * X[2, 3] - tz) < 1e-4
-    sig = data["uncertainty"]["T_ee_cam"]["sigma_translation_mm"]
+    sig = data["uncertainty"][xn]["sigma_translation_mm"]
     err = 1e3 * (X[:2, 3] - truth.X[:2, 3])
     assert np.all(np.abs(err) < 4.5 * np.asarray(sig[:2])), (err, sig)
     assert sig[2] < 0.01

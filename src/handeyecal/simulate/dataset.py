@@ -1053,6 +1053,9 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
                    help="the robot's motion: arm (6-axis look-at views), scara (every rotation about the base z: "
                         "a SCARA or 4-axis palletiser) or five_axis (base yaw, wrist pitch, tool roll) "
                         "(default: %(default)s)")
+    p.add_argument("--wobble-deg", type=float, default=0.0,
+                   help="with --motion scara: tilt each flange by this sigma about the base x and y, deg (nearly "
+                        "one-axis motion) (default: %(default)s)")
     p.add_argument("--joint-noise-deg", type=float, default=0.0,
                    help="joint encoder noise, deg (needs --robot) (default: %(default)s)")
     p.add_argument("--failures", type=int, default=1,
@@ -1102,6 +1105,7 @@ def run_simulate(args: argparse.Namespace) -> int:
             seed=args.seed,
             robot=robot,
             motion=args.motion,
+            wobble_deg=args.wobble_deg,
             kinematics=KinematicErrors(joint_noise_deg=args.joint_noise_deg),
             image=image,
             n_failures=args.failures,
