@@ -56,6 +56,21 @@ def test_scara_without_a_value_names_the_component_and_the_config_key(setup):
         calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup, prior={xn: {"tx": float(ds.scene.X[0, 3])}})
 
 
+def test_wrong_robot_poses_do_not_pass_for_a_tilt_and_are_excluded_with_the_value():
+    """10 % of the views with a robot pose off by 10 deg / 50 mm: their tilt is the robot's alone, the camera does
+    not see it, so the motion still counts as one-axis (refused without the value); with it, the wrong views are
+    excluded and the rest is within its noise of the truth."""
+    noise = NoiseModel(robot_rot_deg=0.02, robot_trans_mm=0.1, cam_rot_deg=0.05, cam_trans_mm=0.1,
+                       outlier_fraction=0.1)
+    ds = simulate_poses("eye_in_hand", 20, noise, rng=0, robot="scara")
+    with pytest.raises(DegenerateDataError, match="pose noise or wrong poses"):
+        calibrate_poses(ds.T_base_ee, ds.T_cam_target, "eye_in_hand")
+    res = calibrate_poses(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", prior={"T_ee_cam": {"tz": ds.scene.X[2, 3]}})
+    assert sorted(res.refinement["excluded_views"]) == list(np.flatnonzero(ds.outliers))
+    err = 1e3 * (res.X[:2, 3] - ds.scene.X[:2, 3])
+    assert np.all(np.abs(err) < 4.5 * res.uncertainty.sigma_X_translation_mm[:2])
+
+
 @pytest.mark.parametrize("setup", SETUPS)
 def test_scara_with_the_given_value_determines_the_rest_and_says_which_is_which(setup):
     ds = scara(setup, 1)

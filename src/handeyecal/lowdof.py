@@ -385,8 +385,8 @@ def tilt_reason(motion: OneAxisMotion) -> str:
     """Why the tilt does not determine the axis direction, with the figures (how close it was)."""
     if motion.tilt_F == 0.0:
         return f"the rotation axes are parallel to round-off (axis spread {motion.axis_spread_deg:.2g} deg)"
-    return (f"the axes' tilt, {motion.tilt_rms_deg:.3g} deg RMS, is pose noise: tilt statistic F = "
-            f"{motion.tilt_F:.2f}, needs > {motion.tilt_F_crit:.2f}")
+    return (f"the axes' tilt, {motion.tilt_rms_deg:.3g} deg RMS, is not the same through the robot and the camera, "
+            f"so pose noise or wrong poses: tilt statistic F = {motion.tilt_F:.2f}, needs > {motion.tilt_F_crit:.2f}")
 
 
 def require_determined(setup: str, motion: OneAxisMotion, priors: Sequence[ComponentPrior]) -> None:
