@@ -16,8 +16,10 @@ This module
   through the camera (``R_Y R_B_i R_X^T k_X``); a real tilt is in both, noise in one. ``F = sum |a_i + b_i|^2 /
   sum |a_i - b_i|^2`` (a, b the two tilts, their means removed) is about 1 when the spread is noise and large
   when it is real; the data determine the direction when F exceeds its 99.9 % quantile (F distribution with
-  2(N-1), 2(N-1) degrees of freedom; conservative when the two noises differ). The figure and the quantile are
-  reported, so the user sees how close the refusal was;
+  2(N-1), 2(N-1) degrees of freedom; conservative when the two noises differ). A wrong robot pose tilts one side
+  only, so it does not pass for a tilt either. The figure and the quantile are reported, so the user sees how close
+  the refusal was; above it the variance along the axis is scaled by ``F / (F - 1)``, smoothly
+  (``handeyecal.problem.one_axis_uncertainty``: the linearised information counts the tilt's noise as tilt);
 - solves one-axis data in closed form (:func:`one_axis_closed_form`: the joint linear system of rotations and
   translations, the unobservable direction removed, or set by a prior), the start of the maximum-likelihood
   refinement (``handeyecal.problem.calibrate_poses``), which carries the priors as a residual block
