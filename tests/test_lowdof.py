@@ -340,7 +340,7 @@ def test_the_degeneracy_check_warns_where_the_calibration_answers_and_errs_where
     assert f.code == "degenerate_axis" and f.severity == "error" and "prior: {T_ee_cam: {tz_mm:" in f.message
     pri = make_priors("eye_in_hand", {"T_ee_cam": {"tz": 0.08}})
     rep = check_degeneracy(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", priors=pri)
-    assert [(f.code, f.severity) for f in rep.findings] == [("low_dof_motion", "warning")]
+    assert [(f.code, f.severity) for f in rep.findings] == [("low_dof_motion", "info")]
     assert rep.figures["low_dof"]["covered_by"] == "T_ee_cam.tz"
     near = scara("eye_in_hand", 6, wobble=0.6)
     rep = check_degeneracy(near.T_base_ee, near.T_cam_target, "eye_in_hand")

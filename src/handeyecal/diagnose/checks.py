@@ -938,7 +938,7 @@ def check_degeneracy(
 
     Motion about one axis (axis spread below the closed forms' 3 deg, a SCARA) is answered by the joint
     estimate (``handeyecal.lowdof``) when the axes' tilt is more than pose noise or a prior (``priors``, the
-    config's ``prior:`` block) gives the translation along the axis: a ``low_dof_motion`` warning that gives the
+    config's ``prior:`` block) gives the translation along the axis: a ``low_dof_motion`` finding that gives the
     tilt test's figures and where the translation along the axis comes from. Otherwise a ``degenerate_axis``
     error that names the component and the config key.
 
@@ -952,7 +952,8 @@ def check_degeneracy(
     -------
     CheckReport
         Findings ``"too_few_views"``, ``"insufficient_rotation"``, ``"degenerate_axis"`` (errors),
-        ``"low_dof_motion"``, ``"weak_axis_spread"``, ``"small_rotations"`` (warnings). Figures: ``axis_spread_deg``,
+        ``"low_dof_motion"`` (a warning when the axes' tilt determines the translation along the axis, info when
+        the user's value does), ``"weak_axis_spread"``, ``"small_rotations"`` (warnings). Figures: ``axis_spread_deg``,
         ``max_rotation_deg``, ``median_rotation_deg``, ``smallest_informative_rotation_deg``,
         ``rotation_condition``, ``n_informative``, ``common_axis``, ``undetermined``.
     """
@@ -1067,8 +1068,10 @@ def _one_axis_finding(A: Array, B: Array, pairs: Array, setup: str, spread_deg: 
         src = (f"determined by the axes' tilt of {motion.tilt_rms_deg:.2g} deg RMS (tilt statistic F = "
                f"{motion.tilt_F:.3g}, refused below {motion.tilt_F_crit:.3g}), with a large sigma (result.json "
                "refinement.low_dof)")
+    # the user's value: worth knowing, not a fault (the verdict rests on the uncertainty, which carries its sigma);
+    # a weak tilt: a warning (the direction along the axis is weakly determined by the data)
     return Finding(
-        "low_dof_motion", "warning",
+        "low_dof_motion", "info" if cover is not None else "warning",
         f"the motions rotate about one axis {ax} ({parent_frame(X_name)} frame; axis spread "
         f"{_fmt(spread_deg, 2)} deg): the translation of {X_name} along it is {src}",
         "check the value along the axis (result.json refinement.components); tilting the flange about a second "
