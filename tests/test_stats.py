@@ -14,4 +14,5 @@ def test_same_values_as_scipy_stats():
         np.testing.assert_allclose(_stats.chi2_cdf(x, dof), stats.chi2.cdf(x, dof), rtol=1e-14)
         np.testing.assert_allclose(_stats.chi2_sf(x, dof), stats.chi2.sf(x, dof), rtol=1e-14, atol=1e-300)
         np.testing.assert_allclose(_stats.f_sf(x, 1, dof), stats.f.sf(x, 1, dof), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(_stats.f_ppf(p, dof, dof), stats.f.ppf(p, dof, dof), rtol=1e-10)
     np.testing.assert_allclose(_stats.norm_ppf(p), stats.norm.ppf(p), rtol=1e-14)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from numpy.typing import ArrayLike
 from scipy import special
 
-__all__ = ["chi2_cdf", "chi2_ppf", "chi2_sf", "f_sf", "norm_ppf"]
+__all__ = ["chi2_cdf", "chi2_ppf", "chi2_sf", "f_ppf", "f_sf", "norm_ppf"]
 
 
 def chi2_ppf(p: ArrayLike, dof: ArrayLike) -> ArrayLike:
@@ -36,3 +36,8 @@ def f_sf(x: ArrayLike, dfn: ArrayLike, dfd: ArrayLike) -> ArrayLike:
     """Upper-tail probability of Fisher's F distribution (``scipy.stats.f.sf``; computed directly rather than as
     one minus the distribution function, so small p-values keep their digits)."""
     return special.fdtrc(dfn, dfd, x)
+
+
+def f_ppf(p: ArrayLike, dfn: ArrayLike, dfd: ArrayLike) -> ArrayLike:
+    """Quantile of Fisher's F distribution (``scipy.stats.f.ppf``)."""
+    return special.fdtri(dfn, dfd, p)

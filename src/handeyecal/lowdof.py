@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import f as f_dist
 
+from ._stats import f_ppf
 from .errors import DegenerateDataError, InvalidInputError
 from .formulation import frame_names, motion_form
 from .se3 import make_transform, project_to_so3
@@ -352,7 +352,7 @@ def analyse_one_axis(A: ArrayLike, B: ArrayLike, X: ArrayLike, Y: ArrayLike, pai
     else:
         F = float("inf") if den <= 1e-30 * max(num, 1e-300) else num / den
     dof = max(2 * (n - 1), 1)
-    return OneAxisMotion(kx, ky, float(np.rad2deg(tilt)), F, float(f_dist.ppf(1.0 - TILT_ALPHA, dof, dof)),
+    return OneAxisMotion(kx, ky, float(np.rad2deg(tilt)), F, float(f_ppf(1.0 - TILT_ALPHA, dof, dof)),
                          float(axis_spread_deg))
 
 
