@@ -5,6 +5,7 @@ Usage::
     python benchmarks/planning.py                  # eye-in-hand on a UR5e, N = 6 ... 30, 5 random sets, 40 trials
     python benchmarks/planning.py --quick          # N = 6, 10, 20; 2 random sets, 15 trials
     python benchmarks/planning.py --setup eye_to_hand
+    python benchmarks/planning.py --no-scara       # without the SCARA part (``benchmarks/lowdof.py``)
 
 Setup (``docs/conventions.md`` for frames): a UR5e (``handeyecal.kinematics.UR5E``, its joint limits), the
 simulator's default camera (1280 x 960, 65 deg, modest distortion) and 9 x 6 chessboard of 25 mm, X and Y placed
@@ -38,6 +39,9 @@ planned/random and planned/star, of the simulated errors (rotation, translation)
 smallest planned N whose predicted rotation *and* translation one-sigma are both at or below the random set's
 (goal: at most half).
 
+Then the SCARA part (``benchmarks/lowdof.py``, both setups): the error of the components the data determine
+against the truth, the given component against the user's input, and the refusal without a value.
+
 Goals: the planned set reaches the random set's error with half the poses; it beats the star pattern (simulated
 error, rotation and translation) at every N from 6 to 30.
 """
@@ -47,6 +51,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -136,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--criterion", default="D", choices=("D", "A"), help="the planner's criterion (default D)")
     ap.add_argument("--candidates", type=int, default=600, help="look-at views the planner samples (default 600)")
     ap.add_argument("--ns", type=int, nargs="+", default=None, help="the N to compare (default 6 8 10 15 20 30)")
+    ap.add_argument("--no-scara", action="store_true", help="skip the SCARA part (benchmarks/lowdof.py)")
     args = ap.parse_args(argv)
     ns = tuple(args.ns) if args.ns else (6, 10, 20) if args.quick else NS
     n_sets = 2 if args.quick else args.random_sets
@@ -206,6 +212,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"goal 'planned reaches random with half the poses': {'PASS' if half else 'FAIL'}")
     print(f"goal 'planned beats star at every N (simulated rotation and translation)': "
           f"{'PASS' if beats_star else 'FAIL'}")
+    if not args.no_scara:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        import lowdof  # benchmarks/lowdof.py: a script beside this one, not a package
+
+        print()
+        lowdof.main(["--seeds", "6" if args.quick else "20"])
     print(f"elapsed {time.time() - t0:.0f} s")
     return 0
 
