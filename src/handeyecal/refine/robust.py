@@ -49,9 +49,28 @@ LOSSES = ("huber", "cauchy")
 # ----------------------------------------------------------------------------------------------------------------
 # robust losses
 # ----------------------------------------------------------------------------------------------------------------
+#: Width (sigmas) of the taper of the noise-scale trim: residuals count fully below ``scale_trim``, not at all
+#: beyond ``scale_trim + TRIM_TAPER``, a raised cosine between.
+TRIM_TAPER = 1.0
+
+
+def _taper(a: Array | float, trim: float) -> Array:
+    """Raised-cosine taper of the trim at absolute whitened residuals ``a``: 1 below ``trim``, 0 beyond
+    ``trim + TRIM_TAPER``.
+
+    A hard cut made the noise-scale estimate jump whenever a residual near the cut crossed it (about 10 in a
+    sum of 1000 at 3 sigma); Fisher scoring of the scales amplified the jumps along the ridge where two groups
+    explain the same residuals (pose level eye-to-hand: robot rotation against camera roll) into a cycle that
+    never converged.
+    """
+    u = np.clip((np.asarray(a, dtype=float) - trim) / TRIM_TAPER, 0.0, 1.0)
+    return 0.5 * (1.0 + np.cos(np.pi * u))
+
+
 @lru_cache(maxsize=512)
 def _gaussian_consistency(name: str | None, c: float, trim: float, s: float) -> float:
-    """``E[w(z) z² 1{|z| < trim}] / s²`` for ``z ~ N(0, s²)``, w the loss's IRLS weight (1 for None).
+    """``E[w(z) z² t(|z|)] / s²`` for ``z ~ N(0, s²)``, w the loss's IRLS weight (1 for None), t the trim's
+    taper (:func:`_taper`).
 
     The factor by which the trimmed, weighted sum of squares of Gaussian residuals falls short of their plain sum
     of squares, which keeps variance estimates unbiased. ``s`` is the residuals' standard deviation in units of
@@ -66,9 +85,9 @@ def _gaussian_consistency(name: str | None, c: float, trim: float, s: float) -> 
             w = 1.0 if z <= c * c else c / r
         else:
             w = 1.0 / (1.0 + z / (c * c))
-        return w * z * np.exp(-0.5 * z / (s * s))
+        return w * z * float(_taper(r, trim)) * np.exp(-0.5 * z / (s * s))
 
-    val, _ = integrate.quad(integrand, 0.0, trim, limit=200)
+    val, _ = integrate.quad(integrand, 0.0, trim + TRIM_TAPER, limit=200, points=(c, trim))
     return float(2.0 * val / (np.sqrt(2.0 * np.pi) * s) / (s * s))
 
 
@@ -103,18 +122,26 @@ class RobustLoss:
     def kappa(self, s: float = 1.0) -> float:
         """Consistency factor of the trimmed noise-scale estimate for Gaussian residuals of standard deviation s
         (in noise sigmas): ``E[w z² 1{|z| < scale_trim}] / s²``."""
-        s = float(np.clip(round(float(s), 3), 0.02, 1.0))
-        return _gaussian_consistency(self.name, float(self.threshold), float(self.scale_trim), s)
+        # linear between the cached values on a 1e-3 grid: a step function of s (rounding) made the noise-scale
+        # score jump as the redundancy moved, and Fisher scoring amplified the jumps along the ridge where two
+        # groups explain the same residuals into a cycle (pose level eye-to-hand: 100 iterations, not converged)
+        s = float(np.clip(float(s), 0.02, 1.0)) * 1e3
+        lo = float(np.floor(s))
+        f = s - lo
+        args = (self.name, float(self.threshold), float(self.scale_trim))
+        k_lo = _gaussian_consistency(*args, lo * 1e-3)
+        return k_lo if f == 0.0 else (1.0 - f) * k_lo + f * _gaussian_consistency(*args, min(lo + 1.0, 1e3) * 1e-3)
 
     def scale_terms(self, z: Array) -> Array:
-        """Terms ``w z² 1{|z| < scale_trim}`` (m,) of the noise-scale estimate for whitened residuals z (m,).
+        """Terms ``w z² t(|z|)`` (m,) of the noise-scale estimate for whitened residuals z (m,), t the trim's
+        taper (1 below ``scale_trim``, 0 beyond ``scale_trim + TRIM_TAPER``, :func:`_taper`).
 
         The loss bounds the influence of a gross outlier on the parameters, not on the sum of squares: one
         residual of 100 sigmas adds 250 to a Huber-weighted sum where an inlier adds 1. The noise-scale estimate
         therefore leaves out residuals beyond ``scale_trim`` sigmas (and corrects for what that removes from
         Gaussian residuals, :meth:`kappa`).
         """
-        return np.where(np.abs(z) < self.scale_trim, self.weight(z * z) * z * z, 0.0)
+        return self.weight(z * z) * z * z * _taper(np.abs(z), self.scale_trim)
 
     def rho(self, z: Array) -> Array:
         """``(rho, rho', rho'')`` of squared residuals ``z`` (m,) -> (3, m), as ``scipy.optimize.least_squares``

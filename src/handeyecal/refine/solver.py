@@ -35,6 +35,10 @@ Array = NDArray[np.float64]
 
 __all__ = ["adjust", "solve"]
 
+#: The iterations have converged when their steps are below this many standard errors: the scale step in those
+#: of the scales, the Levenberg-Marquardt step in those of the parameters.
+VCE_STEP_SE = 1e-2
+
 
 @dataclass
 class _AdjustState:
@@ -123,6 +127,11 @@ class _Engine:
         self.n_per_group = np.array([s.sum() for s in self.sel])
         self.robust_group = np.array([loss is not None and bool(robust_rows[s].any()) for s in self.sel])
         self.t_group = np.array([t_blocks is not None and bool(t_blocks.rows[s].any()) for s in self.sel])
+        # damping of the scoring step, adapted from the last two steps (see vce)
+        self._beta = 1.0
+        self._prev: tuple[NDArray[np.intp], Array] | None = None
+        #: Size of the last scale step in its own standard errors (``step^T I step``), for the convergence test.
+        self.step_mahalanobis = np.inf
 
     def vce(self, wh: _Whitened, scales: Array, estimate, floors, cov: MarginalCovariance) -> tuple[Array, Array]:
         """Förstner's variance-component update; returns (new scales, redundancies).
@@ -143,6 +152,7 @@ class _Engine:
             else:
                 num[g] = float(np.sum(wh.rs[s] ** 2))
         idx = np.flatnonzero(estimate & (red > 0.5))
+        self.step_mahalanobis = 0.0
         if idx.size == 0:
             return new, red
         # Fisher scoring on the restricted likelihood of theta = log s²: score_k = (num_k - red_k) / 2, step
@@ -166,9 +176,37 @@ class _Engine:
         # two values where the group is weakly determined); the EM step is the monotone fixed-point update
         t = self.t_group[idx]
         step[t] = forstner[t]
+        step = self._damped(idx, step, info)
         step = np.clip(step, -1.0, 1.0)
         new[idx] = np.maximum(scales[idx] * np.exp(0.5 * step), floors[idx])
         return new, red
+
+
+    def _damped(self, idx: NDArray[np.intp], step: Array, info: Array) -> Array:
+        """The scoring step times a damping factor estimated from the last two steps.
+
+        The robust groups' score (trimmed, Huber-weighted sums) is not the gradient of a likelihood, and along
+        the ridge where two groups explain the same residuals the expected information misjudges its slope:
+        measured at the pose level eye-to-hand (robot rotation against camera roll), each full step overshot by
+        a factor of about 1.85 and the iteration oscillated with ratio -0.85 for 50-75 iterations. The secant
+        along the previous step ``p`` (taken as ``beta p_raw``) gives the gain ``g = (1 - rho) / beta`` with
+        ``rho = s^T I p_raw / p_raw^T I p_raw`` the part of the previous raw step the new raw step ``s`` repeats;
+        the next factor is ``1 / g`` (between 0.2 and 1), which makes such an oscillation vanish in a step or two
+        and leaves a well-modelled iteration (g = 1) undamped.
+        """
+        self.step_mahalanobis = float(step @ info @ step)
+        prev = self._prev
+        if prev is not None and np.array_equal(prev[0], idx):
+            p = prev[1]
+            pp = float(p @ info @ p)
+            if pp > 1e-12 and self.step_mahalanobis > 1e-12:
+                rho = float(step @ info @ p) / pp
+                gain = (1.0 - rho) / self._beta
+                self._beta = float(np.clip(1.0 / gain, 0.2, 1.0)) if gain > 0 else 1.0
+        else:
+            self._beta = 1.0
+        self._prev = (idx.copy(), step.copy())
+        return self._beta * step
 
 
 def _schur_step(N: NormalBlocks, grad_g: Array, grad_l: Array, lam: float) -> tuple[Array, Array]:
@@ -252,7 +290,10 @@ def adjust(
                 active_est &= ~freeze
                 new[freeze] = scales[freeze]
             at_floor = (new <= floors * (1 + 1e-12)) & (scales <= floors * (1 + 1e-12))
-            vce_ok = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~active_est | at_floor))
+            # converged: every scale moves less than vce_tol (relative), or the step is below a hundredth of the
+            # scales' standard errors (weakly determined scales move a lot for a statistically nothing)
+            vce_ok = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~active_est | at_floor)) or (
+                eng.step_mahalanobis < VCE_STEP_SE**2 and not freeze.any())
             if not np.array_equal(new, scales):
                 scales = new
                 wh = _Whitened(eng, r, Jg, Jl, scales)
@@ -290,7 +331,10 @@ def adjust(
         lam = max(lam * 0.3, 1e-10)
         cov = marginal_covariance(wh.N, param_names)
         step = max(float(np.max(np.abs(dg))), float(np.max(np.abs(dl))) if dl.size else 0.0)
-        gn_done = decrease <= 1e-10 * max(wh.cost, 1e-30) or step < 1e-13
+        # the whitened cost falls by about dx^T N dx: below VCE_STEP_SE² the step moved the parameters by less
+        # than a hundredth of their standard errors (a tolerance relative to the cost, 1e-10, took a dozen
+        # more steps at 1000 views chasing each small scale change)
+        gn_done = decrease <= VCE_STEP_SE**2 or step < 1e-13
         if gn_done and not active_est.any():
             converged = True
             break
