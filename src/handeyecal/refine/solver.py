@@ -38,6 +38,8 @@ __all__ = ["adjust", "solve"]
 #: The iterations have converged when their steps are below this many standard errors: the scale step in those
 #: of the scales, the Levenberg-Marquardt step in those of the parameters.
 VCE_STEP_SE = 1e-2
+#: Largest change of a log variance (since it was computed) at which the scales' information is reused.
+INFO_REUSE = 0.1
 
 
 @dataclass
@@ -98,13 +100,21 @@ class _Whitened:
         self.grad_g = Jgs.T @ wr
         self.grad_l = np.asarray(eng.S @ (wr[:, None] * Jls)) if eng.nv else np.zeros((0, 6))
         self.blocks = [
-            normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv)
-            for sel, Sg in zip(eng.sel, eng.S_groups, strict=True)
+            normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv, c)
+            for sel, Sg, c in zip(eng.sel, eng.S_groups, eng.per_view, strict=True)
         ]
         N = self.blocks[0]
         for b in self.blocks[1:]:
             N = N + b
         self.N = N
+
+
+def _per_view(row_view: NDArray[np.intp], nv: int) -> int | None:
+    """c when the rows are view by view, c each (``repeat(arange(nv), c)``; the pose level's groups), else None."""
+    if nv == 0 or row_view.size == 0 or row_view.size % nv:
+        return None
+    c = row_view.size // nv
+    return c if np.array_equal(row_view, np.repeat(np.arange(nv), c)) else None
 
 
 class _Engine:
@@ -124,12 +134,14 @@ class _Engine:
         self.sel = [model.group == g for g in range(n_groups)]
         self.S = view_indicator(model.row_view, model.nv) if model.nv else None
         self.S_groups = [self.S[:, s] if model.nv else None for s in self.sel]
+        self.per_view = [_per_view(model.row_view[s], model.nv) for s in self.sel]
         self.n_per_group = np.array([s.sum() for s in self.sel])
         self.robust_group = np.array([loss is not None and bool(robust_rows[s].any()) for s in self.sel])
         self.t_group = np.array([t_blocks is not None and bool(t_blocks.rows[s].any()) for s in self.sel])
         # damping of the scoring step, adapted from the last two steps (see vce)
         self._beta = 1.0
         self._prev: tuple[NDArray[np.intp], Array] | None = None
+        self._info: tuple[NDArray[np.intp], Array, Array] | None = None
         #: Size of the last scale step in its own standard errors (``step^T I step``), for the convergence test.
         self.step_mahalanobis = np.inf
 
@@ -165,7 +177,7 @@ class _Engine:
         # a ridge: vetoed, Förstner crawled along it for 100 iterations; with this, 13-16).
         forstner = np.log(np.maximum(num[idx], 1e-30) / red[idx])
         score = 0.5 * (num[idx] - red[idx])
-        info = variance_component_information(cov, wh.blocks, self.n_per_group)[np.ix_(idx, idx)]
+        info = self._information(cov, wh, scales, idx)
         try:
             step = np.linalg.solve(info, score)
         except np.linalg.LinAlgError:
@@ -181,6 +193,21 @@ class _Engine:
         new[idx] = np.maximum(scales[idx] * np.exp(0.5 * step), floors[idx])
         return new, red
 
+
+    def _information(self, cov: MarginalCovariance, wh: _Whitened, scales: Array, idx: NDArray[np.intp]) -> Array:
+        """The scales' Fisher information on ``idx``, reused while no scale has moved by more than
+        ``INFO_REUSE`` in log variance since it was computed.
+
+        It is the costliest part of an iteration (a few hundred operations per view and pair of groups) and
+        changes slowly with the scales; Fisher scoring with an information a few per cent off converges to the
+        same point (the score is exact), and the damping absorbs the difference in the step's length.
+        """
+        c = self._info
+        if c is not None and np.array_equal(c[0], idx) and np.max(np.abs(2.0 * np.log(scales / c[1]))) < INFO_REUSE:
+            return c[2]
+        info = variance_component_information(cov, wh.blocks, self.n_per_group)[np.ix_(idx, idx)]
+        self._info = (idx.copy(), scales.copy(), info)
+        return info
 
     def _damped(self, idx: NDArray[np.intp], step: Array, info: Array) -> Array:
         """The scoring step times a damping factor estimated from the last two steps.

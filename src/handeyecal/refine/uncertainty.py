@@ -70,22 +70,30 @@ class NormalBlocks:
         return NormalBlocks(self.gg + other.gg, self.gl + other.gl, self.ll + other.ll)
 
 
-def normal_blocks(Jg: Array, Jl: Array | None, S: sparse.csr_matrix | None, w: Array, nv: int) -> NormalBlocks:
+def normal_blocks(Jg: Array, Jl: Array | None, S: sparse.csr_matrix | None, w: Array, nv: int,
+                  per_view: int | None = None) -> NormalBlocks:
     """Blocks of ``J^T diag(w) J`` for rows with global Jacobian ``Jg`` (m, ng) and local ``Jl`` (m, 6).
 
     ``S`` is the (nv, m) view indicator of the rows (``robust.view_indicator``); with ``nv == 0`` there are no
-    local parameters.
+    local parameters. ``per_view``: the rows are view by view, that many each (``row_view == repeat(arange(nv),
+    per_view)``), and the sums over each view's rows are batched matrix products instead of products with S.
     """
     ng = Jg.shape[1]
     Jgw = Jg * w[:, None]
     gg = Jgw.T @ Jg
-    if nv == 0 or Jl is None or S is None:
+    if nv == 0 or Jl is None or (S is None and per_view is None):
         return NormalBlocks(gg, np.zeros((0, ng, 6)), np.zeros((0, 6, 6)))
+    Jlw = Jl * w[:, None]
+    if per_view is not None:
+        c = per_view
+        Jl3 = Jl.reshape(nv, c, 6)
+        Jlw3t = np.swapaxes(Jlw.reshape(nv, c, 6), 1, 2)
+        gl = Jlw3t @ Jg.reshape(nv, c, ng)  # (nv, 6, ng): sum over the view's rows of w Jl^T Jg
+        return NormalBlocks(gg, np.swapaxes(gl, 1, 2), Jlw3t @ Jl3)
     if Jg.any():
         gl = (S @ (Jgw[:, :, None] * Jl[:, None, :]).reshape(-1, ng * 6)).reshape(nv, ng, 6)
     else:  # rows that see no global parameter (priors on the nuisance)
         gl = np.zeros((nv, ng, 6))
-    Jlw = Jl * w[:, None]
     ll = (S @ (Jlw[:, :, None] * Jl[:, None, :]).reshape(-1, 36)).reshape(nv, 6, 6)
     return NormalBlocks(gg, gl, ll)
 
@@ -182,36 +190,37 @@ def variance_component_information(
     and N_k group k's part of it (whitened). For a group that shares no parameter with the others this is
     ``r_k / 2``; groups that compete for the same parameters get a larger variance and correlated estimates.
     ``tr(C N_k C N_l)`` is computed in O(N) from the block-arrow form ``C = B + U C_gg U^T`` with
-    ``B = blockdiag(0, D^-1)`` and ``U = [I; -G^T]``, ``G_v = N_gv D_v^-1``.
+    ``B = blockdiag(0, D^-1)`` and ``U = [I; -G^T]``, ``G_v = N_gv D_v^-1``: all K groups at once, the sums over
+    the views as matrix products of the groups' stacked per-view blocks (one (K ng, 6 nv) x (6 nv, K ng) product
+    for the cross terms), not K² separate contractions.
     """
     K = len(blocks)
     n_rows = np.asarray(n_rows, dtype=float)
     Cgg, Dinv, G = cov.gg, cov.Dinv, cov.G
+    ng = Cgg.shape[0]
     tr1 = np.array([cov.trace_with(b) for b in blocks])
-    has_l = Dinv.shape[0] > 0
-    Gt = np.swapaxes(G, 1, 2) if has_l else None
-    CU, A, NU, DNU = [], [], [], []
-    for b in blocks:
-        if has_l:
-            GN = np.tensordot(G, b.gl, axes=([0, 2], [0, 2]))  # sum_v G_v N_k,vg
-            U = b.gg - GN - GN.T + np.tensordot(G @ b.ll, G, axes=([0, 2], [0, 2]))
-            nu = np.swapaxes(b.gl, 1, 2) - b.ll @ Gt  # (N_k U)_v, (nv, 6, ng)
-            NU.append(nu)
-            DNU.append(Dinv @ nu)
-            A.append(Dinv @ b.ll)
-        else:
-            U = b.gg
-        CU.append(Cgg @ U)
+    U = np.stack([b.gg for b in blocks])  # (K, ng, ng)
     info = np.zeros((K, K))
-    for k in range(K):
-        for m in range(k, K):
-            t = float(np.sum(CU[k] * CU[m].T))
-            if has_l:
-                t += float(np.sum(A[k] * np.swapaxes(A[m], 1, 2)))  # sum_v tr(D^-1 N_k,vv D^-1 N_m,vv)
-                M = np.tensordot(NU[m], DNU[k], axes=([0, 1], [0, 1]))  # sum_v (N_m U)_v^T D_v^-1 (N_k U)_v
-                t += 2.0 * float(np.sum(Cgg * M.T))
-            info[k, m] = info[m, k] = 0.5 * t
-        info[k, k] += 0.5 * (n_rows[k] - 2.0 * tr1[k])
+    if Dinv.shape[0] > 0:
+        nv = Dinv.shape[0]
+        GL = np.stack([b.gl for b in blocks])  # (K, nv, ng, 6)
+        LL = np.stack([b.ll for b in blocks])  # (K, nv, 6, 6)
+        Gt = np.swapaxes(G, 1, 2)  # (nv, 6, ng)
+        G2 = np.swapaxes(G, 0, 1).reshape(ng, nv * 6)  # G as (ng, (v, a))
+        GN = np.swapaxes(np.tensordot(GL, G, axes=([1, 3], [0, 2])), 1, 2)  # sum_v G_v N_k,vg
+        LLGt = LL @ Gt  # (K, nv, 6, ng): N_k,vv G_v^T
+        GLLG = G2 @ LLGt.reshape(K, nv * 6, ng)  # sum_v G_v N_k,vv G_v^T
+        U = U - GN - np.swapaxes(GN, 1, 2) + GLLG
+        NU = np.swapaxes(GL, 2, 3) - LLGt  # (N_k U)_v, (K, nv, 6, ng)
+        A = Dinv @ LL  # (K, nv, 6, 6)
+        info += A.reshape(K, -1) @ np.swapaxes(A, 2, 3).reshape(K, -1).T  # sum_v tr(D^-1 N_k,vv D^-1 N_m,vv)
+        # 2 sum_v tr(C_gg (N_m U)_v^T D_v^-1 (N_k U)_v) = 2 sum_(v,a,i) ((N_k U)_v C_gg)_ai (D_v^-1 (N_m U)_v)_ai
+        W = (NU.reshape(-1, ng) @ Cgg).reshape(K, -1)
+        info += 2.0 * W @ (Dinv @ NU).reshape(K, -1).T
+    CU = Cgg @ U
+    info += np.einsum("kij,mji->km", CU, CU)
+    info = 0.5 * (info + info.T) * 0.5
+    info[np.diag_indices(K)] += 0.5 * (n_rows - 2.0 * tr1)
     return info
 
 
