@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/solvers.py            # 50 seeds, speed up to N = 10000 (OpenCV AX=XB up to 2000)
     python benchmarks/solvers.py --quick    # 10 seeds, smaller speed sweep (under about a minute on 2 cores)
+    python benchmarks/solvers.py --poses    # only calibrate_poses (default, ML) against OpenCV PARK, and memory
 
 What is compared (all on the pose-level simulator, ``handeyecal.simulate``, whose ground truth is exact):
 
@@ -42,12 +43,14 @@ import argparse
 import statistics
 import sys
 import time
+import tracemalloc
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from handeyecal import calibrate_poses
 from handeyecal.se3 import invert, make_transform, relative_motions, rotation_distance, translation_distance
 from handeyecal.simulate import NoiseModel, simulate_poses
 from handeyecal.solvers.axxb import solve_axxb
@@ -453,11 +456,74 @@ def print_goals(acc: list[Row], spd) -> None:
         print(f"{2 if n == 20 else 3}. N = {n}: {label}: {items}\n   => speed at N = {n}: {verdict}")
 
 
+# ----------------------------------------------------------------------------------------------------------------
+# calibrate_poses (the default maximum-likelihood estimate) against OpenCV PARK, and its memory
+# ----------------------------------------------------------------------------------------------------------------
+def _peak_mib(fn: Callable[[], object]) -> float:
+    """Peak of the memory traced by ``tracemalloc`` (numpy's arrays included) during one call, MiB."""
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 2**20
+
+
+def pose_level(sizes: tuple[int, ...] = (1000, 10000)) -> list[tuple[str, int, float, float | None, float]]:
+    """(setup, N, calibrate_poses s, OpenCV PARK s or None, peak MiB) per setup and N ('combined' noise).
+
+    PARK (``cv2.calibrateHandEye``, every pair of views, O(N^2)) is timed in the same process at 1000 poses
+    only (about 6 s a call there, 100x that at 10000); calibrate_poses is the default ``method="auto"``.
+    """
+    out = []
+    for setup in SETUPS:
+        for n in sizes:
+            ds = simulate_poses(setup, n, NOISE_LEVELS["combined"], rng=3)
+
+            def ours(ds=ds, setup=setup):
+                return calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup=setup)
+
+            t_ours = _median_time(ours, 3)
+            t_cv = None
+            if n <= 1000:
+                cin = cv_inputs_hand_eye(setup, ds.T_base_ee, ds.T_cam_target)
+                t_cv = _median_time(lambda cin=cin: cv_hand_eye(cv2.CALIB_HAND_EYE_PARK, cin), 1)
+            out.append((setup, n, t_ours, t_cv, _peak_mib(ours)))
+    return out
+
+
+def print_pose_level(rows) -> None:
+    print("\n## calibrate_poses (method='auto': RANSAC, closed-form start, ML with robot and camera noise estimated,")
+    print("## view tests, uncertainty) against OpenCV PARK in the same process ('combined' noise)\n")
+    print(f"{'setup':<12} {'N':>6} {'ours ms':>9} {'PARK ms':>9} {'PARK/ours':>10} {'peak MiB':>9} {'MiB/1k':>7}")
+    for setup, n, t_o, t_c, mib in rows:
+        tc = "-" if t_c is None else f"{t_c * 1e3:9.0f}"
+        ratio = "-" if t_c is None else f"{t_c / t_o:10.1f}"
+        print(f"{setup:<12} {n:6d} {t_o * 1e3:9.0f} {tc:>9} {ratio:>10} {mib:9.1f} {mib / n * 1e3:7.2f}")
+    print("\nGoals (issue 14, goal 2):")
+    for setup in SETUPS:
+        rs = {n: (t_o, t_c, mib) for s_, n, t_o, t_c, mib in rows if s_ == setup}
+        if 1000 in rs and rs[1000][1]:
+            r = rs[1000][1] / rs[1000][0]
+            print(f"  {setup}: N = 1000, >= 100x OpenCV PARK: {r:.1f}x {'PASS' if r >= 100 else 'FAIL'}")
+        if 10000 in rs:
+            t = rs[10000][0]
+            print(f"  {setup}: N = 10000 under 1 s: {t:.2f} s {'PASS' if t < 1.0 else 'FAIL'}")
+        if 1000 in rs and 10000 in rs:
+            g = rs[10000][2] / rs[1000][2]
+            print(f"  {setup}: memory 10000 / 1000 poses: {g:.1f} (linear: 10)")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="10 seeds and a smaller speed sweep (about a minute)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds for the accuracy tables")
+    p.add_argument("--poses", action="store_true", help="only calibrate_poses against OpenCV PARK, and memory")
     args = p.parse_args(argv)
+    if args.poses:
+        print(f"handeyecal calibrate_poses benchmark, OpenCV {cv2.__version__}, numpy {np.__version__}")
+        print_pose_level(pose_level())
+        return 0
     n_seeds = args.seeds or (10 if args.quick else 50)
     t0 = time.perf_counter()
     print(f"handeyecal solver benchmark, OpenCV {cv2.__version__}, numpy {np.__version__}")
@@ -473,6 +539,7 @@ def main(argv: list[str] | None = None) -> int:
     spd = speed(args.quick)
     print_speed(spd)
     print_summary(acc, spd, unit_rows)
+    print_pose_level(pose_level())
     print(f"\ntotal time {time.perf_counter() - t0:.1f} s")
     return 0
 

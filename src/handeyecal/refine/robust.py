@@ -25,7 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import integrate, sparse
+from scipy import sparse
 
 from .._stats import chi2_ppf
 from .._stats import chi2_sf as _chi2_sf
@@ -67,7 +67,13 @@ def _taper(a: Array | float, trim: float) -> Array:
     return 0.5 * (1.0 + np.cos(np.pi * u))
 
 
-@lru_cache(maxsize=512)
+@lru_cache(maxsize=1)
+def _legendre(n: int = 32) -> tuple[Array, Array]:
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
 def _gaussian_consistency(name: str | None, c: float, trim: float, s: float) -> float:
     """``E[w(z) z² t(|z|)] / s²`` for ``z ~ N(0, s²)``, w the loss's IRLS weight (1 for None), t the trim's
     taper (:func:`_taper`).
@@ -75,19 +81,26 @@ def _gaussian_consistency(name: str | None, c: float, trim: float, s: float) -> 
     The factor by which the trimmed, weighted sum of squares of Gaussian residuals falls short of their plain sum
     of squares, which keeps variance estimates unbiased. ``s`` is the residuals' standard deviation in units of
     the noise scale (``sqrt(redundancy / rows)`` of the group: residuals are smaller than the noise itself).
+
+    The integrand is smooth between the loss threshold, the trim and the taper's end (and negligible beyond 12
+    s), so a 32-point Gauss-Legendre rule on each piece is exact to round-off; written out because
+    ``scipy.integrate.quad`` costs about a millisecond per call (a Python callback per point), and the solver
+    needs the factor for every robust group in every iteration at a new s.
     """
-
-    def integrand(r: float) -> float:
-        z = r * r
-        if name is None:
-            w = 1.0
-        elif name == "huber":
-            w = 1.0 if z <= c * c else c / r
-        else:
-            w = 1.0 / (1.0 + z / (c * c))
-        return w * z * float(_taper(r, trim)) * np.exp(-0.5 * z / (s * s))
-
-    val, _ = integrate.quad(integrand, 0.0, trim + TRIM_TAPER, limit=200, points=(c, trim))
+    end = min(trim + TRIM_TAPER, 12.0 * s)
+    edges = np.unique(np.clip([0.0, c, trim, trim + TRIM_TAPER, end], 0.0, end))
+    x, wq = _legendre()
+    lo, width = edges[:-1, None], np.diff(edges)[:, None]
+    r = (lo + width * x).ravel()
+    q = (width * wq).ravel()
+    z = r * r
+    if name is None:
+        w = np.ones_like(r)
+    elif name == "huber":
+        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-300))
+    else:
+        w = 1.0 / (1.0 + z / (c * c))
+    val = float(q @ (w * z * _taper(r, trim) * np.exp(-0.5 * z / (s * s))))
     return float(2.0 * val / (np.sqrt(2.0 * np.pi) * s) / (s * s))
 
 
@@ -121,16 +134,10 @@ class RobustLoss:
 
     def kappa(self, s: float = 1.0) -> float:
         """Consistency factor of the trimmed noise-scale estimate for Gaussian residuals of standard deviation s
-        (in noise sigmas): ``E[w z² 1{|z| < scale_trim}] / s²``."""
-        # linear between the cached values on a 1e-3 grid: a step function of s (rounding) made the noise-scale
-        # score jump as the redundancy moved, and Fisher scoring amplified the jumps along the ridge where two
-        # groups explain the same residuals into a cycle (pose level eye-to-hand: 100 iterations, not converged)
-        s = float(np.clip(float(s), 0.02, 1.0)) * 1e3
-        lo = float(np.floor(s))
-        f = s - lo
-        args = (self.name, float(self.threshold), float(self.scale_trim))
-        k_lo = _gaussian_consistency(*args, lo * 1e-3)
-        return k_lo if f == 0.0 else (1.0 - f) * k_lo + f * _gaussian_consistency(*args, min(lo + 1.0, 1e3) * 1e-3)
+        (in noise sigmas): ``E[w z² t(|z|)] / s²``, t the trim's taper (smooth in s: a step function of it made
+        the score of the noise scales jump, see :func:`_taper`)."""
+        s = float(np.clip(float(s), 0.02, 1.0))
+        return _gaussian_consistency(self.name, float(self.threshold), float(self.scale_trim), s)
 
     def scale_terms(self, z: Array) -> Array:
         """Terms ``w z² t(|z|)`` (m,) of the noise-scale estimate for whitened residuals z (m,), t the trim's
