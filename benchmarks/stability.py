@@ -86,8 +86,9 @@ setups, jackknife ratio 1.0-1.2.
 With the correlated robot pose error in the uncertainty (``refine.systematic``, the pipeline's default without
 joints; ``handeyecal.refine.systematic``), 2026-12-18, ``--level corners --seeds 10 --jack-seeds 0``: coverage
 eye-in-hand 7/10 (4/10 with ``--no-systematic``, same seeds), RMS error / reported origin sigma 2.54 (3.90);
-eye-to-hand 2/10 (0/10), 2.96 (8.50); eye-in-hand over 20 seeds 16/20 (56-94 %), RMS 2.15. Pose level (``tests/test_systematic.py``'s sessions, 16 seeds): eye-in-hand
-15/16 (8/16). Real data: the jackknife ratio falls where the views share an error the jackknife cannot see (pumpkin
+eye-to-hand 2/10 (0/10), 2.96 (8.50); eye-in-hand over 20 seeds 16/20 (56-94 %), RMS 2.15. Pose level
+(``tests/test_systematic.py``'s sessions, 16 seeds): eye-in-hand 15/16 (8/16). Real data: the jackknife ratio
+falls where the views share an error the jackknife cannot see (pumpkin
 0.59 / 0.43, ViSP 2023 0.39 / 0.54; ViSP eye-in-hand 1.37 / 0.76).
 """
 

@@ -76,20 +76,22 @@ def normal_blocks(Jg: Array, Jl: Array | None, S: sparse.csr_matrix | None, w: A
 
     ``S`` is the (nv, m) view indicator of the rows (``robust.view_indicator``); with ``nv == 0`` there are no
     local parameters. ``per_view``: the rows are view by view, that many each (``row_view == repeat(arange(nv),
-    per_view)``), and the sums over each view's rows are batched matrix products instead of products with S.
+    per_view)``), and the sums over each view's rows are broadcast products instead of products with S.
     """
     ng = Jg.shape[1]
     Jgw = Jg * w[:, None]
     gg = Jgw.T @ Jg
     if nv == 0 or Jl is None or (S is None and per_view is None):
         return NormalBlocks(gg, np.zeros((0, ng, 6)), np.zeros((0, 6, 6)))
-    Jlw = Jl * w[:, None]
     if per_view is not None:
+        # sums of c outer products per view (einsum's optimised path: batched BLAS, 4x a plain broadcast)
         c = per_view
         Jl3 = Jl.reshape(nv, c, 6)
-        Jlw3t = np.swapaxes(Jlw.reshape(nv, c, 6), 1, 2)
-        gl = Jlw3t @ Jg.reshape(nv, c, ng)  # (nv, 6, ng): sum over the view's rows of w Jl^T Jg
-        return NormalBlocks(gg, np.swapaxes(gl, 1, 2), Jlw3t @ Jl3)
+        gl = (np.einsum("vci,vcj->vij", Jgw.reshape(nv, c, ng), Jl3, optimize=True) if Jg.any()
+              else np.zeros((nv, ng, 6)))
+        ll = np.einsum("vci,vcj->vij", (Jl * w[:, None]).reshape(nv, c, 6), Jl3, optimize=True)
+        return NormalBlocks(gg, gl, ll)
+    Jlw = Jl * w[:, None]
     if Jg.any():
         gl = (S @ (Jgw[:, :, None] * Jl[:, None, :]).reshape(-1, ng * 6)).reshape(nv, ng, 6)
     else:  # rows that see no global parameter (priors on the nuisance)
