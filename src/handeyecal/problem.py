@@ -124,8 +124,10 @@ def calibrate_poses(
     E = as_transforms(T_base_ee, "T_base_ee")
     C = as_transforms(T_cam_target, "T_cam_target")
     A, B = absolute_form(setup, E, C)
+    # RANSAC's solve on its inliers is this closed form when they are all the views (same pairing and rng)
+    same = pairing == "auto" and isinstance(rng, int) and rng == 0
     ref = refine_poses(E, C, setup, ransac=True, rng=rng, alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot,
-                       cov_cam=cov_cam, kinematics=kinematics)
+                       cov_cam=cov_cam, kinematics=kinematics, closed_form=cf if same else None)
     if ref.joint_offsets is not None:
         A, B = absolute_form(setup, ref.kinematic_flange_poses(E, np.asarray(joints, dtype=np.float64)), C)
     r, t = view_residuals(A, B, ref.X, ref.Y)

@@ -368,6 +368,7 @@ def refine_poses(
     joint_offsets: bool | Sequence[int] = True,
     joint_offset_prior_deg: float | None = None,
     kinematics: str | KinematicOptions = "offsets",
+    closed_form: Any = None,
 ) -> RefinementResult:
     """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), with the noise of the robot and of the camera modelled.
 
@@ -408,6 +409,9 @@ def refine_poses(
         built-in name): the arm's joint zero offsets (``kinematics="dh"``: every identifiable DH parameter) are
         estimated with X and Y, as in :func:`handeyecal.refine.refine_reprojection` (same model, prior and
         checks).
+    closed_form : HandEyeResult, optional
+        The best closed form of all the views (``calibrate_closed_form(..., method="closed_form")`` with its
+        default pairing), when the caller has it: the start uses it where it would solve all the views again.
 
     Returns
     -------
@@ -432,7 +436,7 @@ def refine_poses(
         robot=robot, joint_offsets=joint_offsets, joint_offset_prior_deg=joint_offset_prior_deg,
         kinematics=kinematics,
     )
-    level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts)
+    level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts, closed_form)
     rounds = run_rounds(level, (level.active,), opts.reject_views, opts.max_rounds)
     return level.result(rounds, time.perf_counter() - t_start)
 
@@ -442,7 +446,7 @@ class _PoseRefinement:
     noise groups, and what carries over between rounds; selections are ``(views,)``."""
 
     def __init__(self, T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, X0: ArrayLike | None,
-                 Y0: ArrayLike | None, cov_cam: ArrayLike | None, opts: RefineOptions) -> None:
+                 Y0: ArrayLike | None, cov_cam: ArrayLike | None, opts: RefineOptions, closed_form: Any = None) -> None:
         _check_setup(setup)
         self.setup, self.opts = setup, opts
         self.E_rep = E_rep = as_transforms(T_base_ee, "T_base_ee")
@@ -462,7 +466,8 @@ class _PoseRefinement:
         self.cov_given = cov_cam is not None
         self.L_inv = None if cov_cam is None else _whitening(cov_cam, C_meas)
         self.X, self.Y, self.active, self.ransac = start_values(E_rep, C_meas, setup, np.ones(n, bool), X0, Y0,
-                                                                opts.ransac, opts.rng, min_ransac_views=4)
+                                                                opts.ransac, opts.rng, min_ransac_views=4,
+                                                                closed_form=closed_form)
         self._noise(s_rob)
         self.dq = np.zeros(0 if kin is None else kin.free.size)
         self.d_all = np.zeros((n, 6))

@@ -354,25 +354,30 @@ def batched_lm(
 
 def start_values(T_base_ee: Array, T_cam_target: Array | None, setup: str, usable: NDArray[np.bool_],
                  X0: Array | None, Y0: Array | None, ransac: bool | str, rng: np.random.Generator | int | None,
-                 min_ransac_views: int = 0) -> tuple[Array, Array, NDArray[np.bool_], RansacResult | None]:
+                 min_ransac_views: int = 0, closed_form: Any = None,
+                 ) -> tuple[Array, Array, NDArray[np.bool_], RansacResult | None]:
     """Start values and the first view selection of a refinement (both levels).
 
     RANSAC over the ``usable`` views (``ransac=True``, or ``"auto"`` with poses and no start; skipped below
     ``min_ransac_views`` usable views) selects the inliers and, without a start, gives it; else the best closed
-    form on the usable views does. Returns ``(X0, Y0, active (n,), ransac_result or None)``.
+    form on the usable views does. Returns ``(X0, Y0, active (n,), ransac_result or None)``. ``closed_form``: that
+    of all the views (:func:`best_closed_form`'s), when the caller has it; used instead of solving again where
+    the views to solve are all of them.
     """
     active = usable.copy()
     res = None
     if ransac is True or (ransac == "auto" and T_cam_target is not None and X0 is None):
         idx = np.flatnonzero(usable)
         if idx.size >= min_ransac_views:
-            res = ransac_views(T_base_ee[idx], T_cam_target[idx], setup, rng=rng)
+            res = ransac_views(T_base_ee[idx], T_cam_target[idx], setup, rng=rng,
+                               closed_form=closed_form if idx.size == usable.size else None)
             active = np.zeros(usable.size, bool)
             active[idx[res.inliers]] = True
             if X0 is None:
                 X0, Y0 = res.X, res.Y
     if X0 is None:
-        r0 = best_closed_form(T_base_ee[usable], T_cam_target[usable], setup)
+        r0 = (closed_form if closed_form is not None and usable.all()
+              else best_closed_form(T_base_ee[usable], T_cam_target[usable], setup))
         X0, Y0 = r0.X, r0.Y
     if Y0 is None:
         raise InvalidInputError("X0 and Y0 must be given together")
@@ -588,6 +593,7 @@ def ransac_views(
     alpha: float = 1e-6,
     confidence: float = 0.999,
     rng: np.random.Generator | int | None = 0,
+    closed_form: Any = None,
 ) -> RansacResult:
     """RANSAC over views: the consensus of closed-form solutions of minimal sets of 3 views.
 
@@ -622,6 +628,9 @@ def ransac_views(
         Probability of having drawn at least one all-inlier minimal set before stopping.
     rng : numpy.random.Generator or int or None
         Randomness of the sampling (fixed by default for reproducible results).
+    closed_form : HandEyeResult, optional
+        :func:`best_closed_form` of all the views, when the caller has it (``calibrate_poses`` does): the inlier
+        solve uses it when every view is an inlier (at 10000 views each solve costs about half a second).
 
     Returns
     -------
@@ -711,8 +720,11 @@ def ransac_views(
                 quantity="n_inliers",
                 value=float(inl.sum()),
             )
-        res = (best_closed_form(E[inl], C[inl], setup) if final_method in ("auto", "closed_form")
-               else calibrate_closed_form(E[inl], C[inl], setup=setup, method=final_method))
+        if closed_form is not None and inl.all() and final_method in ("auto", "closed_form"):
+            res = closed_form
+        else:
+            res = (best_closed_form(E[inl], C[inl], setup) if final_method in ("auto", "closed_form")
+                   else calibrate_closed_form(E[inl], C[inl], setup=setup, method=final_method))
         X, Y = res.X, res.Y
         r, t = _view_discrepancy(A, B, X, Y)
         # robust scale from the inliers (an RMS would tighten itself round by round)
