@@ -37,7 +37,7 @@ __all__ = ["adjust", "solve"]
 
 #: The iterations have converged when their steps are below this many standard errors: the scale step in those
 #: of the scales, the Levenberg-Marquardt step in those of the parameters.
-VCE_STEP_SE = 1e-2
+VCE_STEP_SE = 1e-3
 #: Largest change of a log variance (since it was computed) at which the scales' information is reused.
 INFO_REUSE = 0.1
 
@@ -317,7 +317,7 @@ def adjust(
                 active_est &= ~freeze
                 new[freeze] = scales[freeze]
             at_floor = (new <= floors * (1 + 1e-12)) & (scales <= floors * (1 + 1e-12))
-            # converged: every scale moves less than vce_tol (relative), or the step is below a hundredth of the
+            # converged: every scale moves less than vce_tol (relative), or the step is below VCE_STEP_SE of the
             # scales' standard errors (weakly determined scales move a lot for a statistically nothing)
             vce_ok = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~active_est | at_floor)) or (
                 eng.step_mahalanobis < VCE_STEP_SE**2 and not freeze.any())
@@ -359,7 +359,7 @@ def adjust(
         cov = marginal_covariance(wh.N, param_names)
         step = max(float(np.max(np.abs(dg))), float(np.max(np.abs(dl))) if dl.size else 0.0)
         # the whitened cost falls by about dx^T N dx: below VCE_STEP_SE² the step moved the parameters by less
-        # than a hundredth of their standard errors (a tolerance relative to the cost, 1e-10, took a dozen
+        # than VCE_STEP_SE of their standard errors (a tolerance relative to the cost, 1e-10, took a dozen
         # more steps at 1000 views chasing each small scale change)
         gn_done = decrease <= VCE_STEP_SE**2 or step < 1e-13
         if gn_done and not active_est.any():
