@@ -5,6 +5,7 @@ Usage::
     python benchmarks/solvers.py            # 50 seeds, speed up to N = 10000 (OpenCV AX=XB up to 2000)
     python benchmarks/solvers.py --quick    # 10 seeds, smaller speed sweep (under about a minute on 2 cores)
     python benchmarks/solvers.py --poses    # only calibrate_poses (default, ML) against OpenCV PARK, and memory
+    python benchmarks/solvers.py --poses --sizes 1000                  # the same at 1000 poses only
 
 What is compared (all on the pose-level simulator, ``handeyecal.simulate``, whose ground truth is exact):
 
@@ -519,10 +520,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="10 seeds and a smaller speed sweep (about a minute)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds for the accuracy tables")
     p.add_argument("--poses", action="store_true", help="only calibrate_poses against OpenCV PARK, and memory")
+    p.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000], help="poses for --poses (1000 10000)")
     args = p.parse_args(argv)
     if args.poses:
         print(f"handeyecal calibrate_poses benchmark, OpenCV {cv2.__version__}, numpy {np.__version__}")
-        print_pose_level(pose_level())
+        print_pose_level(pose_level(tuple(args.sizes)))
         return 0
     n_seeds = args.seeds or (10 if args.quick else 50)
     t0 = time.perf_counter()
