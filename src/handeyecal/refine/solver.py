@@ -273,7 +273,9 @@ def adjust(
     ``model`` provides ``ng, nv, m, group, row_view, evaluate(x) -> (r, Jg, Jl), recentre(x) -> x``. The scales
     are updated with Förstner's formula ``s_k² <- s_k² * sum_{j in k} w_j r~_j² / (kappa_k * red_k)`` (r~ the
     whitened residuals, w their robust weights, kappa the loss's Gaussian consistency factor,
-    ``red_k = n_k - tr(N^-1 N_k)`` the group's redundancy) until they change by less than ``vce_tol`` (relative).
+    ``red_k = n_k - tr(N^-1 N_k)`` the group's redundancy; as a damped Fisher-scoring step, :meth:`_Engine.vce`)
+    until they change by less than ``vce_tol`` (relative) or by less than ``VCE_STEP_SE`` of their standard
+    errors, and the parameters' last step is below ``VCE_STEP_SE`` of theirs.
 
     ``solver="schur"`` (default) interleaves the scale updates with Levenberg-Marquardt steps solved by a Schur
     complement on the per-view blocks: exact steps in O(N), about 10-30 evaluations in all. It is written here
