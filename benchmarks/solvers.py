@@ -7,6 +7,10 @@ Usage::
     python benchmarks/solvers.py --poses    # only calibrate_poses (default, ML) against OpenCV PARK, and memory
     python benchmarks/solvers.py --poses --sizes 1000                  # the same at 1000 poses only
 
+On a machine shared with other jobs set ``OPENBLAS_NUM_THREADS=1``: the refinement's products are 12 columns
+wide and gain nothing from BLAS threads, which spin against the other processes (measured on 2 busy cores:
+calibrate_poses at 1000 poses 2.1 s with the default threads, 0.8 s with one).
+
 What is compared (all on the pose-level simulator, ``handeyecal.simulate``, whose ground truth is exact):
 
 - accuracy: median rotation error (deg) and translation error (mm) of the hand-eye transform X over many seeds, at
