@@ -66,8 +66,7 @@ class _AdjustState:
         V = np.zeros((K, K))
         idx = np.flatnonzero(est)
         if idx.size:
-            info = variance_component_information(self.cov, self.blocks, n_rows)
-            sub = info[np.ix_(idx, idx)]
+            sub = variance_component_information(self.cov, [self.blocks[i] for i in idx], np.asarray(n_rows)[idx])
             try:
                 V[np.ix_(idx, idx)] = np.linalg.inv(sub)
             except np.linalg.LinAlgError:
@@ -205,7 +204,8 @@ class _Engine:
         c = self._info
         if c is not None and np.array_equal(c[0], idx) and np.max(np.abs(2.0 * np.log(scales / c[1]))) < INFO_REUSE:
             return c[2]
-        info = variance_component_information(cov, wh.blocks, self.n_per_group)[np.ix_(idx, idx)]
+        # entry (k, l) involves groups k and l only: the estimated groups' blocks suffice
+        info = variance_component_information(cov, [wh.blocks[i] for i in idx], self.n_per_group[idx])
         self._info = (idx.copy(), scales.copy(), info)
         return info
 
