@@ -174,7 +174,9 @@ def calibrate_poses(
         start, candidates = "one_axis", {}
     else:
         motion = None
-        ref = refine_poses(E, C, setup, ransac=True, rng=rng, **kw)
+        # RANSAC's solve on its inliers is this closed form when they are all the views (same pairing and rng)
+        same = pairing == "auto" and isinstance(rng, int) and rng == 0
+        ref = refine_poses(E, C, setup, ransac=True, rng=rng, closed_form=cf if same else None, **kw)
         start, candidates = cf.method, cf.candidates
     summary = refinement_summary(ref, start)
     summary.update(low_dof_summary(setup, ref.X, ref.Y, ref.uncertainty.cov, priors, motion))

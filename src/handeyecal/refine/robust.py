@@ -25,7 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import integrate, sparse
+from scipy import sparse
 
 from .._stats import chi2_ppf
 from .._stats import chi2_sf as _chi2_sf
@@ -49,26 +49,58 @@ LOSSES = ("huber", "cauchy")
 # ----------------------------------------------------------------------------------------------------------------
 # robust losses
 # ----------------------------------------------------------------------------------------------------------------
-@lru_cache(maxsize=512)
+#: Width (sigmas) of the taper of the noise-scale trim: residuals count fully below ``scale_trim``, not at all
+#: beyond ``scale_trim + TRIM_TAPER``, a raised cosine between.
+TRIM_TAPER = 1.0
+
+
+def _taper(a: Array | float, trim: float) -> Array:
+    """Raised-cosine taper of the trim at absolute whitened residuals ``a``: 1 below ``trim``, 0 beyond
+    ``trim + TRIM_TAPER``.
+
+    A hard cut made the noise-scale estimate jump whenever a residual near the cut crossed it (about 10 in a
+    sum of 1000 at 3 sigma); Fisher scoring of the scales amplified the jumps along the ridge where two groups
+    explain the same residuals (pose level eye-to-hand: robot rotation against camera roll) into a cycle that
+    never converged.
+    """
+    u = np.clip((np.asarray(a, dtype=float) - trim) / TRIM_TAPER, 0.0, 1.0)
+    return 0.5 * (1.0 + np.cos(np.pi * u))
+
+
+@lru_cache(maxsize=1)
+def _legendre(n: int = 32) -> tuple[Array, Array]:
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
 def _gaussian_consistency(name: str | None, c: float, trim: float, s: float) -> float:
-    """``E[w(z) z² 1{|z| < trim}] / s²`` for ``z ~ N(0, s²)``, w the loss's IRLS weight (1 for None).
+    """``E[w(z) z² t(|z|)] / s²`` for ``z ~ N(0, s²)``, w the loss's IRLS weight (1 for None), t the trim's
+    taper (:func:`_taper`).
 
     The factor by which the trimmed, weighted sum of squares of Gaussian residuals falls short of their plain sum
     of squares, which keeps variance estimates unbiased. ``s`` is the residuals' standard deviation in units of
     the noise scale (``sqrt(redundancy / rows)`` of the group: residuals are smaller than the noise itself).
+
+    The integrand is smooth between the loss threshold, the trim and the taper's end (and negligible beyond 12
+    s), so a 32-point Gauss-Legendre rule on each piece is exact to round-off; written out because
+    ``scipy.integrate.quad`` costs about a millisecond per call (a Python callback per point), and the solver
+    needs the factor for every robust group in every iteration at a new s.
     """
-
-    def integrand(r: float) -> float:
-        z = r * r
-        if name is None:
-            w = 1.0
-        elif name == "huber":
-            w = 1.0 if z <= c * c else c / r
-        else:
-            w = 1.0 / (1.0 + z / (c * c))
-        return w * z * np.exp(-0.5 * z / (s * s))
-
-    val, _ = integrate.quad(integrand, 0.0, trim, limit=200)
+    end = min(trim + TRIM_TAPER, 12.0 * s)
+    edges = np.unique(np.clip([0.0, c, trim, trim + TRIM_TAPER, end], 0.0, end))
+    x, wq = _legendre()
+    lo, width = edges[:-1, None], np.diff(edges)[:, None]
+    r = (lo + width * x).ravel()
+    q = (width * wq).ravel()
+    z = r * r
+    if name is None:
+        w = np.ones_like(r)
+    elif name == "huber":
+        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-300))
+    else:
+        w = 1.0 / (1.0 + z / (c * c))
+    val = float(q @ (w * z * _taper(r, trim) * np.exp(-0.5 * z / (s * s))))
     return float(2.0 * val / (np.sqrt(2.0 * np.pi) * s) / (s * s))
 
 
@@ -102,19 +134,21 @@ class RobustLoss:
 
     def kappa(self, s: float = 1.0) -> float:
         """Consistency factor of the trimmed noise-scale estimate for Gaussian residuals of standard deviation s
-        (in noise sigmas): ``E[w z² 1{|z| < scale_trim}] / s²``."""
-        s = float(np.clip(round(float(s), 3), 0.02, 1.0))
+        (in noise sigmas): ``E[w z² t(|z|)] / s²``, t the trim's taper (smooth in s: a step function of it made
+        the score of the noise scales jump, see :func:`_taper`)."""
+        s = float(np.clip(float(s), 0.02, 1.0))
         return _gaussian_consistency(self.name, float(self.threshold), float(self.scale_trim), s)
 
     def scale_terms(self, z: Array) -> Array:
-        """Terms ``w z² 1{|z| < scale_trim}`` (m,) of the noise-scale estimate for whitened residuals z (m,).
+        """Terms ``w z² t(|z|)`` (m,) of the noise-scale estimate for whitened residuals z (m,), t the trim's
+        taper (1 below ``scale_trim``, 0 beyond ``scale_trim + TRIM_TAPER``, :func:`_taper`).
 
         The loss bounds the influence of a gross outlier on the parameters, not on the sum of squares: one
         residual of 100 sigmas adds 250 to a Huber-weighted sum where an inlier adds 1. The noise-scale estimate
         therefore leaves out residuals beyond ``scale_trim`` sigmas (and corrects for what that removes from
         Gaussian residuals, :meth:`kappa`).
         """
-        return np.where(np.abs(z) < self.scale_trim, self.weight(z * z) * z * z, 0.0)
+        return self.weight(z * z) * z * z * _taper(np.abs(z), self.scale_trim)
 
     def rho(self, z: Array) -> Array:
         """``(rho, rho', rho'')`` of squared residuals ``z`` (m,) -> (3, m), as ``scipy.optimize.least_squares``
@@ -320,25 +354,30 @@ def batched_lm(
 
 def start_values(T_base_ee: Array, T_cam_target: Array | None, setup: str, usable: NDArray[np.bool_],
                  X0: Array | None, Y0: Array | None, ransac: bool | str, rng: np.random.Generator | int | None,
-                 min_ransac_views: int = 0) -> tuple[Array, Array, NDArray[np.bool_], RansacResult | None]:
+                 min_ransac_views: int = 0, closed_form: Any = None,
+                 ) -> tuple[Array, Array, NDArray[np.bool_], RansacResult | None]:
     """Start values and the first view selection of a refinement (both levels).
 
     RANSAC over the ``usable`` views (``ransac=True``, or ``"auto"`` with poses and no start; skipped below
     ``min_ransac_views`` usable views) selects the inliers and, without a start, gives it; else the best closed
-    form on the usable views does. Returns ``(X0, Y0, active (n,), ransac_result or None)``.
+    form on the usable views does. Returns ``(X0, Y0, active (n,), ransac_result or None)``. ``closed_form``: that
+    of all the views (:func:`best_closed_form`'s), when the caller has it; used instead of solving again where
+    the views to solve are all of them.
     """
     active = usable.copy()
     res = None
     if ransac is True or (ransac == "auto" and T_cam_target is not None and X0 is None):
         idx = np.flatnonzero(usable)
         if idx.size >= min_ransac_views:
-            res = ransac_views(T_base_ee[idx], T_cam_target[idx], setup, rng=rng)
+            res = ransac_views(T_base_ee[idx], T_cam_target[idx], setup, rng=rng,
+                               closed_form=closed_form if idx.size == usable.size else None)
             active = np.zeros(usable.size, bool)
             active[idx[res.inliers]] = True
             if X0 is None:
                 X0, Y0 = res.X, res.Y
     if X0 is None:
-        r0 = best_closed_form(T_base_ee[usable], T_cam_target[usable], setup)
+        r0 = (closed_form if closed_form is not None and usable.all()
+              else best_closed_form(T_base_ee[usable], T_cam_target[usable], setup))
         X0, Y0 = r0.X, r0.Y
     if Y0 is None:
         raise InvalidInputError("X0 and Y0 must be given together")
@@ -554,6 +593,7 @@ def ransac_views(
     alpha: float = 1e-6,
     confidence: float = 0.999,
     rng: np.random.Generator | int | None = 0,
+    closed_form: Any = None,
 ) -> RansacResult:
     """RANSAC over views: the consensus of closed-form solutions of minimal sets of 3 views.
 
@@ -588,6 +628,9 @@ def ransac_views(
         Probability of having drawn at least one all-inlier minimal set before stopping.
     rng : numpy.random.Generator or int or None
         Randomness of the sampling (fixed by default for reproducible results).
+    closed_form : HandEyeResult, optional
+        :func:`best_closed_form` of all the views, when the caller has it (``calibrate_poses`` does): the inlier
+        solve uses it when every view is an inlier (at 10000 views each solve costs about half a second).
 
     Returns
     -------
@@ -677,8 +720,11 @@ def ransac_views(
                 quantity="n_inliers",
                 value=float(inl.sum()),
             )
-        res = (best_closed_form(E[inl], C[inl], setup) if final_method in ("auto", "closed_form")
-               else calibrate_closed_form(E[inl], C[inl], setup=setup, method=final_method))
+        if closed_form is not None and inl.all() and final_method in ("auto", "closed_form"):
+            res = closed_form
+        else:
+            res = (best_closed_form(E[inl], C[inl], setup) if final_method in ("auto", "closed_form")
+                   else calibrate_closed_form(E[inl], C[inl], setup=setup, method=final_method))
         X, Y = res.X, res.Y
         r, t = _view_discrepancy(A, B, X, Y)
         # robust scale from the inliers (an RMS would tighten itself round by round)

@@ -35,6 +35,12 @@ Array = NDArray[np.float64]
 
 __all__ = ["adjust", "solve"]
 
+#: The iterations have converged when their steps are below this many standard errors: the scale step in those
+#: of the scales, the Levenberg-Marquardt step in those of the parameters.
+VCE_STEP_SE = 1e-3
+#: Largest change of a log variance (since it was computed) at which the scales' information is reused.
+INFO_REUSE = 0.1
+
 
 @dataclass
 class _AdjustState:
@@ -60,8 +66,7 @@ class _AdjustState:
         V = np.zeros((K, K))
         idx = np.flatnonzero(est)
         if idx.size:
-            info = variance_component_information(self.cov, self.blocks, n_rows)
-            sub = info[np.ix_(idx, idx)]
+            sub = variance_component_information(self.cov, [self.blocks[i] for i in idx], np.asarray(n_rows)[idx])
             try:
                 V[np.ix_(idx, idx)] = np.linalg.inv(sub)
             except np.linalg.LinAlgError:
@@ -94,13 +99,21 @@ class _Whitened:
         self.grad_g = Jgs.T @ wr
         self.grad_l = np.asarray(eng.S @ (wr[:, None] * Jls)) if eng.nv else np.zeros((0, 6))
         self.blocks = [
-            normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv)
-            for sel, Sg in zip(eng.sel, eng.S_groups, strict=True)
+            normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv, c)
+            for sel, Sg, c in zip(eng.sel, eng.S_groups, eng.per_view, strict=True)
         ]
         N = self.blocks[0]
         for b in self.blocks[1:]:
             N = N + b
         self.N = N
+
+
+def _per_view(row_view: NDArray[np.intp], nv: int) -> int | None:
+    """c when the rows are view by view, c each (``repeat(arange(nv), c)``; the pose level's groups), else None."""
+    if nv == 0 or row_view.size == 0 or row_view.size % nv:
+        return None
+    c = row_view.size // nv
+    return c if np.array_equal(row_view, np.repeat(np.arange(nv), c)) else None
 
 
 class _Engine:
@@ -120,9 +133,16 @@ class _Engine:
         self.sel = [model.group == g for g in range(n_groups)]
         self.S = view_indicator(model.row_view, model.nv) if model.nv else None
         self.S_groups = [self.S[:, s] if model.nv else None for s in self.sel]
+        self.per_view = [_per_view(model.row_view[s], model.nv) for s in self.sel]
         self.n_per_group = np.array([s.sum() for s in self.sel])
         self.robust_group = np.array([loss is not None and bool(robust_rows[s].any()) for s in self.sel])
         self.t_group = np.array([t_blocks is not None and bool(t_blocks.rows[s].any()) for s in self.sel])
+        # damping of the scoring step, adapted from the last two steps (see vce)
+        self._beta = 1.0
+        self._prev: tuple[NDArray[np.intp], Array] | None = None
+        self._info: tuple[NDArray[np.intp], Array, Array] | None = None
+        #: Size of the last scale step in its own standard errors (``step^T I step``), for the convergence test.
+        self.step_mahalanobis = np.inf
 
     def vce(self, wh: _Whitened, scales: Array, estimate, floors, cov: MarginalCovariance) -> tuple[Array, Array]:
         """Förstner's variance-component update; returns (new scales, redundancies).
@@ -143,6 +163,7 @@ class _Engine:
             else:
                 num[g] = float(np.sum(wh.rs[s] ** 2))
         idx = np.flatnonzero(estimate & (red > 0.5))
+        self.step_mahalanobis = 0.0
         if idx.size == 0:
             return new, red
         # Fisher scoring on the restricted likelihood of theta = log s²: score_k = (num_k - red_k) / 2, step
@@ -155,7 +176,7 @@ class _Engine:
         # a ridge: vetoed, Förstner crawled along it for 100 iterations; with this, 13-16).
         forstner = np.log(np.maximum(num[idx], 1e-30) / red[idx])
         score = 0.5 * (num[idx] - red[idx])
-        info = variance_component_information(cov, wh.blocks, self.n_per_group)[np.ix_(idx, idx)]
+        info = self._information(cov, wh, scales, idx)
         try:
             step = np.linalg.solve(info, score)
         except np.linalg.LinAlgError:
@@ -166,9 +187,53 @@ class _Engine:
         # two values where the group is weakly determined); the EM step is the monotone fixed-point update
         t = self.t_group[idx]
         step[t] = forstner[t]
+        step = self._damped(idx, step, info)
         step = np.clip(step, -1.0, 1.0)
         new[idx] = np.maximum(scales[idx] * np.exp(0.5 * step), floors[idx])
         return new, red
+
+
+    def _information(self, cov: MarginalCovariance, wh: _Whitened, scales: Array, idx: NDArray[np.intp]) -> Array:
+        """The scales' Fisher information on ``idx``, reused while no scale has moved by more than
+        ``INFO_REUSE`` in log variance since it was computed.
+
+        It is the costliest part of an iteration (a few hundred operations per view and pair of groups) and
+        changes slowly with the scales; Fisher scoring with an information a few per cent off converges to the
+        same point (the score is exact), and the damping absorbs the difference in the step's length.
+        """
+        c = self._info
+        if c is not None and np.array_equal(c[0], idx) and np.max(np.abs(2.0 * np.log(scales / c[1]))) < INFO_REUSE:
+            return c[2]
+        # entry (k, l) involves groups k and l only: the estimated groups' blocks suffice
+        info = variance_component_information(cov, [wh.blocks[i] for i in idx], self.n_per_group[idx])
+        self._info = (idx.copy(), scales.copy(), info)
+        return info
+
+    def _damped(self, idx: NDArray[np.intp], step: Array, info: Array) -> Array:
+        """The scoring step times a damping factor estimated from the last two steps.
+
+        The robust groups' score (trimmed, Huber-weighted sums) is not the gradient of a likelihood, and along
+        the ridge where two groups explain the same residuals the expected information misjudges its slope:
+        measured at the pose level eye-to-hand (robot rotation against camera roll), each full step overshot by
+        a factor of about 1.85 and the iteration oscillated with ratio -0.85 for 50-75 iterations. The secant
+        along the previous step ``p`` (taken as ``beta p_raw``) gives the gain ``g = (1 - rho) / beta`` with
+        ``rho = s^T I p_raw / p_raw^T I p_raw`` the part of the previous raw step the new raw step ``s`` repeats;
+        the next factor is ``1 / g`` (between 0.2 and 1), which makes such an oscillation vanish in a step or two
+        and leaves a well-modelled iteration (g = 1) undamped.
+        """
+        self.step_mahalanobis = float(step @ info @ step)
+        prev = self._prev
+        if prev is not None and np.array_equal(prev[0], idx):
+            p = prev[1]
+            pp = float(p @ info @ p)
+            if pp > 1e-12 and self.step_mahalanobis > 1e-12:
+                rho = float(step @ info @ p) / pp
+                gain = (1.0 - rho) / self._beta
+                self._beta = float(np.clip(1.0 / gain, 0.2, 1.0)) if gain > 0 else 1.0
+        else:
+            self._beta = 1.0
+        self._prev = (idx.copy(), step.copy())
+        return self._beta * step
 
 
 def _schur_step(N: NormalBlocks, grad_g: Array, grad_l: Array, lam: float) -> tuple[Array, Array]:
@@ -208,7 +273,9 @@ def adjust(
     ``model`` provides ``ng, nv, m, group, row_view, evaluate(x) -> (r, Jg, Jl), recentre(x) -> x``. The scales
     are updated with Förstner's formula ``s_k² <- s_k² * sum_{j in k} w_j r~_j² / (kappa_k * red_k)`` (r~ the
     whitened residuals, w their robust weights, kappa the loss's Gaussian consistency factor,
-    ``red_k = n_k - tr(N^-1 N_k)`` the group's redundancy) until they change by less than ``vce_tol`` (relative).
+    ``red_k = n_k - tr(N^-1 N_k)`` the group's redundancy; as a damped Fisher-scoring step, :meth:`_Engine.vce`)
+    until they change by less than ``vce_tol`` (relative) or by less than ``VCE_STEP_SE`` of their standard
+    errors, and the parameters' last step is below ``VCE_STEP_SE`` of theirs.
 
     ``solver="schur"`` (default) interleaves the scale updates with Levenberg-Marquardt steps solved by a Schur
     complement on the per-view blocks: exact steps in O(N), about 10-30 evaluations in all. It is written here
@@ -252,7 +319,10 @@ def adjust(
                 active_est &= ~freeze
                 new[freeze] = scales[freeze]
             at_floor = (new <= floors * (1 + 1e-12)) & (scales <= floors * (1 + 1e-12))
-            vce_ok = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~active_est | at_floor))
+            # converged: every scale moves less than vce_tol (relative), or the step is below VCE_STEP_SE of the
+            # scales' standard errors (weakly determined scales move a lot for a statistically nothing)
+            vce_ok = bool(np.all((np.abs(np.log(new / scales)) < vce_tol) | ~active_est | at_floor)) or (
+                eng.step_mahalanobis < VCE_STEP_SE**2 and not freeze.any())
             if not np.array_equal(new, scales):
                 scales = new
                 wh = _Whitened(eng, r, Jg, Jl, scales)
@@ -290,7 +360,10 @@ def adjust(
         lam = max(lam * 0.3, 1e-10)
         cov = marginal_covariance(wh.N, param_names)
         step = max(float(np.max(np.abs(dg))), float(np.max(np.abs(dl))) if dl.size else 0.0)
-        gn_done = decrease <= 1e-10 * max(wh.cost, 1e-30) or step < 1e-13
+        # the whitened cost falls by about dx^T N dx: below VCE_STEP_SE² the step moved the parameters by less
+        # than VCE_STEP_SE of their standard errors (a tolerance relative to the cost, 1e-10, took a dozen
+        # more steps at 1000 views chasing each small scale change)
+        gn_done = decrease <= VCE_STEP_SE**2 or step < 1e-13
         if gn_done and not active_est.any():
             converged = True
             break
