@@ -189,13 +189,18 @@ def load_config(path: str | os.PathLike[str]) -> CalibrationConfig:
     DataError
         The intrinsics file it names holds values that are not a valid camera.
     """
+    return _from_file(path, lambda raw, p: parse_config(raw, base_dir=p.resolve().parent, config_path=p))
+
+
+def _from_file(path: str | os.PathLike[str], parse: Any) -> Any:
+    """Read the YAML config at ``path`` and ``parse(raw, path)`` it; errors name the file and the key's line."""
     p = Path(path)
     text = read_text(p, "config")
     raw = parse_yaml(text, p.name)
     if raw is None:
         raise ConfigError(f"{p}: the config file is empty")
     try:
-        return parse_config(raw, base_dir=p.resolve().parent, config_path=p)
+        return parse(raw, p)
     except ConfigError as exc:
         raise ConfigError(_in_config_file(str(exc), p, text)) from None
 
@@ -709,15 +714,7 @@ def load_plan_config(path: str | os.PathLike[str], *, with_data: bool = False) -
     ConfigError
         With the config file, the line of the key at fault and what was expected and found.
     """
-    p = Path(path)
-    text = read_text(p, "config")
-    raw = parse_yaml(text, p.name)
-    if raw is None:
-        raise ConfigError(f"{p}: the config file is empty")
-    try:
-        return _parse_plan_config(raw, p.resolve().parent, p, with_data)
-    except ConfigError as exc:
-        raise ConfigError(_in_config_file(str(exc), p, text)) from None
+    return _from_file(path, lambda raw, p: _parse_plan_config(raw, p.resolve().parent, p, with_data))
 
 
 def _parse_plan_config(raw: Any, base: Path, path: Path, with_data: bool) -> PlanConfig:
