@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import DegenerateDataError
+from .errors import DegenerateDataError, InvalidInputError
 from .formulation import (
     AUTO_CANDIDATES,
     SETUPS,
@@ -78,6 +78,8 @@ def calibrate_poses(
     cov_cam: ArrayLike | None = None,
     kinematics: Any = "offsets",
     prior: Any = None,
+    camera_scale: str = "known",
+    view_times: ArrayLike | None = None,
 ) -> HandEyeResult:
     """Hand-eye calibration from pose pairs.
 
@@ -120,6 +122,17 @@ def calibrate_poses(
         ``{"T_ee_cam": {"tz": 0.085}}`` (given) or ``{"T_ee_cam": {"tz": (0.085, 0.002)}}`` (with a sigma)
         (:func:`handeyecal.lowdof.make_priors`). Low-DOF robots (every rotation about one axis: a SCARA) do not
         determine the translation of X along the axis; one such value answers them.
+    camera_scale : {"known", "unknown", "drift"}
+        ``"known"`` (default): metric target poses. ``"unknown"``: their translations are known only up to one
+        scale (monocular structure from motion, visual odometry): measured ``s t`` for the true ``t`` (metres),
+        ``s`` estimated with X and Y (closed form: Andreff with scale, then the refinement with the scale as a
+        parameter, :mod:`handeyecal.refine.camera_scale`); ``"drift"``: a slowly drifting scale
+        ``s_i = s exp(k tau_i)`` (``tau`` the view times or order mapped to [0, 1]). Needs ``method="auto"``.
+        X's and Y's translations are in the robot's metres either way; ``refinement["camera_scale"]`` gives the
+        scale with its sigma (and the drift), the residuals are those of the metric poses (measured translations
+        divided by the estimated scale), and the uncertainty of X is marginal over the scale.
+    view_times : array_like, shape (N,), optional
+        With ``camera_scale="drift"``: the views' times, seconds; the view order by default.
 
     Returns
     -------
@@ -148,6 +161,10 @@ def calibrate_poses(
     True
     """
     priors = make_priors(setup, prior)
+    if camera_scale != "known":
+        return _calibrate_up_to_scale(T_base_ee, T_cam_target, setup, method, camera_scale, view_times, rng,
+                                      dict(alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot, cov_cam=cov_cam,
+                                           kinematics=kinematics, priors=priors))
     try:
         cf = calibrate_closed_form(T_base_ee, T_cam_target, setup, "closed_form" if method == "auto" else method,
                                    pairing=pairing, rng=rng)
@@ -182,6 +199,35 @@ def calibrate_poses(
         A, B = absolute_form(setup, ref.kinematic_flange_poses(E, np.asarray(joints, dtype=np.float64)), C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
     return HandEyeResult(setup, ref.X, ref.Y, "ml_poses", r, t * 1e3, candidates, ref.uncertainty, summary)
+
+
+#: Values of ``calibrate_poses(camera_scale=...)``.
+CAMERA_SCALE_MODES = ("known", "unknown", "drift")
+
+
+def _calibrate_up_to_scale(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, method: str, mode: str,
+                           view_times: ArrayLike | None, rng: Any, kw: dict[str, Any]) -> HandEyeResult:
+    """``calibrate_poses`` for target poses whose translations are known only up to scale (``camera_scale``):
+    the refinement with the scale as a parameter, started from Andreff with scale; residuals of the metric poses.
+    """
+    if mode not in CAMERA_SCALE_MODES:
+        raise InvalidInputError(f"camera_scale: expected one of {', '.join(CAMERA_SCALE_MODES)}, got {mode!r}")
+    if method != "auto":
+        raise InvalidInputError(f"camera_scale={mode!r} needs method='auto' (the closed forms other than "
+                                f"solve_axxb_andreff_scale take metric poses), got method={method!r}")
+    E = as_transforms(T_base_ee, "T_base_ee")
+    C = as_transforms(T_cam_target, "T_cam_target")
+    ref = refine_poses(E, C, setup, ransac=True, rng=rng, camera_scale=True, scale_drift=mode == "drift",
+                       view_times=view_times, **kw)
+    summary = refinement_summary(ref, "andreff_scale")
+    summary["camera_scale"] = ref.extra["camera_scale"]
+    summary.update(low_dof_summary(setup, ref.X, ref.Y, ref.uncertainty.cov, kw["priors"], None))
+    C_m = C.copy()
+    C_m[:, :3, 3] /= np.asarray(summary["camera_scale"]["per_view"])[:, None]
+    if ref.joint_offsets is not None:
+        E = ref.kinematic_flange_poses(E, np.asarray(kw["joints"], dtype=np.float64))
+    r, t = view_residuals(*absolute_form(setup, E, C_m), ref.X, ref.Y)
+    return HandEyeResult(setup, ref.X, ref.Y, "ml_poses", r, t * 1e3, {}, ref.uncertainty, summary)
 
 
 def one_axis_uncertainty(unc: Any, motion: Any, X: Any, priors: Any) -> Any:

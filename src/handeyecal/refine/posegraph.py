@@ -250,10 +250,13 @@ class _PoseModel(Problem):
 
     def __init__(self, setup, E_rep, C_meas, X_ref, Y_ref, L_inv: Array | None, robot_free: bool = True,
                  pooled: bool = False, kin: _Kinematics | None = None, dq_ref: Array | None = None,
-                 robust: bool = True, extra: Sequence[Any] = ()) -> None:
+                 robust: bool = True, extra: Sequence[Any] = (), scale: Any = None,
+                 scale_ref: Array | None = None) -> None:
         self.C_meas = C_meas
         self.nq = 0 if kin is None else kin.free.size
-        self.camera = TrackerPoseBlock(C_meas, L_inv, pooled, robust)
+        # camera motion up to scale: the scaled block and its parameter (handeyecal.refine.camera_scale)
+        self.camera = (TrackerPoseBlock(C_meas, L_inv, pooled, robust) if scale is None
+                       else scale.block(C_meas, L_inv, pooled, robust))
         params: list = [SE3Parameter("X", X_ref), SE3Parameter("Y", Y_ref)]
         blocks: list = [self.camera]
         if robot_free:
@@ -261,6 +264,8 @@ class _PoseModel(Problem):
         if kin is not None:
             params.append(VectorParameter("kinematics", np.zeros(self.nq) if dq_ref is None else dq_ref, kin.names))
             blocks.append(KinematicPrior("kinematics", self.nq))
+        if scale is not None:
+            params.append(scale.parameter(np.zeros(scale.size) if scale_ref is None else scale_ref))
         blocks.extend(extra)  # more residual blocks on the globals (the user's component priors)
         super().__init__(setup, E_rep, params, blocks, robot_free, kin)
 
@@ -370,6 +375,9 @@ def refine_poses(
     joint_offset_prior_deg: float | None = None,
     kinematics: str | KinematicOptions = "offsets",
     priors: Sequence[Any] = (),
+    camera_scale: bool = False,
+    scale_drift: bool = False,
+    view_times: ArrayLike | None = None,
 ) -> RefinementResult:
     """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), with the noise of the robot and of the camera modelled.
 
@@ -413,6 +421,15 @@ def refine_poses(
     priors : sequence of handeyecal.lowdof.ComponentPrior
         The user's values for translation components of X and Y, one residual row each
         (:class:`handeyecal.refine.blocks.ComponentPriorBlock`; low-DOF robots, ``handeyecal.lowdof``).
+    camera_scale : bool
+        The target poses' translations are known only up to a scale (monocular SfM / visual odometry): measured
+        ``s_i t`` for the true ``t``, ``s_i`` estimated with X and Y (:mod:`handeyecal.refine.camera_scale`; the
+        closed form's scale is the start, X and Y in the robot's metres). ``cov_cam`` is then in the measured
+        units.
+    scale_drift : bool
+        With ``camera_scale``: the scale drifts, ``s_i = s exp(k tau_i)``, k estimated.
+    view_times : array_like, shape (N,), optional
+        With ``scale_drift``: the views' times (seconds, any origin) for ``tau_i``; the view order by default.
 
     Returns
     -------
@@ -421,7 +438,9 @@ def refine_poses(
         (``sigma_cam_rotation_deg``, ``sigma_cam_translation_mm`` per camera axis, or ``cam_variance_factor``),
         ``robot_noise_absorbed`` (False: the robot noise is always modelled) and ``robot_translation_absorbed``
         (True when the flange translation noise is in the camera translation components, and
-        ``sigma_robot_translation_m`` NaN).
+        ``sigma_robot_translation_m`` NaN). With ``camera_scale``, ``extra["camera_scale"]`` is the estimated scale
+        (:func:`handeyecal.refine.camera_scale.scale_summary`) and the camera noise is in metres; the uncertainty
+        of X and Y is marginal over the scale (its correlation with them included).
 
     Raises
     ------
@@ -437,7 +456,13 @@ def refine_poses(
         robot=robot, joint_offsets=joint_offsets, joint_offset_prior_deg=joint_offset_prior_deg,
         kinematics=kinematics, priors=tuple(priors),
     )
-    level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts)
+    scale = None
+    if camera_scale or scale_drift:
+        from .camera_scale import scaled_start
+
+        scale, T_cam_target, cov_cam = scaled_start(T_base_ee, T_cam_target, setup, cov_cam, scale_drift,
+                                                    view_times, rng)
+    level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts, scale)
     rounds = run_rounds(level, (level.active,), opts.reject_views, opts.max_rounds)
     return level.result(rounds, time.perf_counter() - t_start)
 
@@ -447,9 +472,11 @@ class _PoseRefinement:
     noise groups, and what carries over between rounds; selections are ``(views,)``."""
 
     def __init__(self, T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, X0: ArrayLike | None,
-                 Y0: ArrayLike | None, cov_cam: ArrayLike | None, opts: RefineOptions) -> None:
+                 Y0: ArrayLike | None, cov_cam: ArrayLike | None, opts: RefineOptions, scale: Any = None) -> None:
         _check_setup(setup)
         self.setup, self.opts = setup, opts
+        self.scale = scale  # camera motion up to scale (handeyecal.refine.camera_scale.CameraScale) or None
+        self.scale_x = None if scale is None else np.zeros(scale.size)
         self.E_rep = E_rep = as_transforms(T_base_ee, "T_base_ee")
         self.C_meas = C_meas = as_transforms(T_cam_target, "T_cam_target")
         self.n = n = E_rep.shape[0]
@@ -533,7 +560,8 @@ class _PoseRefinement:
         return _PoseModel(self.setup, self.E_rep[idx], self.C_meas[idx], self.X, self.Y,
                           None if self.L_inv is None else self.L_inv[idx], True, self.pooled,
                           None if kin is None else (kin.subset(idx) if isinstance(idx, np.ndarray) else kin), self.dq,
-                          extra=self.opts.prior_blocks())
+                          extra=self.opts.prior_blocks(), scale=None if self.scale is None else self.scale.subset(idx),
+                          scale_ref=self.scale_x)
 
     def fit(self, selection: tuple[NDArray[np.bool_]]) -> Any:
         idx = np.flatnonzero(selection[0])
@@ -543,6 +571,8 @@ class _PoseRefinement:
         self.noise = model.with_scales(self.noise, state.scales)
         self.X, self.Y, d, _ = model.unpack(state.x)
         self.dq = model.joint_offsets(state.x)
+        if self.scale is not None:
+            self.scale_x = model.value("camera_scale", state.x).copy()
         self.d_all[idx] = d
         return state
 
@@ -589,6 +619,13 @@ class _PoseRefinement:
         else:
             extra = {"cam_variance_factor": float(cam[0] ** 2), "robot_noise_absorbed": False,
                      "robot_translation_absorbed": False}
+        if self.scale is not None:  # camera motion up to scale: the estimate, its covariance, the check
+            from .camera_scale import check_determined, scale_summary
+
+            cs = model.cols["camera_scale"]
+            cov_s = state.cov.gg[cs, cs]
+            check_determined(np.sqrt(np.diag(cov_s)))
+            extra["camera_scale"] = scale_summary(self.scale, self.scale_x, cov_s)
         return RefinementResult(
             setup=self.setup, X=self.X, Y=self.Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views,
             sigma_px=float("nan"), sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=rob_trans,

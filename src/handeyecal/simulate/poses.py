@@ -133,6 +133,10 @@ class PoseDataset:
     outliers : ndarray of bool, shape (N,)
         Views whose robot pose was made an outlier.
     seed : int or None
+    camera_scale : ndarray, shape (N,)
+        The true scale of each view's measured target translation (measured units per metre: the measured
+        ``T_cam_target`` translation is ``camera_scale[i]`` times the metric one, noise included); ones for metric
+        poses, empty for datasets made before it existed.
     """
 
     scene: PoseScene
@@ -141,6 +145,7 @@ class PoseDataset:
     noise: NoiseModel = field(default_factory=NoiseModel)
     outliers: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     seed: int | None = None
+    camera_scale: Array = field(default_factory=lambda: np.ones(0))
 
     @property
     def setup(self) -> str:
@@ -436,6 +441,8 @@ def simulate_poses(
     noise: NoiseModel | None = None,
     *,
     rng: np.random.Generator | int | None = None,
+    scale: float = 1.0,
+    scale_drift: float = 0.0,
     **scene_kwargs,
 ) -> PoseDataset:
     """Simulate a hand-eye dataset at the pose level: a :func:`make_scene` plus measurement noise.
@@ -448,6 +455,12 @@ def simulate_poses(
         Noise-free when omitted.
     rng : numpy.random.Generator or int or None
         Seed or generator; the same seed gives the same dataset.
+    scale : float
+        Camera motion known only up to scale (monocular SfM, visual odometry): the measured target translations
+        are those of the noisy metric poses times ``s_i = scale * exp(scale_drift * i / (N - 1))`` (measured
+        units per metre; the camera noise scales with them, as a reconstruction's does). 1 for metric poses.
+    scale_drift : float
+        Change of log scale from the first view to the last (0: constant scale); ``0.05`` is a 5 % slow drift.
     **scene_kwargs
         Passed to :func:`make_scene`.
 
@@ -469,8 +482,12 @@ def simulate_poses(
     T_base_ee = perturb_robot(scene.T_base_ee, noise.robot_rot_deg, noise.robot_trans_mm, rng)
     T_cam_target = perturb_camera(scene.T_cam_target, noise, rng)
     T_base_ee, outliers = apply_outliers(T_base_ee, noise, rng)
+    if not (np.isfinite(scale) and scale > 0 and np.isfinite(scale_drift)):
+        raise ValueError(f"scale: expected a positive number and a finite drift, got {scale!r}, {scale_drift!r}")
+    s = scale * np.exp(scale_drift * np.arange(n_views) / max(n_views - 1, 1))
+    T_cam_target[:, :3, 3] *= s[:, None]
     return PoseDataset(scene=scene, T_base_ee=T_base_ee, T_cam_target=T_cam_target, noise=noise,
-                       outliers=outliers, seed=seed)
+                       outliers=outliers, seed=seed, camera_scale=s)
 
 
 def monte_carlo_x_errors(
