@@ -301,6 +301,12 @@ def run_calibration(
             result.refinement["excluded_views"].index(k)
         ]
 
+    scale = result.refinement.get("camera_scale")
+    if scale is not None:  # poses up to scale: the checks, folds and records see the metric ones
+        C_used = C_used.copy()
+        C_used[:, :3, 3] /= np.asarray(scale["per_view"])[:, None]
+        for k, i in enumerate(idx):
+            T_cam_target[i] = C_used[k]
     result = _with_systematic(config, result, E_used, C_used)
     t_check = stages.elapsed()
     stages.line(f"checking the data and the result over {len(idx)} views (checks, leave-one-view-out validation)")
@@ -450,6 +456,8 @@ def _solve(
             kin["cov_cam"] = cov_cam
         if config.method == "auto" and config.priors:
             kin["prior"] = config.priors
+        if config.camera_motion_scale != "known":  # target poses up to scale (monocular SfM / VO)
+            kin["camera_scale"] = config.camera_motion_scale
         res = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method=config.method, **kin)
         if "kinematics" in res.refinement:  # pose level (target_poses) with the arm's joint offsets
             kin_summary = {"model": config.joints.model, **res.refinement["kinematics"]}
@@ -773,16 +781,20 @@ def _pose_fold_fit(
     """Leave-one-out folds of the pose-level refinement (``target_poses`` configs), the estimator that made the
     result: weighted by the tracker poses' covariances when given, and with a ``joints`` block estimating the
     arm's joint offsets again (the held-out view is then predicted from its recorded pose corrected by that fold's
-    offsets); started from the full solution, without RANSAC."""
+    offsets); started from the full solution, without RANSAC. With the camera's scale estimated (``T_cam_target``
+    then the metric poses) each fold estimates it again."""
     from .refine import refine_poses
 
     C = np.stack(T_cam_target)
+    # poses up to scale (given here metric, divided by the full fit's scale): each fold estimates it again
+    scaled = "camera_scale" in result.refinement
+    drift = scaled and result.refinement["camera_scale"]["model"] == "drift"
 
     def pose_refinement(keep: NDArray[np.bool_]) -> Any:
         kin = {} if joints is None else _kinematics_args(config, joints[keep])
         return refine_poses(T_base_ee[keep], C[keep], config.setup, result.X, result.Y, ransac=False,
                             reject_views=False, cov_cam=None if cov_cam is None else cov_cam[keep],
-                            priors=config.priors, **kin)
+                            priors=config.priors, camera_scale=scaled, scale_drift=drift, **kin)
 
     return pose_refinement
 

@@ -54,6 +54,7 @@ CONFIG_KEYS = (
     "robot_poses",
     "target_poses",
     "target_pose_covariance",
+    "camera_motion_scale",
     "method",
     "frames",
     "uncertainty_points",
@@ -84,6 +85,9 @@ DEFAULT_KINEMATICS = "dh"
 #: Values of ``refine.target_scale``: estimate the target's true size when the scale check finds the configured
 #: one wrong (``auto``), always, or never.
 TARGET_SCALE_MODES = ("auto", "estimate", "fixed")
+#: Values of ``camera_motion_scale`` (``target_poses`` configs): metric target poses, translations up to one
+#: unknown scale (monocular SfM / visual odometry), or up to a slowly drifting scale (``calibrate_poses``).
+CAMERA_MOTION_SCALES = ("known", "unknown", "drift")
 #: Frame names written into the exports (ROS frame ids / URDF links), with their defaults.
 DEFAULT_FRAMES = {"base": "base_link", "ee": "tool0", "camera": "camera_optical_frame", "target": "calib_target"}
 TARGET_KEYS = (
@@ -144,6 +148,9 @@ class CalibrationConfig:
     target_pose_covariance : CovarianceSpec or None
         Per-view covariances of the tracker poses (``target_pose_covariance`` block, only with ``target_poses``),
         for the pose-level adjustment.
+    camera_motion_scale : {"known", "unknown", "drift"}
+        Whether the target poses' translations are metric, known up to one scale or up to a slowly drifting one
+        (``camera_motion_scale`` key; ``calibrate_poses(camera_scale=...)``).
     priors : tuple of handeyecal.lowdof.ComponentPrior
         The ``prior:`` block: the user's values (metres inside) for translation components of X and Y, for what
         the motion cannot determine (low-DOF robots).
@@ -164,6 +171,7 @@ class CalibrationConfig:
     joints: JointSpec | None = None
     target_pose_covariance: CovarianceSpec | None = None
     priors: tuple[Any, ...] = ()
+    camera_motion_scale: str = "known"
     config_path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -352,6 +360,13 @@ def parse_config(
         covariance = CovarianceSpec.from_config(raw["target_pose_covariance"], base)
 
     priors = _parse_priors(raw.get("prior"), setup)
+    motion_scale = str(raw.get("camera_motion_scale") or "known").strip()
+    if motion_scale not in CAMERA_MOTION_SCALES:
+        raise ConfigError(f"camera_motion_scale: expected one of {', '.join(CAMERA_MOTION_SCALES)}, "
+                          f"got {raw.get('camera_motion_scale')!r}")
+    if motion_scale != "known" and (target_poses is None or method.strip() != "auto"):
+        raise ConfigError(f"camera_motion_scale: {motion_scale} needs target_poses (poses up to scale, e.g. from "
+                          "structure from motion) and method: auto")
 
     return CalibrationConfig(
         setup=setup,
@@ -368,6 +383,7 @@ def parse_config(
         timestamps_path=timestamps_path,
         joints=joints,
         target_pose_covariance=covariance,
+        camera_motion_scale=motion_scale,
         priors=priors,
         config_path=Path(config_path) if config_path is not None else None,
         raw=copy.deepcopy(dict(raw)),

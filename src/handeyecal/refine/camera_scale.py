@@ -109,10 +109,11 @@ def closed_form_scale(T_base_ee: Array, T_cam_target: Array, setup: str, *, pair
 
 def scaled_start(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, cov_cam: ArrayLike | None,
                  drift: bool, view_times: ArrayLike | None,
-                 rng: np.random.Generator | int | None = 0) -> tuple[CameraScale, Array, Array | None]:
+                 rng: np.random.Generator | int | None = 0) -> tuple[CameraScale, Array, Array, Array | None]:
     """The refinement's scale model and its inputs in metres: the closed-form scale ``s0``
-    (:func:`closed_form_scale`), the target poses with their translations divided by it, and their covariances
-    (left tangent) with the translation rows and columns divided by it.
+    (:func:`closed_form_scale`), the flange poses (as given: they are metric), the target poses with their
+    translations divided by ``s0``, and their covariances (left tangent) with the translation rows and columns
+    divided by it.
 
     Raises
     ------
@@ -131,7 +132,7 @@ def scaled_start(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, cov_
     if cov_cam is not None:
         m = np.r_[np.ones(3), np.full(3, 1.0 / s0)]
         cov_cam = np.asarray(cov_cam, dtype=np.float64) * m[:, None] * m[None, :]
-    return CameraScale(s0, tau, drift), C, cov_cam
+    return CameraScale(s0, tau, drift), E, C, cov_cam
 
 
 @dataclass(frozen=True)

@@ -460,8 +460,8 @@ def refine_poses(
     if camera_scale or scale_drift:
         from .camera_scale import scaled_start
 
-        scale, T_cam_target, cov_cam = scaled_start(T_base_ee, T_cam_target, setup, cov_cam, scale_drift,
-                                                    view_times, rng)
+        scale, T_base_ee, T_cam_target, cov_cam = scaled_start(T_base_ee, T_cam_target, setup, cov_cam,
+                                                               scale_drift, view_times, rng)
     level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts, scale)
     rounds = run_rounds(level, (level.active,), opts.reject_views, opts.max_rounds)
     return level.result(rounds, time.perf_counter() - t_start)

@@ -29,6 +29,7 @@ from .dataset import (
     run_simulate,
     simulate_dataset,
     write_dataset,
+    write_pose_dataset,
 )
 from .poses import LOW_DOF_ROBOTS, NoiseModel, PoseDataset, PoseScene, make_lowdof_scene, make_scene, simulate_poses
 from .render import ImageModel, Renderer, render_reflectance
@@ -68,4 +69,5 @@ __all__ = [
     "simulate_dataset",
     "simulate_poses",
     "write_dataset",
+    "write_pose_dataset",
 ]

@@ -47,7 +47,7 @@ from ..camera import CameraModel
 from ..errors import ConfigError, InvalidInputError, UsageError
 from ..se3 import invert, make_transform, so3_exp, transform_points
 from ..targets import TAG_TYPES, TARGET_TYPES, TargetSpec
-from .poses import NoiseModel, PoseScene, apply_outliers, look_at, make_scene, perturb_robot
+from .poses import NoiseModel, PoseDataset, PoseScene, apply_outliers, look_at, make_scene, perturb_robot
 from .render import ImageModel, Renderer, make_background
 from .robot import DHRobot, KinematicErrors, get_robot, solve_configurations
 from .texture import make_texture
@@ -72,6 +72,7 @@ __all__ = [
     "run_simulate",
     "simulate_dataset",
     "write_dataset",
+    "write_pose_dataset",
 ]
 
 GROUND_TRUTH_FORMAT = "handeyecal-simulated-dataset/1"
@@ -779,6 +780,62 @@ def write_dataset(
     (out / "ground_truth.json").write_text(_ground_truth_json(data, names, pose_format, length_unit, angle_unit,
                                                               euler))
     return replace(data, path=out)
+
+
+def write_pose_dataset(
+    out_dir: str | os.PathLike[str],
+    data: PoseDataset,
+    *,
+    camera_motion_scale: str | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write a pose-level dataset folder (no images) that ``handeyecal calibrate`` reads as it is: the measured
+    flange poses ``robot_poses.csv`` and target poses ``target_poses.csv`` (``x,y,z,qw,qx,qy,qz``, metres and
+    the measured units of a reconstruction up to scale), ``config.yaml`` (``target_poses`` input, with
+    ``camera_motion_scale``) and ``ground_truth.json`` (X, Y and each view's true scale).
+
+    Parameters
+    ----------
+    out_dir : path
+        The folder; created. It must not exist or be empty unless ``overwrite``.
+    data : PoseDataset
+        From :func:`handeyecal.simulate.simulate_poses` (with ``scale`` / ``scale_drift`` for poses up to scale).
+    camera_motion_scale : {"known", "unknown", "drift"}, optional
+        The config's key; by default ``known`` for metric poses, ``unknown`` for a constant scale other than 1 and
+        ``drift`` for a drifting one.
+    overwrite : bool
+
+    Returns
+    -------
+    Path
+        The config file.
+    """
+    import yaml
+
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise UsageError(f"{out}: exists and is not empty (overwrite to replace)")
+    out.mkdir(parents=True, exist_ok=True)
+    s = data.camera_scale if data.camera_scale.size else np.ones(data.T_base_ee.shape[0])
+    if camera_motion_scale is None:
+        camera_motion_scale = ("known" if np.allclose(s, 1.0) else "unknown" if np.allclose(s, s[0]) else "drift")
+    for name, T in (("robot_poses.csv", data.T_base_ee), ("target_poses.csv", data.T_cam_target)):
+        header, rows = _pose_rows(T, "xyz_quat", "m", "rad", "xyz")
+        (out / name).write_text("\n".join([",".join(header)] + [",".join(_fmt(v) for v in r) for r in rows]) + "\n")
+    block = {"format": "xyz_quat", "quaternion_order": "wxyz", "length_unit": "m", "angle_unit": "rad"}
+    config = {"setup": data.setup, "robot_poses": {"file": "robot_poses.csv", **block},
+              "target_poses": {"file": "target_poses.csv", **block}, "camera_motion_scale": camera_motion_scale,
+              "method": "auto"}
+    path = out / "config.yaml"
+    path.write_text(f"# Simulated pose-level hand-eye dataset (handeyecal {__version__}, seed {data.seed}).\n"
+                    "# Exact ground truth: ground_truth.json.\n"
+                    + yaml.safe_dump(config, sort_keys=False, default_flow_style=None, width=200))
+    truth = {"format": "handeyecal-simulated-pose-dataset/1", "setup": data.setup, "seed": data.seed,
+             "X": data.scene.X.tolist(), "Y": data.scene.Y.tolist(), "X_name": data.scene.X_name,
+             "Y_name": data.scene.Y_name, "camera_scale": s.tolist(),
+             "camera_scale_unit": "measured target translation units per metre", "noise": asdict(data.noise)}
+    (out / "ground_truth.json").write_text(json.dumps(truth, indent=1) + "\n")
+    return path
 
 
 def _ground_truth_json(data: SimulatedDataset, names: list[str], pose_format: str, length_unit: str,
