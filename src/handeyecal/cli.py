@@ -332,6 +332,12 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         say(f"  target size       measured {size['measured_size_mm']:.3f} +- "
             f"{size['measured_size_sigma_mm']:.3f} mm (configured {size['configured_size_mm']:.3f} mm; "
             f"refine.target_scale: {size['mode']})")
+    cs = (data.get("refinement") or {}).get("camera_scale")
+    if cs:  # target poses up to scale: the estimated scale (measured units per metre)
+        drift = (f"; drift {cs['log_drift']:+.4f} +- {cs['log_drift_sigma']:.4f} in log scale over the views, "
+                 f"{cs['scale_last']:.6g} at the last" if cs.get("model") == "drift" else "")
+        say(f"  camera scale      {cs['scale']:.6g} +- {cs['scale_sigma']:.2g} measured units per metre "
+            f"(camera_motion_scale: {'drift' if drift else 'unknown'}{drift})")
     kin = (data.get("refinement") or {}).get("kinematics")
     if kin:
         parts = [f"j{j} {kin['joint_offsets_deg'][j - 1]:+.3f}+-{kin['joint_offsets_sigma_deg'][j - 1]:.3f}"

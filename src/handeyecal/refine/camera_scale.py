@@ -36,8 +36,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import DegenerateDataError, InvalidInputError
-from ..se3 import as_transforms
 from ..formulation import absolute_form, motion_form
+from ..se3 import as_transforms
 from ..solvers.axxb import solve_axxb_andreff_scale
 from ..solvers.pairing import make_pairs
 from .blocks import Linearization, State, VectorParameter

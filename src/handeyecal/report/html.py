@@ -1093,6 +1093,18 @@ def _refinement_block(ref: Mapping[str, Any]) -> str:
             f"{_num(tgt.get('measured_size_sigma_mm'), 3)}</td><td>measured from the robot's motion (configured "
             f"{_num(tgt.get('configured_size_mm'), 3)})</td></tr>"
         )
+    cs = ref.get("camera_scale") or {}
+    if cs.get("scale") is not None:  # target poses up to scale (camera_motion_scale), estimated with X
+        rows.append(
+            f"<tr><th>camera motion scale [units / m]</th><td class='num'>{_num(cs['scale'], 5, fixed=False)} ± "
+            f"{_num(cs.get('scale_sigma'), 2, fixed=False)}</td><td>estimated with the hand-eye transform (target "
+            f"translations known up to scale; closed form {_num(cs.get('closed_form_scale'), 5, fixed=False)})"
+            "</td></tr>")
+        if cs.get("model") == "drift":
+            rows.append(
+                f"<tr><th>scale drift [log, over the views]</th><td class='num'>{_num(cs.get('log_drift'), 4)} ± "
+                f"{_num(cs.get('log_drift_sigma'), 4)}</td><td>scale at the last view "
+                f"{_num(cs.get('scale_last'), 5, fixed=False)}</td></tr>")
     kin = ref.get("kinematics") or {}
     for j in kin.get("joints_estimated", []):
         rows.append(
