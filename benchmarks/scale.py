@@ -44,7 +44,7 @@ from handeyecal.refine.camera_scale import closed_form_scale
 from handeyecal.simulate import NoiseModel, simulate_poses
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accuracy import opencv_methods  # noqa: E402  benchmarks/accuracy.py: a script beside this one
+from accuracy import opencv_methods
 
 OPENCV = ("cv_tsai", "cv_park", "cv_horaud", "cv_andreff", "cv_daniilidis", "cv_rwhe_shah", "cv_rwhe_li")
 
