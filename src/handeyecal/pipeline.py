@@ -291,7 +291,8 @@ def run_calibration(
                    else f"the {config.method} solver"))
     try:
         result = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None,
-                        None if joints is None else joints[idx], None if cov_cam is None else cov_cam[idx])
+                        None if joints is None else joints[idx], None if cov_cam is None else cov_cam[idx],
+                        None if timestamps is None else timestamps[1][idx])
     except DegenerateDataError as exc:
         raise DegenerateDataError(f"{len(idx)} usable views: {exc}", quantity=exc.quantity, value=exc.value) from exc
     for k in result.refinement.get("excluded_views", []):  # views the refinement found not to fit
@@ -436,6 +437,7 @@ def _solve(
     detections: list[Any] | None,
     joints: Array | None = None,
     cov_cam: Array | None = None,
+    view_times: Array | None = None,
 ) -> HandEyeResult:
     """The calibration of the usable views.
 
@@ -458,6 +460,8 @@ def _solve(
             kin["prior"] = config.priors
         if config.camera_motion_scale != "known":  # target poses up to scale (monocular SfM / VO)
             kin["camera_scale"] = config.camera_motion_scale
+            if config.camera_motion_scale == "drift" and view_times is not None:  # the camera's times (seconds)
+                kin["view_times"] = view_times
         res = calibrate_poses(T_base_ee, T_cam_target, setup=config.setup, method=config.method, **kin)
         if "kinematics" in res.refinement:  # pose level (target_poses) with the arm's joint offsets
             kin_summary = {"model": config.joints.model, **res.refinement["kinematics"]}
