@@ -75,7 +75,9 @@ def scale_benchmark(setups: tuple[str, ...] = SETUPS, scales: tuple[float, ...] 
         est's 95 % interval) with ``coverage_bounds`` (two-sided 99.9 % binomial bounds), ``trans_mm`` and
         ``rot_deg`` (median X errors per method: ``est``, ``true``, ``cf_scale``, the OpenCV ones),
         ``ratio_est_true`` (median translation error of est over true's), ``ratio_predicted`` (the same ratio
-        of the reported sigmas), ``seconds`` (median per est calibration).
+        of the reported sigmas), ``seconds`` (median per est calibration); with ``drift``
+        ``drift_abs_err`` (median |k_est - k|) and ``drift_coverage`` (fraction inside the 95 % interval), else
+        None.
     """
     rows = []
     for setup in setups:
@@ -83,7 +85,7 @@ def scale_benchmark(setups: tuple[str, ...] = SETUPS, scales: tuple[float, ...] 
             for level in noise_levels:
                 noise = noise_model(level)
                 err: dict[str, list[tuple[float, float]]] = {}
-                rel, rel_cf, inside, sig_est, sig_true, secs = [], [], [], [], [], []
+                rel, rel_cf, inside, sig_est, sig_true, secs, dk, k_in = [], [], [], [], [], [], [], []
                 for seed in range(n_seeds):
                     ds = simulate_poses(setup, n_views, noise, rng=seed, scale=s, scale_drift=drift)
                     C_true = ds.T_cam_target.copy()
@@ -98,6 +100,9 @@ def scale_benchmark(setups: tuple[str, ...] = SETUPS, scales: tuple[float, ...] 
                     rel.append(abs(c["scale"] / ds.camera_scale[0] - 1))
                     rel_cf.append(abs(s_cf / np.exp(np.mean(np.log(ds.camera_scale))) - 1))
                     inside.append(abs(np.log(c["scale"] / ds.camera_scale[0])) < 1.96 * c["log_scale_sigma"])
+                    if drift:
+                        dk.append(abs(c["log_drift"] - drift))
+                        k_in.append(abs(c["log_drift"] - drift) < 1.96 * c["log_drift_sigma"])
                     sig_est.append(np.sqrt(np.trace(est.uncertainty.cov[3:6, 3:6])))
                     sig_true.append(np.sqrt(np.trace(true.uncertainty.cov[3:6, 3:6])))
                     sols = {"est": est.X, "true": true.X, "cf_scale": X_cf}
@@ -117,6 +122,8 @@ def scale_benchmark(setups: tuple[str, ...] = SETUPS, scales: tuple[float, ...] 
                     "ratio_est_true": float(med["est"][0] / med["true"][0]),
                     "ratio_predicted": float(np.median(sig_est) / np.median(sig_true)),
                     "seconds": float(np.median(secs)),
+                    "drift_abs_err": float(np.median(dk)) if drift else None,
+                    "drift_coverage": float(np.mean(k_in)) if drift else None,
                 })
     return rows
 
@@ -149,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['ratio_est_true']:.2f} (predicted by the sigmas {r['ratio_predicted']:.2f})")
         print(f"  X rot [deg]: est {r['rot_deg']['est']:.4f}  true {r['rot_deg']['true']:.4f}  cf "
               f"{r['rot_deg']['cf_scale']:.4f}")
+        if r["drift_abs_err"] is not None:
+            print(f"  drift (log scale over the views, true {a.drift:g}): median |error| {r['drift_abs_err']:.4f}, "
+                  f"inside 95 % interval {r['drift_coverage']:.2f}")
         if cv:
             print(f"  OpenCV X trans: {cv}")
     print(f"\n{time.perf_counter() - t0:.0f} s")
