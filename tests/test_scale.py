@@ -263,3 +263,29 @@ def test_config_key_is_checked(tmp_path):
         parse_config({**raw, "camera_motion_scale": "perhaps"}, tmp_path)
     with pytest.raises(ConfigError, match="needs target_poses"):
         parse_config({**raw, "method": "tsai"}, tmp_path)
+
+
+def test_with_the_target_pose_covariances_in_measured_units():
+    """``cov_cam`` in the tracker's (scaled) units: the scale and X inside their 99.9 % regions, the variance
+    factor about 1 (the covariances are the true ones)."""
+    from handeyecal.refine.posegraph import left_covariance
+
+    s = 7.3
+    ds = simulate_poses("eye_in_hand", 20, NOISE, rng=3, scale=s)
+    sig = np.r_[np.deg2rad(0.05) * np.array([1.0, 1.0, 0.3]), s * 0.3e-3 * np.array([1.0, 1.0, 4.0])]
+    cov = left_covariance(np.tile(np.diag(sig**2), (20, 1, 1)), ds.T_cam_target)
+    res = calibrate_poses(ds.T_base_ee, ds.T_cam_target, "eye_in_hand", camera_scale="unknown", cov_cam=cov)
+    _check_seed(ds, res)
+    assert 0.4 < res.refinement["camera_noise"]["variance_factor"] < 2.0
+
+
+def test_the_scale_model_imports_no_opencv():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    code = "import handeyecal.refine.camera_scale, sys; print('cv2' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={"PYTHONPATH": src}).stdout
+    assert out.strip() == "False"
