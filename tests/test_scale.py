@@ -289,3 +289,24 @@ def test_the_scale_model_imports_no_opencv():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={"PYTHONPATH": src}).stdout
     assert out.strip() == "False"
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_segments_each_get_their_own_scale(setup):
+    """A visual odometry re-initialised twice (scales 7.3, 2.1 and 4.0 in three runs of 12 views): each segment's
+    scale inside its 95 % interval at binomial rates over the seeds and within 5 sigma in every seed, X inside
+    its 99.9 % region; a segment too short for its own scale is a one-line error."""
+    z, n = [], 12
+    for seed in range(10):
+        ds = simulate_poses(setup, 3 * n, NOISE, rng=seed, scale=1.0, segment_scales=(7.3, 2.1, 4.0))
+        res = calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup, camera_scale="unknown",
+                              scale_segments=ds.camera_segment)
+        seg = res.refinement["camera_scale"]["segments"]
+        assert [g["first_view"] for g in seg] == [0, n, 2 * n]
+        z += [np.log(g["scale"] / t) / g["log_scale_sigma"] for g, t in zip(seg, (7.3, 2.1, 4.0), strict=True)]
+        assert mahalanobis_X(res, ds.scene.X) < stats.chi2.ppf(0.999, 6)
+    assert np.abs(z).max() < 5.0
+    assert_coverage(np.abs(z) < 1.96, what=f"{setup} segment scales")
+    with pytest.raises(InvalidInputError, match="scale_segments: segment 'b' has 2 views"):
+        calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup, camera_scale="unknown",
+                        scale_segments=["a"] * (3 * n - 2) + ["b"] * 2)

@@ -80,6 +80,7 @@ def calibrate_poses(
     prior: Any = None,
     camera_scale: str = "known",
     view_times: ArrayLike | None = None,
+    scale_segments: ArrayLike | None = None,
 ) -> HandEyeResult:
     """Hand-eye calibration from pose pairs.
 
@@ -133,6 +134,10 @@ def calibrate_poses(
         divided by the estimated scale), and the uncertainty of X is marginal over the scale.
     view_times : array_like, shape (N,), optional
         With ``camera_scale="drift"``: the views' times, seconds; the view order by default.
+    scale_segments : array_like, shape (N,), optional
+        With ``camera_scale`` unknown or drift: a label per view; each segment (at least 3 views with rotations
+        about two axes) gets its own scale, ``refinement["camera_scale"]["segments"]`` (a visual odometry
+        re-initialised between runs).
 
     Returns
     -------
@@ -164,7 +169,7 @@ def calibrate_poses(
     if camera_scale != "known":
         return _calibrate_up_to_scale(T_base_ee, T_cam_target, setup, method, camera_scale, view_times, rng,
                                       dict(alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot, cov_cam=cov_cam,
-                                           kinematics=kinematics, priors=priors))
+                                           kinematics=kinematics, priors=priors, scale_segments=scale_segments))
     try:
         cf = calibrate_closed_form(T_base_ee, T_cam_target, setup, "closed_form" if method == "auto" else method,
                                    pairing=pairing, rng=rng)

@@ -5,12 +5,14 @@ Model (``docs/conventions.md``, "Camera motion up to scale"): the measured targe
 ``(R_cam_target_i, s_i t_cam_target_i)``, the true one with its translation multiplied by an unknown positive scale
 (measured length units per metre)
 
-    s_i = s0 * exp(a + k tau_i),
+    s_i = s0_i * exp(a_seg(i) + k tau_i),
 
 ``s0`` the closed form's value (:func:`closed_form_scale`, Andreff with scale, which the measured translations are
 divided by before the refinement, so that the refinement starts in metres at ``a = 0``), ``a`` the log of the
 refinement's correction, and, with drift, ``k`` the change of log scale over the sequence: ``tau_i`` in [0, 1]
-the views' times (or their order) mapped to the first and last view. Without drift ``k = 0``. The rotations are
+the views' times (or their order) mapped to the first and last view. Without drift ``k = 0``. With segments
+(a visual odometry re-initialised between runs: each run its own unit) every segment has its own ``a_j`` and
+closed-form ``s0`` (from its own views), the drift ``k`` shared; one segment by default. The rotations are
 unaffected (a monocular reconstruction determines them fully); X's and Y's translations stay in the robot's
 metres. The log parameterisation keeps the scale positive and makes its first-order sigma relative
 (``sigma_s / s = sigma_a``).
@@ -45,7 +47,8 @@ from .posegraph import TrackerPoseBlock, _predicted_T_cam_target
 
 Array = NDArray[np.float64]
 
-__all__ = ["MAX_LOG_SCALE_SIGMA", "CameraScale", "ScaledTrackerPoseBlock", "check_determined", "closed_form_scale",
+__all__ = ["MAX_LOG_SCALE_SIGMA", "CameraScale", "ScaledTrackerPoseBlock", "as_segments", "check_determined",
+           "closed_form_scale",
            "normalised_times", "scale_summary", "scaled_start"]
 
 #: Largest relative sigma (of log s) of a scale that counts as determined: beyond it (50 %) the data do not
@@ -107,94 +110,156 @@ def closed_form_scale(T_base_ee: Array, T_cam_target: Array, setup: str, *, pair
     return X, 1.0 / factor
 
 
-def scaled_start(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, cov_cam: ArrayLike | None,
-                 drift: bool, view_times: ArrayLike | None,
-                 rng: np.random.Generator | int | None = 0) -> tuple[CameraScale, Array, Array, Array | None]:
-    """The refinement's scale model and its inputs in metres: the closed-form scale ``s0``
-    (:func:`closed_form_scale`), the flange poses (as given: they are metric), the target poses with their
-    translations divided by ``s0``, and their covariances (left tangent) with the translation rows and columns
-    divided by it.
+def as_segments(n: int, segments: ArrayLike | None) -> NDArray[np.intp]:
+    """Segment codes (n,) 0..m-1 in order of first appearance from the user's labels (any hashable ints), or all 0.
 
     Raises
     ------
     InvalidInputError
-        Bad poses or view times.
+        Labels of the wrong length, or a segment with fewer than 3 views (its scale then undetermined).
+    """
+    if segments is None:
+        return np.zeros(n, np.intp)
+    lab = np.asarray(segments).ravel()
+    if lab.size != n:
+        raise InvalidInputError(f"scale_segments: expected {n} labels (one per view), got {lab.size}")
+    _, first, inv = np.unique(lab, return_index=True, return_inverse=True)
+    rank = np.empty(first.size, np.intp)
+    rank[np.argsort(first)] = np.arange(first.size)  # codes in order of first appearance
+    codes = rank[inv.ravel()].astype(np.intp)
+    counts = np.bincount(codes)
+    if counts.min() < 3:
+        j = int(np.argmin(counts))
+        raise InvalidInputError(f"scale_segments: segment {lab[np.flatnonzero(codes == j)[0]].item()!r} has "
+                                f"{counts[j]} views; each needs at least 3 (its own scale)")
+    return codes
+
+
+def scaled_start(T_base_ee: ArrayLike, T_cam_target: ArrayLike, setup: str, cov_cam: ArrayLike | None,
+                 drift: bool, view_times: ArrayLike | None, rng: np.random.Generator | int | None = 0,
+                 segments: ArrayLike | None = None) -> tuple[CameraScale, Array, Array, Array | None]:
+    """The refinement's scale model and its inputs in metres: the closed-form scale ``s0`` (of each segment,
+    :func:`closed_form_scale` on its views), the flange poses (as given: they are metric), the target poses with
+    their translations divided by their ``s0``, and their covariances (left tangent) with the translation rows
+    and columns divided by it.
+
+    Raises
+    ------
+    InvalidInputError
+        Bad poses, view times or segments.
     DegenerateDataError
-        As :func:`closed_form_scale`.
+        As :func:`closed_form_scale` (for a segment: the message names it).
     """
     E = as_transforms(T_base_ee, "T_base_ee")
     C = as_transforms(T_cam_target, "T_cam_target").copy()
-    if C.shape[0] != E.shape[0]:
-        raise InvalidInputError(f"T_base_ee has {E.shape[0]} poses but T_cam_target has {C.shape[0]}")
-    tau = normalised_times(E.shape[0], view_times if drift else None)
-    _, s0 = closed_form_scale(E, C, setup, rng=rng)
-    C[:, :3, 3] /= s0
+    n = E.shape[0]
+    if C.shape[0] != n:
+        raise InvalidInputError(f"T_base_ee has {n} poses but T_cam_target has {C.shape[0]}")
+    tau = normalised_times(n, view_times if drift else None)
+    seg = as_segments(n, segments)
+    s0 = np.empty(n)
+    for j in range(int(seg.max()) + 1):
+        idx = np.flatnonzero(seg == j)
+        try:
+            s0[idx] = closed_form_scale(E[idx], C[idx], setup, rng=rng)[1]
+        except DegenerateDataError as exc:
+            if segments is None:
+                raise
+            raise DegenerateDataError(f"scale segment {j + 1} ({idx.size} views): {exc}", quantity=exc.quantity,
+                                      value=exc.value) from exc
+    C[:, :3, 3] /= s0[:, None]
     if cov_cam is not None:
-        m = np.r_[np.ones(3), np.full(3, 1.0 / s0)]
-        cov_cam = np.asarray(cov_cam, dtype=np.float64) * m[:, None] * m[None, :]
-    return CameraScale(s0, tau, drift), E, C, cov_cam
+        m = np.ones((n, 6))
+        m[:, 3:] = 1.0 / s0[:, None]
+        cov_cam = np.asarray(cov_cam, dtype=np.float64) * m[:, :, None] * m[:, None, :]
+    return CameraScale(s0, tau, drift, seg), E, C, cov_cam
 
 
 @dataclass(frozen=True)
 class CameraScale:
-    """What the refinement knows of the camera's scale: the closed form's ``s0``, the views' ``tau`` (n,) and
-    whether a drift is estimated.
+    """What the refinement knows of the camera's scale: the closed form's ``s0`` per view, the views' ``tau``,
+    whether a drift is estimated, and the views' segments (each its own scale).
 
     Attributes
     ----------
-    s0 : float
-        The measured translations are divided by it before the refinement (measured units per metre).
+    s0 : ndarray, shape (n,)
+        The measured translations are divided by it before the refinement (measured units per metre; constant
+        within a segment).
     tau : ndarray, shape (n,)
         Normalised view times (:func:`normalised_times`).
     drift : bool
-        Estimate ``k`` (log scale change over the sequence) besides ``a``.
+        Estimate ``k`` (log scale change over the sequence, shared by the segments) besides the ``a_j``.
+    segment : ndarray of int, shape (n,)
+        Each view's segment 0..m-1 (:func:`as_segments`); one ``a_j`` per segment.
+    n_segments : int
+        m (kept when a subset of the views misses a segment).
     """
 
-    s0: float
+    s0: Array
     tau: Array
     drift: bool = False
+    segment: NDArray[np.intp] | None = None
+    n_segments: int = 0
+
+    def __post_init__(self) -> None:
+        n = np.size(self.tau)
+        object.__setattr__(self, "s0", np.broadcast_to(np.asarray(self.s0, dtype=np.float64), (n,)).copy())
+        if self.segment is None:
+            object.__setattr__(self, "segment", np.zeros(n, np.intp))
+        if not self.n_segments:
+            object.__setattr__(self, "n_segments", int(self.segment.max()) + 1 if n else 1)
 
     @property
     def size(self) -> int:
-        """Number of scale parameters: 1 (``a``) or 2 (``a``, ``k``)."""
-        return 2 if self.drift else 1
+        """Number of scale parameters: one per segment (``a_j``), plus ``k`` with drift."""
+        return self.n_segments + int(self.drift)
 
     def subset(self, idx: NDArray[np.intp] | slice) -> CameraScale:
         """The same model over the views ``idx``."""
-        return CameraScale(self.s0, self.tau[idx], self.drift)
+        return CameraScale(self.s0[idx], self.tau[idx], self.drift, self.segment[idx], self.n_segments)
 
     def parameter(self, ref: Array) -> VectorParameter:
-        """The parameter block ``camera_scale`` = ``(a[, k])`` at ``ref``."""
-        names = ("camera.log_scale", "camera.log_scale_drift")[: self.size]
-        return VectorParameter("camera_scale", ref, names)
+        """The parameter block ``camera_scale`` = ``(a_0, ..., a_{m-1}[, k])`` at ``ref``."""
+        names = (("camera.log_scale",) if self.n_segments == 1 else
+                 tuple(f"camera.log_scale.{j}" for j in range(self.n_segments)))
+        return VectorParameter("camera_scale", ref, names + (("camera.log_scale_drift",) if self.drift else ()))
 
     def block(self, C_meas: Array, L_inv: Array | None, pooled: bool, robust: bool) -> ScaledTrackerPoseBlock:
         """The target-pose block with the scale (``C_meas`` already divided by ``s0``)."""
-        return ScaledTrackerPoseBlock(C_meas, L_inv, pooled, robust, self.tau, self.drift)
+        return ScaledTrackerPoseBlock(C_meas, L_inv, pooled, robust, self)
 
     def factors(self, x: Array) -> Array:
-        """``exp(a + k tau_i)`` (n,) at the parameter values ``x = (a[, k])``."""
-        return np.exp(x[0] + (x[1] if self.drift else 0.0) * self.tau)
+        """``exp(a_seg(i) + k tau_i)`` (n,) at the parameter values ``x``."""
+        k = x[self.n_segments] if self.drift else 0.0
+        return np.exp(x[self.segment] + k * self.tau)
 
     def per_view(self, x: Array) -> Array:
         """The scale of each view ``s_i`` (n,), measured units per metre."""
         return self.s0 * self.factors(x)
 
+    def factor_jacobian(self, f: Array) -> Array:
+        """``d f_i / d x`` (n, size): ``f_i`` in the view's segment column, ``tau_i f_i`` in the drift's."""
+        n = f.size
+        J = np.zeros((n, self.size))
+        J[np.arange(n), self.segment] = f
+        if self.drift:
+            J[:, self.n_segments] = self.tau * f
+        return J
+
 
 class ScaledTrackerPoseBlock(TrackerPoseBlock):
     """:class:`handeyecal.refine.posegraph.TrackerPoseBlock` with the camera's translations scaled by
-    ``exp(a + k tau_i)`` (module notes); reads the parameter block ``camera_scale`` too. Whitened after the
-    scaling when covariances (of the measured poses divided by ``s0``) are given."""
+    ``exp(a_seg(i) + k tau_i)`` (module notes); reads the parameter block ``camera_scale`` too. Whitened after
+    the scaling when covariances (of the measured poses divided by ``s0``) are given."""
 
-    def __init__(self, C_meas: Array, L_inv: Array | None, pooled: bool, robust: bool, tau: Array,
-                 drift: bool) -> None:
+    def __init__(self, C_meas: Array, L_inv: Array | None, pooled: bool, robust: bool, model: CameraScale) -> None:
         super().__init__(C_meas, L_inv, pooled, robust)
         self.L_scaled, self.L_inv = L_inv, None  # the metric block's rows unwhitened; whitened here
-        self.tau, self.drift = np.asarray(tau, dtype=np.float64), drift
+        self.model = model
 
     def linearize(self, st: State) -> Linearization:
         x = np.asarray(st["camera_scale"], dtype=np.float64)
-        f = np.exp(x[0] + (x[1] if self.drift else 0.0) * self.tau)  # (n,)
+        f = self.model.factors(x)  # (n,)
         lin = super().linearize(st)  # the metric rows' Jacobians; their rotation part does not read the scale
         n = f.size
         t_pred = _predicted_T_cam_target(st.setup, st["X"], st["Y"], st.E)[:, :3, 3]
@@ -205,10 +270,8 @@ class ScaledTrackerPoseBlock(TrackerPoseBlock):
         row_f = row_f.ravel()
         J = {k: v * row_f[:, None] for k, v in lin.J.items()}
         Jd = lin.J_flange * row_f[:, None]
-        Js = np.zeros((n, 6, self.drift + 1))
-        Js[:, 3:, 0] = -f[:, None] * t_pred
-        if self.drift:
-            Js[:, 3:, 1] = self.tau[:, None] * Js[:, 3:, 0]
+        Js = np.zeros((n, 6, self.model.size))
+        Js[:, 3:, :] = -t_pred[:, :, None] * self.model.factor_jacobian(f)[:, None, :]
         if self.L_scaled is not None:
             L = self.L_scaled
             e = np.einsum("vij,vj->vi", L, e)
@@ -220,14 +283,14 @@ class ScaledTrackerPoseBlock(TrackerPoseBlock):
 
 
 def check_determined(sigma_log: Array) -> None:
-    """Refuse a scale the data do not determine: relative sigma of ``a`` above :data:`MAX_LOG_SCALE_SIGMA`.
+    """Refuse a scale the data do not determine: relative sigma of any ``a_j`` above :data:`MAX_LOG_SCALE_SIGMA`.
 
     Raises
     ------
     DegenerateDataError
         With the measured sigma.
     """
-    sd = float(sigma_log[0])
+    sd = float(np.max(sigma_log))
     if not sd <= MAX_LOG_SCALE_SIGMA:
         raise DegenerateDataError(
             f"the camera's scale is not determined by the motions (relative sigma {sd:.3g} > "
@@ -238,30 +301,39 @@ def check_determined(sigma_log: Array) -> None:
 def scale_summary(model: CameraScale, x: Array, cov: Array) -> dict[str, Any]:
     """JSON-ready account of the estimated scale: ``scale`` (at the first view, measured units per metre) and its
     one-sigma ``scale_sigma`` (first order, ``s * sigma_a``), the closed form's value, with drift the scale at the
-    last view and ``log_drift`` (k) with its sigma, and the per-view scales.
+    last view and ``log_drift`` (k) with its sigma, with several segments each one's scale and sigma at its first
+    view (``segments``), and the per-view scales.
 
     Parameters
     ----------
     model : CameraScale
-    x : ndarray, shape (1,) or (2,)
-        ``(a[, k])``.
+    x : ndarray, shape (size,)
+        ``(a_0, ..., a_{m-1}[, k])``.
     cov : ndarray, shape (size, size)
         Their covariance.
     """
     s = model.per_view(x)
-    s_first = float(model.s0 * np.exp(x[0]))
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    m = model.n_segments
+    first = [int(np.flatnonzero(model.segment == j)[0]) if np.any(model.segment == j) else None for j in range(m)]
+    s_seg = [None if i is None else float(model.s0[i] * np.exp(x[j])) for j, i in enumerate(first)]
+    s_first = s_seg[int(model.segment[0])]
     out: dict[str, Any] = {
-        "model": "drift" if model.drift else "constant",
+        "model": ("drift" if model.drift else "constant") + (" per segment" if m > 1 else ""),
         "scale": s_first,
-        "scale_sigma": s_first * float(sd[0]),
-        "log_scale_sigma": float(sd[0]),
-        "closed_form_scale": float(model.s0),
+        "scale_sigma": s_first * float(sd[int(model.segment[0])]),
+        "log_scale_sigma": float(sd[int(model.segment[0])]),
+        "closed_form_scale": float(model.s0[0]),
         "unit": "measured camera length units per metre",
         "per_view": s.tolist(),
     }
+    if m > 1:
+        out["segments"] = [{"first_view": i, "scale": v, "scale_sigma": None if v is None else v * float(sd[j]),
+                            "log_scale_sigma": float(sd[j]), "closed_form_scale": None if i is None
+                            else float(model.s0[i])} for j, (i, v) in enumerate(zip(first, s_seg, strict=True))]
     if model.drift:
-        out.update({"log_drift": float(x[1]), "log_drift_sigma": float(sd[1]),
-                    "scale_last": float(s[np.argmax(model.tau)]), "correlation": float(cov[0, 1] / (sd[0] * sd[1]))
-                    if sd[0] > 0 and sd[1] > 0 else 0.0})
+        k = m
+        out.update({"log_drift": float(x[k]), "log_drift_sigma": float(sd[k]),
+                    "scale_last": float(s[np.argmax(model.tau)]),
+                    "correlation": float(cov[0, k] / (sd[0] * sd[k])) if sd[0] > 0 and sd[k] > 0 else 0.0})
     return out

@@ -378,6 +378,7 @@ def refine_poses(
     camera_scale: bool = False,
     scale_drift: bool = False,
     view_times: ArrayLike | None = None,
+    scale_segments: ArrayLike | None = None,
 ) -> RefinementResult:
     """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), with the noise of the robot and of the camera modelled.
 
@@ -430,6 +431,9 @@ def refine_poses(
         With ``camera_scale``: the scale drifts, ``s_i = s exp(k tau_i)``, k estimated.
     view_times : array_like, shape (N,), optional
         With ``scale_drift``: the views' times (seconds, any origin) for ``tau_i``; the view order by default.
+    scale_segments : array_like, shape (N,), optional
+        With ``camera_scale``: a label per view; each segment (at least 3 views, rotating about two axes) has its
+        own scale (a visual odometry re-initialised between runs).
 
     Returns
     -------
@@ -461,7 +465,7 @@ def refine_poses(
         from .camera_scale import scaled_start
 
         scale, T_base_ee, T_cam_target, cov_cam = scaled_start(T_base_ee, T_cam_target, setup, cov_cam,
-                                                               scale_drift, view_times, rng)
+                                                               scale_drift, view_times, rng, scale_segments)
     level = _PoseRefinement(T_base_ee, T_cam_target, setup, X0, Y0, cov_cam, opts, scale)
     rounds = run_rounds(level, (level.active,), opts.reject_views, opts.max_rounds)
     return level.result(rounds, time.perf_counter() - t_start)

@@ -137,6 +137,8 @@ class PoseDataset:
         The true scale of each view's measured target translation (measured units per metre: the measured
         ``T_cam_target`` translation is ``camera_scale[i]`` times the metric one, noise included); ones for metric
         poses, empty for datasets made before it existed.
+    camera_segment : ndarray of int, shape (N,)
+        Each view's scale segment (``simulate_poses(segment_scales=...)``); zeros for one segment.
     """
 
     scene: PoseScene
@@ -146,6 +148,7 @@ class PoseDataset:
     outliers: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     seed: int | None = None
     camera_scale: Array = field(default_factory=lambda: np.ones(0))
+    camera_segment: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, np.intp))
 
     @property
     def setup(self) -> str:
@@ -443,6 +446,7 @@ def simulate_poses(
     rng: np.random.Generator | int | None = None,
     scale: float = 1.0,
     scale_drift: float = 0.0,
+    segment_scales: tuple[float, ...] | None = None,
     **scene_kwargs,
 ) -> PoseDataset:
     """Simulate a hand-eye dataset at the pose level: a :func:`make_scene` plus measurement noise.
@@ -461,6 +465,10 @@ def simulate_poses(
         units per metre; the camera noise scales with them, as a reconstruction's does). 1 for metric poses.
     scale_drift : float
         Change of log scale from the first view to the last (0: constant scale); ``0.05`` is a 5 % slow drift.
+    segment_scales : tuple of float, optional
+        The views split into ``len(segment_scales)`` consecutive runs of (nearly) equal length, run j's scale
+        multiplied by ``segment_scales[j]`` (a visual odometry re-initialised between runs);
+        ``PoseDataset.camera_segment`` labels them.
     **scene_kwargs
         Passed to :func:`make_scene`.
 
@@ -485,9 +493,16 @@ def simulate_poses(
     if not (np.isfinite(scale) and scale > 0 and np.isfinite(scale_drift)):
         raise ValueError(f"scale: expected a positive number and a finite drift, got {scale!r}, {scale_drift!r}")
     s = scale * np.exp(scale_drift * np.arange(n_views) / max(n_views - 1, 1))
+    seg = np.zeros(n_views, np.intp)
+    if segment_scales is not None:
+        f = np.asarray(segment_scales, dtype=np.float64)
+        if not (f.size and np.isfinite(f).all() and (f > 0).all()):
+            raise ValueError(f"segment_scales: expected positive numbers, got {segment_scales!r}")
+        seg = (np.arange(n_views) * f.size // n_views).astype(np.intp)
+        s = s * f[seg]
     T_cam_target[:, :3, 3] *= s[:, None]
     return PoseDataset(scene=scene, T_base_ee=T_base_ee, T_cam_target=T_cam_target, noise=noise,
-                       outliers=outliers, seed=seed, camera_scale=s)
+                       outliers=outliers, seed=seed, camera_scale=s, camera_segment=seg)
 
 
 def monte_carlo_x_errors(
