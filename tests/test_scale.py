@@ -189,7 +189,7 @@ def test_scale_applied_to_the_robot_instead_of_the_camera_fails(monkeypatch):
     def bugged(T_base_ee, T_cam_target, *args):  # the closed-form scale multiplies the robot's translations
         scale, E, C, cov = real(T_base_ee, T_cam_target, *args)
         E, C = E.copy(), np.asarray(T_cam_target, dtype=float).copy()
-        E[:, :3, 3] *= scale.s0
+        E[:, :3, 3] *= scale.s0[:, None]
         return scale, E, C, cov
 
     monkeypatch.setattr(cs_mod, "scaled_start", bugged)
