@@ -8,7 +8,7 @@ the same problem is solved by:
 - **est**: ``calibrate_poses(camera_scale="unknown")`` (``"drift"`` with ``--drift``): Andreff with scale, then
   the refinement with the scale as a parameter;
 - **true**: ``calibrate_poses`` on the poses with the true scale divided out (the best one can do: the reference);
-- **cf_scale**: ``solve_axxb_andreff_scale``, the closed form alone (X and the scale);
+- **cf_scale**: ``solve_axxb_andreff_scale``, the closed form alone (X and one scale over all views);
 - **OpenCV**: the five ``cv2.calibrateHandEye`` and two ``cv2.calibrateRobotWorldHandEye`` methods fed the scaled
   poses as they are (they assume metric poses, so X's translation comes out in the camera's units: wrong by
   construction when the scale is not 1; shown so).
@@ -24,6 +24,7 @@ covariances predict it, ``predicted``).
 Usage::
 
     python benchmarks/scale.py [--seeds 20] [--views 20] [--scales 0.1 1 7.3] [--noise 1 3] [--drift 0.0]
+                               [--segments 1 0.3 0.55]   # per-segment scales (scale_segments)
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import numpy as np
 from scipy import stats
 
 from handeyecal import calibrate_poses
+from handeyecal.errors import DegenerateDataError
 from handeyecal.problem import SETUPS
 from handeyecal.refine import tangent_error
 from handeyecal.refine.camera_scale import closed_form_scale
@@ -64,7 +66,8 @@ def _errors(X: np.ndarray, X_true: np.ndarray) -> tuple[float, float]:
 
 def scale_benchmark(setups: tuple[str, ...] = SETUPS, scales: tuple[float, ...] = (0.1, 1.0, 7.3),
                     noise_levels: tuple[float, ...] = (1.0, 3.0), n_seeds: int = 20, n_views: int = 20,
-                    drift: float = 0.0, opencv: bool = True) -> list[dict[str, Any]]:
+                    drift: float = 0.0, opencv: bool = True,
+                    segment_scales: tuple[float, ...] | None = None) -> list[dict[str, Any]]:
     """The figures, one row per (setup, scale, noise level) (module notes).
 
     Returns
@@ -87,17 +90,23 @@ def scale_benchmark(setups: tuple[str, ...] = SETUPS, scales: tuple[float, ...] 
                 err: dict[str, list[tuple[float, float]]] = {}
                 rel, rel_cf, inside, sig_est, sig_true, secs, dk, k_in = [], [], [], [], [], [], [], []
                 for seed in range(n_seeds):
-                    ds = simulate_poses(setup, n_views, noise, rng=seed, scale=s, scale_drift=drift)
+                    ds = simulate_poses(setup, n_views, noise, rng=seed, scale=s, scale_drift=drift,
+                                        segment_scales=segment_scales)
                     C_true = ds.T_cam_target.copy()
                     C_true[:, :3, 3] /= ds.camera_scale[:, None]
                     t0 = time.perf_counter()
                     est = calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup,
-                                          camera_scale="drift" if drift else "unknown")
+                                          camera_scale="drift" if drift else "unknown",
+                                          scale_segments=None if segment_scales is None else ds.camera_segment)
                     secs.append(time.perf_counter() - t0)
                     true = calibrate_poses(ds.T_base_ee, C_true, setup)
-                    X_cf, s_cf = closed_form_scale(ds.T_base_ee, ds.T_cam_target, setup)
+                    try:  # one scale over all views (with segments: wrong by construction)
+                        X_cf, s_cf = closed_form_scale(ds.T_base_ee, ds.T_cam_target, setup)
+                    except DegenerateDataError:
+                        X_cf, s_cf = np.full((4, 4), np.nan), float("nan")
                     c = est.refinement["camera_scale"]
-                    rel.append(abs(c["scale"] / ds.camera_scale[0] - 1))
+                    seg = c.get("segments") or [{"first_view": 0, "scale": c["scale"]}]
+                    rel.append(max(abs(g["scale"] / ds.camera_scale[g["first_view"]] - 1) for g in seg))
                     rel_cf.append(abs(s_cf / np.exp(np.mean(np.log(ds.camera_scale))) - 1))
                     inside.append(abs(np.log(c["scale"] / ds.camera_scale[0])) < 1.96 * c["log_scale_sigma"])
                     if drift:
@@ -115,7 +124,7 @@ def scale_benchmark(setups: tuple[str, ...] = SETUPS, scales: tuple[float, ...] 
                 hi = stats.binom.isf(5e-4, n_seeds, 0.95) / n_seeds
                 rows.append({
                     "setup": setup, "scale": s, "noise": level,
-                    "scale_rel_err": float(np.median(rel)), "cf_scale_rel_err": float(np.median(rel_cf)),
+                    "scale_rel_err": float(np.median(rel)), "cf_scale_rel_err": float(np.nanmedian(rel_cf)),
                     "scale_coverage": float(np.mean(inside)), "coverage_bounds": (float(lo), float(hi)),
                     "trans_mm": {k: float(v[0]) for k, v in med.items()},
                     "rot_deg": {k: float(v[1]) for k, v in med.items()},
@@ -135,12 +144,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scales", type=float, nargs="+", default=[0.1, 1.0, 7.3])
     p.add_argument("--noise", type=float, nargs="+", default=[1.0, 3.0], help="camera noise multipliers")
     p.add_argument("--drift", type=float, default=0.0, help="simulated log-scale drift over the views")
+    p.add_argument("--segments", type=float, nargs="+", default=None,
+                   help="scale factors of consecutive view segments (a VO re-initialised), e.g. 1 0.3 0.55")
     p.add_argument("--no-opencv", action="store_true")
     a = p.parse_args(argv)
     t0 = time.perf_counter()
     rows = scale_benchmark(scales=tuple(a.scales), noise_levels=tuple(a.noise), n_seeds=a.seeds, n_views=a.views,
-                           drift=a.drift, opencv=not a.no_opencv)
-    print(f"camera motion up to scale: {a.views} views, {a.seeds} seeds, drift {a.drift:g}; robot 0.02 deg / "
+                           drift=a.drift, opencv=not a.no_opencv,
+                           segment_scales=None if a.segments is None else tuple(a.segments))
+    print(f"camera motion up to scale: {a.views} views, {a.seeds} seeds, drift {a.drift:g}, segments "
+          f"{a.segments or 'none'} (scale error: the worst segment's); robot 0.02 deg / "
           "0.1 mm, camera noise x (0.05 deg, 0.3 mm lateral, 1.2 mm depth)")
     print("X translation error [mm] (median over seeds): est = scale estimated (refinement), true = true scale "
           "given, cf = Andreff with scale (closed form); OpenCV fed the scaled poses")
@@ -150,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         lo, hi = r["coverage_bounds"]
         print(f"\n{r['setup']}  scale {r['scale']:g}  noise x{r['noise']:g}  ({r['seconds']:.2f} s per calibration)")
         print(f"  scale: median rel. error est {100 * r['scale_rel_err']:.3f} %, closed form "
-              f"{100 * r['cf_scale_rel_err']:.3f} %; inside 95 % interval {r['scale_coverage']:.2f} "
+              f"{100 * r['cf_scale_rel_err']:.3f} %; first scale inside its 95 % interval {r['scale_coverage']:.2f} "
               f"(bounds {lo:.2f}-{hi:.2f})")
         print(f"  X trans: est {t['est']:.3f}  true {t['true']:.3f}  cf {t['cf_scale']:.3f}  ratio est/true "
               f"{r['ratio_est_true']:.2f} (predicted by the sigmas {r['ratio_predicted']:.2f})")
