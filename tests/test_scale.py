@@ -310,3 +310,14 @@ def test_segments_each_get_their_own_scale(setup):
     with pytest.raises(InvalidInputError, match="scale_segments: segment 'b' has 2 views"):
         calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup, camera_scale="unknown",
                         scale_segments=["a"] * (3 * n - 2) + ["b"] * 2)
+
+
+def test_simulate_command_writes_a_pose_dataset_up_to_scale(tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert main(["simulate", "--out", str(out), "--poses-only", "--camera-scale", "0.1", "--camera-scale-drift",
+                 "0.05", "--views", "16", "--seed", "2", "--setup", "eye_to_hand"]) == 0
+    truth = json.loads((out / "ground_truth.json").read_text())
+    np.testing.assert_allclose(truth["camera_scale"], 0.1 * np.exp(0.05 * np.arange(16) / 15))
+    assert "camera_motion_scale: drift" in (out / "config.yaml").read_text()
+    assert main(["simulate", "--out", str(tmp_path / "x"), "--camera-scale", "2"]) != 0
+    assert "--poses-only" in capsys.readouterr().err

@@ -1134,9 +1134,41 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
                    help="unit of the pose file's translations (default: %(default)s)")
     p.add_argument("--angle-unit", choices=["rad", "deg"], default=None,
                    help="unit of the pose file's angles (default: deg for xyz_euler, else rad)")
+    p.add_argument("--poses-only", action="store_true",
+                   help="write a pose-level dataset (robot and target poses, target_poses config, no images; camera "
+                        "noise 0.05 deg, 0.3 mm lateral, 1.2 mm depth unless --noise none) (default: off, rendered "
+                        "images)")
+    p.add_argument("--camera-scale", type=float, default=1.0,
+                   help="with --poses-only: the target translations up to this scale, measured units per metre "
+                        "(monocular SfM; config camera_motion_scale: unknown) (default: %(default)s, metric)")
+    p.add_argument("--camera-scale-drift", type=float, default=0.0,
+                   help="with --poses-only: log-scale drift from the first view to the last (config "
+                        "camera_motion_scale: drift) (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an earlier dataset in --out (default: off, refuse a non-empty folder)")
     return p
+
+
+def _run_simulate_poses(args: argparse.Namespace) -> int:
+    """``handeyecal simulate --poses-only``: a pose-level dataset (:func:`write_pose_dataset`), up to scale with
+    ``--camera-scale`` / ``--camera-scale-drift``."""
+    from .poses import simulate_poses
+
+    noise = noise_preset(args.noise)
+    if args.noise != "none":  # the camera noise of a tracker / reconstruction, beside the robot's preset
+        noise = replace(noise, cam_rot_deg=0.05, cam_trans_mm=0.3)
+    try:
+        ds = simulate_poses(args.setup, args.views, noise, rng=args.seed, scale=args.camera_scale,
+                            scale_drift=args.camera_scale_drift, robot=args.motion, wobble_deg=args.wobble_deg)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    config = write_pose_dataset(args.out, ds, overwrite=args.overwrite)
+    print(f"handeyecal simulate: {args.views} pose pairs, {ds.setup}, camera motion scale {args.camera_scale:g} "
+          f"(drift {args.camera_scale_drift:g}), written to {config.parent}")
+    print(f"  ground truth {ds.scene.X_name}, {ds.scene.Y_name} and the scales: {config.parent / 'ground_truth.json'}")
+    results = shlex.quote(str(config.parent.parent / f"{config.parent.name}-results"))
+    print(f"  calibrate with: handeyecal calibrate {shlex.quote(str(config))} --out {results}")
+    return 0
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -1144,6 +1176,10 @@ def run_simulate(args: argparse.Namespace) -> int:
     import time
 
     t0 = time.perf_counter()
+    if getattr(args, "poses_only", False) and args.preset != "demo":
+        return _run_simulate_poses(args)
+    if getattr(args, "camera_scale", 1.0) != 1.0 or getattr(args, "camera_scale_drift", 0.0) != 0.0:
+        raise UsageError("--camera-scale and --camera-scale-drift need --poses-only (target poses, no images)")
     if args.preset == "demo":
         data = render_demo_dataset(args.out, overwrite=args.overwrite)
     else:
