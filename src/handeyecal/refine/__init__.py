@@ -4,7 +4,8 @@
   scales estimated from the data, robust to bad corners and bad views;
 - :func:`refine_poses`: the same at the pose level (AX = YB on SE(3)) for users who have target poses, not images
   (:func:`pnp_covariance`: a PnP pose's covariance from its corners, for its ``cov_cam``; :func:`crlb_poses`: its
-  Cramér-Rao bound);
+  Cramér-Rao bound); with ``camera_scale=True`` target poses known only up to scale (monocular SfM), the scale
+  (drifting, or per segment) estimated with X and Y (:mod:`.camera_scale`);
 - :class:`Uncertainty`: covariance of X and Y, per-axis sigmas, predicted position errors;
 - :func:`ransac_views`: RANSAC over views on closed forms.
 
@@ -12,7 +13,9 @@ Layout: :mod:`.blocks` (parameter and residual blocks, the :class:`~.blocks.Prob
 :mod:`.solver` (Levenberg-Marquardt with the Schur step, noise-scale estimation, covariance), :mod:`.options`
 (:class:`~.options.RefineOptions`), :mod:`.robust` (losses, rounds of view tests, RANSAC); the two levels
 (:mod:`.reprojection`, :mod:`.posegraph`) define their measurement blocks and thin entry points. Imports run one
-way: ``posegraph -> reprojection -> solver, blocks, options -> robust, uncertainty, kinematic_model``.
+way: ``posegraph -> reprojection -> solver, blocks, options -> robust, uncertainty, kinematic_model``;
+:mod:`.camera_scale` (the scaled target-pose block) imports ``posegraph``, which imports it only inside
+``refine_poses``.
 
 The math core: never imports OpenCV. Conventions: ``docs/conventions.md``.
 """
