@@ -1,6 +1,6 @@
 """Serial-arm kinematics (Denavit-Hartenberg, standard or modified) from joint angles to flange poses.
 
-A :class:`DHRobot` maps joint angles ``q`` (N, J) in radians to flange poses ``T_base_ee`` (N, 4, 4) in metres
+A :class:`DHRobot` maps joint values ``q`` (N, J) (radians for a revolute joint, metres for a prismatic one) to flange poses ``T_base_ee`` (N, 4, 4) in metres
 (``docs/conventions.md``) by forward kinematics, back by numeric inverse kinematics
 (:func:`scipy.optimize.least_squares` from a nominal configuration), and gives the derivative of the flange pose
 with respect to the joint angles (:meth:`DHRobot.joint_twists`). The refinement uses it to estimate a robot's joint
@@ -10,6 +10,8 @@ views with an arm and to model encoder noise and systematic kinematic errors (``
 Standard DH (Universal Robots' tables), link i: ``A_i = Rz(theta_i + offset_i) @ Tz(d_i) @ Tx(a_i) @ Rx(alpha_i)``.
 Modified DH (Craig; Franka's tables): ``A_i = Rx(alpha_i) @ Tx(a_i) @ Rz(theta_i + offset_i) @ Tz(d_i)``, with
 ``alpha_i, a_i`` the twist and length of the link before joint i. ``T_base_ee = A_1 @ ... @ A_J @ flange``.
+A revolute joint (``"R"``) adds its value to ``theta_i``; a prismatic joint (``"P"``, a SCARA's vertical axis) adds
+its value to ``d_i`` (metres) and its ``theta_i`` is the constant ``offset_i``.
 
 This module is part of the math core and never imports OpenCV.
 """
@@ -26,7 +28,11 @@ from .se3 import as_transforms, invert, so3_log
 
 Array = NDArray[np.float64]
 
-__all__ = ["DH_PARAMETERS", "PANDA", "ROBOTS", "UR5E", "UR10E", "DHRobot", "get_robot", "offset_flange_poses"]
+__all__ = ["DH_PARAMETERS", "JOINT_TYPES", "PANDA", "ROBOTS", "SCARA", "UR5E", "UR10E", "DHRobot", "get_robot",
+           "offset_flange_poses"]
+
+#: Joint types: revolute (the joint value, radians, is added to theta) and prismatic (metres, added to d).
+JOINT_TYPES = ("R", "P")
 
 #: The DH parameters of a joint, in the order of :meth:`DHRobot.dh_twists` and :meth:`DHRobot.with_dh_delta`
 #: (type-major: the J joint offsets first, then the J link offsets d, the J lengths a, the J twists alpha).
@@ -49,7 +55,7 @@ class DHRobot:
     theta_offset : tuple of float, length J
         Joint zero offsets added to the joint angles, radians.
     joint_limits : tuple of (float, float), length J
-        Lower and upper joint limits, radians.
+        Lower and upper joint limits: radians for a revolute joint, metres for a prismatic one.
     q_home : tuple of float, length J
         A comfortable configuration (tool pointing down, elbow up) used as the starting point of inverse kinematics.
     convention : {"standard", "modified"}
@@ -57,6 +63,8 @@ class DHRobot:
     flange_d : float
         A fixed offset along the last joint's z axis to the flange, metres (Franka's 0.107 m; 0 when the tables
         end at the flange).
+    joint_types : str, length J
+        ``"R"`` (revolute) or ``"P"`` (prismatic) per joint (default: all revolute), e.g. ``"RRPR"`` for a SCARA.
     """
 
     name: str
@@ -68,6 +76,7 @@ class DHRobot:
     q_home: tuple[float, ...] = ()
     convention: str = "standard"
     flange_d: float = 0.0
+    joint_types: str = ""
 
     def __post_init__(self) -> None:
         n = len(self.a)
@@ -78,9 +87,15 @@ class DHRobot:
             )
         for name in ("a", "d", "alpha"):
             object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+        types = self.joint_types or "R" * n
+        if len(types) != n or any(t not in JOINT_TYPES for t in types):
+            raise InvalidInputError(
+                f"robot {self.name!r}: joint_types must be {n} letters R (revolute) or P (prismatic), got {types!r}"
+            )
+        object.__setattr__(self, "joint_types", types)
         defaults = {
             "theta_offset": (0.0,) * n,
-            "joint_limits": ((-2 * np.pi, 2 * np.pi),) * n,
+            "joint_limits": tuple((-2 * np.pi, 2 * np.pi) if t == "R" else (-1.0, 1.0) for t in types),
             "q_home": (0.0,) * n,
         }
         for name, default in defaults.items():
@@ -98,6 +113,20 @@ class DHRobot:
         """Number of joints J."""
         return len(self.a)
 
+    @property
+    def prismatic(self) -> NDArray[np.bool_]:
+        """Which joints are prismatic, shape (J,)."""
+        return np.array([t == "P" for t in self.joint_types])
+
+    @property
+    def has_prismatic(self) -> bool:
+        """True when any joint is prismatic."""
+        return "P" in self.joint_types
+
+    def joint_units(self) -> list[str]:
+        """Unit of each joint value: ``"rad"`` or ``"m"``."""
+        return ["m" if t == "P" else "rad" for t in self.joint_types]
+
     # ------------------------------------------------------------------------------------------------------------
     def fk(self, q: ArrayLike) -> Array:
         """Forward kinematics: flange poses ``T_base_ee`` for joint angles.
@@ -105,7 +134,7 @@ class DHRobot:
         Parameters
         ----------
         q : array_like, shape (J,) or (N, J)
-            Joint angles, radians.
+            Joint values: radians (revolute joints), metres (prismatic joints).
 
         Returns
         -------
@@ -131,13 +160,18 @@ class DHRobot:
         T = np.broadcast_to(np.eye(4), (q.shape[0], 4, 4)).copy()
         frames: list = []
         for i in range(self.n_joints):
-            th = q[:, i] + self.theta_offset[i]
+            if self.joint_types[i] == "P":
+                th = np.full(q.shape[0], self.theta_offset[i])
+                dz = _trans_z_batch(self.d[i] + q[:, i])
+            else:
+                th = q[:, i] + self.theta_offset[i]
+                dz = _trans_z(self.d[i])
             if self.convention == "standard":  # Rz(theta) Tz(d) Tx(a) Rx(alpha)
-                steps = (("offset", _rot_z(th)), ("d", _trans_z(self.d[i])), ("a", _trans_x(self.a[i])),
+                steps = (("offset", _rot_z(th)), ("d", dz), ("a", _trans_x(self.a[i])),
                          ("alpha", _rot_x(self.alpha[i])))
             else:  # Rx(alpha) Tx(a) Rz(theta) Tz(d)
                 steps = (("alpha", _rot_x(self.alpha[i])), ("a", _trans_x(self.a[i])), ("offset", _rot_z(th)),
-                         ("d", _trans_z(self.d[i])))
+                         ("d", dz))
             seen = {}
             for name, G in steps:
                 T = T @ G
@@ -148,23 +182,25 @@ class DHRobot:
         return T, frames
 
     def joint_twists(self, q: ArrayLike) -> tuple[Array, Array]:
-        """Flange poses and their derivatives with respect to the joint angles, as flange-frame twists.
+        """Flange poses and their derivatives with respect to the joint values, as flange-frame twists.
 
         ``fk(q + h e_j) = fk(q) @ exp(h K[:, :, j])`` to first order in h (the right perturbation that
         ``handeyecal.refine`` uses for flange poses): for revolute joint j, ``K_j = Ad(inv(S_j)) (z, 0)`` with
-        ``T_base_ee = F_j @ S_j`` and F_j the joint's frame.
+        ``T_base_ee = F_j @ S_j`` and F_j the joint's frame; for a prismatic joint ``K_j = Ad(inv(S_j)) (0, z)``
+        (Rz and Tz commute, so F_j's z axis is the direction of the slide).
 
         Parameters
         ----------
         q : array_like, shape (N, J)
-            Joint angles, radians.
+            Joint values: radians (revolute), metres (prismatic).
 
         Returns
         -------
         T_base_ee : ndarray, shape (N, 4, 4)
             Flange poses, metres.
         K : ndarray, shape (N, 6, J)
-            Twists ``(omega, v)`` in the flange frame, per radian of each joint.
+            Twists ``(omega, v)`` in the flange frame, per radian of each revolute joint and per metre of each
+            prismatic one.
         """
         q = np.atleast_2d(np.asarray(q, dtype=np.float64))
         if q.shape[1] != self.n_joints:
@@ -175,6 +211,10 @@ class DHRobot:
         for j, F in enumerate(frames):
             S_inv = T_inv @ F
             w = S_inv[:, :3, 2]  # R(inv S_j) z
+            if self.joint_types[j] == "P":  # Ad (0, z) = (0, R z)
+                K[:, :3, j] = 0.0
+                K[:, 3:, j] = w
+                continue
             K[:, :3, j] = w
             K[:, 3:, j] = np.cross(S_inv[:, :3, 3], w)  # skew(t) R z
         return T, K
@@ -191,7 +231,8 @@ class DHRobot:
         ``Tz`` for d, ``Tx`` for a, ``Rx`` for alpha), ``G(p + h) = G(p) exp(h xi)`` with xi the unit twist of that
         transform, so ``T(p + h) = T exp(h Ad(inv(T) W) xi)`` with W the chain up to and including ``G(p)``.
         Parameter order as :meth:`dh_parameter_names` (type-major). The joint-offset columns equal
-        :meth:`joint_twists`.
+        :meth:`joint_twists` for revolute joints; for a prismatic joint the joint's zero offset is its d column
+        (its "offset" column is the constant theta's).
 
         Parameters
         ----------
@@ -237,7 +278,7 @@ class DHRobot:
 
     def _fk_one(self, q: Array) -> Array:
         """Forward kinematics of one configuration (J,) -> (4, 4), without validation (the IK's inner loop)."""
-        if self.convention != "standard" or self.flange_d:
+        if self.convention != "standard" or self.flange_d or self.has_prismatic:
             return self._chain(q[None])[0][0]
         T = np.eye(4)
         for i in range(self.n_joints):
@@ -262,8 +303,10 @@ class DHRobot:
         """Numeric inverse kinematics for one flange pose.
 
         Solves ``fk(q) = T_base_ee`` by Levenberg-Marquardt (scipy ``least_squares``) from ``q0``; if that does not
-        reach the tolerance within the joint limits, retries from ``q0`` plus random offsets of up to 0.5 rad.
-        The solution is wrapped to within pi of ``q0`` joint by joint.
+        reach the tolerance within the joint limits, retries from ``q0`` plus random offsets of up to 0.5 rad
+        (0.05 m for a prismatic joint). Revolute joints are wrapped to within pi of ``q0`` joint by joint. An arm
+        with fewer than 6 joints (a SCARA) reaches only its own pose set: the least-squares fit then stops at the
+        nearest pose it can reach, which fails the tolerances.
 
         Parameters
         ----------
@@ -281,7 +324,7 @@ class DHRobot:
         Returns
         -------
         q : ndarray, shape (J,)
-            Joint angles, radians (the best found, even when not converged).
+            Joint values, radians and metres (the best found, even when not converged).
         ok : bool
             True when the pose is reached within the tolerances and the joint limits.
         """
@@ -300,13 +343,15 @@ class DHRobot:
 
         rng = np.random.default_rng(rng)
         best_q, best_cost = q0.copy(), np.inf
-        starts = [q0] + [q0 + rng.uniform(-0.5, 0.5, q0.size) for _ in range(int(restarts))]
+        revolute = ~self.prismatic
+        step = np.where(revolute, 0.5, 0.05)
+        starts = [q0] + [q0 + rng.uniform(-1.0, 1.0, q0.size) * step for _ in range(int(restarts))]
         for start in starts:
             # Levenberg-Marquardt needs at least as many residuals (6) as joints; a redundant arm (Panda: 7) the
             # trust-region method
             sol = least_squares(residual, start, method="lm" if start.size <= 6 else "trf", xtol=1e-15, ftol=1e-15,
                                 gtol=1e-15, max_nfev=400)
-            q = q0 + (sol.x - q0 + np.pi) % (2 * np.pi) - np.pi
+            q = np.where(revolute, q0 + (sol.x - q0 + np.pi) % (2 * np.pi) - np.pi, sol.x)
             E = T_goal_inv @ self.fk(q)
             rot_err = float(np.linalg.norm(so3_log(E[:3, :3])))
             trans_err = float(np.linalg.norm(E[:3, 3]))
@@ -357,7 +402,7 @@ class DHRobot:
 
     def to_dict(self) -> dict:
         """JSON-ready description (DH tables in metres and radians)."""
-        out = {
+        out: dict = {
             "name": self.name,
             "convention": "standard DH: Rz(theta + offset) Tz(d) Tx(a) Rx(alpha)" if self.convention == "standard"
             else "modified DH: Rx(alpha) Tx(a) Rz(theta + offset) Tz(d)",
@@ -368,6 +413,11 @@ class DHRobot:
         }
         if self.flange_d:
             out["flange_d_m"] = self.flange_d
+        if self.has_prismatic:
+            out["joint_types"] = self.joint_types
+            out["joint_note"] = "R: revolute, the joint value (rad) added to theta; P: prismatic, the value (m) added to d"
+        out["joint_limits"] = [list(lim) for lim in self.joint_limits]
+        out["joint_units"] = self.joint_units()
         return out
 
 
@@ -440,6 +490,13 @@ def _trans_z(d: float) -> Array:
     return T
 
 
+def _trans_z_batch(d: Array) -> Array:
+    """Translations along z (N, 4, 4) by d (N,)."""
+    T = np.broadcast_to(np.eye(4), (d.size, 4, 4)).copy()
+    T[:, 2, 3] = d
+    return T
+
+
 _HALF_PI = np.pi / 2
 
 #: Universal Robots UR5e, DH parameters published by Universal Robots ("DH parameters for calculations of
@@ -477,13 +534,29 @@ PANDA = DHRobot(
     flange_d=0.107,
 )
 
+#: A 4-axis SCARA with the dimensions of the common 500-600 mm class (ABB IRB 910SC-3/0.55, Epson T6/LS6: first
+#: arm 0.325 m, second arm 0.225 m, 0.18 m stroke; standard DH, our nominal model rather than a vendor's table):
+#: two revolute joints about the vertical, a prismatic quill (joint 3, metres, positive down: alpha_2 = pi turns
+#: the z axis down) and a revolute wrist about the vertical. The flange z axis points down; every flange rotation
+#: is about the base z, so the hand-eye translation along it is not determined by the motion
+#: (``handeyecal.lowdof``). Base frame at the mounting flange, z up.
+SCARA = DHRobot(
+    name="SCARA (IRB 910SC-like)",
+    a=(0.325, 0.225, 0.0, 0.0),
+    d=(0.25, 0.0, 0.0, 0.05),
+    alpha=(0.0, np.pi, 0.0, 0.0),
+    joint_limits=((-2.44, 2.44), (-2.44, 2.44), (0.0, 0.18), (-2 * np.pi, 2 * np.pi)),
+    q_home=(0.0, 0.8, 0.09, 0.0),
+    joint_types="RRPR",
+)
+
 #: Built-in arms by name (:func:`get_robot`).
-ROBOTS: dict[str, DHRobot] = {"ur5e": UR5E, "ur10e": UR10E, "panda": PANDA, "fr3": PANDA}
+ROBOTS: dict[str, DHRobot] = {"ur5e": UR5E, "ur10e": UR10E, "panda": PANDA, "fr3": PANDA, "scara": SCARA}
 
 
 def get_robot(name: str | DHRobot) -> DHRobot:
-    """A built-in robot by name (``"ur5e"``, ``"ur10e"``, ``"panda"``, ``"fr3"``, case-insensitive), or the robot
-    given."""
+    """A built-in robot by name (``"ur5e"``, ``"ur10e"``, ``"panda"``, ``"fr3"``, ``"scara"``, case-insensitive),
+    or the robot given."""
     if isinstance(name, DHRobot):
         return name
     key = str(name).strip().lower()

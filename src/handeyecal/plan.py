@@ -38,6 +38,7 @@ The math here never imports OpenCV.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -47,6 +48,7 @@ from numpy.typing import NDArray
 from .camera import CameraModel
 from .errors import DegenerateDataError, InvalidInputError
 from .kinematics import DHRobot
+from .lowdof import ComponentPrior, prior_rows
 from .problem import SETUPS, frame_names
 from .se3 import invert, rotation_distance, transform_points
 from .targets import TAG_TYPES, TargetSpec
@@ -161,6 +163,14 @@ class PlanSetup:
         Look-at views sampled.
     q_start : ndarray, shape (J,), optional
         A joint configuration near which the arm's solutions are sought (its elbow and wrist signs are kept).
+    priors : tuple of ComponentPrior
+        The user's values for translation components of X or Y (the config's ``prior:`` block,
+        :class:`handeyecal.lowdof.ComponentPrior`): their information is added to the views'. A robot whose every
+        rotation is about one axis (a SCARA) cannot determine the translation along it; a prior on it makes the
+        prediction complete.
+    view_filter : callable, optional
+        An extra view constraint: takes target poses ``T_cam_target`` (N, 4, 4) and returns which are acceptable
+        (N,) bool (the simulator passes its renderer's own checks, so that every planned view renders and detects).
     """
 
     setup: str
@@ -181,6 +191,8 @@ class PlanSetup:
     min_feature_px: float = 8.0
     n_candidates: int = 600
     q_start: Array | None = None
+    priors: tuple[ComponentPrior, ...] = ()
+    view_filter: Callable[[Array], NDArray[np.bool_]] | None = None
 
     def __post_init__(self) -> None:
         if self.setup not in SETUPS:
@@ -222,6 +234,9 @@ class Plan:
         first n poses, for n from 3 on (NaN while X is not determined).
     n_candidates : int
         Candidates that passed the view constraints.
+    undetermined : str
+        Empty when the poses determine every component of X (with the priors); else which translation no pose of
+        this robot determines and the config key that supplies it (its one-sigma is NaN).
     """
 
     T_base_ee: Array
@@ -232,6 +247,7 @@ class Plan:
     sigma_translation_mm: Array
     curve: list[tuple[int, float, float]] = field(default_factory=list)
     n_candidates: int = 0
+    undetermined: str = ""
 
     @property
     def n_views(self) -> int:
@@ -386,22 +402,70 @@ def candidate_views(ps: PlanSetup, rng: np.random.Generator | int | None = 0) ->
     info : ndarray, shape (C, 12, 12)
         Each candidate's information on (X, Y) (:func:`views_information`).
     """
-    rng = np.random.default_rng(rng)
-    C = _sample_views(ps, rng, ps.n_candidates)
+    E, C, info, _ = _candidate_views(ps, np.random.default_rng(rng))
+    return E, C, info
+
+
+def _target_poses(ps: PlanSetup, T_base_ee: Array) -> Array:
+    """``T_cam_target`` each flange pose gives, from the approximate X and Y."""
+    if ps.setup == "eye_in_hand":
+        return invert(ps.X) @ invert(T_base_ee) @ ps.Y
+    return invert(ps.X) @ T_base_ee @ ps.Y
+
+
+def _joint_space_views(ps: PlanSetup, rng: np.random.Generator) -> tuple[Array, Array, Array]:
+    """Candidates of an arm with fewer than 6 joints (a SCARA reaches only flange rotations about the vertical, so
+    look-at views are almost never reachable): joint values uniform within the limits, kept when the view meets
+    the constraints, until ``n_candidates`` are found or 50 batches of 20 ``n_candidates`` are drawn."""
+    arm = ps.robot
+    assert arm is not None
+    lo = np.array([lim[0] for lim in arm.joint_limits])
+    hi = np.array([lim[1] for lim in arm.joint_limits])
+    Es, Cs, qs, n = [], [], [], 0
+    for _ in range(50):
+        q = rng.uniform(lo, hi, (20 * ps.n_candidates, lo.size))
+        E = arm.fk(q)
+        C = _target_poses(ps, E)
+        keep = _acceptable(ps, C)
+        Es.append(E[keep])
+        Cs.append(C[keep])
+        qs.append(q[keep])
+        n += int(keep.sum())
+        if n >= ps.n_candidates:
+            break
+    return (np.concatenate(Es)[: ps.n_candidates], np.concatenate(Cs)[: ps.n_candidates],
+            np.concatenate(qs)[: ps.n_candidates])
+
+
+def _acceptable(ps: PlanSetup, C: Array) -> NDArray[np.bool_]:
     keep = view_checks(ps, C)["ok"]
-    E = _flange_poses(ps, C)
-    if ps.workspace is not None:
-        keep &= ps.workspace.contains(E)
-    C, E = C[keep], E[keep]
+    if ps.view_filter is not None and keep.any():
+        keep[keep] &= np.asarray(ps.view_filter(C[keep]), bool)
+    return keep
+
+
+def _candidate_views(ps: PlanSetup, rng: np.random.Generator) -> tuple[Array, Array, Array, Array | None]:
+    """:func:`candidate_views`, plus the joint values of candidates sampled in joint space (else None)."""
+    q = None
+    if ps.robot is not None and ps.robot.n_joints < 6:
+        E, C, q = _joint_space_views(ps, rng)
+    else:
+        C = _sample_views(ps, rng, ps.n_candidates)
+        keep = _acceptable(ps, C)
+        E = _flange_poses(ps, C)
+        if ps.workspace is not None:
+            keep &= ps.workspace.contains(E)
+        C, E = C[keep], E[keep]
     if C.shape[0] == 0:
         raise DegenerateDataError(
             f"plan: none of {ps.n_candidates} sampled views meets the constraints (whole target in the image with "
             f"{ps.margin_px:g} px margin, tilt <= {ps.max_tilt_deg:g} deg, distance {ps.distance_m[0]:g}-"
             f"{ps.distance_m[1]:g} m, features >= {ps.min_feature_px:g} px"
             + (", flange in the workspace box and cone" if ps.workspace is not None else "")
+            + (f", reachable by the {ps.robot.name} (sampled in joint space)" if q is not None else "")
             + "); widen the distance range or the tilt, or check the approximate X and Y"
         )
-    return E, C, views_information(ps, E, C)
+    return E, C, views_information(ps, E, C), q
 
 
 def views_information(ps: PlanSetup, T_base_ee: Array, T_cam_target: Array) -> Array:
@@ -452,7 +516,56 @@ def _score(info: Array, criterion: str, X: Array) -> Array:
     return -np.einsum("...ii->...", cov * np.outer(w, w))
 
 
-def predicted_sigma(info_total: Array, X: Array) -> tuple[Array, Array]:
+def prior_information(ps: PlanSetup) -> Array:
+    """Information (12, 12) on (X, Y) of the user's component priors (``ps.priors``; zero without)."""
+    if not ps.priors:
+        return np.zeros((12, 12))
+    J = prior_rows(ps.priors, ps.X, ps.Y)
+    return J.T @ J
+
+
+def _scales(S: Array) -> Array:
+    """Square roots of the diagonal, floored at 1e-6 of the largest (a direction without information has 0)."""
+    g = np.diag(S)
+    return np.sqrt(np.maximum(g, 1e-12 * max(float(g.max()), 1e-300)))
+
+
+def _axis_gauge(S: Array) -> Array | None:
+    """The one direction (6,) of X's left tangent that ``S`` (X's information) does not determine, when it is a
+    pure translation (one-axis motion: a SCARA); None when S has full rank. Raises when the deficiency is anything
+    else."""
+    d = _scales(S)
+    ev, V = np.linalg.eigh(S / np.outer(d, d))
+    null = ev <= 1e-10 * ev[-1]
+    if not null.any():
+        return None
+    v = V[:, null] / d[:, None]
+    if v.shape[1] == 1:
+        v = v[:, 0] / np.linalg.norm(v[:, 0])
+        if np.linalg.norm(v[:3]) < 1e-6 * np.linalg.norm(v[3:]):
+            return v
+    raise DegenerateDataError("the views do not determine X (their information is singular)")
+
+
+def undetermined_note(ps: PlanSetup, info_total: Array) -> str:
+    """What the poses leave undetermined (empty when nothing): for one-axis motion the translation of X along
+    the axis, with the config key that supplies it (``handeyecal.lowdof``)."""
+    S = _x_information(np.asarray(info_total, float) + prior_information(ps))
+    v = _axis_gauge(S)
+    if v is None:
+        return ""
+    k = v[3:] / np.linalg.norm(v[3:])
+    names = frame_names(ps.setup)
+    axis = int(np.argmax(np.abs(k)))
+    comp = ("tx", "ty", "tz")[axis]
+    robot = ps.robot.name if ps.robot is not None else "the robot"
+    return (f"the translation of {names[0]} along the rotation axis (direction {_fmt3(k, 3)} of its parent frame, "
+            f"about {names[0]}.{comp}) is not determined by any poses of {robot} (every rotation is about one "
+            f"axis); its one-sigma is NaN: give it in the config, prior: {{{names[0]}: {{{comp}_mm: <value>}}}} "
+            f"(or Y's, {names[1]}, along the axis), measured or from CAD")
+
+
+def predicted_sigma(info_total: Array, X: Array, *, allow_axis: bool = False) -> tuple[Array, Array]:
     """One-sigma of X per axis from a total information on (X, Y) (12, 12).
 
     Parameters
@@ -461,6 +574,10 @@ def predicted_sigma(info_total: Array, X: Array) -> tuple[Array, Array]:
         Information on (X, Y), left tangent (rotation first).
     X : ndarray, shape (4, 4)
         The hand-eye transform (its origin enters the translation error, :func:`origin_jacobian`).
+    allow_axis : bool
+        When the information misses only X's translation along one direction (every rotation about one axis, a
+        SCARA without a prior on it): the other components' one-sigma (the missing direction removed), NaN for
+        the components along it, instead of raising.
 
     Returns
     -------
@@ -475,19 +592,36 @@ def predicted_sigma(info_total: Array, X: Array) -> tuple[Array, Array]:
         The information does not determine X (fewer than 3 well-spread views).
     """
     S = _x_information(np.asarray(info_total, float))
-    ev = np.linalg.eigvalsh(S / np.sqrt(np.outer(np.diag(S), np.diag(S)) + 1e-300))
-    if not ev[0] > 1e-12 * ev[-1]:
+    d = _scales(S)
+    ev = np.linalg.eigvalsh(S / np.outer(d, d))
+    if ev[0] > 1e-12 * ev[-1]:
+        J = origin_jacobian(X)
+        var = np.diag(J @ np.linalg.inv(S) @ J.T)
+        return np.sqrt(var[:3]) * _DEG, np.sqrt(var[3:]) * 1e3
+    v = _axis_gauge(S) if allow_axis else None
+    if v is None:
         raise DegenerateDataError("the views do not determine X (their information is singular)")
+    # the covariance with the missing direction (a pure translation, which the origin Jacobian leaves alone)
+    # taken out: the pseudo-inverse on its complement
+    Q = np.eye(6) - np.outer(v, v)
+    cov = Q @ np.linalg.pinv(Q @ S @ Q, rcond=1e-12, hermitian=True) @ Q
     J = origin_jacobian(X)
-    var = np.diag(J @ np.linalg.inv(S) @ J.T)
-    return np.sqrt(var[:3]) * _DEG, np.sqrt(var[3:]) * 1e3
+    var = np.diag(J @ cov @ J.T)
+    t = np.sqrt(var[3:]) * 1e3
+    t[np.abs(v[3:]) > 1e-3] = np.nan
+    return np.sqrt(var[:3]) * _DEG, t
 
 
 def _rss(s: tuple[Array, Array]) -> tuple[float, float]:
-    return float(np.sqrt(np.sum(s[0] ** 2))), float(np.sqrt(np.sum(s[1] ** 2)))
+    """Root-sum-square over the axes (NaN components, undetermined ones, left out; NaN when all are)."""
+    def one(v: Array) -> float:
+        return float(np.sqrt(np.nansum(v**2))) if np.isfinite(v).any() else float("nan")
+
+    return one(s[0]), one(s[1])
 
 
-def sigma_curve(info: Array, X: Array, start: int = 3) -> list[tuple[int, float, float]]:
+def sigma_curve(info: Array, X: Array, start: int = 3, *, extra: Array | None = None,
+                allow_axis: bool = False) -> list[tuple[int, float, float]]:
     """Predicted one-sigma of X (root-sum-square over the axes: deg, mm) with the first n views, n = start..N.
 
     Parameters
@@ -496,12 +630,16 @@ def sigma_curve(info: Array, X: Array, start: int = 3) -> list[tuple[int, float,
         Each view's information, in order.
     X : ndarray, shape (4, 4)
         The hand-eye transform (:func:`predicted_sigma`).
+    extra : ndarray, shape (12, 12), optional
+        Information added to every partial sum (the priors').
+    allow_axis : bool
+        As :func:`predicted_sigma` (the root-sum-square then over the determined components).
     """
     out = []
-    cum = np.cumsum(info, axis=0)
+    cum = np.cumsum(info, axis=0) + (0.0 if extra is None else extra)
     for n in range(start, info.shape[0] + 1):
         try:
-            r, t = _rss(predicted_sigma(cum[n - 1], X))
+            r, t = _rss(predicted_sigma(cum[n - 1], X, allow_axis=allow_axis))
         except DegenerateDataError:
             r, t = float("nan"), float("nan")
         out.append((n, r, t))
@@ -554,7 +692,7 @@ def _select(ps: PlanSetup, cand: _Candidates, n: int, rng: np.random.Generator, 
     """Greedy selection of ``n`` candidates (on top of fixed views), then swap passes."""
     C = cand.T_base_ee.shape[0]
     chosen: list[int] = []
-    total = info_fixed + _SELECTION_PRIOR
+    total = info_fixed + _SELECTION_PRIOR + prior_information(ps)
     for _ in range(n):
         eligible = np.ones(C, bool)
         eligible[chosen] = False
@@ -601,7 +739,9 @@ def _visit_order(E: Array, q: Array | None) -> list[int]:
 
 def _candidates(ps: PlanSetup, rng: np.random.Generator) -> tuple[PlanSetup, _Candidates, int]:
     """The candidates, and the setup with a nominal arm configuration when none was given."""
-    E, C, info = candidate_views(ps, rng)
+    E, C, info, q_joint = _candidate_views(ps, rng)
+    if q_joint is not None:  # sampled in joint space: every candidate is reachable
+        return ps, _Candidates(E, C, info, np.ones(E.shape[0], np.int8), q_joint), int(E.shape[0])
     q = None if ps.robot is None else np.zeros((E.shape[0], ps.robot.n_joints))
     if ps.robot is not None and ps.q_start is None:
         from .simulate.dataset import _nominal_configuration
@@ -646,10 +786,12 @@ def plan_poses(ps: PlanSetup, n_views: int, *, rng: np.random.Generator | int | 
     order = _visit_order(cand.T_base_ee[chosen], q)
     chosen = [chosen[k] for k in order]
     info = cand.info[chosen]
-    sig = predicted_sigma(info.sum(axis=0), ps.X)
+    extra = prior_information(ps)
+    sig = predicted_sigma(info.sum(axis=0) + extra, ps.X, allow_axis=True)
     return Plan(T_base_ee=cand.T_base_ee[chosen], T_cam_target=cand.T_cam_target[chosen],
                 q=None if cand.q is None else cand.q[chosen], info=info, sigma_rotation_deg=sig[0],
-                sigma_translation_mm=sig[1], curve=sigma_curve(info, ps.X), n_candidates=n_cand)
+                sigma_translation_mm=sig[1], curve=sigma_curve(info, ps.X, extra=extra, allow_axis=True),
+                n_candidates=n_cand, undetermined=undetermined_note(ps, info.sum(axis=0)))
 
 
 def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
@@ -681,8 +823,9 @@ def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
             + f" and is at least {ps.min_separation_deg:g} deg or {ps.min_separation_mm:g} mm from the poses taken"
         )
     k = chosen[0]
-    now = predicted_sigma(info_taken, ps.X)
-    after = predicted_sigma(info_taken + cand.info[k], ps.X)
+    extra = prior_information(ps)
+    now = predicted_sigma(np.asarray(info_taken, float) + extra, ps.X, allow_axis=True)
+    after = predicted_sigma(np.asarray(info_taken, float) + cand.info[k] + extra, ps.X, allow_axis=True)
     (r0, t0), (r1, t1) = _rss(now), _rss(after)
     imp = (1.0 - r1 / r0, 1.0 - t1 / t0)
     stop = max(imp) < STOP_FRACTION
@@ -703,7 +846,8 @@ def next_best_pose(ps: PlanSetup, info_taken: Array, T_base_ee_taken: Array, *,
 def plan_setup(pc: PlanConfig, X: Array | None = None, Y: Array | None = None, **overrides: object) -> PlanSetup:
     """A :class:`PlanSetup` from a :class:`handeyecal.io.config.PlanConfig` (X and Y from it unless given)."""
     opts: dict[str, object] = {"setup": pc.setup, "camera": pc.camera, "target": pc.target,
-                  "X": pc.X if X is None else X, "Y": pc.Y if Y is None else Y, **pc.options}
+                  "X": pc.X if X is None else X, "Y": pc.Y if Y is None else Y, "priors": tuple(pc.priors),
+                  **pc.options}
     if opts.get("workspace") is not None:
         opts["workspace"] = Workspace(*opts["workspace"])
     opts.update(overrides)
@@ -781,14 +925,22 @@ def _fmt3(v: Array, digits: int) -> str:
     return " ".join(f"{x:.{digits}f}" for x in v)
 
 
-def plan_header(ps: PlanSetup, n: int, sigma: tuple[Array, Array], layout: PoseSpec, when: str = "") -> list[str]:
-    """The comment lines that open a planned pose file: what the poses are and their predicted error."""
+def _nulls(v: Array) -> list[float | None]:
+    """JSON-ready: NaN (undetermined) as null."""
+    return [float(x) if np.isfinite(x) else None for x in v]
+
+
+def plan_header(ps: PlanSetup, n: int, sigma: tuple[Array, Array], layout: PoseSpec, when: str = "",
+                undetermined: str = "") -> list[str]:
+    """The comment lines that open a planned pose file: what the poses are and their predicted error (and,
+    ``undetermined``, what no pose of the robot determines, :func:`undetermined_note`)."""
     spec = layout
     units = f"{spec.length_unit or 'm'}, {spec.angle_unit or 'rad'}"
     r, t = _rss(sigma)
     robot = (f"{ps.robot.name} within its joint limits" if ps.robot is not None
              else "the workspace box and orientation cone")
-    return [
+    given = "".join(f"; {p.key} = {p.value_m * 1e3:.3f} mm {p.source} (prior: block)" for p in ps.priors)
+    lines = [
         f"handeyecal plan: {n} flange pose{'s' if n != 1 else ''} T_base_ee (the flange in the robot base), "
         f"{ps.setup}, format {spec.preset or spec.format}, {units}",
         f"predicted one-sigma of X = {ps.X_name}{when}: rotation {_fmt3(sigma[0], 4)} deg (rss {r:.4f}), translation "
@@ -796,8 +948,12 @@ def plan_header(ps: PlanSetup, n: int, sigma: tuple[Array, Array], layout: PoseS
         f"model: corners {ps.sigma_px:.3g} px, robot {np.rad2deg(ps.sigma_robot[0]):.3g} deg / "
         f"{ps.sigma_robot[1] * 1e3:.3g} mm per axis; {ps.criterion}-optimal; target in view with {ps.margin_px:g} px "
         f"margin, tilt <= {ps.max_tilt_deg:g} deg, distance {ps.distance_m[0]:g}-{ps.distance_m[1]:g} m, "
-        f"poses >= {ps.min_separation_deg:g} deg or {ps.min_separation_mm:g} mm apart, reachable by {robot}",
+        f"poses >= {ps.min_separation_deg:g} deg or {ps.min_separation_mm:g} mm apart, reachable by {robot}"
+        + given,
     ]
+    if undetermined:
+        lines.append(f"not determined: {undetermined}")
+    return lines
 
 
 _FORMAT_LAYOUTS = {
@@ -856,10 +1012,13 @@ def run_plan(args: argparse.Namespace) -> int:
         ps = plan_setup(pc)
         plan = plan_poses(ps, int(a.views), rng=a.seed)
         sigma = (plan.sigma_rotation_deg, plan.sigma_translation_mm)
-        header = plan_header(ps, plan.n_views, sigma, spec)
+        header = plan_header(ps, plan.n_views, sigma, spec, undetermined=plan.undetermined)
         detail = {"what": "handeyecal plan", "setup": ps.setup, "X_name": ps.X_name, "n_views": plan.n_views,
                   "criterion": ps.criterion, "n_candidates": plan.n_candidates,
-                  "predicted_sigma": {"rotation_deg": sigma[0].tolist(), "translation_mm": sigma[1].tolist()},
+                  "predicted_sigma": {"rotation_deg": _nulls(sigma[0]), "translation_mm": _nulls(sigma[1])},
+                  "undetermined": plan.undetermined or None,
+                  "priors": [{"component": p.key, "value_mm": p.value_m * 1e3, "source": p.source,
+                              "sigma_mm": None if p.sigma_m is None else p.sigma_m * 1e3} for p in ps.priors],
                   "predicted_sigma_by_n": [{"n": n, "rotation_deg": r, "translation_mm": t} for n, r, t in plan.curve],
                   "T_base_ee": plan.T_base_ee.tolist(), "joints_rad": None if plan.q is None else plan.q.tolist()}
         written = write_poses(out, plan.T_base_ee, spec, header)
@@ -878,10 +1037,10 @@ def run_plan(args: argparse.Namespace) -> int:
     detail = {"what": "handeyecal plan --next", "setup": ps.setup, "X_name": ps.X_name,
               "n_views_taken": int(taken.info.shape[0]), "stop": nxt.stop, "stop_fraction": STOP_FRACTION,
               "improvement": {"rotation": nxt.improvement[0], "translation": nxt.improvement[1]},
-              "predicted_sigma_now": {"rotation_deg": nxt.sigma_now[0].tolist(),
-                                      "translation_mm": nxt.sigma_now[1].tolist()},
-              "predicted_sigma_after": {"rotation_deg": nxt.sigma_after[0].tolist(),
-                                        "translation_mm": nxt.sigma_after[1].tolist()},
+              "predicted_sigma_now": {"rotation_deg": _nulls(nxt.sigma_now[0]),
+                                      "translation_mm": _nulls(nxt.sigma_now[1])},
+              "predicted_sigma_after": {"rotation_deg": _nulls(nxt.sigma_after[0]),
+                                        "translation_mm": _nulls(nxt.sigma_after[1])},
               "message": nxt.message, "T_base_ee": nxt.T_base_ee.tolist(),
               "joints_rad": None if nxt.q is None else nxt.q.tolist()}
     write_poses(out, nxt.T_base_ee[None], spec, header)

@@ -681,6 +681,9 @@ class PlanConfig:
     data : CalibrationConfig or None
         The whole dataset config (images and the poses taken), for the next best pose.
     config_path : Path
+    priors : tuple of handeyecal.lowdof.ComponentPrior
+        The ``prior:`` block (metres inside): values of translation components of X or Y; for a robot whose
+        every rotation is about one axis (``plan.robot: scara``) the one that fixes the translation along it.
     """
 
     setup: str
@@ -692,6 +695,7 @@ class PlanConfig:
     options: dict[str, Any]
     data: CalibrationConfig | None
     config_path: Path
+    priors: tuple[Any, ...] = ()
 
 
 def load_plan_config(path: str | os.PathLike[str], *, with_data: bool = False) -> PlanConfig:
@@ -747,7 +751,7 @@ def _parse_plan_config(raw: Any, base: Path, path: Path, with_data: bool) -> Pla
     check_keys(block, PLAN_KEYS, "plan")
     opts: dict[str, Any] = {}
     if ("robot" in block) == ("workspace" in block):
-        raise ConfigError("plan: give exactly one of 'robot' (a built-in arm: ur5e, ur10e, panda, fr3) or "
+        raise ConfigError("plan: give exactly one of 'robot' (a built-in arm: ur5e, ur10e, panda, fr3, scara) or "
                           "'workspace' ({min: [x, y, z], max: [x, y, z], cone_axis: [x, y, z], cone_deg: a})")
     if "robot" in block:
         from ..kinematics import ROBOTS
@@ -811,9 +815,11 @@ def _parse_plan_config(raw: Any, base: Path, path: Path, with_data: bool) -> Pla
     if "q_start" in block:
         if "robot" not in opts:
             raise ConfigError("plan.q_start: only with plan.robot (a joint configuration of the arm, radians)")
-        opts["q_start"] = _vector(block["q_start"], opts["robot"].n_joints, "plan.q_start", "joint angles in radians")
+        opts["q_start"] = _vector(block["q_start"], opts["robot"].n_joints, "plan.q_start",
+                                  "joint values: radians, metres for a prismatic joint")
+    priors = data.priors if data is not None else _parse_priors(raw.get("prior"), setup)
     return PlanConfig(setup=setup, target=target, camera=camera, layout=dict(layout), X=X, Y=Y, options=opts,
-                      data=data, config_path=path)
+                      data=data, config_path=path, priors=tuple(priors))
 
 
 def _vector(v: Any, n: int, what: str, unit: str) -> NDArray[np.float64]:

@@ -389,6 +389,13 @@ def _kinematics(joints: ArrayLike | None, robot: Any, which: bool | Sequence[int
         raise InvalidInputError("joints: given without robot (the arm's kinematic model, e.g. 'panda' or 'ur5e')")
     opts = KinematicOptions.of(options, prior_deg)
     arm = get_robot(robot)
+    if arm.has_prismatic:
+        k = arm.joint_types.index("P")
+        raise InvalidInputError(
+            f"robot {arm.name}: joint {k + 1} is prismatic (joint_types {arm.joint_types}); joint-offset and DH "
+            "calibration (the joints block, refine.kinematics) support revolute arms only: leave the joints block "
+            "out (the flange poses alone calibrate a SCARA, with a prior: value for the height)"
+        )
     q = np.asarray(joints, dtype=np.float64)
     J = arm.n_joints
     if q.shape != (n, J):

@@ -318,11 +318,30 @@ def _view_is_good(camera: CameraModel, target: TargetSpec, T_cam_target: Array, 
     return _feature_px(target, uv) >= min_feature_px
 
 
-def _robot_placement(setup: str, target: TargetSpec, robot: DHRobot, rng: np.random.Generator) -> tuple[Array, Array]:
-    """Ground-truth X and Y where the arm can reach the views (UR-style base frame, home pose reaching to -x)."""
+def _robot_placement(setup: str, target: TargetSpec, robot: DHRobot, rng: np.random.Generator,
+                     distance_m: tuple[float, float] = (0.35, 0.6)) -> tuple[Array, Array]:
+    """Ground-truth X and Y where the arm can reach the views (UR-style base frame, home pose reaching to -x; a
+    SCARA: the target on a table below it, or the camera looking up at it, at the mid-stroke height for the middle
+    of ``distance_m``)."""
     c = _target_center(target)
     home = robot.fk(np.array(robot.q_home))
     p_home = home[:3, 3]
+    if robot.n_joints < 6:  # a SCARA: flange z down, every rotation about the base z
+        mid = float(np.mean(distance_m))
+        if setup == "eye_in_hand":  # camera looking along the flange z (down), a few cm off its axis
+            X = make_transform(so3_exp([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+                               @ so3_exp(rng.normal(scale=np.deg2rad(3.0), size=3)),
+                               rng.normal([0.04, -0.02, 0.08], [0.01, 0.01, 0.005]))
+            R_y = so3_exp([np.pi, 0.0, 0.0]) @ so3_exp([0.0, 0.0, rng.uniform(-np.pi, np.pi)])  # face up
+            height = p_home[2] - X[2, 3] - mid  # the flange z points down: the camera is X_tz below the flange
+            p = np.array([p_home[0], p_home[1], height]) + np.r_[rng.normal(scale=0.02, size=2), 0.0]
+            return X, make_transform(R_y, p - R_y @ c)
+        R_y = so3_exp([np.pi, 0.0, 0.0]) @ so3_exp([0.0, 0.0, rng.uniform(-np.pi, np.pi)])  # target under it
+        Y = make_transform(R_y, np.array([0.0, 0.0, 0.06]) - R_y @ c)
+        X = make_transform(so3_exp([0.0, 0.0, rng.uniform(-np.pi, np.pi)])  # camera below, looking up
+                           @ so3_exp(rng.normal(scale=np.deg2rad(2.0), size=3)),
+                           np.array([p_home[0], p_home[1], p_home[2] - 0.06 - mid]) + rng.normal(scale=0.01, size=3))
+        return X, Y
     if setup == "eye_in_hand":
         X = make_transform(  # camera a few cm off the flange axis, looking along the flange z, turned in roll
             so3_exp([0.0, 0.0, rng.uniform(-np.pi, np.pi)]) @ so3_exp(rng.normal(scale=np.deg2rad(4.0), size=3)),
@@ -375,7 +394,7 @@ def _plan_views(
     """Good views (and joint configurations with a robot): candidates from make_scene, filtered."""
     center = tuple(float(v) for v in _target_center(target))
     if robot is not None and (X is None or Y is None):
-        Xd, Yd = _robot_placement(setup, target, robot, rng)
+        Xd, Yd = _robot_placement(setup, target, robot, rng, distance_m)
         X = Xd if X is None else X
         Y = Yd if Y is None else Y
     kept_cam: list[Array] = []
@@ -420,6 +439,57 @@ def _plan_views(
                       T_base_ee=np.stack(kept_ee[:n_views]), T_cam_target=np.stack(kept_cam[:n_views]))
     q = np.stack(kept_q[:n_views]) if robot is not None else None
     return scene, q
+
+
+#: Corner noise the planner assumes for simulated images, pixels (the detector's on the default renderer).
+PLANNED_SIGMA_PX = 0.1
+
+
+def _planned_views(
+    setup: str,
+    n_views: int,
+    camera: CameraModel,
+    target: TargetSpec,
+    rng: np.random.Generator,
+    *,
+    robot: DHRobot | None,
+    distance_m: tuple[float, float],
+    tilt_max_deg: float,
+    min_feature_px: float,
+    X: Array | None,
+    Y: Array | None,
+    noise: NoiseModel,
+) -> tuple[PoseScene, Array | None, dict[str, Any]]:
+    """The views :func:`handeyecal.plan.plan_poses` chooses for the simulated setup (the true X, Y and arm),
+    restricted to views the renderer accepts (:func:`_view_is_good`); with an arm the truth is ``fk(q)``."""
+    from ..plan import PlanSetup, plan_poses
+
+    if robot is not None and (X is None or Y is None):
+        Xd, Yd = _robot_placement(setup, target, robot, rng, distance_m)
+    elif X is None or Y is None:
+        sc = make_scene(setup, 1, rng=rng, distance_m=distance_m, target_center=tuple(_target_center(target)))
+        Xd, Yd = sc.X, sc.Y
+    X = Xd if X is None else np.asarray(X, float)
+    Y = Yd if Y is None else np.asarray(Y, float)
+
+    def renders(C: Array) -> NDArray[np.bool_]:
+        return np.array([_view_is_good(camera, target, c, min_feature_px=min_feature_px, max_view_angle_deg=60.0)
+                         for c in C])
+
+    ps = PlanSetup(setup, camera, target, X, Y, robot=robot, distance_m=tuple(distance_m),
+                   max_tilt_deg=min(float(tilt_max_deg), 89.0), sigma_px=PLANNED_SIGMA_PX,
+                   sigma_robot=(float(np.deg2rad(noise.robot_rot_deg)), float(noise.robot_trans_mm) * 1e-3),
+                   min_feature_px=min_feature_px, margin_px=2.0, view_filter=renders)
+    plan = plan_poses(ps, n_views, rng=rng)
+    E = robot.fk(plan.q) if robot is not None and plan.q is not None else plan.T_base_ee
+    C = invert(X) @ invert(E) @ Y if setup == "eye_in_hand" else invert(X) @ E @ Y
+    info = {"n_views": plan.n_views, "criterion": ps.criterion, "sigma_px": ps.sigma_px,
+            "sigma_robot": [ps.sigma_robot[0], ps.sigma_robot[1]], "X_name": ps.X_name,
+            "predicted_sigma": {"rotation_deg": [float(v) for v in plan.sigma_rotation_deg],
+                                "translation_mm": [float(v) if np.isfinite(v) else None
+                                                   for v in plan.sigma_translation_mm]},
+            "undetermined": plan.undetermined or None}
+    return PoseScene(setup=setup, X=X, Y=Y, T_base_ee=E, T_cam_target=C), plan.q, info
 
 
 def _visible_count(camera: CameraModel, target: TargetSpec, T_cam_target: Array) -> int:
@@ -491,12 +561,19 @@ def render_dataset(
     Y: Array | None = None,
     motion: str = "arm",
     wobble_deg: float = 0.0,
+    planned: bool = False,
 ) -> SimulatedDataset:
     """Plan, render and perturb a hand-eye dataset in memory (see :func:`simulate_dataset` for the parameters).
 
     ``motion``: ``"arm"`` (look-at views of a 6-axis arm) or a low-DOF robot's pose set, ``"scara"`` (every
-    rotation about the base z; ``wobble_deg`` tilts each flange a little) or ``"five_axis"``
-    (:func:`handeyecal.simulate.poses.make_lowdof_scene`); the low-DOF sets have no arm model (``robot`` None)."""
+    rotation about the base z; ``wobble_deg`` tilts each flange a little), ``"five_axis"`` or ``"gantry"``
+    (:func:`handeyecal.simulate.poses.make_lowdof_scene`); the low-DOF sets have no arm model (``robot`` None),
+    except ``robot="scara"`` (the built-in SCARA's kinematics: its pose set, reached by inverse kinematics).
+
+    ``planned``: the robot poses are the output of :func:`handeyecal.plan.plan_poses` for the simulated setup
+    (its true X and Y, camera, target, robot or free poses, the noise's sigmas), the planner's candidates also
+    passing the renderer's own view checks so that every planned view renders the whole target; the prediction
+    (one-sigma of X per axis) is kept in ``settings["plan"]`` (``ground_truth.json``)."""
     if setup not in ("eye_in_hand", "eye_to_hand"):
         raise ConfigError(f"setup: expected eye_in_hand or eye_to_hand, got {setup!r}")
     if int(n_views) < 3:
@@ -523,11 +600,25 @@ def render_dataset(
     ss = np.random.SeedSequence(seed)
     s_scene, s_robot, s_fail, s_bg, s_img = ss.spawn(5)
     rng_scene = np.random.default_rng(s_scene)
-    if motion != "arm" and true_robot is not None:
-        raise ConfigError(f"motion {motion}: a pose set without an arm model; leave robot out")
-    scene, q_true = _plan_views(setup, n_views, camera, tgt, rng_scene, robot=true_robot, distance_m=distance_m,
-                                tilt_max_deg=tilt_max_deg, roll_max_deg=roll_max_deg,
-                                min_feature_px=min_feature_px, X=X, Y=Y, motion=motion, wobble_deg=wobble_deg)
+    low_dof_arm = true_robot is not None and true_robot.n_joints < 6
+    if low_dof_arm and motion == "arm":
+        motion = "scara"  # the SCARA's own pose set (look-at views are out of its reach)
+    if motion != "arm" and true_robot is not None and not (low_dof_arm and motion == "scara"):
+        raise ConfigError(f"motion {motion}: a pose set without an arm model; leave robot out (or robot scara "
+                          "with motion scara)")
+    plan_info = None
+    if planned:
+        if motion != "arm" and not low_dof_arm:
+            raise ConfigError(f"planned: plans the poses of an arm (robot ur5e, ur10e, scara) or free poses, not "
+                              f"the pose set of motion {motion}")
+        scene, q_true, plan_info = _planned_views(setup, n_views, camera, tgt, rng_scene, robot=true_robot,
+                                                  distance_m=distance_m, tilt_max_deg=tilt_max_deg,
+                                                  min_feature_px=min_feature_px, X=X, Y=Y, noise=noise)
+    else:
+        scene, q_true = _plan_views(setup, n_views, camera, tgt, rng_scene, robot=true_robot,
+                                    distance_m=distance_m, tilt_max_deg=tilt_max_deg, roll_max_deg=roll_max_deg,
+                                    min_feature_px=min_feature_px, X=X, Y=Y, motion=motion,
+                                    wobble_deg=wobble_deg)
 
     # realistic failures
     rng_fail = np.random.default_rng(s_fail)
@@ -630,7 +721,10 @@ def render_dataset(
         "tilt_max_deg": float(tilt_max_deg),
         "roll_max_deg": float(roll_max_deg),
         "min_feature_px": float(min_feature_px),
+        "motion": motion,
     }
+    if plan_info is not None:
+        settings["plan"] = plan_info
     return SimulatedDataset(scene=scene, T_base_ee_reported=T_rep, images=images, camera=camera, target=tgt,
                             point_ids=ids_list, point_uv=uv_list, failures=failures, outliers=outliers,
                             q_true=q_true, q_reported=q_rep, settings=settings)
@@ -894,8 +988,9 @@ def simulate_dataset(
         Robot-side pose noise and outliers (default none; see :func:`noise_preset`).
     seed : int
         Everything random derives from it: same seed, same bytes.
-    robot : DHRobot or {"ur5e", "ur10e"}, optional
-        Reach the views with this arm (inverse kinematics); default: free look-at poses.
+    robot : DHRobot or {"ur5e", "ur10e", "scara"}, optional
+        Reach the views with this arm (inverse kinematics); default: free look-at poses. ``"scara"`` (the
+        built-in 4-axis SCARA, :data:`handeyecal.kinematics.SCARA`): its pose set, every rotation about the base z.
     kinematics : KinematicErrors, optional
         Joint encoder noise and systematic DH errors (needs ``robot``).
     image : ImageModel, optional
@@ -907,7 +1002,8 @@ def simulate_dataset(
         See :func:`write_dataset`.
     **plan
         ``distance_m`` (camera-target distance range, default from the target and camera), ``tilt_max_deg`` (35),
-        ``roll_max_deg`` (90), ``min_feature_px`` (12), ``X``, ``Y`` (ground-truth transforms).
+        ``roll_max_deg`` (90), ``min_feature_px`` (12), ``X``, ``Y`` (ground-truth transforms), ``motion``,
+        ``wobble_deg``, ``planned`` (the poses :func:`handeyecal.plan.plan_poses` chooses; :func:`render_dataset`).
 
     Returns
     -------
@@ -1046,13 +1142,17 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--noise", choices=NOISE_PRESETS, default="realistic",
                    help="robot pose noise: none, low (0.01 deg, 0.05 mm), realistic (0.02 deg, 0.15 mm), "
                         "high (0.1 deg, 1 mm, 10%% outliers) (default: %(default)s)")
-    p.add_argument("--robot", choices=["none", "ur5e", "ur10e"], default="none",
-                   help="reach the views with this arm's kinematics and write its joint angles (default: none, "
-                        "free look-at poses)")
-    p.add_argument("--motion", choices=["arm", "scara", "five_axis"], default="arm",
+    p.add_argument("--robot", choices=["none", "ur5e", "ur10e", "scara"], default="none",
+                   help="reach the views with this arm's kinematics and write its joint values (scara: the built-in "
+                        "4-axis SCARA, its own pose set; the quill's joint in metres) (default: none, free poses)")
+    p.add_argument("--motion", choices=["arm", "scara", "five_axis", "gantry"], default="arm",
                    help="the robot's motion: arm (6-axis look-at views), scara (every rotation about the base z: "
-                        "a SCARA or 4-axis palletiser) or five_axis (base yaw, wrist pitch, tool roll) "
-                        "(default: %(default)s)")
+                        "a SCARA or 4-axis palletiser, or a gantry with one wrist axis), five_axis (base yaw, wrist "
+                        "pitch, tool roll) or gantry (Cartesian x, y, z with a two-axis wrist: rotations about the "
+                        "base z and a tilt about the turned x) (default: %(default)s)")
+    p.add_argument("--planned", action="store_true",
+                   help="the robot poses are the ones 'handeyecal plan' chooses for this simulated setup (true X, "
+                        "Y, camera, target, robot), its prediction in ground_truth.json (default: off, random views)")
     p.add_argument("--wobble-deg", type=float, default=0.0,
                    help="with --motion scara: tilt each flange by this sigma about the base x and y, deg (nearly "
                         "one-axis motion) (default: %(default)s)")
@@ -1106,6 +1206,7 @@ def run_simulate(args: argparse.Namespace) -> int:
             robot=robot,
             motion=args.motion,
             wobble_deg=args.wobble_deg,
+            planned=args.planned,
             kinematics=KinematicErrors(joint_noise_deg=args.joint_noise_deg),
             image=image,
             n_failures=args.failures,
@@ -1121,6 +1222,12 @@ def run_simulate(args: argparse.Namespace) -> int:
     for i, f in sorted(data.failures.items()):
         print(f"  view {i}: {f['reason']} ({f['detail']})")
     print(f"  ground truth {data.scene.X_name} and {data.scene.Y_name}: {data.path / 'ground_truth.json'}")
+    if "plan" in data.settings:
+        pl = data.settings["plan"]
+        tr = " ".join("n/a" if v is None else f"{v:.3f}" for v in pl["predicted_sigma"]["translation_mm"])
+        print(f"  planned poses: predicted one-sigma of {pl['X_name']} rotation "
+              + " ".join(f"{v:.4f}" for v in pl["predicted_sigma"]["rotation_deg"])
+              + f" deg, translation {tr} mm per axis (corners {pl['sigma_px']:g} px assumed)")
     config = shlex.quote(str(data.path / "config.yaml"))
     results = shlex.quote(str(data.path.parent / f"{data.path.name}-results"))
     print(f"  calibrate with: handeyecal calibrate {config} --out {results}")
