@@ -72,7 +72,9 @@ __all__ = [
     "next_best_pose",
     "origin_jacobian",
     "plan_poses",
+    "predicted_covariance",
     "predicted_sigma",
+    "prior_information",
     "sigma_curve",
     "view_checks",
     "views_information",
@@ -565,6 +567,13 @@ def undetermined_note(ps: PlanSetup, info_total: Array) -> str:
             f"(or Y's, {names[1]}, along the axis), measured or from CAD")
 
 
+def predicted_covariance(info_total: Array, X: Array) -> Array:
+    """Cramér-Rao covariance (6, 6) of X's error ``(omega, dt)``: its rotation (left tangent, rad) and its origin
+    (m, :func:`origin_jacobian`), from a total information on (X, Y) (12, 12) of full rank."""
+    J = origin_jacobian(X)
+    return J @ np.linalg.inv(_x_information(np.asarray(info_total, float))) @ J.T
+
+
 def predicted_sigma(info_total: Array, X: Array, *, allow_axis: bool = False) -> tuple[Array, Array]:
     """One-sigma of X per axis from a total information on (X, Y) (12, 12).
 
@@ -595,8 +604,7 @@ def predicted_sigma(info_total: Array, X: Array, *, allow_axis: bool = False) ->
     d = _scales(S)
     ev = np.linalg.eigvalsh(S / np.outer(d, d))
     if ev[0] > 1e-12 * ev[-1]:
-        J = origin_jacobian(X)
-        var = np.diag(J @ np.linalg.inv(S) @ J.T)
+        var = np.diag(predicted_covariance(info_total, X))
         return np.sqrt(var[:3]) * _DEG, np.sqrt(var[3:]) * 1e3
     v = _axis_gauge(S) if allow_axis else None
     if v is None:

@@ -462,7 +462,7 @@ def _planned_views(
 ) -> tuple[PoseScene, Array | None, dict[str, Any]]:
     """The views :func:`handeyecal.plan.plan_poses` chooses for the simulated setup (the true X, Y and arm),
     restricted to views the renderer accepts (:func:`_view_is_good`); with an arm the truth is ``fk(q)``."""
-    from ..plan import PlanSetup, plan_poses
+    from ..plan import PlanSetup, plan_poses, predicted_covariance, prior_information
 
     if robot is not None and (X is None or Y is None):
         Xd, Yd = _robot_placement(setup, target, robot, rng, distance_m)
@@ -489,6 +489,8 @@ def _planned_views(
                                 "translation_mm": [float(v) if np.isfinite(v) else None
                                                    for v in plan.sigma_translation_mm]},
             "undetermined": plan.undetermined or None}
+    if not plan.undetermined:  # (omega, dt) of X: rad, m
+        info["covariance_X"] = predicted_covariance(plan.info.sum(axis=0) + prior_information(ps), X).tolist()
     return PoseScene(setup=setup, X=X, Y=Y, T_base_ee=E, T_cam_target=C), plan.q, info
 
 

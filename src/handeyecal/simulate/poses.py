@@ -208,7 +208,7 @@ def make_scene(
         Standard deviation of the aim point around the target centre, metres.
     X, Y : ndarray, shape (4, 4), optional
         Ground-truth transforms; random realistic ones by default (see :class:`PoseScene`).
-    robot : {"arm", "scara", "five_axis"}
+    robot : {"arm", "scara", "five_axis", "gantry"}
         ``"arm"`` (default): a 6-axis arm (look-at views as above). The others: :func:`make_lowdof_scene` (which
         then takes ``distance_m``, ``X``, ``Y`` and ``wobble_deg``, not the look-at parameters).
     wobble_deg : float
@@ -271,7 +271,7 @@ def make_scene(
 
 
 #: Low-DOF robots of :func:`make_lowdof_scene`.
-LOW_DOF_ROBOTS = ("scara", "five_axis")
+LOW_DOF_ROBOTS = ("scara", "five_axis", "gantry")
 
 
 def make_lowdof_scene(
@@ -298,7 +298,11 @@ def make_lowdof_scene(
       axes (normal, that sigma per axis, degrees): a nearly-SCARA motion whose rotation axes span a few degrees;
     - ``"five_axis"``: ``Rz(yaw_i) @ Ry(pitch_i) @ Rx(pi) @ Rz(roll_i)``: base yaw, a wrist pitch uniform in
       +- ``pitch_range_deg`` and a tool roll (a 5-axis arm's J1, J2+J3+J4 and J5): rotations about several axes,
-      every component determined.
+      every component determined;
+    - ``"gantry"``: ``Rz(c_i) @ Ry(b_i) @ Rx(pi)``: a Cartesian robot (translations along the base x, y, z) with a
+      two-axis wrist, C about the vertical (uniform in +- ``yaw_range_deg``) then B tilting about the turned
+      horizontal axis (uniform in +- ``pitch_range_deg``): rotations about two axes, which determine every
+      component (a gantry with a one-axis wrist, C only, is the ``"scara"`` pose set: one rotation axis).
 
     Positions follow the orientations so that the camera sees the target: eye-in-hand, the camera (on the flange,
     looking along its z, down) is placed on its optical axis at ``distance_m`` from the target centre on a table;
@@ -309,7 +313,7 @@ def make_lowdof_scene(
     ----------
     setup : {"eye_in_hand", "eye_to_hand"}
     n_views : int
-    robot : {"scara", "five_axis"}
+    robot : {"scara", "five_axis", "gantry"}
     rng : numpy.random.Generator or int or None
     distance_m : (float, float)
         Range of camera-to-target-centre distances, metres.
@@ -332,6 +336,10 @@ def make_lowdof_scene(
     down = so3_exp([np.pi, 0.0, 0.0])
     yaw = np.deg2rad(yaw_range_deg) * rng.uniform(-1.0, 1.0, n_views)
     R = so3_exp(np.c_[np.zeros((n_views, 2)), yaw]) @ down
+    if robot == "gantry":
+        tilt = np.deg2rad(pitch_range_deg) * rng.uniform(-1.0, 1.0, n_views)
+        R = (so3_exp(np.c_[np.zeros((n_views, 2)), yaw]) @ so3_exp(np.c_[np.zeros(n_views), tilt,
+                                                                          np.zeros(n_views)]) @ down)
     if robot == "five_axis":
         pitch = np.deg2rad(pitch_range_deg) * rng.uniform(-1.0, 1.0, n_views)
         roll = rng.uniform(-np.pi, np.pi, n_views)
