@@ -213,3 +213,12 @@ def test_gantry_with_one_wrist_axis_is_the_scara_case():
 
     with pytest.raises(DegenerateDataError, match="T_ee_cam"):
         calibrate_poses(ds.T_base_ee, ds.T_cam_target, "eye_in_hand")
+
+
+def test_joints_block_refuses_a_prismatic_arm(tmp_path):
+    from handeyecal.errors import ConfigError
+    from handeyecal.io.joints import JointSpec
+
+    (tmp_path / "j.csv").write_text("0 0 0 0\n")
+    with pytest.raises(ConfigError, match="joints.model: scara has a prismatic joint.*revolute arms only"):
+        JointSpec.from_config({"model": "scara", "file": "j.csv"}, tmp_path)

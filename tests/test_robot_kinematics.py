@@ -95,7 +95,7 @@ def test_bad_input_raises_typed_errors():
         UR5E.fk(np.zeros(5))
     with pytest.raises(InvalidInputError, match="NaN"):
         UR5E.fk([0, 0, np.nan, 0, 0, 0])
-    with pytest.raises(InvalidInputError, match="expected one of fr3, panda, ur10e, ur5e"):
+    with pytest.raises(InvalidInputError, match="expected one of fr3, panda, scara, ur10e, ur5e"):
         get_robot("ur3")
     with pytest.raises(InvalidInputError, match="expected 6 values"):
         KinematicErrors(delta_a_mm=(1.0, 2.0)).true_robot(UR5E)

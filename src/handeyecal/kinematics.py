@@ -1,11 +1,12 @@
-"""Serial-arm kinematics (Denavit-Hartenberg, standard or modified) from joint angles to flange poses.
+"""Serial-arm kinematics (Denavit-Hartenberg, standard or modified) from joint values to flange poses.
 
-A :class:`DHRobot` maps joint values ``q`` (N, J) (radians for a revolute joint, metres for a prismatic one) to flange poses ``T_base_ee`` (N, 4, 4) in metres
-(``docs/conventions.md``) by forward kinematics, back by numeric inverse kinematics
-(:func:`scipy.optimize.least_squares` from a nominal configuration), and gives the derivative of the flange pose
-with respect to the joint angles (:meth:`DHRobot.joint_twists`). The refinement uses it to estimate a robot's joint
-zero-offset errors from the calibration data (``refine_reprojection(joints=...)``); the simulator uses it to reach
-views with an arm and to model encoder noise and systematic kinematic errors (``handeyecal.simulate.robot``).
+A :class:`DHRobot` maps joint values ``q`` (N, J) (radians for a revolute joint, metres for a prismatic one) to
+flange poses ``T_base_ee`` (N, 4, 4) in metres (``docs/conventions.md``) by forward kinematics, back by numeric
+inverse kinematics (:func:`scipy.optimize.least_squares` from a nominal configuration), and gives the derivative
+of the flange pose with respect to the joint values (:meth:`DHRobot.joint_twists`). The refinement uses it to
+estimate a robot's joint zero-offset errors from the calibration data (``refine_reprojection(joints=...)``; revolute
+arms only); the simulator uses it to reach views with an arm and to model encoder noise and systematic kinematic
+errors (``handeyecal.simulate.robot``).
 
 Standard DH (Universal Robots' tables), link i: ``A_i = Rz(theta_i + offset_i) @ Tz(d_i) @ Tx(a_i) @ Rx(alpha_i)``.
 Modified DH (Craig; Franka's tables): ``A_i = Rx(alpha_i) @ Tx(a_i) @ Rz(theta_i + offset_i) @ Tz(d_i)``, with
@@ -415,7 +416,8 @@ class DHRobot:
             out["flange_d_m"] = self.flange_d
         if self.has_prismatic:
             out["joint_types"] = self.joint_types
-            out["joint_note"] = "R: revolute, the joint value (rad) added to theta; P: prismatic, the value (m) added to d"
+            out["joint_note"] = ("R: revolute, the joint value (rad) added to theta; P: prismatic, the value (m) "
+                                 "added to d")
         out["joint_limits"] = [list(lim) for lim in self.joint_limits]
         out["joint_units"] = self.joint_units()
         return out

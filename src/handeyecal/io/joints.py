@@ -83,9 +83,16 @@ class JointSpec:
             model, robot = "dh", _dh_robot(block["dh"])
         else:
             model = str(block.get("model", "")).strip().lower()
+            revolute = sorted(k for k, r in ROBOTS.items() if not r.has_prismatic)
+            if model in ROBOTS and ROBOTS[model].has_prismatic:
+                raise ConfigError(
+                    f"joints.model: {model} has a prismatic joint; joint-offset and DH calibration support "
+                    f"revolute arms only ({', '.join(revolute)}): leave the joints block out (for a SCARA, give "
+                    "the height in the prior: block)"
+                )
             if model not in ROBOTS:
                 raise ConfigError(
-                    f"joints.model: expected one of {', '.join(sorted(ROBOTS))} (the arm's kinematics), "
+                    f"joints.model: expected one of {', '.join(revolute)} (the arm's kinematics), "
                     f"got {block.get('model')!r}; or give its table as joints.dh"
                 )
         paths, one, key = row_files(block, base_dir, "joints")
