@@ -6,6 +6,7 @@ Usage::
     python benchmarks/planning.py --quick          # N = 6, 10, 20; 2 random sets, 15 trials
     python benchmarks/planning.py --setup eye_to_hand
     python benchmarks/planning.py --no-scara       # without the SCARA part (``benchmarks/lowdof.py``)
+    python benchmarks/planning.py --closed-loop 10 # only the closed loop through rendered images (below)
 
 Setup (``docs/conventions.md`` for frames): a UR5e (``handeyecal.kinematics.UR5E``, its joint limits), the
 simulator's default camera (1280 x 960, 65 deg, modest distortion) and 9 x 6 chessboard of 25 mm, X and Y placed
@@ -41,6 +42,14 @@ smallest planned N whose predicted rotation *and* translation one-sigma are both
 
 Then the SCARA part (``benchmarks/lowdof.py``, both setups): the error of the components the data determine
 against the truth, the given component against the user's input, and the refusal without a value.
+
+Closed loop (``--closed-loop SEEDS``): for each seed, ``handeyecal.simulate.simulate_dataset(planned=True)``
+renders the poses the planner chooses for the simulated setup (free poses, or ``--robot ur5e``; 640 x 480, 8
+views, no robot noise, realistic images), ``handeyecal calibrate`` runs on it, and the error of X against the
+ground truth is compared with the plan's predicted covariance (rescaled by the corner noise the refinement
+measured over the planner's assumed ``PLANNED_SIGMA_PX``: with no robot noise the prediction is proportional to
+it): the squared Mahalanobis errors sum to chi-square(6 S) over S seeds, two-sided 1 % bounds; and every rendered
+view is detected and used.
 
 Goals: the planned set reaches the random set's error with half the poses; it beats the star pattern (simulated
 error, rotation and translation) at every N from 6 to 30.
@@ -142,7 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--candidates", type=int, default=600, help="look-at views the planner samples (default 600)")
     ap.add_argument("--ns", type=int, nargs="+", default=None, help="the N to compare (default 6 8 10 15 20 30)")
     ap.add_argument("--no-scara", action="store_true", help="skip the SCARA part (benchmarks/lowdof.py)")
+    ap.add_argument("--closed-loop", type=int, default=0, metavar="SEEDS",
+                    help="only the closed loop plan -> render -> calibrate over this many seeds (default: off)")
+    ap.add_argument("--robot", default=None, help="with --closed-loop: the arm (ur5e, ur10e, scara; default free)")
     args = ap.parse_args(argv)
+    if args.closed_loop:
+        return closed_loop(args.closed_loop, args.setup, args.robot)
     ns = tuple(args.ns) if args.ns else (6, 10, 20) if args.quick else NS
     n_sets = 2 if args.quick else args.random_sets
     trials = 15 if args.quick else args.trials
@@ -220,6 +234,58 @@ def main(argv: list[str] | None = None) -> int:
         lowdof.main(["--seeds", "6" if args.quick else "20"])
     print(f"elapsed {time.time() - t0:.0f} s")
     return 0
+
+
+def closed_loop(n_seeds: int, setup: str = "eye_in_hand", robot: str | None = None) -> int:
+    """Plan, render, calibrate (``handeyecal calibrate``) and compare X's error with the predicted covariance."""
+    import json
+    import tempfile
+
+    from scipy.stats import chi2
+
+    from handeyecal.cli import main as cli
+    from handeyecal.se3 import so3_log
+    from handeyecal.simulate.dataset import PLANNED_SIGMA_PX, read_ground_truth, simulate_dataset
+
+    t0 = time.time()
+    print(f"closed loop: plan -> render -> calibrate, {setup}, {robot or 'free poses'}, 8 views, 640 x 480, "
+          f"{n_seeds} seeds")
+    print(f"{'seed':>4} {'used':>4} {'sigma_px':>8} {'pred rot deg':>12} {'err rot deg':>11} {'pred mm':>8} "
+          f"{'err mm':>8} {'d2':>7}")
+    d2, all_used = [], True
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(1, n_seeds + 1):
+            ds, out = Path(tmp) / f"ds{seed}", Path(tmp) / f"out{seed}"
+            data = simulate_dataset(ds, setup=setup, n_views=8, camera=default_camera(640, 480), seed=seed,
+                                    planned=True, n_failures=0, robot=robot)
+            plan = data.settings["plan"]
+            code = cli(["calibrate", str(ds / "config.yaml"), "--out", str(out), "--quiet", "--no-report",
+                        "--workers", "1"])
+            r = json.loads((out / "result.json").read_text())
+            truth = read_ground_truth(ds)
+            X = np.array(r["hand_eye"]["matrix"])
+            e = np.r_[so3_log(X[:3, :3] @ truth.X[:3, :3].T), X[:3, 3] - truth.X[:3, 3]]
+            scale = r["refinement"]["noise"]["sigma_px"] / PLANNED_SIGMA_PX
+            if "covariance_X" not in plan:  # a SCARA without a prior: the height is not predicted
+                print(f"{seed:>4}: {plan['undetermined']}")
+                continue
+            cov = np.array(plan["covariance_X"]) * scale**2
+            d2.append(float(e @ np.linalg.solve(cov, e)))
+            used = r.get("n_used") == 8 and code == 0
+            all_used &= used
+            sd = np.sqrt(np.diag(cov))
+            print(f"{seed:>4} {r.get('n_used'):>4} {r['refinement']['noise']['sigma_px']:8.4f} "
+                  f"{np.degrees(np.linalg.norm(sd[:3])):12.5f} {np.degrees(np.linalg.norm(e[:3])):11.5f} "
+                  f"{1e3 * np.linalg.norm(sd[3:]):8.4f} {1e3 * np.linalg.norm(e[3:]):8.4f} {d2[-1]:7.2f}",
+                  flush=True)
+    dof = 6 * len(d2)
+    lo, hi = chi2.ppf(0.005, dof), chi2.ppf(0.995, dof)
+    total = sum(d2)
+    ok = lo < total < hi
+    print(f"sum of d2 {total:.1f} over {dof} degrees of freedom (mean per component {total / max(dof, 1):.2f}); "
+          f"two-sided 1 % bounds {lo:.1f}-{hi:.1f}: {'PASS' if ok else 'FAIL'}; every view detected and used: "
+          f"{'PASS' if all_used else 'FAIL'}; elapsed {time.time() - t0:.0f} s")
+    return 0 if ok and all_used else 1
 
 
 if __name__ == "__main__":

@@ -220,5 +220,5 @@ def test_joints_block_refuses_a_prismatic_arm(tmp_path):
     from handeyecal.io.joints import JointSpec
 
     (tmp_path / "j.csv").write_text("0 0 0 0\n")
-    with pytest.raises(ConfigError, match="joints.model: scara has a prismatic joint.*revolute arms only"):
+    with pytest.raises(ConfigError, match=r"joints\.model: scara has a prismatic joint.*revolute arms only"):
         JointSpec.from_config({"model": "scara", "file": "j.csv"}, tmp_path)
