@@ -402,7 +402,8 @@ class DHRobot:
         )
 
     def to_dict(self) -> dict:
-        """JSON-ready description (DH tables in metres and radians)."""
+        """JSON-ready description (DH tables in metres and radians; with a prismatic joint also the joint types,
+        limits and units)."""
         out: dict = {
             "name": self.name,
             "convention": "standard DH: Rz(theta + offset) Tz(d) Tx(a) Rx(alpha)" if self.convention == "standard"
@@ -418,8 +419,8 @@ class DHRobot:
             out["joint_types"] = self.joint_types
             out["joint_note"] = ("R: revolute, the joint value (rad) added to theta; P: prismatic, the value (m) "
                                  "added to d")
-        out["joint_limits"] = [list(lim) for lim in self.joint_limits]
-        out["joint_units"] = self.joint_units()
+            out["joint_limits"] = [list(lim) for lim in self.joint_limits]
+            out["joint_units"] = self.joint_units()
         return out
 
 

@@ -723,8 +723,9 @@ def render_dataset(
         "tilt_max_deg": float(tilt_max_deg),
         "roll_max_deg": float(roll_max_deg),
         "min_feature_px": float(min_feature_px),
-        "motion": motion,
     }
+    if motion != "arm":
+        settings["motion"] = motion
     if plan_info is not None:
         settings["plan"] = plan_info
     return SimulatedDataset(scene=scene, T_base_ee_reported=T_rep, images=images, camera=camera, target=tgt,
