@@ -154,6 +154,37 @@ def test_scara_dataset_through_its_kinematics(setup):
     # every flange rotation is about the base z (flange z straight down)
     np.testing.assert_allclose(d.scene.T_base_ee[:, :3, 2], [[0, 0, -1]] * 6, atol=1e-12)
     assert all(len(ids) == d.target.object_points().shape[0] for ids in d.point_ids)
+    # the dataset gives the height no SCARA pose determines (the true value, as a user measures it once)
+    name = d.scene.X_name
+    assert d.settings["prior"] == {name: {"tz_mm": pytest.approx(d.scene.X[2, 3] * 1e3, abs=1e-6)}}
+
+
+def _closed_loop(tmp_path, seed, **kw):
+    """Simulate planned poses, calibrate, return (plan info, result, squared Mahalanobis error of X)."""
+    ds = tmp_path / f"ds{seed}"
+    data = simulate_dataset(ds, n_views=8, camera=default_camera(640, 480), seed=seed, planned=True, n_failures=0,
+                            **kw)
+    plan = data.settings["plan"]
+    n_pts = data.target.object_points().shape[0]
+    assert all(len(ids) == n_pts for ids in data.point_ids)  # every planned view shows the whole target
+    out = tmp_path / f"out{seed}"
+    assert main(["calibrate", str(ds / "config.yaml"), "--out", str(out), "--quiet", "--no-report",
+                 "--workers", "1"]) == 0
+    r = json.loads((out / "result.json").read_text())
+    truth = read_ground_truth(ds)
+    X = np.array(r["hand_eye"]["matrix"])
+    e = np.r_[so3_log(X[:3, :3] @ truth.X[:3, :3].T), X[:3, 3] - truth.X[:3, 3]]
+    scale = r["refinement"]["noise"]["sigma_px"] / PLANNED_SIGMA_PX
+    cov = np.array(plan["covariance_X"]) * scale**2
+    return plan, r, float(e @ np.linalg.solve(cov, e))
+
+
+def test_planned_scara_dataset_with_its_height_given(tmp_path):
+    # one seed, SCARA kinematics: the dataset's prior: block gives the height, the plan used it too
+    plan, r, d2 = _closed_loop(tmp_path, 2, robot="scara")
+    assert plan["undetermined"] is None and r["n_used"] == 8
+    assert (tmp_path / "ds2" / "config.yaml").read_text().count("prior:") == 1
+    assert chi2.ppf(0.0005, 6) < d2 < chi2.ppf(0.9995, 6), d2
 
 
 def test_planned_dataset_calibrates_to_the_predicted_error(tmp_path):
@@ -166,25 +197,10 @@ def test_planned_dataset_calibrates_to_the_predicted_error(tmp_path):
     seeds = (1, 2)
     d2 = []
     for seed in seeds:
-        ds = tmp_path / f"ds{seed}"
-        data = simulate_dataset(ds, n_views=8, camera=default_camera(640, 480), seed=seed, planned=True,
-                                n_failures=0)
-        plan = data.settings["plan"]
+        plan, r, d = _closed_loop(tmp_path, seed)
         assert plan["n_views"] == 8 and plan["undetermined"] is None
-        # every planned view shows the whole target in the rendered image
-        n_pts = data.target.object_points().shape[0]
-        assert all(len(ids) == n_pts for ids in data.point_ids)
-        out = tmp_path / f"out{seed}"
-        assert main(["calibrate", str(ds / "config.yaml"), "--out", str(out), "--quiet", "--no-report",
-                     "--workers", "1"]) == 0
-        r = json.loads((out / "result.json").read_text())
         assert r["n_used"] == 8  # every rendered view detected and used
-        truth = read_ground_truth(ds)
-        X = np.array(r["hand_eye"]["matrix"])
-        e = np.r_[so3_log(X[:3, :3] @ truth.X[:3, :3].T), X[:3, 3] - truth.X[:3, 3]]
-        scale = r["refinement"]["noise"]["sigma_px"] / PLANNED_SIGMA_PX
-        cov = np.array(plan["covariance_X"]) * scale**2
-        d2.append(float(e @ np.linalg.solve(cov, e)))
+        d2.append(d)
     total, dof = sum(d2), 6 * len(seeds)
     assert chi2.ppf(0.005, dof) < total < chi2.ppf(0.995, dof), (d2, dof)
 

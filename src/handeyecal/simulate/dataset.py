@@ -441,8 +441,15 @@ def _plan_views(
     return scene, q
 
 
-#: Corner noise the planner assumes for simulated images, pixels (the detector's on the default renderer).
+#: Corner noise the planner assumes for simulated images, pixels (a conservative figure: the refinement measures
+#: about 0.02 px on the default renderer's 640 x 480 images, ``benchmarks/planning.py --closed-loop``).
 PLANNED_SIGMA_PX = 0.1
+
+
+def _height_prior(scene: PoseScene) -> dict[str, Any]:
+    """The ``prior:`` block of a SCARA dataset: X's true translation along the base z axis (eye-in-hand the
+    flange z, which points along it), the value a user measures once, millimetres (the config's unit)."""
+    return {scene.X_name: {"tz_mm": round(float(scene.X[2, 3]) * 1e3, 6)}}
 
 
 def _planned_views(
@@ -476,7 +483,13 @@ def _planned_views(
         return np.array([_view_is_good(camera, target, c, min_feature_px=min_feature_px, max_view_angle_deg=60.0)
                          for c in C])
 
-    ps = PlanSetup(setup, camera, target, X, Y, robot=robot, distance_m=tuple(distance_m),
+    priors: tuple = ()
+    if robot is not None and robot.n_joints < 6:  # the dataset gives the height (_height_prior): so does the plan
+        from ..lowdof import make_priors
+
+        name = "T_ee_cam" if setup == "eye_in_hand" else "T_base_cam"
+        priors = make_priors(setup, {name: {"tz": float(X[2, 3])}})
+    ps = PlanSetup(setup, camera, target, X, Y, robot=robot, distance_m=tuple(distance_m), priors=priors,
                    max_tilt_deg=min(float(tilt_max_deg), 89.0), sigma_px=PLANNED_SIGMA_PX,
                    sigma_robot=(float(np.deg2rad(noise.robot_rot_deg)), float(noise.robot_trans_mm) * 1e-3),
                    min_feature_px=min_feature_px, margin_px=2.0, view_filter=renders)
@@ -726,6 +739,8 @@ def render_dataset(
     }
     if motion != "arm":
         settings["motion"] = motion
+    if low_dof_arm:  # no SCARA pose determines X's translation along the vertical: the dataset gives it (true)
+        settings["prior"] = _height_prior(scene)
     if plan_info is not None:
         settings["plan"] = plan_info
     return SimulatedDataset(scene=scene, T_base_ee_reported=T_rep, images=images, camera=camera, target=tgt,
@@ -868,6 +883,8 @@ def write_dataset(
         "robot_poses": pose_block,
         "method": "auto",
     }
+    if data.settings.get("prior"):  # a SCARA: the height the user measured once (here: the truth)
+        config["prior"] = data.settings["prior"]
     text = (f"# Simulated hand-eye dataset (handeyecal {__version__}, seed {data.settings.get('seed')}).\n"
             "# Exact ground truth: ground_truth.json.\n"
             + yaml.safe_dump(config, sort_keys=False, default_flow_style=None, width=200))
