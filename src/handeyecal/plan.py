@@ -9,7 +9,9 @@
    target (every point and the corners of its printed extent) projects inside the image with ``margin_px``, its
    line of sight to the target centre is within ``max_tilt_deg`` of the target normal (not too oblique), its
    distance is within the focus range, its smallest feature spans ``min_feature_px`` and the flange pose is in the
-   workspace (a box of flange positions and a cone of flange z axes) when one is given.
+   workspace (a box of flange positions and a cone of flange z axes) when one is given. An arm with fewer than 6
+   joints (the SCARA, :data:`handeyecal.kinematics.SCARA`) reaches almost none of the look-at views: its
+   candidates are drawn in joint space instead (uniform within the limits, kept when they meet the same checks).
 2. **Information.** Each candidate's Fisher information on (X, Y) in the maximum-likelihood model the refinement
    fits (:func:`handeyecal.refine.view_information`: corner pixels with noise ``sigma_px``, the flange pose's
    error a per-view nuisance with the robot noise, marginalised). Information adds over views.
@@ -24,6 +26,12 @@
 4. **Prediction.** The one-sigma of X per axis is the square root of the diagonal of the Cramér-Rao bound
    ``inv(sum_i I_i)`` (X's 6x6 block): of its rotation (deg, left tangent, ``docs/conventions.md``) and of its
    origin (mm, :func:`origin_jacobian`), as ``result.json`` quotes X's uncertainty.
+
+Values the user gives (``prior:``, :class:`handeyecal.lowdof.ComponentPrior`) add their information to the
+views'. When every rotation is about one axis (a SCARA), no pose determines X's translation along it: the
+selection still ranks poses (with the weak selection prior), the prediction gives the other components (the
+missing direction removed) and NaN for that one, and :attr:`Plan.undetermined` says which component it is and
+which ``prior:`` key supplies it.
 
 Next best pose (``--next``; the information-gain choice of the next view, as in Yang, Rebello and Waslander,
 2023): the information of the views already taken is computed the same way from their detected corners (gross
