@@ -56,7 +56,7 @@ from numpy.typing import NDArray
 from .camera import CameraModel
 from .errors import DegenerateDataError, InvalidInputError
 from .kinematics import DHRobot
-from .lowdof import ComponentPrior, prior_rows
+from .lowdof import SIGMA_LIMIT_M, ComponentPrior, prior_rows
 from .problem import SETUPS, frame_names
 from .se3 import invert, rotation_distance, transform_points
 from .targets import TAG_TYPES, TargetSpec
@@ -541,19 +541,19 @@ def _scales(S: Array) -> Array:
 
 
 def _axis_gauge(S: Array) -> Array | None:
-    """The one direction (6,) of X's left tangent that ``S`` (X's information) does not determine, when it is a
-    pure translation (one-axis motion: a SCARA); None when S has full rank. Raises when the deficiency is anything
-    else."""
-    d = _scales(S)
-    ev, V = np.linalg.eigh(S / np.outer(d, d))
-    null = ev <= 1e-10 * ev[-1]
+    """The one direction (6,) of X's left tangent that ``S`` (X's information; rad, m) does not determine, when it
+    is a pure translation (one-axis motion: a SCARA); None when every direction is determined. Not determined, as
+    in :mod:`handeyecal.lowdof`: a one-sigma above :data:`handeyecal.lowdof.SIGMA_LIMIT_M` (1 m, or 1 rad) along
+    it. Raises when the deficiency is anything else."""
+    ev, V = np.linalg.eigh(0.5 * (S + S.T))
+    null = ev < 1.0 / SIGMA_LIMIT_M**2
     if not null.any():
         return None
-    v = V[:, null] / d[:, None]
-    if v.shape[1] == 1:
-        v = v[:, 0] / np.linalg.norm(v[:, 0])
-        if np.linalg.norm(v[:3]) < 1e-6 * np.linalg.norm(v[3:]):
-            return v
+    if null.sum() == 1:
+        v = V[:, 0]
+        if np.linalg.norm(v[:3]) < 1e-3:
+            v = np.r_[0.0, 0.0, 0.0, v[3:]]
+            return v / np.linalg.norm(v)
     raise DegenerateDataError("the views do not determine X (their information is singular)")
 
 
@@ -609,14 +609,14 @@ def predicted_sigma(info_total: Array, X: Array, *, allow_axis: bool = False) ->
         The information does not determine X (fewer than 3 well-spread views).
     """
     S = _x_information(np.asarray(info_total, float))
-    d = _scales(S)
-    ev = np.linalg.eigvalsh(S / np.outer(d, d))
-    if ev[0] > 1e-12 * ev[-1]:
-        var = np.diag(predicted_covariance(info_total, X))
-        return np.sqrt(var[:3]) * _DEG, np.sqrt(var[3:]) * 1e3
     v = _axis_gauge(S) if allow_axis else None
     if v is None:
-        raise DegenerateDataError("the views do not determine X (their information is singular)")
+        d = _scales(S)
+        ev = np.linalg.eigvalsh(S / np.outer(d, d))
+        if not ev[0] > 1e-12 * ev[-1]:
+            raise DegenerateDataError("the views do not determine X (their information is singular)")
+        var = np.diag(predicted_covariance(info_total, X))
+        return np.sqrt(var[:3]) * _DEG, np.sqrt(var[3:]) * 1e3
     # the covariance with the missing direction (a pure translation, which the origin Jacobian leaves alone)
     # taken out: the pseudo-inverse on its complement
     Q = np.eye(6) - np.outer(v, v)
