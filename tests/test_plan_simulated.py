@@ -99,6 +99,8 @@ def test_plan_with_a_scara_names_the_undetermined_height(scara_setup):
     assert np.isnan(plan.sigma_translation_mm[2]) and np.isfinite(plan.sigma_translation_mm[:2]).all()
     assert np.isfinite(plan.sigma_rotation_deg).all() and plan.sigma_rotation_deg.max() < 0.1
     assert "T_ee_cam.tz" in plan.undetermined and "prior: {T_ee_cam: {tz_mm:" in plan.undetermined
+    # the curve with the first n poses: the determined components only, no round-off figures for the axis
+    assert all(np.isfinite(t) and t < 5.0 for _, _, t in plan.curve), plan.curve
     # with the height given in the prior: block, every component is predicted, the others unchanged
     given = plan_poses(replace(ps, priors=make_priors("eye_in_hand", {"T_ee_cam": {"tz": float(ps.X[2, 3])}})),
                        10, rng=1)
