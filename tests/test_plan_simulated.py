@@ -186,6 +186,8 @@ def test_planned_scara_dataset_with_its_height_given(tmp_path):
     plan, r, d2 = _closed_loop(tmp_path, 2, robot="scara")
     assert plan["undetermined"] is None and r["n_used"] == 8
     assert (tmp_path / "ds2" / "config.yaml").read_text().count("prior:") == 1
+    # the report's predicted one-sigma against n counts the given height too (not null along the axis)
+    assert r["refinement"]["predicted_sigma_by_n"][-1]["translation_mm"] is not None
     assert chi2.ppf(0.0005, 6) < d2 < chi2.ppf(0.9995, 6), d2
 
 

@@ -951,7 +951,13 @@ def _predicted_sigma_by_n(config: CalibrationConfig, ref: Any, camera: CameraMod
     except (np.linalg.LinAlgError, DegenerateDataError):
         return None
     used = np.asarray(ref.views.used, bool)
-    return sigma_by_n(info[used], ref.X)
+    extra = None
+    if config.priors:  # a SCARA's given height: without it the curve is undetermined along the axis
+        from .lowdof import prior_rows
+
+        J = prior_rows(config.priors, ref.X, ref.Y)
+        extra = J.T @ J
+    return sigma_by_n(info[used], ref.X, extra)
 
 
 def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> dict[str, Any]:

@@ -121,7 +121,7 @@ def image_coverage(uv: Sequence[Array], width: int, height: int) -> dict[str, An
             "n_points": int(len(pts))}
 
 
-def sigma_by_n(info: Array, X: Array) -> list[dict[str, float | int | None]]:
+def sigma_by_n(info: Array, X: Array, extra: Array | None = None) -> list[dict[str, float | int | None]]:
     """Predicted one-sigma of X with the first n views (root-sum-square over the axes), n = 3 .. N.
 
     Parameters
@@ -130,6 +130,8 @@ def sigma_by_n(info: Array, X: Array) -> list[dict[str, float | int | None]]:
         Each view's information on (X, Y), in dataset order (:func:`handeyecal.refine.view_information`).
     X : ndarray, shape (4, 4)
         The hand-eye transform (the translation error is that of its origin, :func:`handeyecal.plan.predicted_sigma`).
+    extra : ndarray, shape (12, 12), optional
+        Information added to every partial sum: the config's ``prior:`` values (a SCARA's height).
 
     Returns
     -------
@@ -139,7 +141,7 @@ def sigma_by_n(info: Array, X: Array) -> list[dict[str, float | int | None]]:
     from ..plan import sigma_curve
 
     return [{"n": n, "rotation_deg": None if np.isnan(r) else r, "translation_mm": None if np.isnan(t) else t}
-            for n, r, t in sigma_curve(np.asarray(info, float), X)]
+            for n, r, t in sigma_curve(np.asarray(info, float), X, extra=extra)]
 
 
 def refinement_information(refinement: Any, obs: Any, camera: Any, setup: str) -> Array:
