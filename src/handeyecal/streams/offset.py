@@ -1,0 +1,313 @@
+"""The offset between the robot's and the camera's clocks.
+
+Convention: an image stamped ``t`` on the camera's clock was taken when the robot's clock read ``t + dt``; ``dt``
+(seconds) is *the offset*, and the robot pose of that image is the robot stream interpolated at ``t + dt``.
+
+- :func:`coarse_offset` needs no hand-eye transform: the angular speed magnitude of the flange equals that of the
+  camera relative to the target in both setups (the rotations differ by fixed conjugations), so the two speed
+  signals, resampled on a common grid, correlate best at the offset. The lag of the peak is refined below the grid
+  step by a least-squares parabola over the samples within half a camera period of it.
+- :func:`refine_offset` is the maximum-likelihood estimate: the offset is a parameter together with X and Y, the
+  robot pose interpolated at ``t_i + dt`` in ``A_i(t_i + dt) X = Y B_i``; residuals whitened by rotation and
+  translation noise scales estimated from the data, a Huber loss beyond 2.5 sigma, each image weighted by its
+  motion-blur weight. Its uncertainty is from the Gauss-Newton normal matrix at the solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import DegenerateDataError
+from ..formulation import absolute_form
+from ..se3 import invert, se3_exp, se3_log, so3_log
+from .interpolate import PoseInterpolator, TimedPoses, angular_speed
+
+Array = NDArray[np.float64]
+
+__all__ = ["CoarseOffset", "FineOffset", "coarse_offset", "refine_offset"]
+
+#: Largest offset searched by default, seconds.
+MAX_OFFSET_S = 1.0
+
+
+@dataclass(frozen=True)
+class CoarseOffset:
+    """The cross-correlation estimate of the clock offset.
+
+    Attributes
+    ----------
+    offset_s : float
+        The lag of the correlation peak, seconds (robot clock minus camera clock).
+    lags_s, correlation : ndarray, shape (L,)
+        The correlation curve (Pearson correlation of the two angular-speed signals) against the lag, seconds.
+    peak_correlation : float
+        The curve's value at the peak.
+    runner_up_s, runner_up_correlation : float
+        The highest local maximum further than ``separation_s`` from the peak (NaN when there is none): how close
+        the choice of the peak was.
+    separation_s : float
+        The half width of the peak, seconds (where the curve falls to half of its peak above its median).
+    n_camera : int
+        Camera speed samples used.
+    """
+
+    offset_s: float
+    lags_s: Array = field(repr=False)
+    correlation: Array = field(repr=False)
+    peak_correlation: float
+    runner_up_s: float
+    runner_up_correlation: float
+    separation_s: float
+    n_camera: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: milliseconds, and the curve (decimated to at most 801 points)."""
+        step = max(1, int(np.ceil(self.lags_s.size / 801)))
+        return {
+            "offset_ms": 1e3 * self.offset_s,
+            "peak_correlation": self.peak_correlation,
+            "runner_up_ms": None if not np.isfinite(self.runner_up_s) else 1e3 * self.runner_up_s,
+            "runner_up_correlation": None if not np.isfinite(self.runner_up_correlation)
+            else self.runner_up_correlation,
+            "peak_half_width_ms": 1e3 * self.separation_s,
+            "n_camera_samples": self.n_camera,
+            "curve_lags_ms": (1e3 * self.lags_s[::step]).tolist(),
+            "curve_correlation": self.correlation[::step].tolist(),
+        }
+
+
+def _soft_clip(x: Array, c: float) -> Array:
+    """``c tanh(x / c)``: identity for small values, bounded by c (a smooth clip of outlier spikes)."""
+    return c * np.tanh(x / c)
+
+
+def coarse_offset(robot: TimedPoses | PoseInterpolator, camera: TimedPoses, max_offset_s: float = MAX_OFFSET_S,
+                  step_s: float = 1e-3) -> CoarseOffset:
+    """Cross-correlation of angular speed magnitudes: the clock offset without the hand-eye transform.
+
+    Parameters
+    ----------
+    robot : TimedPoses or PoseInterpolator
+        The flange poses ``T_base_ee`` on the robot's clock.
+    camera : TimedPoses
+        The target poses ``T_cam_target`` on the camera's clock (any rate; drops are skipped: speeds are taken
+        between consecutive samples at most 1.5 median periods apart).
+    max_offset_s : float
+        The search range, ``[-max_offset_s, max_offset_s]`` seconds.
+    step_s : float
+        The lag grid step, seconds (the peak is refined below it).
+
+    Returns
+    -------
+    CoarseOffset
+
+    Raises
+    ------
+    DegenerateDataError
+        Fewer than 10 camera speed samples overlap the robot stream at some lag, or the robot does not rotate.
+    """
+    interp = robot if isinstance(robot, PoseInterpolator) else PoseInterpolator(robot, "linear")
+    period = float(np.median(np.diff(camera.t)))
+    keep = np.diff(camera.t) <= 1.5 * period
+    tm, sc = angular_speed(camera.t, camera.T[:, :3, :3])
+    tm, sc = tm[keep], sc[keep]
+    # the robot's speed over one camera period (the same box filter the camera's finite differences apply), on a
+    # fine grid covering every lag
+    t0, t1 = tm[0] - max_offset_s - period, tm[-1] + max_offset_s + period
+    grid = np.arange(t0, t1 + step_s, step_s)
+    Ra = interp.poses(grid - period / 2)[:, :3, :3]
+    Rb = interp.poses(grid + period / 2)[:, :3, :3]
+    sr = np.linalg.norm(so3_log(np.einsum("nji,njk->nik", Ra, Rb)), axis=1) / period
+    okr = interp.ok(grid - period / 2) & interp.ok(grid + period / 2)
+    if not np.any(sr[okr] > 1e-6):
+        raise DegenerateDataError(f"{interp.stream.name}: the robot does not rotate; the clock offset cannot be "
+                                  "found from the angular speed", quantity="robot_angular_speed", value=0.0)
+    c = 2.0 * float(np.percentile(sr[okr], 99))  # physical speeds pass, outlier spikes are bounded
+    sc = _soft_clip(sc, c)
+    n_lag = int(round(max_offset_s / step_s))
+    lags = np.arange(-n_lag, n_lag + 1) * step_s
+    # robot speed at camera sample m shifted by lag L: linear interpolation on the grid, chunked over lags
+    pos = (tm - t0) / step_s
+    corr = np.full(lags.size, np.nan)
+    n_min = 10
+    for a in range(0, lags.size, 256):
+        L = lags[a:a + 256, None]
+        p = pos[None, :] + L / step_s
+        i = np.clip(np.floor(p).astype(np.intp), 0, grid.size - 2)
+        f = p - i
+        v = sr[i] * (1 - f) + sr[i + 1] * f
+        w = (okr[i] & okr[i + 1]).astype(np.float64)
+        nw = w.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mx = (w * v).sum(1) / nw
+            my = (w * sc).sum(1) / nw
+            dx, dy = v - mx[:, None], sc[None, :] - my[:, None]
+            cxy = (w * dx * dy).sum(1)
+            r = cxy / np.sqrt((w * dx * dx).sum(1) * (w * dy * dy).sum(1))
+        r[nw < n_min] = np.nan
+        corr[a:a + 256] = r
+    if not np.any(np.isfinite(corr)):
+        raise DegenerateDataError(f"{camera.name}: fewer than {n_min} camera samples overlap {interp.stream.name} "
+                                  f"at any offset within +-{max_offset_s} s", quantity="overlap", value=0.0)
+    cz = np.where(np.isfinite(corr), corr, -np.inf)
+    k = int(np.argmax(cz))
+    # sub-sample peak: least-squares parabola over half a camera period either side
+    h = max(1, int(round(0.5 * period / step_s)))
+    sel = np.arange(max(0, k - h), min(lags.size, k + h + 1))
+    sel = sel[np.isfinite(corr[sel])]
+    peak = lags[k]
+    if sel.size >= 3:
+        a2, a1, _ = np.polyfit(lags[sel] - lags[k], corr[sel], 2)
+        if a2 < 0:
+            peak = lags[k] + float(np.clip(-a1 / (2 * a2), -h * step_s, h * step_s))
+    base = float(np.nanmedian(corr))
+    half = base + 0.5 * (corr[k] - base)
+    left = k
+    while left > 0 and np.isfinite(corr[left - 1]) and corr[left - 1] > half:
+        left -= 1
+    right = k
+    while right < lags.size - 1 and np.isfinite(corr[right + 1]) and corr[right + 1] > half:
+        right += 1
+    sep = max(lags[k] - lags[left], lags[right] - lags[k], step_s)
+    # the runner-up: the best local maximum outside the peak
+    interior = np.zeros(lags.size, dtype=bool)
+    interior[1:-1] = (cz[1:-1] >= cz[:-2]) & (cz[1:-1] >= cz[2:])
+    far = interior & (np.abs(lags - lags[k]) > 2 * sep) & np.isfinite(corr)
+    if far.any():
+        j = int(np.flatnonzero(far)[np.argmax(corr[far])])
+        ru, ruc = float(lags[j]), float(corr[j])
+    else:
+        ru, ruc = float("nan"), float("nan")
+    return CoarseOffset(float(peak), lags, corr, float(corr[k]), ru, ruc, float(sep), int(tm.size))
+
+
+@dataclass(frozen=True)
+class FineOffset:
+    """The maximum-likelihood clock offset, with X and Y.
+
+    Attributes
+    ----------
+    offset_s, sigma_s : float
+        The offset (robot clock minus camera clock) and its standard deviation, seconds.
+    X, Y : ndarray, shape (4, 4)
+        The hand-eye transform and the other unknown of the setup at the solution (``docs/conventions.md``).
+    sigma_rotation_deg, sigma_translation_mm : float
+        The estimated residual noise scales (robot and camera together, per component).
+    n_used : int
+        Images in the adjustment.
+    start_s : float
+        The offset the adjustment started from.
+    converged : bool
+    """
+
+    offset_s: float
+    sigma_s: float
+    X: Array = field(repr=False)
+    Y: Array = field(repr=False)
+    sigma_rotation_deg: float
+    sigma_translation_mm: float
+    n_used: int
+    start_s: float
+    converged: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready, milliseconds."""
+        return {"offset_ms": 1e3 * self.offset_s, "sigma_ms": 1e3 * self.sigma_s, "start_ms": 1e3 * self.start_s,
+                "sigma_rotation_deg": self.sigma_rotation_deg, "sigma_translation_mm": self.sigma_translation_mm,
+                "n_used": self.n_used, "converged": self.converged}
+
+
+def refine_offset(
+    interp: PoseInterpolator,
+    t_camera: ArrayLike,
+    T_cam_target: ArrayLike,
+    setup: str,
+    X0: ArrayLike,
+    Y0: ArrayLike,
+    dt0: float,
+    weights: ArrayLike | None = None,
+    *,
+    rounds: int = 3,
+) -> FineOffset:
+    """Maximum-likelihood clock offset with X and Y: ``A_i(t_i + dt) X = Y B_i`` over the images.
+
+    Parameters
+    ----------
+    interp : PoseInterpolator
+        The robot stream (``T_base_ee``, robot clock).
+    t_camera : array_like, shape (N,)
+        The images' camera-clock times, seconds; they must be interpolable at ``t + dt0`` (use
+        :meth:`PoseInterpolator.ok` with a margin).
+    T_cam_target : array_like, shape (N, 4, 4)
+        The target poses, metres.
+    setup : {"eye_in_hand", "eye_to_hand"}
+    X0, Y0 : array_like, shape (4, 4)
+        Start values (a closed form on the coarsely paired images).
+    dt0 : float
+        Start offset, seconds (the coarse estimate).
+    weights : array_like, shape (N,), optional
+        Per-image weights in (0, 1] (the motion-blur weights): image i's residual is whitened by ``sigma /
+        sqrt(w_i)``.
+    rounds : int
+        Noise re-estimation rounds (each an adjustment, then the rotation and translation scales from the
+        residuals' normalised median absolute deviation).
+
+    Returns
+    -------
+    FineOffset
+
+    Raises
+    ------
+    DegenerateDataError
+        Fewer than 4 images.
+    """
+    from scipy.optimize import least_squares
+
+    t = np.asarray(t_camera, dtype=np.float64)
+    C = np.asarray(T_cam_target, dtype=np.float64)
+    n = t.size
+    if n < 4:
+        raise DegenerateDataError(f"need at least 4 images to refine the clock offset, got {n}", quantity="n_images",
+                                  value=float(n))
+    w = np.ones(n) if weights is None else np.clip(np.asarray(weights, dtype=np.float64), 1e-6, 1.0)
+    sw = np.sqrt(w)[:, None]
+    X0 = np.asarray(X0, dtype=np.float64)
+    Y0 = np.asarray(Y0, dtype=np.float64)
+    Binv = C  # inv(B_i) = T_cam_target_i
+    s_rot, s_tr = 1e-3, 1e-3
+
+    def model(p: Array) -> tuple[Array, Array, Array]:
+        X = se3_exp(p[:6]) @ X0
+        Y = se3_exp(p[6:12]) @ Y0
+        A, _ = absolute_form(setup, interp.poses(t + dt0 + p[12]), C)
+        return X, Y, se3_log(Binv @ invert(Y)[None] @ A @ X[None])
+
+    def fun(p: Array, scale: Array) -> Array:
+        return (model(p)[2] / scale * sw).ravel()
+
+    p = np.zeros(13)
+    converged = False
+    res = None
+    for _ in range(rounds):
+        scale = np.array([s_rot] * 3 + [s_tr] * 3)
+        res = least_squares(fun, p, args=(scale,), loss="huber", f_scale=2.5, method="trf", diff_step=1e-7,
+                            x_scale=np.r_[np.full(12, 1e-3), 1e-3], max_nfev=200)
+        p = res.x
+        converged = bool(res.status > 0)
+        r = model(p)[2] * sw
+        s_rot = max(1.4826 * float(np.median(np.abs(r[:, :3]))), 1e-7)
+        s_tr = max(1.4826 * float(np.median(np.abs(r[:, 3:]))), 1e-7)
+    assert res is not None
+    J = res.jac
+    JtJ = J.T @ J
+    try:
+        cov = np.linalg.inv(JtJ)
+        sig = float(np.sqrt(max(cov[12, 12], 0.0)))
+    except np.linalg.LinAlgError:
+        sig = float("inf")
+    X, Y, _ = model(p)
+    return FineOffset(float(dt0 + p[12]), sig, X, Y, float(np.rad2deg(s_rot)), 1e3 * s_tr, n, float(dt0), converged)

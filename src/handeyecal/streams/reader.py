@@ -1,0 +1,399 @@
+"""Reading time-stamped streams: CSV with a time column, the TUM trajectory format, ROS 1 / ROS 2 bags.
+
+A stream is described by a mapping (one entry of the config's ``streams:`` block, ``handeyecal config-help``):
+
+- ``format: tum``: ``timestamp tx ty tz qx qy qz qw`` per line (seconds, metres; ``#`` comments);
+- a pose layout of :mod:`handeyecal.io.poses` (``xyz_quat``, ``xyz_rotvec``, ``xyz_euler``, ``matrix`` or a vendor
+  preset) for a CSV with a header: the pose fields are read by the pose reader (units, quaternion order, Euler
+  convention as for ``robot_poses``), the time from ``time_column`` (default: the first of ``t``, ``time``,
+  ``timestamp``, ``stamp``), in ``time_unit`` (s, ms, us, ns);
+- ``format: bag``: a ROS 2 bag folder or a ROS 1 ``.bag`` read with ``rosbags`` (no ROS install): ``topic`` of type
+  ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``, ``TransformStamped`` or ``nav_msgs/Odometry``, or
+  ``tf2_msgs/TFMessage`` (``/tf`` and ``/tf_static``) with ``parent_frame`` and ``child_frame``: the transform
+  ``T_parent_child``, directly or inverted when the tree holds ``child -> parent``; ``sensor_msgs/JointState``
+  for joint streams (``joint_names`` selects and orders the joints). Times are the header stamps.
+
+Joint streams (:func:`read_joint_stream`) become flange poses through a built-in arm's forward kinematics
+(:func:`joints_to_poses`). Errors name the file, line or topic and what was expected and found.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ConfigError, DataError
+from ..io.poses import SPEC_KEYS, check_keys, load_poses
+from .interpolate import TimedPoses
+
+Array = NDArray[np.float64]
+
+__all__ = ["STREAM_KEYS", "TimedJoints", "joints_to_poses", "read_camera_info", "read_joint_stream",
+           "read_pose_stream"]
+
+#: Keys of one stream's block.
+STREAM_KEYS = tuple(k for k in SPEC_KEYS if k not in ("files", "json_key")) + (
+    "time_column", "time_unit", "topic", "parent_frame", "child_frame", "joint_names", "model")
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+TIME_NAMES = ("t", "time", "timestamp", "stamp", "times", "times")
+POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
+              "geometry_msgs/msg/TransformStamped", "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage")
+
+
+@dataclass(frozen=True)
+class TimedJoints:
+    """A joint-angle stream: ``t`` (N,) seconds, ``q`` (N, J) radians, the joint ``names``, ``name`` for messages."""
+
+    t: Array
+    q: Array
+    names: tuple[str, ...]
+    name: str = "joints"
+
+
+def _path(block: Mapping[str, Any], base: Path, what: str) -> Path:
+    f = block.get("file")
+    if not isinstance(f, (str, os.PathLike)):
+        raise ConfigError(f"{what}.file: expected the stream's file (a CSV, TUM file or bag), got {f!r}")
+    p = (base / str(f)).expanduser()
+    if not p.exists():
+        raise ConfigError(f"{what}.file: {p} not found")
+    return p
+
+
+def _time_scale(block: Mapping[str, Any], what: str) -> float:
+    unit = block.get("time_unit", "s")
+    if unit not in TIME_UNITS:
+        raise ConfigError(f"{what}.time_unit: expected one of {', '.join(TIME_UNITS)}, got {unit!r}")
+    return TIME_UNITS[unit]
+
+
+def _is_bag(block: Mapping[str, Any], p: Path) -> bool:
+    return block.get("format") == "bag" or p.suffix in (".bag", ".db3", ".mcap") or (p / "metadata.yaml").exists()
+
+
+def read_pose_stream(block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".", what: str = "streams.robot"
+                     ) -> TimedPoses:
+    """Read a pose stream described by a config block (module docstring).
+
+    Returns
+    -------
+    TimedPoses
+        Seconds on the stream's clock, poses in metres, in time order.
+
+    Raises
+    ------
+    ConfigError
+        Unknown key, missing file, unknown format or time unit, a bag topic or frame not given.
+    DataError
+        A line or message that is not a pose (file and line, or topic and message number), timestamps that do not
+        increase, a topic or transform not in the bag (the message lists what is).
+    """
+    if not isinstance(block, Mapping):
+        raise ConfigError(f"{what}: expected a mapping with 'file' and 'format', got {block!r}")
+    check_keys(block, STREAM_KEYS, what)
+    base = Path(base_dir)
+    p = _path(block, base, what)
+    fmt = block.get("format")
+    if _is_bag(block, p):
+        stream = _bag_poses(p, block, what)
+    elif fmt == "tum":
+        stream = _tum(p, block, what)
+    elif fmt is None:
+        raise ConfigError(f"{what}.format: missing; expected tum, bag or a pose layout (xyz_quat, xyz_rotvec, "
+                          "xyz_euler, matrix, a preset) for a CSV with a time column")
+    else:
+        stream = _csv_poses(p, block, base, what)
+    if block.get("invert") and (fmt == "tum" or _is_bag(block, p)):
+        from ..se3 import invert
+
+        stream = TimedPoses(stream.t, invert(stream.T), stream.name, stream.sources)
+    return stream
+
+
+def _tum(p: Path, block: Mapping[str, Any], what: str) -> TimedPoses:
+    from scipy.spatial.transform import Rotation
+
+    rows, src = [], []
+    for k, line in enumerate(p.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
+        s = line.split("#", 1)[0].replace(",", " ").split()
+        if not s:
+            continue
+        if len(s) != 8:
+            raise DataError(f"{p.name} line {k}: expected 8 numbers (timestamp tx ty tz qx qy qz qw, TUM format), "
+                            f"found {len(s)}")
+        try:
+            rows.append([float(v) for v in s])
+        except ValueError:
+            raise DataError(f"{p.name} line {k}: expected 8 numbers (TUM format), found {line.strip()!r}") from None
+        src.append(f"{p.name}:{k}")
+    if not rows:
+        raise DataError(f"{p.name}: no pose found (TUM format: timestamp tx ty tz qx qy qz qw per line)")
+    a = np.asarray(rows)
+    qn = np.linalg.norm(a[:, 4:], axis=1)
+    bad = np.flatnonzero(np.abs(qn - 1) > 1e-3)
+    if bad.size:
+        raise DataError(f"{src[bad[0]].replace(':', ' line ')}: the quaternion (qx qy qz qw) has norm "
+                        f"{qn[bad[0]]:.6g}, expected 1")
+    T = np.tile(np.eye(4), (a.shape[0], 1, 1))
+    T[:, :3, :3] = Rotation.from_quat(a[:, 4:]).as_matrix()
+    T[:, :3, 3] = a[:, 1:4]
+    return TimedPoses(a[:, 0] * _time_scale(block, what), T, p.name, tuple(src))
+
+
+def _csv_times(p: Path, block: Mapping[str, Any], what: str) -> tuple[Array, list[str]]:
+    """The time column of a CSV with a header, and each row's source (``file:line``)."""
+    import re
+
+    col = block.get("time_column")
+    header = None
+    times, src = [], []
+    for k, raw in enumerate(p.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        toks = [t.strip() for t in re.split(r"[,;\s]+", line) if t.strip()]
+        if header is None:
+            header = [re.sub(r"[^0-9a-z_]", "", t.lower()) for t in toks]
+            names = [str(col).lower()] if col is not None else list(TIME_NAMES)
+            j = next((header.index(n) for n in names if n in header), None)
+            if j is None:
+                raise DataError(f"{p.name} line {k}: expected a header with a time column "
+                                f"({col if col is not None else ' or '.join(TIME_NAMES[:4])}), found "
+                                f"{', '.join(toks)}")
+            continue
+        try:
+            times.append(float(toks[j]))
+        except (ValueError, IndexError):
+            raise DataError(f"{p.name} line {k}: expected a time in column {header[j]!r}, found "
+                            f"{line!r}") from None
+        src.append(f"{p.name}:{k}")
+    return np.asarray(times) * _time_scale(block, what), src
+
+
+def _csv_poses(p: Path, block: Mapping[str, Any], base: Path, what: str) -> TimedPoses:
+    t, src = _csv_times(p, block, what)
+    spec = {k: v for k, v in block.items() if k in SPEC_KEYS}
+    table = load_poses(spec, base_dir=base, what=what)
+    if len(table) != t.size:
+        raise DataError(f"{p.name}: {t.size} times but {len(table)} poses")
+    return TimedPoses(t, table.T, p.name, tuple(table.sources))
+
+
+def _stamp(msg: Any) -> float:
+    h = msg.header.stamp
+    return float(h.sec) + 1e-9 * float(h.nanosec)
+
+
+def _open_bag(p: Path) -> Any:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    try:
+        reader = AnyReader([p], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader.open()
+    except Exception as exc:  # rosbags raises its own reader errors for damaged or unknown files
+        raise DataError(f"{p}: cannot read as a ROS bag: {exc}") from None
+    return reader
+
+
+def _topic(reader: Any, p: Path, topic: Any, what: str, types: Sequence[str]) -> list[Any]:
+    if not isinstance(topic, str) or not topic:
+        raise ConfigError(f"{what}.topic: expected the bag topic to read, got {topic!r}")
+    conns = [c for c in reader.connections if c.topic == topic]
+    if not conns:
+        have = ", ".join(sorted(f"{c.topic} ({c.msgtype})" for c in reader.connections)) or "none"
+        raise DataError(f"{p.name}: no topic {topic!r} in the bag; topics: {have}")
+    bad = [c.msgtype for c in conns if c.msgtype not in types]
+    if bad:
+        raise DataError(f"{p.name} topic {topic}: expected {' or '.join(t.split('/')[-1] for t in types)}, found "
+                        f"{bad[0]}")
+    return conns
+
+
+def _bag_poses(p: Path, block: Mapping[str, Any], what: str) -> TimedPoses:
+    from ..se3 import invert
+    from ..se3 import make_transform as mk
+
+    reader = _open_bag(p)
+    try:
+        topic = block.get("topic", "/tf")
+        conns = _topic(reader, p, topic, what, POSE_TYPES)
+        tf = conns[0].msgtype == "tf2_msgs/msg/TFMessage"
+        parent, child = block.get("parent_frame"), block.get("child_frame")
+        if tf and not (isinstance(parent, str) and isinstance(child, str)):
+            raise ConfigError(f"{what}: topic {topic} is a TF topic; give parent_frame and child_frame (the "
+                              f"transform T_parent_child to read)")
+        if tf:  # the static tree too, for the message that lists what exists
+            conns = conns + [c for c in reader.connections if c.topic == "/tf_static"]
+        t, T, src, edges = [], [], [], set()
+        for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if tf:
+                for tr in msg.transforms:
+                    a, b = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
+                    edges.add(f"{a}->{b}")
+                    if {a, b} != {parent.lstrip("/"), child.lstrip("/")}:
+                        continue
+                    M = _tf_matrix(tr.transform, mk)
+                    t.append(_stamp(tr))
+                    T.append(M if a == parent.lstrip("/") else invert(M))
+                    src.append(f"{p.name} {conn.topic} #{k}")
+                continue
+            if conn.msgtype.endswith("TransformStamped"):
+                M = _tf_matrix(msg.transform, mk)
+            else:
+                pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+                M = _pose_matrix(pose, mk, f"{p.name} topic {topic} message {k}")
+            t.append(_stamp(msg))
+            T.append(M)
+            src.append(f"{p.name} {topic} #{k}")
+    finally:
+        reader.close()
+    if tf and not t:
+        raise DataError(f"{p.name} topic {topic}: no transform between {parent!r} and {child!r}; the bag's "
+                        f"transforms: {', '.join(sorted(edges)) or 'none'}")
+    if not t:
+        raise DataError(f"{p.name} topic {topic}: no message")
+    order = np.argsort(np.asarray(t), kind="stable")
+    name = f"{p.name} {topic}" + (f" {parent}->{child}" if tf else "")
+    return TimedPoses(np.asarray(t)[order], np.asarray(T)[order], name, tuple(src[i] for i in order))
+
+
+def _tf_matrix(tr: Any, mk: Any) -> Array:
+    from scipy.spatial.transform import Rotation
+
+    q = tr.rotation
+    return mk(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(),
+              [tr.translation.x, tr.translation.y, tr.translation.z])
+
+
+def _pose_matrix(pose: Any, mk: Any, where: str) -> Array:
+    from scipy.spatial.transform import Rotation
+
+    q = pose.orientation
+    n = float(np.sqrt(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2))
+    if not abs(n - 1) < 1e-3:
+        raise DataError(f"{where}: the orientation quaternion has norm {n:.6g}, expected 1")
+    return mk(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), [pose.position.x, pose.position.y,
+                                                                      pose.position.z])
+
+
+def read_joint_stream(block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".",
+                      what: str = "streams.joints") -> TimedJoints:
+    """Read a joint-angle stream: a CSV with a header (a time column and one column per joint, in joint order;
+    ``angle_unit`` rad or deg) or a bag's ``sensor_msgs/JointState`` topic (``joint_names`` picks and orders the
+    joints; default the message's order), radians inside.
+
+    Raises
+    ------
+    ConfigError, DataError
+        As :func:`read_pose_stream`; a JointState message without one of ``joint_names`` (named).
+    """
+    if not isinstance(block, Mapping):
+        raise ConfigError(f"{what}: expected a mapping with 'file' and 'model', got {block!r}")
+    check_keys(block, STREAM_KEYS, what)
+    p = _path(block, Path(base_dir), what)
+    unit = block.get("angle_unit", "rad")
+    if unit not in ("rad", "deg"):
+        raise ConfigError(f"{what}.angle_unit: expected rad or deg, got {unit!r}")
+    want = block.get("joint_names")
+    if _is_bag(block, p):
+        reader = _open_bag(p)
+        try:
+            topic = block.get("topic", "/joint_states")
+            conns = _topic(reader, p, topic, what, ("sensor_msgs/msg/JointState",))
+            t, q = [], []
+            names: tuple[str, ...] = ()
+            for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
+                msg = reader.deserialize(raw, conn.msgtype)
+                have = list(msg.name)
+                names = tuple(want) if want else tuple(have)
+                missing = [n for n in names if n not in have]
+                if missing:
+                    raise DataError(f"{p.name} topic {topic} message {k}: no joint {missing[0]!r}; the message has "
+                                    f"{', '.join(have)}")
+                pos = np.asarray(msg.position, dtype=np.float64)
+                t.append(_stamp(msg))
+                q.append([pos[have.index(n)] for n in names])
+        finally:
+            reader.close()
+        if not t:
+            raise DataError(f"{p.name} topic {topic}: no message")
+        qa = np.asarray(q)
+        o = np.argsort(np.asarray(t), kind="stable")
+        return TimedJoints(np.asarray(t)[o], (np.deg2rad(qa) if unit == "deg" else qa)[o], names, f"{p.name} {topic}")
+    t, _ = _csv_times(p, block, what)
+    lines = [ln.split("#", 1)[0].strip() for ln in p.read_text(encoding="utf-8").splitlines()]
+    lines = [ln for ln in lines if ln]
+    import re
+
+    header = [h for h in re.split(r"[,;\s]+", lines[0]) if h]
+    tcol = next(i for i, h in enumerate(header) if re.sub(r"[^0-9a-z_]", "", h.lower()) in
+                ([str(block["time_column"]).lower()] if block.get("time_column") else TIME_NAMES))
+    cols = [i for i in range(len(header)) if i != tcol]
+    if want:
+        missing = [n for n in want if n not in header]
+        if missing:
+            raise DataError(f"{p.name} line 1: no column {missing[0]!r}; the header has {', '.join(header)}")
+        cols = [header.index(n) for n in want]
+    rows = []
+    for k, ln in enumerate(lines[1:], start=2):
+        toks = [x for x in re.split(r"[,;\s]+", ln) if x]
+        try:
+            rows.append([float(toks[i]) for i in cols])
+        except (ValueError, IndexError):
+            raise DataError(f"{p.name}: row {k - 1}: expected {len(cols)} joint angles, found {ln!r}") from None
+    qa = np.asarray(rows)
+    return TimedJoints(t, np.deg2rad(qa) if unit == "deg" else qa, tuple(header[i] for i in cols), p.name)
+
+
+def joints_to_poses(joints: TimedJoints, robot: Any) -> TimedPoses:
+    """Flange poses ``T_base_ee`` of a joint stream through an arm's forward kinematics (a
+    :class:`handeyecal.kinematics.DHRobot` or a built-in name), metres.
+
+    Raises
+    ------
+    DataError
+        The stream's joint count is not the arm's.
+    """
+    from ..kinematics import get_robot
+
+    arm = get_robot(robot) if isinstance(robot, str) else robot
+    if joints.q.ndim != 2 or joints.q.shape[1] != arm.n_joints:
+        raise DataError(f"{joints.name}: the arm {arm.name} has {arm.n_joints} joints, the stream "
+                        f"{joints.q.shape[1] if joints.q.ndim == 2 else 0} ({', '.join(joints.names)})")
+    return TimedPoses(joints.t, arm.fk(joints.q), f"{joints.name} (fk of {arm.name})")
+
+
+def read_camera_info(path: str | os.PathLike[str], topic: str = "/camera_info") -> Any:
+    """The first ``sensor_msgs/CameraInfo`` of a bag's ``topic`` as a :class:`handeyecal.vision.CameraModel`
+    (pinhole; ``equidistant`` distortion as the fisheye model).
+
+    Raises
+    ------
+    DataError
+        No such topic, or a message without intrinsics.
+    """
+    from ..camera import CameraModel
+
+    p = Path(path)
+    reader = _open_bag(p)
+    try:
+        conns = _topic(reader, p, topic, "camera_info", ("sensor_msgs/msg/CameraInfo",))
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
+            if not K[0, 0] > 0:
+                raise DataError(f"{p.name} topic {topic}: the camera matrix K is zero (an uncalibrated camera)")
+            model = "fisheye" if msg.distortion_model == "equidistant" else "pinhole"
+            return CameraModel(K=K, dist=np.asarray(msg.d, dtype=np.float64), width=int(msg.width),
+                               height=int(msg.height), model=model)
+    finally:
+        reader.close()
+    raise DataError(f"{p.name} topic {topic}: no message")
