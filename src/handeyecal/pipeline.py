@@ -36,6 +36,7 @@ from .io.config import (
 from .problem import HandEyeResult, calibrate_poses
 
 if TYPE_CHECKING:
+    from .io.poses import PoseTable
     from .refine import Uncertainty
 
 Array = NDArray[np.float64]
@@ -127,6 +128,9 @@ class CalibrationRun:
         Checks, validation and verdict (``result.json``'s keys).
     notes : tuple of str
         What the run decided for the user and says so (a single tag's id taken from the images).
+    streams : dict or None
+        For a ``streams:`` config: the pairing (:meth:`handeyecal.streams.StreamPairing.to_dict`: the clock offset,
+        its cross-correlation curve and refined value, the keyframes, every dropped image with the reason).
     """
 
     config: CalibrationConfig
@@ -138,6 +142,7 @@ class CalibrationRun:
     detections: tuple[Any, ...] = field(default=(), repr=False)
     diagnosis: dict[str, Any] | None = field(default=None, repr=False)
     notes: tuple[str, ...] = ()
+    streams: dict[str, Any] | None = field(default=None, repr=False)
 
     @property
     def n_used(self) -> int:
@@ -250,7 +255,12 @@ def run_calibration(
     config, notes = _single_tag_id(config)
     for note in notes:
         stages.line(note)
-    robot, tracker = load_pose_tables(config)
+    streams_info = None
+    if config.streams is not None:  # continuous capture: the pose pairs from the streams
+        stages.line("reading the streams, estimating the clock offset, pairing")
+        robot, tracker, streams_info = stream_pose_tables(config)
+    else:
+        robot, tracker = load_pose_tables(config)
     base = _config_dir(config)
     n = len(robot)
     timestamps = load_timestamps(config, n)
@@ -348,7 +358,48 @@ def run_calibration(
         )
         for i in range(n)
     )
-    return CalibrationRun(config, result, views, camera, source, intr_rms, tuple(detections), diagnosis, notes)
+    return CalibrationRun(config, result, views, camera, source, intr_rms, tuple(detections), diagnosis, notes,
+                          streams_info)
+
+
+def stream_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable, dict[str, Any]]:
+    """Read a ``streams:`` config's streams and pair them (:func:`handeyecal.streams.pair_streams`).
+
+    Returns
+    -------
+    robot, tracker : PoseTable
+        The keyframes' ``T_base_ee`` (the robot stream interpolated at the camera time plus the offset) and
+        ``T_cam_target``, metres; sources name the stream and the times.
+    info : dict
+        :meth:`handeyecal.streams.StreamPairing.to_dict`, for ``result.json``'s ``streams``.
+
+    Raises
+    ------
+    ConfigError, DataError, DegenerateDataError
+        From the readers and the pairing (a file, line or topic named; a gap named).
+    """
+    from .io.poses import PoseTable
+    from .streams import pair_streams
+    from .streams.reader import joints_to_poses, read_joint_stream, read_pose_stream
+
+    spec = config.streams
+    assert spec is not None
+    if spec.robot is not None:
+        robot = read_pose_stream(spec.robot, spec.base_dir, "streams.robot")
+    else:
+        assert spec.joints is not None
+        robot = joints_to_poses(read_joint_stream(spec.joints, spec.base_dir, "streams.joints"),
+                                str(spec.joints["model"]).lower())
+    camera = read_pose_stream(spec.camera, spec.base_dir, "streams.camera")
+    pairing = pair_streams(robot, camera, config.setup, offset=spec.offset, max_offset_s=spec.max_offset_s,
+                           interpolation=spec.interpolation, max_gap_s=spec.max_gap_s, exposure_s=spec.exposure_s,
+                           blur_ref_deg=spec.blur_ref_deg, n_keyframes=spec.keyframes)
+    idx = pairing.camera_index.tolist()
+    cam_src = [camera.sources[i] if camera.sources else f"{camera.name}[{i}]" for i in idx]
+    names = tuple(f"{camera.name}[{i}] t={t:.4f}s" for i, t in zip(idx, pairing.t_camera, strict=True))
+    rob_src = tuple(f"{robot.name} at {t:.4f} s" for t in pairing.t_robot)
+    return (PoseTable(pairing.T_base_ee, rob_src, names), PoseTable(pairing.T_cam_target, tuple(cam_src), names),
+            pairing.to_dict(camera.t))
 
 
 def _single_tag_id(config: CalibrationConfig) -> tuple[CalibrationConfig, tuple[str, ...]]:
@@ -929,11 +980,13 @@ def inputs_digest(config: CalibrationConfig) -> str:
     for spec in (config.robot_poses, config.target_poses):
         if spec is not None:
             files.extend(spec.paths)
+    if config.streams is not None:
+        files.extend(config.streams.paths)
     intr = (config.raw.get("camera") or {}).get("intrinsics") if isinstance(config.raw.get("camera"), dict) else None
     if isinstance(intr, str):
         files.append(_config_dir(config) / intr)
-    for f in files:
-        h.update(str(f.name).encode())
+    for f in [g for f in files for g in (sorted(p for p in f.rglob("*") if p.is_file()) if f.is_dir() else [f])]:
+        h.update(str(f.name).encode())  # a ROS 2 bag is a folder: its files
         with open(f, "rb") as fh:
             for chunk in iter(lambda: fh.read(1 << 20), b""):
                 h.update(chunk)
@@ -992,6 +1045,7 @@ def result_dict(run: CalibrationRun, command: Sequence[str] | None = None) -> di
             "rms_px": run.intrinsics_rms_px,
         },
         "target": run.config.target.to_dict() if run.config.target is not None else None,
+        "streams": run.streams,
         **(run.diagnosis or {}),
         "provenance": {
             "version": __version__,

@@ -63,6 +63,7 @@ CONFIG_KEYS = (
     "prior",
     "description",
     "plan",
+    "streams",
 )
 #: Keys of the ``plan:`` block (``handeyecal plan``: pose planning).
 PLAN_KEYS = ("robot", "workspace", "X", "Y", "distance_m", "max_tilt_deg", "min_separation_deg",
@@ -147,6 +148,9 @@ class CalibrationConfig:
     priors : tuple of handeyecal.lowdof.ComponentPrior
         The ``prior:`` block: the user's values (metres inside) for translation components of X and Y, for what
         the motion cannot determine (low-DOF robots).
+    streams : StreamsSpec or None
+        The ``streams:`` block (continuous capture: a robot or joint stream and a camera stream, paired by time);
+        then ``robot_poses`` is None.
     """
 
     setup: str
@@ -154,7 +158,7 @@ class CalibrationConfig:
     target: TargetSpec | None
     camera: CameraModel | None
     camera_model: str
-    robot_poses: PoseSpec
+    robot_poses: PoseSpec | None
     target_poses: PoseSpec | None
     method: str = "auto"
     frames: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_FRAMES))
@@ -164,8 +168,117 @@ class CalibrationConfig:
     joints: JointSpec | None = None
     target_pose_covariance: CovarianceSpec | None = None
     priors: tuple[Any, ...] = ()
+    streams: StreamsSpec | None = None
     config_path: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+
+#: Keys of the ``streams:`` block.
+STREAMS_KEYS = ("robot", "joints", "camera", "offset", "max_offset_s", "interpolation", "max_gap_s", "exposure_s",
+                "blur_ref_deg", "keyframes")
+
+
+@dataclass(frozen=True)
+class StreamsSpec:
+    """The ``streams:`` block: continuous capture (``handeyecal config-help``).
+
+    Parameters
+    ----------
+    robot : mapping or None
+        The flange pose stream (``T_base_ee``; :func:`handeyecal.streams.reader.read_pose_stream`).
+    joints : mapping or None
+        Instead of ``robot``: a joint stream and the built-in arm (``model``) whose forward kinematics give the
+        flange poses.
+    camera : mapping
+        The target pose stream (``T_cam_target``: a tracker's, visual odometry's or per-image PnP poses).
+    offset : "estimate" or float
+        The clock offset (robot clock minus camera clock, seconds), or ``"estimate"`` (default).
+    max_offset_s : float
+        Search range of the estimate, seconds.
+    interpolation : {"cubic", "linear"}
+        Translation interpolation of the robot stream (rotation: SLERP).
+    max_gap_s : float or None
+        Largest robot sample spacing interpolated across, seconds (default 5 median spacings).
+    exposure_s, blur_ref_deg : float
+        The camera's exposure (0: no blur weighting), seconds, and the blur angle that halves an image's weight.
+    keyframes : int or None
+        Pairs kept for the calibration (None: all).
+    base_dir : Path
+        What relative file names refer to.
+    """
+
+    robot: Mapping[str, Any] | None
+    joints: Mapping[str, Any] | None
+    camera: Mapping[str, Any]
+    offset: str | float = "estimate"
+    max_offset_s: float = 1.0
+    interpolation: str = "cubic"
+    max_gap_s: float | None = None
+    exposure_s: float = 0.01
+    blur_ref_deg: float = 0.1
+    keyframes: int | None = 100
+    base_dir: Path = Path(".")
+
+    @property
+    def paths(self) -> list[Path]:
+        """The stream files (for the inputs' digest)."""
+        return [self.base_dir / str(b["file"]) for b in (self.robot, self.joints, self.camera) if b is not None]
+
+    @classmethod
+    def from_config(cls, block: Any, base: Path) -> StreamsSpec:
+        """Check a ``streams`` block; paths relative to ``base``.
+
+        Raises
+        ------
+        ConfigError
+            Unknown key, not exactly one of robot / joints, no camera, a value out of range, a missing file.
+        """
+        from ..kinematics import ROBOTS
+        from ..streams.reader import STREAM_KEYS
+
+        if not isinstance(block, Mapping):
+            raise ConfigError(f"streams: expected a mapping with keys {', '.join(STREAMS_KEYS)}, got {block!r}")
+        check_keys(block, STREAMS_KEYS, "streams")
+        if (block.get("robot") is None) == (block.get("joints") is None):
+            raise ConfigError("streams: give exactly one of 'robot' (a flange pose stream) or 'joints' (a joint "
+                              "stream and the arm's model)")
+        if block.get("camera") is None:
+            raise ConfigError("streams.camera: missing; the target pose stream (T_cam_target with times)")
+        for key in ("robot", "joints", "camera"):
+            sub = block.get(key)
+            if sub is None:
+                continue
+            if not isinstance(sub, Mapping) or "file" not in sub:
+                raise ConfigError(f"streams.{key}: expected a mapping with 'file' (and 'format'), got {sub!r}")
+            check_keys(sub, STREAM_KEYS, f"streams.{key}")
+            if not (base / str(sub["file"])).expanduser().exists():
+                raise ConfigError(f"streams.{key}.file: {base / str(sub['file'])} not found")
+        j = block.get("joints")
+        if j is not None and str(j.get("model", "")).lower() not in ROBOTS:
+            raise ConfigError(f"streams.joints.model: expected one of {', '.join(sorted(ROBOTS))}, got "
+                              f"{j.get('model')!r}")
+        off = block.get("offset", "estimate")
+        if off != "estimate":
+            off = to_float(off, "streams.offset")
+            if not abs(off) <= 60:
+                raise ConfigError(f"streams.offset: expected 'estimate' or seconds, got {block['offset']!r}")
+        vals: dict[str, Any] = {}
+        for key, lo in (("max_offset_s", 1e-3), ("max_gap_s", 1e-6), ("exposure_s", 0.0), ("blur_ref_deg", 1e-6)):
+            if block.get(key) is not None:
+                v = to_float(block[key], f"streams.{key}")
+                if not v >= lo:
+                    raise ConfigError(f"streams.{key}: expected a number of at least {lo:g}, got {block[key]!r}")
+                vals[key] = v
+        interp = block.get("interpolation", "cubic")
+        if interp not in ("cubic", "linear"):
+            raise ConfigError(f"streams.interpolation: expected cubic or linear, got {interp!r}")
+        kf = block.get("keyframes", 100)
+        if kf == "all":
+            kf = None
+        elif isinstance(kf, bool) or not isinstance(kf, int) or kf < 3:
+            raise ConfigError(f"streams.keyframes: expected a number of pairs (at least 3) or 'all', got {kf!r}")
+        return cls(block.get("robot"), j, block["camera"], off, interpolation=interp, keyframes=kf, base_dir=base,
+                   **vals)
 
 
 def load_config(path: str | os.PathLike[str]) -> CalibrationConfig:
@@ -235,7 +348,16 @@ def parse_config(
 
     has_images = raw.get("images") is not None
     has_target_poses = raw.get("target_poses") is not None
-    if has_images == has_target_poses:
+    streams = None
+    if raw.get("streams") is not None:
+        clash = [k for k in ("images", "target_poses", "robot_poses", "timestamps", "joints", "target_pose_covariance")
+                 if raw.get(k) is not None]
+        if clash:
+            raise ConfigError(f"streams: replaces {', '.join(clash)} (the streams give the poses and their times); "
+                              f"remove {'it' if len(clash) == 1 else 'them'}")
+        streams = StreamsSpec.from_config(raw["streams"], base)
+        has_target_poses = True  # the camera stream gives T_cam_target, as a tracker does
+    elif has_images == has_target_poses:
         raise ConfigError(
             "config: give exactly one of 'images' (the target is detected in them) or 'target_poses' "
             "(T_cam_target per view from an external tracker)"
@@ -250,12 +372,13 @@ def parse_config(
 
     camera, camera_model = _parse_camera(raw.get("camera"), base)
 
-    if raw.get("robot_poses") is None:
+    if raw.get("robot_poses") is None and streams is None:
         raise ConfigError(
             "robot_poses: missing; where the T_base_ee of each view is read from (handeyecal config-help)"
         )
-    robot_poses = PoseSpec.from_config(raw["robot_poses"], base, "robot_poses")
-    target_poses = PoseSpec.from_config(raw["target_poses"], base, "target_poses") if has_target_poses else None
+    robot_poses = PoseSpec.from_config(raw["robot_poses"], base, "robot_poses") if streams is None else None
+    target_poses = (PoseSpec.from_config(raw["target_poses"], base, "target_poses")
+                    if has_target_poses and streams is None else None)
 
     method = raw.get("method", "auto")
     if not isinstance(method, str) or not method.strip():
@@ -369,6 +492,7 @@ def parse_config(
         joints=joints,
         target_pose_covariance=covariance,
         priors=priors,
+        streams=streams,
         config_path=Path(config_path) if config_path is not None else None,
         raw=copy.deepcopy(dict(raw)),
     )

@@ -787,3 +787,44 @@ def sigma_by_n_figure(result: Mapping[str, Any]) -> Figure | None:
         _legend(fig, fontsize=7.5, ncols=2)
         _suptitle(fig, f"Predicted one-sigma of {x_name} against the number of views (noise only)")
     return fig
+
+
+def clock_offset_figure(result: Mapping[str, Any]) -> Figure | None:
+    """The clock offset of a ``streams:`` run: the cross-correlation of the angular speeds against the lag, with
+    the coarse peak, the runner-up peak and the refined (maximum-likelihood) value with its two-sigma band.
+
+    Returns
+    -------
+    Figure or None
+        None without ``result["streams"]["offset"]["coarse"]`` (a given offset, or not a streams run).
+
+    Notes
+    -----
+    Gids: ``offset-curve``, ``offset-coarse``, ``offset-refined``.
+    """
+    st = result.get("streams") or {}
+    off = st.get("offset") or {}
+    coarse = off.get("coarse")
+    if not coarse or not coarse.get("curve_lags_ms"):
+        return None
+    lags = np.asarray(coarse["curve_lags_ms"], dtype=float)
+    corr = np.asarray([np.nan if c is None else c for c in coarse["curve_correlation"]], dtype=float)
+    with rc_context(_RC):
+        fig, grid = _new_figure(10.5, 3.0, top=0.5, bottom=0.7)
+        ax = fig.subplots(1, 1, gridspec_kw=grid)
+        ax.plot(lags, corr, color=_BLUE, lw=1.2, gid="offset-curve", label="correlation of the angular speeds")
+        ax.axvline(coarse["offset_ms"], color="#888888", ls="--", lw=1, gid="offset-coarse",
+                   label=f"coarse peak {coarse['offset_ms']:.1f} ms (r = {coarse['peak_correlation']:.3f})")
+        if coarse.get("runner_up_ms") is not None:
+            ax.axvline(coarse["runner_up_ms"], color="#c0c0c0", ls=":", lw=1,
+                       label=f"runner-up {coarse['runner_up_ms']:.0f} ms (r = {coarse['runner_up_correlation']:.3f})")
+        v, s = off.get("value_ms"), off.get("sigma_ms") or 0.0
+        if v is not None:
+            ax.axvspan(v - 2 * s, v + 2 * s, color="#d62728", alpha=0.25)
+            ax.axvline(v, color="#d62728", lw=1.2, gid="offset-refined",
+                       label=f"refined {v:.2f} ± {s:.2f} ms (1 sigma)")
+        ax.set_xlabel("offset: robot clock minus camera clock [ms]")
+        ax.set_ylabel("correlation")
+        _legend(fig, fontsize=7.5, ncols=4)
+        _suptitle(fig, "Clock offset: cross-correlation of the flange's and the camera's angular speed")
+    return fig

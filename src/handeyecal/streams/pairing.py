@@ -176,7 +176,7 @@ def pair_streams(
             raise DataError(f"offset: expected 'estimate' or a number of seconds, got {offset!r}")
         coarse = coarse_offset(interp, camera, max_offset_s)
         dt = coarse.offset_s
-        margin = 0.02 + 2e-3
+        margin = max(0.02, 0.5 * coarse.separation_s)  # the fine value stays this close to the coarse one
         ok = interp.ok(t + dt - margin) & interp.ok(t + dt + margin)
         idx = np.flatnonzero(ok)
         if idx.size < 4:
@@ -186,6 +186,10 @@ def pair_streams(
         k0, _ = select_keyframes(E, w, N_START)
         start = calibrate_poses(E[k0], C[idx[k0]], setup=setup, method="auto", rng=rng)
         fine = refine_offset(interp, t[idx], C[idx], setup, start.X, start.Y, dt, w)
+        if abs(fine.offset_s - dt) > margin:  # moved further than the images' margin: again from there
+            idx = np.flatnonzero(interp.ok(t + fine.offset_s - 0.02) & interp.ok(t + fine.offset_s + 0.02))
+            w = _weights(interp, t[idx] + fine.offset_s, C[idx], exposure_s, blur_ref_deg)
+            fine = refine_offset(interp, t[idx], C[idx], setup, fine.X, fine.Y, fine.offset_s, w)
         dt, sig, source = fine.offset_s, fine.sigma_s, "estimated"
     else:
         dt, sig, source = float(offset), 0.0, "given"
