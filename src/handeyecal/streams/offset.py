@@ -8,9 +8,10 @@ Convention: an image stamped ``t`` on the camera's clock was taken when the robo
   signals, resampled on a common grid, correlate best at the offset. The lag of the peak is refined below the grid
   step by a least-squares parabola over the samples within half a camera period of it.
 - :func:`refine_offset` is the maximum-likelihood estimate: the offset is a parameter together with X and Y, the
-  robot pose interpolated at ``t_i + dt`` in ``A_i(t_i + dt) X = Y B_i``; residuals whitened by rotation and
-  translation noise scales estimated from the data, a Huber loss beyond 2.5 sigma, each image weighted by its
-  motion-blur weight. Its uncertainty is from the Gauss-Newton normal matrix at the solution.
+  robot pose interpolated at ``t_i + dt`` in ``A_i(t_i + dt) X = Y B_i`` (its derivative through the robot
+  stream's velocity, by central differences of the interpolant); residuals whitened by rotation and translation
+  noise scales estimated from the data, a Huber weight on each image's whitened residual norm, each image weighted
+  by its motion-blur weight. Its uncertainty is from the Gauss-Newton normal matrix at the solution.
 """
 
 from __future__ import annotations
@@ -29,6 +30,12 @@ from .interpolate import PoseInterpolator, TimedPoses
 Array = NDArray[np.float64]
 
 __all__ = ["CoarseOffset", "FineOffset", "coarse_offset", "refine_offset"]
+
+#: Images in the fine adjustment at most (evenly spread over time beyond): its cost stays bounded for long
+#: streams while the offset's precision, set by the span and the motion, hardly changes.
+MAX_FINE_IMAGES = 4000
+#: Huber threshold on an image's whitened 6-vector residual norm.
+HUBER_C = 3.5
 
 #: Largest offset searched by default, seconds.
 MAX_OFFSET_S = 1.0
@@ -240,7 +247,7 @@ def refine_offset(
     dt0: float,
     weights: ArrayLike | None = None,
     *,
-    rounds: int = 3,
+    max_iter: int = 30,
 ) -> FineOffset:
     """Maximum-likelihood clock offset with X and Y: ``A_i(t_i + dt) X = Y B_i`` over the images.
 
@@ -261,9 +268,9 @@ def refine_offset(
     weights : array_like, shape (N,), optional
         Per-image weights in (0, 1] (the motion-blur weights): image i's residual is whitened by ``sigma /
         sqrt(w_i)``.
-    rounds : int
-        Noise re-estimation rounds (each an adjustment, then the rotation and translation scales from the
-        residuals' normalised median absolute deviation).
+    max_iter : int
+        Gauss-Newton iterations at most (the noise scales, the residuals' normalised median absolute deviations,
+        are re-estimated after each).
 
     Returns
     -------
@@ -274,8 +281,6 @@ def refine_offset(
     DegenerateDataError
         Fewer than 4 images.
     """
-    from scipy.optimize import least_squares
-
     t = np.asarray(t_camera, dtype=np.float64)
     C = np.asarray(T_cam_target, dtype=np.float64)
     n = t.size
@@ -283,40 +288,77 @@ def refine_offset(
         raise DegenerateDataError(f"need at least 4 images to refine the clock offset, got {n}", quantity="n_images",
                                   value=float(n))
     w = np.ones(n) if weights is None else np.clip(np.asarray(weights, dtype=np.float64), 1e-6, 1.0)
-    sw = np.sqrt(w)[:, None]
+    if n > MAX_FINE_IMAGES:  # evenly over time: the offset's information grows with the span, not the density
+        keep = np.unique(np.linspace(0, n - 1, MAX_FINE_IMAGES).round().astype(np.intp))
+        t, C, w, n = t[keep], C[keep], w[keep], keep.size
     X0 = np.asarray(X0, dtype=np.float64)
     Y0 = np.asarray(Y0, dtype=np.float64)
-    Binv = C  # inv(B_i) = T_cam_target_i
-    s_rot, s_tr = 1e-3, 1e-3
 
-    def model(p: Array) -> tuple[Array, Array, Array]:
+    def flange(dt: float) -> Array:
+        return absolute_form(setup, interp.poses(t + dt), C)[0]
+
+    def resid(p: Array, A: Array) -> Array:
         X = se3_exp(p[:6]) @ X0
         Y = se3_exp(p[6:12]) @ Y0
-        A, _ = absolute_form(setup, interp.poses(t + dt0 + p[12]), C)
-        return X, Y, se3_log(Binv @ invert(Y)[None] @ A @ X[None])
+        return se3_log(C @ invert(Y)[None] @ A @ X[None])  # inv(B_i) = T_cam_target_i
 
-    def fun(p: Array, scale: Array) -> Array:
-        return (model(p)[2] / scale * sw).ravel()
-
+    # Gauss-Newton on whitened residuals, image weights w_i times a Huber weight on each image's whitened
+    # residual norm (continuous in the residual: no image is cut), the noise scales re-estimated each iteration
     p = np.zeros(13)
+    A = flange(dt0)
+    r = resid(p, A)
+    sw = np.sqrt(w)[:, None]
+
+    def scales(r: Array) -> Array:  # the sharp-image noise: residuals times the square roots of the blur weights
+        rw = r * sw
+        return np.array([max(1.4826 * float(np.median(np.abs(rw[:, :3]))), 1e-7)] * 3
+                        + [max(1.4826 * float(np.median(np.abs(rw[:, 3:]))), 1e-7)] * 3)
+
+    s = scales(r)
+    h = np.r_[np.full(12, 1e-7), 1e-6]
     converged = False
-    res = None
-    for _ in range(rounds):
-        scale = np.array([s_rot] * 3 + [s_tr] * 3)
-        res = least_squares(fun, p, args=(scale,), loss="huber", f_scale=2.5, method="trf", diff_step=1e-7,
-                            x_scale=np.r_[np.full(12, 1e-3), 1e-3], max_nfev=200)
-        p = res.x
-        converged = bool(res.status > 0)
-        r = model(p)[2] * sw
-        s_rot = max(1.4826 * float(np.median(np.abs(r[:, :3]))), 1e-7)
-        s_tr = max(1.4826 * float(np.median(np.abs(r[:, 3:]))), 1e-7)
-    assert res is not None
-    J = res.jac
-    JtJ = J.T @ J
+    lam = 1e-6
+    JtWJ = np.eye(13)
+    for _ in range(max_iter):
+        z = r / s
+        u = np.linalg.norm(z, axis=1)
+        wi = w * np.minimum(1.0, HUBER_C / np.maximum(u, 1e-12))
+        J = np.empty((n, 6, 13))
+        for j in range(13):
+            dp = np.zeros(13)
+            dp[j] = h[j]
+            if j < 12:
+                J[:, :, j] = (resid(p + dp, A) - r) / h[j] / s
+            else:
+                J[:, :, j] = (resid(p + dp / 2, flange(dt0 + p[12] + h[j] / 2))
+                              - resid(p - dp / 2, flange(dt0 + p[12] - h[j] / 2))) / h[j] / s
+        Jw = J * np.sqrt(wi)[:, None, None]
+        zw = z * np.sqrt(wi)[:, None]
+        JtWJ = np.einsum("nki,nkj->ij", Jw, Jw)
+        g = np.einsum("nki,nk->i", Jw, zw)
+        cost = float(np.sum(zw * zw))
+        while True:
+            step = -np.linalg.solve(JtWJ + lam * np.diag(np.diag(JtWJ)), g)
+            A_new = flange(dt0 + p[12] + step[12])
+            r_new = resid(p + step, A_new)
+            zn = r_new / s * np.sqrt(wi)[:, None]
+            if float(np.sum(zn * zn)) <= cost or lam > 1e6:
+                break
+            lam *= 10
+        lam = max(lam / 10, 1e-9)
+        p, A, r = p + step, A_new, r_new
+        s_new = scales(r)
+        small = abs(step[12]) < 1e-7 and np.abs(step[:12]).max() < 1e-8
+        stable = np.allclose(s_new, s, rtol=1e-3)
+        s = s_new
+        if small and stable:
+            converged = True
+            break
     try:
-        cov = np.linalg.inv(JtJ)
-        sig = float(np.sqrt(max(cov[12, 12], 0.0)))
+        sig = float(np.sqrt(max(np.linalg.inv(JtWJ)[12, 12], 0.0)))
     except np.linalg.LinAlgError:
         sig = float("inf")
-    X, Y, _ = model(p)
+    X = se3_exp(p[:6]) @ X0
+    Y = se3_exp(p[6:12]) @ Y0
+    s_rot, s_tr = s[0], s[3]
     return FineOffset(float(dt0 + p[12]), sig, X, Y, float(np.rad2deg(s_rot)), 1e3 * s_tr, n, float(dt0), converged)

@@ -1,0 +1,139 @@
+"""Benchmark: continuous capture (issue 15) against the truth and against OpenCV fed naively paired streams.
+
+Usage::
+
+    python benchmarks/streams.py            # 5 seeds x offsets 0, 20, 100, 500 ms x camera rates 10, 30, 60 Hz
+    python benchmarks/streams.py --quick    # 2 seeds, offsets 0 and 100 ms, 30 Hz; a 5k-sample timing
+
+Each problem is one simulated continuous capture (``handeyecal.simulate.streams.simulate_streams``: 30 s, robot at
+250 Hz with flange noise 0.01 deg / 0.05 mm, camera PnP-like noise 0.05 deg / 0.2 mm lateral, inflated by motion
+blur; 0.5 ms timestamp jitter, 3 % random drops and a 0.5 s burst, 1 % outlier target poses) solved three ways in
+the same run:
+
+- **estimated**: ``pair_streams`` (coarse cross-correlation, then the maximum-likelihood offset with X and Y,
+  100 blur-weighted keyframes) and ``calibrate_poses`` on the pairs;
+- **true offset**: the same pairing and calibration with the true offset given;
+- **OpenCV, nearest**: ``cv2.calibrateHandEye`` (PARK, TSAI) on the same images paired with the robot sample
+  nearest to the camera's own timestamp (what a script does without a clock model).
+
+Printed per camera rate and offset (medians over seeds): the offset error (ms), X's rotation (deg) and translation
+(mm) error with the estimated and the true offset and their ratio (goal <= 1.1), and OpenCV's. Then the large-N
+timing: pairing + keyframes + solve + refine for 2.5k, 5k and 10k camera samples, seconds and peak traced memory
+(MB; linear in N is the goal).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+from handeyecal import calibrate_poses  # noqa: E402
+from handeyecal.se3 import invert, rotation_distance  # noqa: E402
+from handeyecal.simulate.streams import simulate_streams  # noqa: E402
+from handeyecal.streams import pair_streams  # noqa: E402
+
+
+def x_error(X: np.ndarray, X_true: np.ndarray) -> tuple[float, float]:
+    """Rotation (deg) and translation (mm) error of X."""
+    return (float(np.rad2deg(rotation_distance(X[:3, :3], X_true[:3, :3]))),
+            float(1e3 * np.linalg.norm(X[:3, 3] - X_true[:3, 3])))
+
+
+def opencv_nearest(s, t_camera: np.ndarray, C: np.ndarray, method: int) -> np.ndarray:
+    """cv2.calibrateHandEye on the images paired with the robot sample nearest to the camera timestamp."""
+    k = np.searchsorted(s.robot.t, t_camera)
+    k = np.clip(k, 1, len(s.robot) - 1)
+    k = np.where(np.abs(s.robot.t[k - 1] - t_camera) < np.abs(s.robot.t[k] - t_camera), k - 1, k)
+    E = s.robot.T[k]
+    if s.setup == "eye_to_hand":
+        E = invert(E)
+    R, t = cv2.calibrateHandEye(list(E[:, :3, :3]), list(E[:, :3, 3]), list(C[:, :3, :3]), list(C[:, :3, 3]),
+                                method=method)
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = R, t.ravel()
+    return X
+
+
+def one(seed: int, offset_s: float, rate: float) -> dict[str, float]:
+    s = simulate_streams(duration_s=30, robot_rate_hz=250, camera_rate_hz=rate, offset_s=offset_s,
+                         rng=1000 * seed + int(rate))
+    est = pair_streams(s.robot, s.camera, s.setup)
+    r_est = calibrate_poses(est.T_base_ee, est.T_cam_target, setup=s.setup)
+    tru = pair_streams(s.robot, s.camera, s.setup, offset=offset_s)
+    r_tru = calibrate_poses(tru.T_base_ee, tru.T_cam_target, setup=s.setup)
+    out = {"offset_ms": 1e3 * abs(est.offset_s - offset_s), "sigma_ms": 1e3 * est.offset_sigma_s,
+           "coarse_ms": 1e3 * abs(est.coarse.offset_s - offset_s)}
+    out["est_r"], out["est_t"] = x_error(r_est.X, s.X)
+    out["tru_r"], out["tru_t"] = x_error(r_tru.X, s.X)
+    for name, m in (("park", cv2.CALIB_HAND_EYE_PARK), ("tsai", cv2.CALIB_HAND_EYE_TSAI)):
+        out[f"{name}_r"], out[f"{name}_t"] = x_error(opencv_nearest(s, est.t_camera, est.T_cam_target, m), s.X)
+    return out
+
+
+def timing(n_camera: int) -> tuple[float, float, float]:
+    """Seconds of pairing + keyframes and of solve + refine, and the peak traced memory (MB), for ``n_camera``
+    camera samples at 60 Hz (the robot at 250 Hz)."""
+    s = simulate_streams(duration_s=n_camera / 60.0, robot_rate_hz=250, camera_rate_hz=60, offset_s=0.1, rng=5)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    p = pair_streams(s.robot, s.camera, s.setup)
+    t1 = time.perf_counter()
+    calibrate_poses(p.T_base_ee, p.T_cam_target, setup=s.setup)
+    t2 = time.perf_counter()
+    peak = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    return t1 - t0, t2 - t1, peak
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="2 seeds, offsets 0 and 100 ms, 30 Hz")
+    ap.add_argument("--seeds", type=int, default=None)
+    args = ap.parse_args()
+    seeds = range(args.seeds or (2 if args.quick else 5))
+    offsets = (0.0, 0.1) if args.quick else (0.0, 0.02, 0.1, 0.5)
+    rates = (30.0,) if args.quick else (10.0, 30.0, 60.0)
+    print("rate  offset | offset err ms (coarse) sigma | X err estimated offset | true offset    | ratio r / t "
+          "| OpenCV PARK nearest | TSAI nearest")
+    print("  Hz      ms |  median                ms   |  deg      mm          |  deg      mm   |             "
+          "|  deg      mm        |  deg      mm")
+    all_rows = []
+    for rate in rates:
+        for off in offsets:
+            rows = [one(seed, off, rate) for seed in seeds]
+            all_rows += rows
+
+            def med(k: str, rows: list = rows) -> float:
+                return statistics.median(r[k] for r in rows)
+
+            print(f"{rate:4.0f} {1e3 * off:7.0f} | {med('offset_ms'):7.3f} ({med('coarse_ms'):6.2f}) "
+                  f"{med('sigma_ms'):11.3f}   | {med('est_r'):6.4f} {med('est_t'):7.3f}        "
+                  f"| {med('tru_r'):6.4f} {med('tru_t'):7.3f}  | {med('est_r') / med('tru_r'):5.2f} "
+                  f"{med('est_t') / med('tru_t'):5.2f} | {med('park_r'):6.3f} {med('park_t'):8.2f}   "
+                  f"| {med('tsai_r'):6.3f} {med('tsai_t'):8.2f}")
+
+    def overall(k: str) -> float:
+        return statistics.median(r[k] for r in all_rows)
+
+    print(f"\nall {len(all_rows)} problems: median offset error {overall('offset_ms'):.3f} ms (goal < 1 ms); X error "
+          f"ratio estimated / true offset: rotation {overall('est_r') / overall('tru_r'):.3f}, translation "
+          f"{overall('est_t') / overall('tru_t'):.3f} (goal <= 1.1); OpenCV PARK nearest / estimated: rotation "
+          f"{overall('park_r') / overall('est_r'):.1f}x, translation {overall('park_t') / overall('est_t'):.1f}x")
+    print("\nlarge N (60 Hz camera, 250 Hz robot): camera samples | pairing + keyframes s | solve + refine s | "
+          "peak memory MB")
+    for n in ((2500, 5000) if args.quick else (2500, 5000, 10000)):
+        a, b, m = timing(n)
+        print(f"  {n:6d} | {a:6.2f} | {b:6.2f} | {m:7.1f}")
+
+
+if __name__ == "__main__":
+    main()
