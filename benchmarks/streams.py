@@ -12,7 +12,8 @@ the same run:
 
 - **estimated**: ``pair_streams`` (coarse cross-correlation, then the maximum-likelihood offset with X and Y,
   100 blur-weighted keyframes) and ``calibrate_poses`` on the pairs;
-- **true offset**: the same pairing and calibration with the true offset given;
+- **true offset**: the same keyframes with their flange poses interpolated at the true offset, and the same
+  calibration (so that only the offset differs);
 - **OpenCV, nearest**: ``cv2.calibrateHandEye`` (PARK, TSAI) on the same images paired with the robot sample
   nearest to the camera's own timestamp (what a script does without a clock model).
 
@@ -36,10 +37,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from handeyecal import calibrate_poses  # noqa: E402
-from handeyecal.se3 import invert, rotation_distance  # noqa: E402
-from handeyecal.simulate.streams import simulate_streams  # noqa: E402
-from handeyecal.streams import pair_streams  # noqa: E402
+from handeyecal import calibrate_poses
+from handeyecal.se3 import invert, rotation_distance
+from handeyecal.simulate.streams import simulate_streams
+from handeyecal.streams import PoseInterpolator, pair_streams
 
 
 def x_error(X: np.ndarray, X_true: np.ndarray) -> tuple[float, float]:
@@ -68,8 +69,9 @@ def one(seed: int, offset_s: float, rate: float) -> dict[str, float]:
                          rng=1000 * seed + int(rate))
     est = pair_streams(s.robot, s.camera, s.setup)
     r_est = calibrate_poses(est.T_base_ee, est.T_cam_target, setup=s.setup)
-    tru = pair_streams(s.robot, s.camera, s.setup, offset=offset_s)
-    r_tru = calibrate_poses(tru.T_base_ee, tru.T_cam_target, setup=s.setup)
+    # the same images, their flange poses interpolated at the true offset: only the offset differs
+    E_tru = PoseInterpolator(s.robot).poses(est.t_camera + offset_s)
+    r_tru = calibrate_poses(E_tru, est.T_cam_target, setup=s.setup)
     out = {"offset_ms": 1e3 * abs(est.offset_s - offset_s), "sigma_ms": 1e3 * est.offset_sigma_s,
            "coarse_ms": 1e3 * abs(est.coarse.offset_s - offset_s)}
     out["est_r"], out["est_t"] = x_error(r_est.X, s.X)
@@ -80,15 +82,16 @@ def one(seed: int, offset_s: float, rate: float) -> dict[str, float]:
 
 
 def timing(n_camera: int) -> tuple[float, float, float]:
-    """Seconds of pairing + keyframes and of solve + refine, and the peak traced memory (MB), for ``n_camera``
-    camera samples at 60 Hz (the robot at 250 Hz)."""
+    """Seconds of pairing + keyframes and of solve + refine, and the peak traced memory of the pairing (MB, a
+    second run under ``tracemalloc``), for ``n_camera`` camera samples at 60 Hz (the robot at 250 Hz)."""
     s = simulate_streams(duration_s=n_camera / 60.0, robot_rate_hz=250, camera_rate_hz=60, offset_s=0.1, rng=5)
-    tracemalloc.start()
     t0 = time.perf_counter()
     p = pair_streams(s.robot, s.camera, s.setup)
     t1 = time.perf_counter()
     calibrate_poses(p.T_base_ee, p.T_cam_target, setup=s.setup)
     t2 = time.perf_counter()
+    tracemalloc.start()
+    pair_streams(s.robot, s.camera, s.setup)
     peak = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
     return t1 - t0, t2 - t1, peak
@@ -129,7 +132,7 @@ def main() -> None:
           f"{overall('est_t') / overall('tru_t'):.3f} (goal <= 1.1); OpenCV PARK nearest / estimated: rotation "
           f"{overall('park_r') / overall('est_r'):.1f}x, translation {overall('park_t') / overall('est_t'):.1f}x")
     print("\nlarge N (60 Hz camera, 250 Hz robot): camera samples | pairing + keyframes s | solve + refine s | "
-          "peak memory MB")
+          "pairing peak memory MB")
     for n in ((2500, 5000) if args.quick else (2500, 5000, 10000)):
         a, b, m = timing(n)
         print(f"  {n:6d} | {a:6.2f} | {b:6.2f} | {m:7.1f}")

@@ -53,3 +53,9 @@ def test_planning_imports_no_opencv():
     )
     mods = _modules_after(code)
     assert "cv2" not in mods and "matplotlib" not in mods
+
+
+def test_rosbags_is_imported_only_to_read_or_write_a_bag():
+    mods = _modules_after("import handeyecal.pipeline, handeyecal.streams, handeyecal.simulate.streams, "
+                          "handeyecal.streams.reader, handeyecal.io.config")
+    assert not any(m == "rosbags" or m.startswith("rosbags.") for m in mods)

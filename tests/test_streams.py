@@ -4,7 +4,6 @@ capability against the simulator's ground truth (``handeyecal.simulate.streams``
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,13 +72,14 @@ def test_interpolation_refuses_gaps_and_extrapolation_naming_them():
     assert "gap" in reasons[0] and "2.000" in reasons[0] and "0.25" in reasons[0]
     assert reasons[1].startswith("before the start") and reasons[2].startswith("after the end")
     assert reasons[3] == ""
-    with pytest.raises(DataError, match=r"at 2.100000 s: in a gap of simulated robot stream: no sample from 2.000 to 2.255 s"):
+    with pytest.raises(DataError, match=r"at 2.100000 s: in a gap of simulated robot stream: no sample from 2.000 "
+                                        r"to 2.255 s"):
         ip([1.0, 2.1])
     assert ip.gaps and abs(ip.gaps[0][1] - ip.gaps[0][0] - 0.255) < 0.01
 
 
 def test_streams_with_timestamps_out_of_order_are_refused_with_the_sample():
-    with pytest.raises(DataError, match="sample 2 .*not after"):
+    with pytest.raises(DataError, match=r"sample 2 .*not after"):
         TimedPoses(np.array([0.0, 1.0, 0.5]), np.tile(np.eye(4), (3, 1, 1)), "robot.csv")
 
 
@@ -278,7 +278,7 @@ def test_streams_config_errors_are_one_line(tmp_path, capsys):
         parse_config(raw, tmp_path)
     with pytest.raises(ConfigError, match="exactly one of 'robot'"):
         parse_config({"setup": "eye_in_hand", "streams": {"camera": {"file": "rec"}}}, tmp_path)
-    with pytest.raises(ConfigError, match="streams.keyframes"):
+    with pytest.raises(ConfigError, match=r"streams\.keyframes"):
         parse_config({"setup": "eye_in_hand", "streams": {"robot": {"file": "rec"}, "camera": {"file": "rec"},
                                                           "keyframes": 1}}, tmp_path)
     cfg.write_text(cfg.read_text().replace("/target_pose", "/nothing"))

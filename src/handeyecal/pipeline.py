@@ -985,7 +985,8 @@ def inputs_digest(config: CalibrationConfig) -> str:
     intr = (config.raw.get("camera") or {}).get("intrinsics") if isinstance(config.raw.get("camera"), dict) else None
     if isinstance(intr, str):
         files.append(_config_dir(config) / intr)
-    for f in [g for f in files for g in (sorted(p for p in f.rglob("*") if p.is_file()) if f.is_dir() else [f])]:
+    expanded = [g for f0 in files for g in (sorted(p for p in f0.rglob("*") if p.is_file()) if f0.is_dir() else [f0])]
+    for f in expanded:
         h.update(str(f.name).encode())  # a ROS 2 bag is a folder: its files
         with open(f, "rb") as fh:
             for chunk in iter(lambda: fh.read(1 << 20), b""):

@@ -380,7 +380,8 @@ def write_bag(
     def tfs(t: float, T: Array, parent: str, child: str) -> Any:
         p = T[:3, 3]
         return TS(header=Header(stamp=stamp(t), frame_id=parent), child_frame_id=child,
-                  transform=Transform(translation=Vec(x=float(p[0]), y=float(p[1]), z=float(p[2])), rotation=quat(T[:3, :3])))
+                  transform=Transform(translation=Vec(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                                      rotation=quat(T[:3, :3])))
 
     msgs: list[tuple[float, str, Any, str]] = []
     t_first = min([s.t[0] for s in (robot, camera) if s is not None] + ([joints[0][0]] if joints else []))

@@ -177,7 +177,7 @@ def _csv_times(p: Path, block: Mapping[str, Any], what: str) -> tuple[Array, lis
 
 
 def _csv_poses(p: Path, block: Mapping[str, Any], base: Path, what: str) -> TimedPoses:
-    t, src = _csv_times(p, block, what)
+    t, _ = _csv_times(p, block, what)
     spec = {k: v for k, v in block.items() if k in SPEC_KEYS}
     table = load_poses(spec, base_dir=base, what=what)
     if len(table) != t.size:
