@@ -304,3 +304,44 @@ def test_time_skew_check_warns_on_skewed_stop_and_go_timestamps():
     t_cam[[4, 11]] += [0.8, -0.5]  # two images paired with the pose of another moment
     skew = check_time_skew(t_robot, t_cam)
     assert [f.code for f in skew.findings] == ["time_skew"] and skew.figures["skewed_views"] == [4, 11]
+
+
+def test_stop_and_go_run_with_skewed_timestamps_warns(tmp_path, capsys):
+    """A pose-level stop-and-go config whose timestamps file shows a constant 0.4 s skew: the run warns
+    (``time_offset``), and names the views whose own skew differs."""
+    from handeyecal.simulate.streams import _atomic_text
+    from handeyecal.simulate import simulate_poses
+
+    ds = simulate_poses("eye_in_hand", 15, rng=4)
+    write_stream_csv(tmp_path / "robot.csv", TimedPoses(np.arange(15.0), ds.T_base_ee, "robot"))
+    write_stream_csv(tmp_path / "cam.csv", TimedPoses(np.arange(15.0), ds.T_cam_target, "cam"))
+    rng = np.random.default_rng(1)
+    t_robot = np.cumsum(rng.uniform(3, 6, 15))
+    t_cam = t_robot + 0.4 + rng.normal(0, 0.002, 15)
+    t_cam[7] += 0.9
+    _atomic_text(tmp_path / "times.csv", "robot_s,camera_s\n" + "".join(f"{a:.6f},{b:.6f}\n"
+                                                                       for a, b in zip(t_robot, t_cam, strict=True)))
+    (tmp_path / "config.yaml").write_text(
+        "setup: eye_in_hand\n"
+        "robot_poses: {file: robot.csv, format: xyz_quat, quaternion_order: wxyz}\n"
+        "target_poses: {file: cam.csv, format: xyz_quat, quaternion_order: wxyz}\n"
+        "timestamps: {file: times.csv}\n")
+    out = tmp_path / "out"
+    assert main(["calibrate", str(tmp_path / "config.yaml"), "--out", str(out), "--quiet", "--no-report"]) == 0
+    text = (out / "result.json").read_text()
+    d = json.loads(text)
+    found = [f for f in _findings(d) if f.get("code") in ("time_offset", "time_skew")]
+    codes = {f["code"]: f for f in found}
+    assert codes["time_offset"]["severity"] == "warning" and abs(codes["time_offset"]["value"] - 0.4) < 0.01
+    assert codes["time_skew"]["severity"] == "warning" and 7 in codes["time_skew"]["views"]
+
+
+def _findings(node):
+    if isinstance(node, dict):
+        if "code" in node and "severity" in node:
+            yield node
+        for v in node.values():
+            yield from _findings(v)
+    elif isinstance(node, list):
+        for v in node:
+            yield from _findings(v)
