@@ -345,3 +345,39 @@ def _findings(node):
     elif isinstance(node, list):
         for v in node:
             yield from _findings(v)
+
+
+def test_image_stream_in_a_bag_detected_and_calibrated(tmp_path, capsys):
+    """Rendered images (motion blur from the simulated motion) in a ROS 2 bag: detected, posed, paired with the
+    tf stream at the estimated offset; a blank image is listed as dropped with the reason."""
+    from handeyecal.simulate.dataset import default_camera, default_target
+    from handeyecal.simulate.render import Renderer
+    from handeyecal.simulate.texture import make_texture
+
+    cam = default_camera(320, 240, distortion="none")
+    tgt = default_target("chessboard")
+    s = simulate_streams(duration_s=4, camera_rate_hz=10, offset_s=0.08, outlier_fraction=0.0, drop_fraction=0.0,
+                         burst_s=0.0, rng=21)
+    ren = Renderer(cam, make_texture(tgt))
+    rng = np.random.default_rng(0)
+    ims = [ren.render(T, rng=rng, motion_blur_px=float(np.deg2rad(b) * cam.K[0, 0]))
+           for T, b in zip(s.T_cam_target_true, s.blur_deg, strict=True)]
+    ims[5] = np.full_like(ims[5], 128)  # the target not found
+    write_bag(tmp_path / "rec", s.robot, images=(s.camera.t, ims), camera_info=cam, compressed=True)
+    (tmp_path / "config.yaml").write_text(
+        "setup: eye_in_hand\n"
+        "target: {type: chessboard, cols: 9, rows: 6, square: 0.025}\n"
+        "streams:\n"
+        "  robot: {file: rec, format: bag, topic: /tf, parent_frame: base, child_frame: tool0}\n"
+        "  camera: {file: rec, format: bag, topic: /camera/image_raw}\n"
+        "  keyframes: all\n")
+    out = tmp_path / "out"
+    assert main(["calibrate", str(tmp_path / "config.yaml"), "--out", str(out), "--quiet", "--no-report"]) == 0, \
+        capsys.readouterr().err
+    d = json.loads((out / "result.json").read_text())
+    st = d["streams"]
+    assert st["images"]["n_failed"] >= 1 and st["dropped"][0]["index"] == 5
+    assert st["dropped"][0]["reason"].startswith("target not found")
+    assert abs(st["offset"]["value_ms"] - 80.0) < 3.0
+    r_deg, t_mm = _x_error(np.asarray(d["hand_eye"]["matrix"]), s.X)
+    assert r_deg < 0.5 and t_mm < 5.0, (r_deg, t_mm)

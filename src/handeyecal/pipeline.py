@@ -380,7 +380,15 @@ def stream_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable,
     """
     from .io.poses import PoseTable
     from .streams import pair_streams
-    from .streams.reader import joints_to_poses, read_joint_stream, read_pose_stream
+    from .errors import ConfigError
+    from .streams.reader import (
+        is_image_topic,
+        iter_image_stream,
+        joints_to_poses,
+        read_camera_info,
+        read_joint_stream,
+        read_pose_stream,
+    )
 
     spec = config.streams
     assert spec is not None
@@ -390,7 +398,21 @@ def stream_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable,
         assert spec.joints is not None
         robot = joints_to_poses(read_joint_stream(spec.joints, spec.base_dir, "streams.joints"),
                                 str(spec.joints["model"]).lower())
-    camera = read_pose_stream(spec.camera, spec.base_dir, "streams.camera")
+    failed: list[dict[str, Any]] = []
+    if is_image_topic(spec.camera, spec.base_dir):  # images: the target detected in each, its pose by PnP
+        from .streams.images import detect_image_stream
+
+        if config.target is None:
+            raise ConfigError("target: missing; the image stream streams.camera needs the target's description")
+        intr = config.camera
+        if intr is None:
+            intr = read_camera_info(spec.base_dir / str(spec.camera["file"]),
+                                    str(spec.camera.get("camera_info_topic", "/camera_info")))
+        bag = Path(str(spec.camera["file"])).name
+        camera, failed = detect_image_stream(iter_image_stream(spec.camera, spec.base_dir), config.target, intr,
+                                             f"{bag} {spec.camera['topic']}")
+    else:
+        camera = read_pose_stream(spec.camera, spec.base_dir, "streams.camera")
     pairing = pair_streams(robot, camera, config.setup, offset=spec.offset, max_offset_s=spec.max_offset_s,
                            interpolation=spec.interpolation, max_gap_s=spec.max_gap_s, exposure_s=spec.exposure_s,
                            blur_ref_deg=spec.blur_ref_deg, n_keyframes=spec.keyframes)
@@ -398,8 +420,14 @@ def stream_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable,
     cam_src = [camera.sources[i] if camera.sources else f"{camera.name}[{i}]" for i in idx]
     names = tuple(f"{camera.name}[{i}] t={t:.4f}s" for i, t in zip(idx, pairing.t_camera, strict=True))
     rob_src = tuple(f"{robot.name} at {t:.4f} s" for t in pairing.t_robot)
-    return (PoseTable(pairing.T_base_ee, rob_src, names), PoseTable(pairing.T_cam_target, tuple(cam_src), names),
-            pairing.to_dict(camera.t))
+    info = pairing.to_dict(camera.t)
+    if failed:  # images without a target pose come first in the dropped list (their index: in the image stream)
+        info["images"] = {"n_images": len(camera) + len(failed), "n_failed": len(failed)}
+        info["dropped"] = [{"index": f["index"], "t_camera_s": f["t_camera_s"], "reason": f["reason"]}
+                           for f in failed] + info["dropped"]
+        info["n_dropped"] += len(failed)
+        info["dropped_by_reason"]["target not found or pose failed"] = len(failed)
+    return PoseTable(pairing.T_base_ee, rob_src, names), PoseTable(pairing.T_cam_target, tuple(cam_src), names), info
 
 
 def _single_tag_id(config: CalibrationConfig) -> tuple[CalibrationConfig, tuple[str, ...]]:

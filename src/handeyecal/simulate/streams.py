@@ -64,6 +64,8 @@ class SimulatedStreams:
         Frames lost to blur, frames dropped (random and the burst), not in ``camera``.
     joints : ndarray, shape (N, J) or None
         The measured joint angles of the robot samples (``motion="joints"``), radians.
+    T_cam_target_true : ndarray, shape (M, 4, 4)
+        The true target pose of each camera sample (to render its image).
     robot_model : str or None
         The built-in arm of ``joints``.
     """
@@ -81,6 +83,7 @@ class SimulatedStreams:
     n_dropped: int = 0
     joints: Array | None = field(default=None, repr=False)
     robot_model: str | None = None
+    T_cam_target_true: Array | None = field(default=None, repr=False)
 
 
 def _sines(t: Array, amp: Array, freq: Array, phase: Array) -> Array:
@@ -281,7 +284,7 @@ def simulate_streams(
     robot = TimedPoses(t_rob, E_meas, "simulated robot stream")
     camera = TimedPoses(stamps[keep], C_meas[keep], "simulated camera stream")
     return SimulatedStreams(setup, X, Y, robot, camera, float(offset_s), tau[keep], blur[keep], out[keep], n_blur,
-                            int(drop.sum()), q_meas, None if q_meas is None else traj.arm.name)
+                            int(drop.sum()), q_meas, None if q_meas is None else traj.arm.name, C_true[keep])
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -336,6 +339,9 @@ def write_bag(
     camera_info: Any = None,
     camera_info_topic: str = "/camera_info",
     static: dict[tuple[str, str], Array] | None = None,
+    images: tuple[Array, list[NDArray[np.uint8]]] | None = None,
+    image_topic: str = "/camera/image_raw",
+    compressed: bool = False,
 ) -> None:
     """Write streams into a new ROS 2 bag (a folder) with the ``rosbags`` package (no ROS needed).
 
@@ -353,6 +359,9 @@ def write_bag(
         One ``sensor_msgs/CameraInfo`` on ``camera_info_topic``.
     static : mapping {(parent, child): (4, 4)}, optional
         Transforms on ``/tf_static`` (one message, at the start).
+    images : (t (M,), list of (H, W) uint8 arrays), optional
+        Grey images on ``image_topic``: ``sensor_msgs/Image`` (mono8), or ``CompressedImage`` (PNG) with
+        ``compressed``.
 
     Stream times are seconds; negative times are shifted so the bag starts at 1000 s (ROS stamps are unsigned),
     the same shift for every stream.
@@ -417,6 +426,22 @@ def write_bag(
             d=np.asarray(camera_info.dist, dtype=np.float64), k=K.ravel(), r=np.eye(3).ravel(), p=P.ravel(),
             binning_x=0, binning_y=0, roi=ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)),
             "sensor_msgs/msg/CameraInfo"))
+    if images is not None:
+        import cv2
+
+        ti, ims = images
+        for t, im in zip(ti, ims, strict=True):
+            hdr = Header(stamp=stamp(t), frame_id=camera_frame)
+            if compressed:
+                ok, buf = cv2.imencode(".png", im)
+                msgs.append((t, image_topic, M["sensor_msgs/msg/CompressedImage"](
+                    header=hdr, format="png", data=np.asarray(buf, dtype=np.uint8).ravel()),
+                    "sensor_msgs/msg/CompressedImage"))
+            else:
+                msgs.append((t, image_topic, M["sensor_msgs/msg/Image"](
+                    header=hdr, height=im.shape[0], width=im.shape[1], encoding="mono8", is_bigendian=0,
+                    step=im.shape[1], data=np.ascontiguousarray(im, dtype=np.uint8).ravel()),
+                    "sensor_msgs/msg/Image"))
     msgs.sort(key=lambda m: m[0])
     with Writer(Path(path), version=9) as w:
         conns: dict[str, Any] = {}

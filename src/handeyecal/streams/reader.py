@@ -34,12 +34,13 @@ from .interpolate import TimedPoses
 
 Array = NDArray[np.float64]
 
-__all__ = ["STREAM_KEYS", "TimedJoints", "joints_to_poses", "read_camera_info", "read_joint_stream",
-           "read_pose_stream"]
+__all__ = ["STREAM_KEYS", "TimedJoints", "is_image_topic", "iter_image_stream", "joints_to_poses", "read_camera_info",
+           "read_joint_stream", "read_pose_stream"]
 
 #: Keys of one stream's block.
 STREAM_KEYS = tuple(k for k in SPEC_KEYS if k not in ("files", "json_key")) + (
-    "time_column", "time_unit", "topic", "parent_frame", "child_frame", "joint_names", "model")
+    "time_column", "time_unit", "topic", "parent_frame", "child_frame", "joint_names", "model", "camera_info_topic")
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 TIME_NAMES = ("t", "time", "timestamp", "stamp", "times", "times")
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
@@ -397,3 +398,66 @@ def read_camera_info(path: str | os.PathLike[str], topic: str = "/camera_info") 
     finally:
         reader.close()
     raise DataError(f"{p.name} topic {topic}: no message")
+
+
+def is_image_topic(block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".") -> bool:
+    """Whether a stream block names a bag topic of images (``sensor_msgs/Image`` or ``CompressedImage``)."""
+    p = (Path(base_dir) / str(block.get("file", ""))).expanduser()
+    if not p.exists() or not _is_bag(block, p) or not block.get("topic"):
+        return False
+    reader = _open_bag(p)
+    try:
+        return any(c.topic == block["topic"] and c.msgtype in IMAGE_TYPES for c in reader.connections)
+    finally:
+        reader.close()
+
+
+def _decode(msg: Any, msgtype: str, where: str) -> NDArray[Any]:
+    """An image message as a grey or BGR array."""
+    if msgtype.endswith("CompressedImage"):
+        import cv2
+
+        img = cv2.imdecode(np.frombuffer(bytes(msg.data), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise DataError(f"{where}: the compressed image ({msg.format}) cannot be decoded")
+        return img
+    enc = msg.encoding.lower()
+    dtypes = {"mono8": (np.uint8, 1), "8uc1": (np.uint8, 1), "bgr8": (np.uint8, 3), "rgb8": (np.uint8, 3),
+              "bgra8": (np.uint8, 4), "rgba8": (np.uint8, 4), "mono16": (np.uint16, 1), "16uc1": (np.uint16, 1)}
+    if enc not in dtypes:
+        raise DataError(f"{where}: image encoding {msg.encoding!r} is not supported; expected one of "
+                        f"{', '.join(dtypes)} (or a CompressedImage)")
+    dt, ch = dtypes[enc]
+    raw = np.frombuffer(bytes(msg.data), dtype=np.dtype(dt).newbyteorder(">" if msg.is_bigendian else "<"))
+    need = int(msg.height) * int(msg.step) // np.dtype(dt).itemsize
+    if raw.size < need:
+        raise DataError(f"{where}: expected {need} pixels values ({msg.height} rows of step {msg.step}), found "
+                        f"{raw.size}")
+    rows = raw[:need].reshape(int(msg.height), -1)[:, : int(msg.width) * ch]
+    img = rows.reshape(int(msg.height), int(msg.width), ch) if ch > 1 else rows
+    if enc.startswith("rgb"):
+        img = img[..., [2, 1, 0] + ([3] if ch == 4 else [])]
+    return np.ascontiguousarray(img)
+
+
+def iter_image_stream(block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".",
+                      what: str = "streams.camera") -> Any:
+    """The images of a bag topic, one at a time (memory for one image): yields ``(t, image, source)``, seconds
+    (header stamp), a grey or BGR array, ``"rec /camera/image_raw #12"``, in bag order.
+
+    Raises
+    ------
+    ConfigError, DataError
+        As :func:`read_pose_stream`; an image that cannot be decoded (named).
+    """
+    p = _path(block, Path(base_dir), what)
+    reader = _open_bag(p)
+    try:
+        topic = block.get("topic")
+        conns = _topic(reader, p, topic, what, IMAGE_TYPES)
+        for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
+            msg = reader.deserialize(raw, conn.msgtype)
+            where = f"{p.name} topic {topic} message {k}"
+            yield _stamp(msg), _decode(msg, conn.msgtype, where), f"{p.name} {topic} #{k}"
+    finally:
+        reader.close()
