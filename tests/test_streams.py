@@ -309,8 +309,8 @@ def test_time_skew_check_warns_on_skewed_stop_and_go_timestamps():
 def test_stop_and_go_run_with_skewed_timestamps_warns(tmp_path, capsys):
     """A pose-level stop-and-go config whose timestamps file shows a constant 0.4 s skew: the run warns
     (``time_offset``), and names the views whose own skew differs."""
-    from handeyecal.simulate.streams import _atomic_text
     from handeyecal.simulate import simulate_poses
+    from handeyecal.simulate.streams import _atomic_text
 
     ds = simulate_poses("eye_in_hand", 15, rng=4)
     write_stream_csv(tmp_path / "robot.csv", TimedPoses(np.arange(15.0), ds.T_base_ee, "robot"))

@@ -378,9 +378,9 @@ def stream_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable,
     ConfigError, DataError, DegenerateDataError
         From the readers and the pairing (a file, line or topic named; a gap named).
     """
+    from .errors import ConfigError
     from .io.poses import PoseTable
     from .streams import pair_streams
-    from .errors import ConfigError
     from .streams.reader import (
         is_image_topic,
         iter_image_stream,

@@ -433,7 +433,7 @@ def write_bag(
         for t, im in zip(ti, ims, strict=True):
             hdr = Header(stamp=stamp(t), frame_id=camera_frame)
             if compressed:
-                ok, buf = cv2.imencode(".png", im)
+                _, buf = cv2.imencode(".png", im)
                 msgs.append((t, image_topic, M["sensor_msgs/msg/CompressedImage"](
                     header=hdr, format="png", data=np.asarray(buf, dtype=np.uint8).ravel()),
                     "sensor_msgs/msg/CompressedImage"))
