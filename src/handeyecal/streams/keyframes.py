@@ -15,8 +15,6 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..se3 import so3_log
-
 Array = NDArray[np.float64]
 
 __all__ = ["blur_angle", "blur_weights", "select_keyframes"]
@@ -78,7 +76,8 @@ def select_keyframes(T_base_ee: ArrayLike, weights: ArrayLike, n_keyframes: int,
     dmin = np.full(n, np.inf)
     for _ in range(n_keyframes - 1):
         j = chosen[-1]
-        rot = np.linalg.norm(so3_log(np.einsum("ji,njk->nik", R[j], R)), axis=1)
+        # geodesic angle from the trace of R_j^T R_i (one dot product per image)
+        rot = np.arccos(np.clip((np.einsum("ab,nab->n", R[j], R) - 1.0) / 2.0, -1.0, 1.0))
         dmin = np.minimum(dmin, rot + np.linalg.norm(p - p[j], axis=1) / length_scale_m)
         s = w * dmin
         k = int(np.argmax(s))

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import DegenerateDataError
 from ..formulation import absolute_form
-from ..se3 import invert, se3_exp, se3_log, so3_log
+from ..se3 import invert, se3_exp, so3_log
 from .interpolate import PoseInterpolator, TimedPoses
 
 Array = NDArray[np.float64]
@@ -36,6 +36,10 @@ __all__ = ["CoarseOffset", "FineOffset", "coarse_offset", "refine_offset"]
 MAX_FINE_IMAGES = 4000
 #: Huber threshold on an image's whitened 6-vector residual norm.
 HUBER_C = 3.5
+
+#: The correlation curve is computed on a grid this many times ``step_s`` over the whole range, then at ``step_s``
+#: around its peak.
+COARSE_FACTOR = 5
 
 #: Largest offset searched by default, seconds.
 MAX_OFFSET_S = 1.0
@@ -91,6 +95,17 @@ class CoarseOffset:
 #: median coarse error against consecutive frames on simulated 30 Hz streams: 3.3 ms against 7.4 ms, 30 runs).
 BASELINE_S = 0.2
 
+def _small_log(R: Array) -> Array:
+    """Rotation vectors of rotations (N, 3, 3) below pi (the residual rotations): ``theta / (2 sin theta) vee(R -
+    R^T)``, its limit 1/2 at 0; a few times faster than going through quaternions."""
+    c = np.clip((np.einsum("nii->n", R) - 1.0) / 2.0, -1.0, 1.0)
+    th = np.arccos(c)
+    s = np.sin(th)
+    f = np.where(th < 1e-6, 0.5 + th * th / 12.0, th / (2.0 * np.maximum(s, 1e-300)))
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    return f[:, None] * v
+
+
 def _soft_clip(x: Array, c: float) -> Array:
     """``c tanh(x / c)``: identity for small values, bounded by c (a smooth clip of outlier spikes)."""
     return c * np.tanh(x / c)
@@ -111,7 +126,8 @@ def coarse_offset(robot: TimedPoses | PoseInterpolator, camera: TimedPoses, max_
     max_offset_s : float
         The search range, ``[-max_offset_s, max_offset_s]`` seconds.
     step_s : float
-        The lag grid step, seconds (the peak is refined below it).
+        The lag grid step near the peak, seconds (the curve over the whole range has ``COARSE_FACTOR`` times that
+        step; the peak is refined below ``step_s``).
 
     Returns
     -------
@@ -144,14 +160,20 @@ def coarse_offset(robot: TimedPoses | PoseInterpolator, camera: TimedPoses, max_
                                   "found from the angular speed", quantity="robot_angular_speed", value=0.0)
     c = 2.0 * float(np.percentile(sr[okr], 99))  # physical speeds pass, outlier spikes are bounded
     sc = _soft_clip(sc, c)
-    n_lag = int(round(max_offset_s / step_s))
-    lags = np.arange(-n_lag, n_lag + 1) * step_s
+    coarse_step = COARSE_FACTOR * step_s
+    n_lag = int(round(max_offset_s / coarse_step))
+    lags = np.arange(-n_lag, n_lag + 1) * coarse_step
     # robot speed at camera sample m shifted by lag L: linear interpolation on the grid, chunked over lags
     pos = (tm - t0) / step_s
-    corr = np.full(lags.size, np.nan)
     n_min = 10
-    for a in range(0, lags.size, 256):
-        L = lags[a:a + 256, None]
+
+    def correlation(lags: Array) -> Array:
+        corr = np.full(lags.size, np.nan)
+        for a in range(0, lags.size, 64):
+            corr[a:a + 64] = _corr_chunk(lags[a:a + 64, None])
+        return corr
+
+    def _corr_chunk(L: Array) -> Array:
         p = pos[None, :] + L / step_s
         i = np.clip(np.floor(p).astype(np.intp), 0, grid.size - 2)
         f = p - i
@@ -165,21 +187,29 @@ def coarse_offset(robot: TimedPoses | PoseInterpolator, camera: TimedPoses, max_
             cxy = (w * dx * dy).sum(1)
             r = cxy / np.sqrt((w * dx * dx).sum(1) * (w * dy * dy).sum(1))
         r[nw < n_min] = np.nan
-        corr[a:a + 256] = r
+        return r
+
+    corr = correlation(lags)
     if not np.any(np.isfinite(corr)):
         raise DegenerateDataError(f"{camera.name}: fewer than {n_min} camera samples overlap {interp.stream.name} "
                                   f"at any offset within +-{max_offset_s} s", quantity="overlap", value=0.0)
     cz = np.where(np.isfinite(corr), corr, -np.inf)
     k = int(np.argmax(cz))
-    # sub-sample peak: least-squares parabola over half a camera period either side
+    # the peak on the fine grid (step_s) within two coarse steps, then a least-squares parabola over half a camera
+    # period either side of the best fine lag
     h = max(1, int(round(0.5 * period / step_s)))
-    sel = np.arange(max(0, k - h), min(lags.size, k + h + 1))
-    sel = sel[np.isfinite(corr[sel])]
-    peak = lags[k]
+    reach = 2 * COARSE_FACTOR + h
+    fl = lags[k] + np.arange(-reach, reach + 1) * step_s
+    fc = correlation(fl)
+    fz = np.where(np.isfinite(fc), fc, -np.inf)
+    kf = int(np.argmax(fz))
+    sel = np.arange(max(0, kf - h), min(fl.size, kf + h + 1))
+    sel = sel[np.isfinite(fc[sel])]
+    peak = fl[kf]
     if sel.size >= 3:
-        a2, a1, _ = np.polyfit(lags[sel] - lags[k], corr[sel], 2)
+        a2, a1, _ = np.polyfit(fl[sel] - fl[kf], fc[sel], 2)
         if a2 < 0:
-            peak = lags[k] + float(np.clip(-a1 / (2 * a2), -h * step_s, h * step_s))
+            peak = fl[kf] + float(np.clip(-a1 / (2 * a2), -h * step_s, h * step_s))
     base = float(np.nanmedian(corr))
     half = base + 0.5 * (corr[k] - base)
     left = k
@@ -188,7 +218,7 @@ def coarse_offset(robot: TimedPoses | PoseInterpolator, camera: TimedPoses, max_
     right = k
     while right < lags.size - 1 and np.isfinite(corr[right + 1]) and corr[right + 1] > half:
         right += 1
-    sep = max(lags[k] - lags[left], lags[right] - lags[k], step_s)
+    sep = max(lags[k] - lags[left], lags[right] - lags[k], coarse_step)
     # the runner-up: the best local maximum outside the peak
     interior = np.zeros(lags.size, dtype=bool)
     interior[1:-1] = (cz[1:-1] >= cz[:-2]) & (cz[1:-1] >= cz[2:])
@@ -198,7 +228,7 @@ def coarse_offset(robot: TimedPoses | PoseInterpolator, camera: TimedPoses, max_
         ru, ruc = float(lags[j]), float(corr[j])
     else:
         ru, ruc = float("nan"), float("nan")
-    return CoarseOffset(float(peak), lags, corr, float(corr[k]), ru, ruc, float(sep), int(tm.size))
+    return CoarseOffset(float(peak), lags, corr, float(max(fc[kf], corr[k])), ru, ruc, float(sep), int(tm.size))
 
 
 @dataclass(frozen=True)
@@ -298,9 +328,12 @@ def refine_offset(
         return absolute_form(setup, interp.poses(t + dt), C)[0]
 
     def resid(p: Array, A: Array) -> Array:
+        """(rotation vector, translation) of the discrepancy ``D_i = inv(Y B_i) A_i X``, a camera-frame transform
+        (as :func:`handeyecal.formulation.view_residuals`), (N, 6)."""
         X = se3_exp(p[:6]) @ X0
         Y = se3_exp(p[6:12]) @ Y0
-        return se3_log(C @ invert(Y)[None] @ A @ X[None])  # inv(B_i) = T_cam_target_i
+        D = C @ invert(Y)[None] @ A @ X[None]  # inv(B_i) = T_cam_target_i
+        return np.concatenate([_small_log(D[:, :3, :3]), D[:, :3, 3]], axis=1)
 
     # Gauss-Newton on whitened residuals, image weights w_i times a Huber weight on each image's whitened
     # residual norm (continuous in the residual: no image is cut), the noise scales re-estimated each iteration
