@@ -381,3 +381,22 @@ def test_image_stream_in_a_bag_detected_and_calibrated(tmp_path, capsys):
     assert abs(st["offset"]["value_ms"] - 80.0) < 3.0
     r_deg, t_mm = _x_error(np.asarray(d["hand_eye"]["matrix"]), s.X)
     assert r_deg < 0.5 and t_mm < 5.0, (r_deg, t_mm)
+
+
+def test_calibrate_command_with_a_joint_csv_stream_and_a_tum_camera_stream(tmp_path, capsys):
+    s = simulate_streams(duration_s=12, offset_s=0.3, motion="joints", robot_model="ur5e", rng=8)
+    write_joint_csv(tmp_path / "joints.csv", s.robot.t, s.joints, unit="deg")
+    write_tum(tmp_path / "cam.tum", s.camera)
+    (tmp_path / "config.yaml").write_text(
+        "setup: eye_in_hand\n"
+        "streams:\n"
+        "  joints: {file: joints.csv, model: ur5e, angle_unit: deg}\n"
+        "  camera: {file: cam.tum, format: tum}\n"
+        "  keyframes: 25\n")
+    out = tmp_path / "out"
+    assert main(["calibrate", str(tmp_path / "config.yaml"), "--out", str(out), "--quiet", "--no-report"]) == 0, \
+        capsys.readouterr().err
+    d = json.loads((out / "result.json").read_text())
+    assert abs(d["streams"]["offset"]["value_ms"] - 300.0) < 1.0
+    assert "fk of ur5e" in d["streams"]["robot"]["name"]
+    assert _x_error(np.asarray(d["hand_eye"]["matrix"]), s.X)[1] < 2.0
