@@ -398,5 +398,5 @@ def test_calibrate_command_with_a_joint_csv_stream_and_a_tum_camera_stream(tmp_p
         capsys.readouterr().err
     d = json.loads((out / "result.json").read_text())
     assert abs(d["streams"]["offset"]["value_ms"] - 300.0) < 1.0
-    assert "fk of ur5e" in d["streams"]["robot"]["name"]
+    assert "(fk of UR5e)" in d["streams"]["robot"]["name"]
     assert _x_error(np.asarray(d["hand_eye"]["matrix"]), s.X)[1] < 2.0
