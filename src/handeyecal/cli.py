@@ -300,6 +300,14 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         over = f" (over the {r['n_views']} used views)" if r.get("n_views") is not None else ""
         say(f"  residuals (RMS)   rotation {r['rms_rotation_deg']:.3f} deg, "
             f"translation {r['rms_translation_mm']:.2f} mm{over}")
+    st_info = data.get("streams")
+    if st_info:  # continuous capture: the clock offset and the pairing
+        off = st_info["offset"]
+        how = (f"± {off['sigma_ms']:.3f} ms (estimated; robot clock minus camera clock)"
+               if off["source"] == "estimated" else "(given)")
+        say(f"  clock offset      {off['value_ms']:.3f} ms {how}")
+        say(f"  pairing           {st_info['n_keyframes']} keyframes of {st_info['camera']['n_samples']} camera "
+            f"samples, {st_info['n_dropped']} dropped (result.json streams.dropped gives each reason)")
     val = data.get("validation") or {}
     loo = (val.get("loo") or {}).get("summary")
     if loo:
