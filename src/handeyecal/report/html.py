@@ -851,8 +851,10 @@ _SECTIONS = (
 )
 
 
-def _toc() -> str:
-    links = "".join(f'<li><a href="#{a}">{_e(t)}</a></li>' for a, t in _SECTIONS)
+def _toc(result: Mapping[str, Any] | None = None) -> str:
+    """The contents; the Streams section only for a run that has one."""
+    has_streams = bool((result or {}).get("streams"))
+    links = "".join(f'<li><a href="#{a}">{_e(t)}</a></li>' for a, t in _SECTIONS if a != "streams" or has_streams)
     return f'<nav id="toc" aria-label="contents"><ol>{links}</ol></nav>'
 
 
@@ -1426,7 +1428,7 @@ def render_report(
         (f'<p class="description" id="description">{_e(desc)}</p>' if desc else ""),
         f'<p class="sub">{_e(setup)} · camera <b>{_e(child)}</b> in <b>{_e(parent)}</b> · created '
         f"{_e(prov.get('created', '?'))} · handeyecal {_e(prov.get('version', __version__))}</p>",
-        f'<div class="chips">{"".join(chips)}</div>{_toc()}</header>',
+        f'<div class="chips">{"".join(chips)}</div>{_toc(result)}</header>',
         _verdict_top(result, folder),
         _unused_section(result, names),
         _result_section(result),
