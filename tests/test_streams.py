@@ -400,3 +400,12 @@ def test_calibrate_command_with_a_joint_csv_stream_and_a_tum_camera_stream(tmp_p
     assert abs(d["streams"]["offset"]["value_ms"] - 300.0) < 1.0
     assert "(fk of UR5e)" in d["streams"]["robot"]["name"]
     assert _x_error(np.asarray(d["hand_eye"]["matrix"]), s.X)[1] < 2.0
+
+
+def test_eye_to_hand_streams_at_1000_hz_robot_and_60_hz_camera():
+    s = simulate_streams("eye_to_hand", duration_s=12, robot_rate_hz=1000, camera_rate_hz=60, offset_s=-0.45, rng=13)
+    p = pair_streams(s.robot, s.camera, s.setup, n_keyframes=60)
+    assert abs(p.offset_s + 0.45) < 1e-3 and abs(p.offset_s + 0.45) < 5 * p.offset_sigma_s
+    res = calibrate_poses(p.T_base_ee, p.T_cam_target, setup=s.setup)
+    r_deg, t_mm = _x_error(res.X, s.X)
+    assert r_deg < 0.1 and t_mm < 2.0, (r_deg, t_mm)
