@@ -409,3 +409,22 @@ def test_eye_to_hand_streams_at_1000_hz_robot_and_60_hz_camera():
     res = calibrate_poses(p.T_base_ee, p.T_cam_target, setup=s.setup)
     r_deg, t_mm = _x_error(res.X, s.X)
     assert r_deg < 0.1 and t_mm < 2.0, (r_deg, t_mm)
+
+
+def test_simulate_command_writes_a_streams_dataset_that_calibrates(tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert main(["simulate", "--out", str(out), "--streams", "--duration", "10", "--offset-ms", "-150",
+                 "--seed", "3"]) == 0
+    truth = json.loads((out / "ground_truth.json").read_text())
+    assert truth["offset_s"] == pytest.approx(-0.15)
+    cfg = parse_config(__import__("yaml").safe_load((out / "config.yaml").read_text()), out)
+    from handeyecal.pipeline import stream_pose_tables
+
+    robot, tracker, info = stream_pose_tables(cfg)
+    assert abs(info["offset"]["value_ms"] + 150.0) < 1.0
+    res = calibrate_poses(robot.T, tracker.T, setup="eye_in_hand")
+    assert _x_error(res.X, np.asarray(truth["X"]))[1] < 2.0
+    # the CSV and TUM copies hold the same streams
+    r = read_pose_stream({"file": "robot.csv", "format": "xyz_quat"}, out)
+    c = read_pose_stream({"file": "camera.tum", "format": "tum"}, out)
+    assert len(r) == truth["n_robot"] and len(c) == truth["n_camera"]

@@ -1056,6 +1056,15 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--wobble-deg", type=float, default=0.0,
                    help="with --motion scara: tilt each flange by this sigma about the base x and y, deg (nearly "
                         "one-axis motion) (default: %(default)s)")
+    p.add_argument("--streams", action="store_true",
+                   help="a continuous capture instead of images: a ROS 2 bag (tf stream and target pose stream on "
+                        "offset clocks), the same streams as CSV and TUM, a streams config and the ground truth "
+                        "(default: off)")
+    p.add_argument("--duration", type=float, default=30.0, help="with --streams: seconds (default: %(default)s)")
+    p.add_argument("--robot-rate", type=float, default=250.0, help="with --streams: Hz (default: %(default)s)")
+    p.add_argument("--camera-rate", type=float, default=30.0, help="with --streams: Hz (default: %(default)s)")
+    p.add_argument("--offset-ms", type=float, default=100.0,
+                   help="with --streams: clock offset, robot minus camera clock, ms (default: %(default)s)")
     p.add_argument("--joint-noise-deg", type=float, default=0.0,
                    help="joint encoder noise, deg (needs --robot) (default: %(default)s)")
     p.add_argument("--failures", type=int, default=1,
@@ -1087,6 +1096,18 @@ def run_simulate(args: argparse.Namespace) -> int:
     import time
 
     t0 = time.perf_counter()
+    if getattr(args, "streams", False) and args.preset != "demo":
+        from .streams import write_stream_dataset
+
+        path = write_stream_dataset(args.out, setup=args.setup, duration_s=args.duration,
+                                    robot_rate_hz=args.robot_rate, camera_rate_hz=args.camera_rate,
+                                    offset_s=args.offset_ms * 1e-3, seed=args.seed, overwrite=args.overwrite)
+        print(f"handeyecal simulate: streams ({args.duration:g} s, robot {args.robot_rate:g} Hz, camera "
+              f"{args.camera_rate:g} Hz, offset {args.offset_ms:g} ms) written to {path} in "
+              f"{time.perf_counter() - t0:.1f} s; ground truth: {path / 'ground_truth.json'}")
+        print(f"  next: handeyecal calibrate {shlex.quote(str(path / 'config.yaml'))} --out "
+              f"{shlex.quote(str(path.parent / (path.name + '-results')))}")
+        return 0
     if args.preset == "demo":
         data = render_demo_dataset(args.out, overwrite=args.overwrite)
     else:

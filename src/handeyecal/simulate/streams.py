@@ -32,7 +32,8 @@ from .poses import NoiseModel, perturb_camera, perturb_robot
 
 Array = NDArray[np.float64]
 
-__all__ = ["SimulatedStreams", "simulate_streams", "write_bag", "write_joint_csv", "write_stream_csv", "write_tum"]
+__all__ = ["SimulatedStreams", "simulate_streams", "write_bag", "write_joint_csv", "write_stream_csv",
+           "write_stream_dataset", "write_tum"]
 
 #: The default noise: a good arm (0.01 deg, 0.05 mm) and a PnP target pose (0.05 deg tilt, 0.2 mm lateral).
 STREAM_NOISE = NoiseModel(robot_rot_deg=0.01, robot_trans_mm=0.05, cam_rot_deg=0.05, cam_trans_mm=0.2)
@@ -450,3 +451,47 @@ def write_bag(
                 conns[topic] = w.add_connection(topic, typ, typestore=ts)
         for t, topic, msg, typ in msgs:
             w.write(conns[topic], int(round((t + shift) * 1e9)), ts.serialize_cdr(msg, typ))
+
+
+def write_stream_dataset(out: str | os.PathLike[str], *, setup: str = "eye_in_hand", duration_s: float = 30.0,
+                         robot_rate_hz: float = 250.0, camera_rate_hz: float = 30.0, offset_s: float = 0.1,
+                         seed: int = 0, overwrite: bool = False) -> Path:
+    """A continuous-capture dataset folder (``handeyecal simulate --streams``): ``rec/`` (a ROS 2 bag: ``/tf``
+    ``base -> tool0`` and ``/target_pose``), ``robot.csv`` and ``camera.tum`` (the same streams), ``config.yaml``
+    (a ``streams:`` config reading the bag) and ``ground_truth.json`` (X, Y, the offset in seconds).
+
+    Raises
+    ------
+    UsageError
+        ``out`` exists and is not empty, without ``overwrite``.
+    """
+    import json
+    import shutil
+
+    from ..errors import UsageError
+    from ..io.atomic import atomic_write_text
+
+    path = Path(out)
+    if path.exists() and any(path.iterdir()):
+        if not overwrite:
+            raise UsageError(f"--out: {path} is not empty; give --overwrite to replace it")
+        shutil.rmtree(path)
+    path.mkdir(parents=True, exist_ok=True)
+    s = simulate_streams(setup, duration_s=duration_s, robot_rate_hz=robot_rate_hz, camera_rate_hz=camera_rate_hz,
+                         offset_s=offset_s, rng=seed)
+    write_bag(path / "rec", s.robot, s.camera)
+    write_stream_csv(path / "robot.csv", s.robot)
+    write_tum(path / "camera.tum", s.camera)
+    atomic_write_text(path / "config.yaml", (
+        f"# simulated continuous capture: offset {1e3 * offset_s:g} ms (robot clock minus camera clock)\n"
+        f"setup: {setup}\n"
+        "streams:\n"
+        "  robot: {file: rec, format: bag, topic: /tf, parent_frame: base, child_frame: tool0}\n"
+        "  camera: {file: rec, format: bag, topic: /target_pose}\n"
+        "  # the same streams as files: robot: {file: robot.csv, format: xyz_quat}, camera: {file: camera.tum, "
+        "format: tum}\n"))
+    atomic_write_text(path / "ground_truth.json", json.dumps({
+        "setup": setup, "X": s.X.tolist(), "Y": s.Y.tolist(), "offset_s": s.offset_s,
+        "n_camera": len(s.camera), "n_robot": len(s.robot), "n_outliers": int(s.outliers.sum()),
+        "n_lost_blur": s.n_lost_blur, "n_dropped": s.n_dropped}, indent=2) + "\n")
+    return path
