@@ -846,12 +846,15 @@ def _unused_section(result: Mapping[str, Any], names: list[str]) -> str:
 #: (anchor, title) of the page's sections, in order.
 _SECTIONS = (
     ("verdict", "Verdict"), ("unused", "Views not used"), ("result", "Result"), ("checks", "Checks and warnings"),
-    ("views", "Views"), ("figures", "Figures"), ("coverage", "Coverage"), ("details", "Details"),
+    ("views", "Views"), ("figures", "Figures"), ("coverage", "Coverage"), ("streams", "Streams"),
+    ("details", "Details"),
 )
 
 
-def _toc() -> str:
-    links = "".join(f'<li><a href="#{a}">{_e(t)}</a></li>' for a, t in _SECTIONS)
+def _toc(result: Mapping[str, Any] | None = None) -> str:
+    """The contents; the Streams section only for a run that has one."""
+    has_streams = bool((result or {}).get("streams"))
+    links = "".join(f'<li><a href="#{a}">{_e(t)}</a></li>' for a, t in _SECTIONS if a != "streams" or has_streams)
     return f'<nav id="toc" aria-label="contents"><ol>{links}</ol></nav>'
 
 
@@ -1176,6 +1179,60 @@ def _candidates_table(result: Mapping[str, Any]) -> str:
     )
 
 
+def _streams_section(result: Mapping[str, Any]) -> str:
+    """Continuous capture (``result.json`` ``streams``): the clock offset (the cross-correlation curve, the coarse
+    and the refined value with its sigma), the streams' rates and gaps, the keyframes, and every dropped image with
+    the reason. Empty for runs without streams."""
+    from .figures import clock_offset_figure, svg_data_uri
+
+    st = result.get("streams")
+    if not st:
+        return ""
+    off = st.get("offset") or {}
+    rows = []
+    if off.get("source") == "estimated":
+        c, f = off.get("coarse") or {}, off.get("fine") or {}
+        ru = ("" if c.get("runner_up_ms") is None else
+              f"; the next peak, at {_num(c['runner_up_ms'], 1)} ms, reaches r = {_num(c['runner_up_correlation'], 3)}")
+        rows.append(("Clock offset", f"<b>{_num(off['value_ms'], 3)} ms ± {_num(off['sigma_ms'], 3)} ms</b> "
+                     f"(robot clock minus camera clock, one sigma): the maximum-likelihood value with X and Y "
+                     f"over {f.get('n_used', '?')} images, started from the cross-correlation peak at "
+                     f"{_num(c.get('offset_ms'), 2)} ms (r = {_num(c.get('peak_correlation'), 3)}{ru})"))
+    else:
+        rows.append(("Clock offset", f"{_num(off.get('value_ms'), 3)} ms, given in the config"))
+    rob, cam = st.get("robot") or {}, st.get("camera") or {}
+    gaps = rob.get("gaps_s") or []
+    rows.append(("Streams", f"robot {_e(rob.get('name'))} at {_num(rob.get('rate_hz'), 1)} Hz"
+                 + (f", {len(gaps)} gap(s): " + ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in gaps[:5]) if gaps else "")
+                 + f"; camera {_e(cam.get('name'))} at {_num(cam.get('rate_hz'), 1)} Hz, {cam.get('n_samples')} "
+                 "samples"))
+    by = st.get("dropped_by_reason") or {}
+    rows.append(("Pairing", f"{st.get('n_keyframes')} keyframes (sharp, spread over the motion) of "
+                 f"{cam.get('n_samples')} images; {st.get('n_dropped')} dropped"
+                 + (": " + "; ".join(f"{n} {_e(r)}" for r, n in by.items()) if by else "")))
+    body = "".join(f"<tr><th>{_e(k)}</th><td>{v}</td></tr>" for k, v in rows)
+    parts = ['<section id="streams"><h2>Streams</h2>', f'<table class="kv">{body}</table>']
+    fig = clock_offset_figure(result)
+    if fig is not None:
+        caption = ("Cross-correlation of the flange's and the camera's angular speed magnitude against the clock "
+                   "offset; the refined value (red, two-sigma band) is the maximum-likelihood estimate")
+        min_px = min(_FIGURE_MIN_PX, round(96 * fig.get_figwidth()))
+        parts.append(f'<figure id="fig-offset"><div class="scroll"><img src="{svg_data_uri(fig)}" '
+                     f'alt="{_e(caption)}" style="min-width:{min_px}px"></div><figcaption>{_e(caption)}'
+                     "</figcaption></figure>")
+    dropped = st.get("dropped") or []
+    if dropped:
+        shown = dropped[:200]
+        trs = "".join(f"<tr><td>{d['index']}</td><td>{_num(d.get('t_camera_s'), 4)}</td><td>{_e(d['reason'])}</td>"
+                      "</tr>" for d in shown)
+        more = f"<p>and {len(dropped) - len(shown)} more (result.json)</p>" if len(dropped) > len(shown) else ""
+        parts.append(f'<h3>Dropped images</h3><table class="data" id="streams-dropped"><thead><tr><th>camera '
+                     f'sample</th><th>camera time [s]</th><th>reason</th></tr></thead><tbody>{trs}</tbody></table>'
+                     f"{more}")
+    parts.append("</section>")
+    return "".join(parts)
+
+
 def _details_section(result: Mapping[str, Any]) -> str:
     parts = ['<section id="details"><h2>Details</h2><div class="two even">']
     res = result.get("residuals") or {}
@@ -1383,7 +1440,7 @@ def render_report(
         (f'<p class="description" id="description">{_e(desc)}</p>' if desc else ""),
         f'<p class="sub">{_e(setup)} · camera <b>{_e(child)}</b> in <b>{_e(parent)}</b> · created '
         f"{_e(prov.get('created', '?'))} · handeyecal {_e(prov.get('version', __version__))}</p>",
-        f'<div class="chips">{"".join(chips)}</div>{_toc()}</header>',
+        f'<div class="chips">{"".join(chips)}</div>{_toc(result)}</header>',
         _verdict_top(result, folder),
         _unused_section(result, names),
         _result_section(result),
@@ -1391,6 +1448,7 @@ def render_report(
         _views_section(result, corners, thumbnails, findings, overlays, residual_magnification),
         _figures_section(result, corners, findings),
         _coverage_section(result),
+        _streams_section(result),
         _details_section(result),
         f"<footer>Generated by handeyecal {_e(__version__)} from result.json. Self-contained page: no network "
         "access; one inline script (the 3D scene). Frames and units: docs/conventions.md (T_a_b is the pose of b "
