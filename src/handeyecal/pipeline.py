@@ -295,6 +295,14 @@ def run_calibration(
         raise DataError(f"only {len(idx)} of {n} views are usable (need at least 3): {failed}")
     E_used = robot.T[idx]
     C_used = np.stack([T_cam_target[i] for i in idx])
+
+    def view_times(idx: list[int]) -> Array | None:
+        """The views' camera times, seconds: the timestamps file's, or for streams each pair's camera-clock time
+        (the time a scale drift is a function of)."""
+        if streams_info is not None:
+            return np.array([streams_info["keyframes"][i]["t_camera_s"] for i in idx])
+        return None if timestamps is None else timestamps[1][idx]
+
     t_solve = stages.elapsed()
     stages.line(f"solving over {len(idx)} views: closed forms, then "
                 + ("RANSAC over views and the maximum-likelihood refinement" if config.method == "auto"
@@ -302,7 +310,7 @@ def run_calibration(
     try:
         result = _solve(config, E_used, C_used, camera, [detections[i] for i in idx] if detections else None,
                         None if joints is None else joints[idx], None if cov_cam is None else cov_cam[idx],
-                        None if timestamps is None else timestamps[1][idx])
+                        view_times(idx))
     except DegenerateDataError as exc:
         raise DegenerateDataError(f"{len(idx)} usable views: {exc}", quantity=exc.quantity, value=exc.value) from exc
     for k in result.refinement.get("excluded_views", []):  # views the refinement found not to fit
@@ -422,7 +430,8 @@ def stream_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable,
         camera = read_pose_stream(spec.camera, spec.base_dir, "streams.camera")
     pairing = pair_streams(robot, camera, config.setup, offset=spec.offset, max_offset_s=spec.max_offset_s,
                            interpolation=spec.interpolation, max_gap_s=spec.max_gap_s, exposure_s=spec.exposure_s,
-                           blur_ref_deg=spec.blur_ref_deg, n_keyframes=spec.keyframes)
+                           blur_ref_deg=spec.blur_ref_deg, n_keyframes=spec.keyframes,
+                           camera_scale=config.camera_motion_scale)
     idx = pairing.camera_index.tolist()
     cam_src = [camera.sources[i] if camera.sources else f"{camera.name}[{i}]" for i in idx]
     names = tuple(f"{camera.name}[{i}] t={t:.4f}s" for i, t in zip(idx, pairing.t_camera, strict=True))

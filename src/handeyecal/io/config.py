@@ -86,8 +86,9 @@ DEFAULT_KINEMATICS = "dh"
 #: Values of ``refine.target_scale``: estimate the target's true size when the scale check finds the configured
 #: one wrong (``auto``), always, or never.
 TARGET_SCALE_MODES = ("auto", "estimate", "fixed")
-#: Values of ``camera_motion_scale`` (``target_poses`` configs): metric target poses, translations up to one
-#: unknown scale (monocular SfM / visual odometry), or up to a slowly drifting scale (``calibrate_poses``).
+#: Values of ``camera_motion_scale`` (``target_poses`` or a ``streams:`` camera pose stream): metric target
+#: poses, translations up to one unknown scale (monocular SfM / visual odometry), or up to a slowly drifting
+#: scale (``calibrate_poses``).
 CAMERA_MOTION_SCALES = ("known", "unknown", "drift")
 #: Frame names written into the exports (ROS frame ids / URDF links), with their defaults.
 DEFAULT_FRAMES = {"base": "base_link", "ee": "tool0", "camera": "camera_optical_frame", "target": "calib_target"}
@@ -492,9 +493,16 @@ def parse_config(
     if motion_scale not in CAMERA_MOTION_SCALES:
         raise ConfigError(f"camera_motion_scale: expected one of {', '.join(CAMERA_MOTION_SCALES)}, "
                           f"got {raw.get('camera_motion_scale')!r}")
-    if motion_scale != "known" and (target_poses is None or method.strip() != "auto"):
-        raise ConfigError(f"camera_motion_scale: {motion_scale} needs target_poses (poses up to scale, e.g. from "
-                          "structure from motion) and method: auto")
+    if motion_scale != "known" and ((target_poses is None and streams is None) or method.strip() != "auto"):
+        raise ConfigError(f"camera_motion_scale: {motion_scale} needs target_poses or a streams: camera pose stream "
+                          "(poses up to scale, e.g. from structure from motion or visual odometry) and method: auto")
+    if motion_scale != "known" and streams is not None:
+        from ..streams.reader import is_image_topic
+
+        if is_image_topic(streams.camera, streams.base_dir):
+            raise ConfigError(f"camera_motion_scale: {motion_scale} needs a camera pose stream; streams.camera is "
+                              "an image topic, whose target poses (PnP on the known target) are metric: remove "
+                              "camera_motion_scale")
 
     return CalibrationConfig(
         setup=setup,

@@ -1268,11 +1268,12 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
                         "noise 0.05 deg, 0.3 mm lateral, 1.2 mm depth unless --noise none) (default: off, rendered "
                         "images)")
     p.add_argument("--camera-scale", type=float, default=1.0,
-                   help="with --poses-only: the target translations up to this scale, measured units per metre "
-                        "(monocular SfM; config camera_motion_scale: unknown) (default: %(default)s, metric)")
+                   help="with --poses-only or --streams: the target translations up to this scale, measured units "
+                        "per metre (monocular SfM, visual odometry; config camera_motion_scale: unknown) "
+                        "(default: %(default)s, metric)")
     p.add_argument("--camera-scale-drift", type=float, default=0.0,
-                   help="with --poses-only: log-scale drift from the first view to the last (config "
-                        "camera_motion_scale: drift) (default: %(default)s)")
+                   help="with --poses-only or --streams: log-scale drift from the first view (or the stream's "
+                        "start) to the last (config camera_motion_scale: drift) (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an earlier dataset in --out (default: off, refuse a non-empty folder)")
     return p
@@ -1307,16 +1308,24 @@ def run_simulate(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if getattr(args, "poses_only", False) and args.preset != "demo":
         return _run_simulate_poses(args)
-    if getattr(args, "camera_scale", 1.0) != 1.0 or getattr(args, "camera_scale_drift", 0.0) != 0.0:
-        raise UsageError("--camera-scale and --camera-scale-drift need --poses-only (target poses, no images)")
-    if getattr(args, "streams", False) and args.preset != "demo":
+    streams = getattr(args, "streams", False) and args.preset != "demo"
+    scale, drift = getattr(args, "camera_scale", 1.0), getattr(args, "camera_scale_drift", 0.0)
+    if (scale != 1.0 or drift != 0.0) and not streams:
+        raise UsageError("--camera-scale and --camera-scale-drift need --poses-only or --streams (target poses, no "
+                         "images)")
+    if streams:
         from .streams import write_stream_dataset
 
-        path = write_stream_dataset(args.out, setup=args.setup, duration_s=args.duration,
-                                    robot_rate_hz=args.robot_rate, camera_rate_hz=args.camera_rate,
-                                    offset_s=args.offset_ms * 1e-3, seed=args.seed, overwrite=args.overwrite)
+        try:
+            path = write_stream_dataset(args.out, setup=args.setup, duration_s=args.duration,
+                                        robot_rate_hz=args.robot_rate, camera_rate_hz=args.camera_rate,
+                                        offset_s=args.offset_ms * 1e-3, camera_scale=scale,
+                                        camera_scale_drift=drift, seed=args.seed, overwrite=args.overwrite)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from exc
+        up_to = f", camera motion scale {scale:g} (drift {drift:g})" if scale != 1.0 or drift != 0.0 else ""
         print(f"handeyecal simulate: streams ({args.duration:g} s, robot {args.robot_rate:g} Hz, camera "
-              f"{args.camera_rate:g} Hz, offset {args.offset_ms:g} ms) written to {path} in "
+              f"{args.camera_rate:g} Hz, offset {args.offset_ms:g} ms{up_to}) written to {path} in "
               f"{time.perf_counter() - t0:.1f} s; ground truth: {path / 'ground_truth.json'}")
         print(f"  next: handeyecal calibrate {shlex.quote(str(path / 'config.yaml'))} --out "
               f"{shlex.quote(str(path.parent / (path.name + '-results')))}")

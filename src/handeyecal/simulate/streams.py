@@ -7,7 +7,9 @@ pose noise; the camera stream gives the target pose at ``camera_rate_hz`` with P
 (:func:`handeyecal.simulate.poses.perturb_camera`), stamped on the camera's clock: an image taken at robot time
 ``tau`` is stamped ``tau - offset_s`` plus timestamp jitter. Motion blur (the angle swept in the exposure) inflates
 the noise of fast images and loses the ones beyond ``blur_fail_deg`` (a failed detection); frames are dropped at
-random and in a burst; a few target poses are outliers (a wrong PnP solution).
+random and in a burst; a few target poses are outliers (a wrong PnP solution). A visual-odometry / monocular-SfM
+camera stream (``camera_scale``, ``camera_scale_drift``) has its translations multiplied by a scale that changes
+slowly with the capture time (the noise scaled with them, as a reconstruction's is).
 
 Writers: :func:`write_stream_csv` (``t`` and ``x, y, z, qw, qx, qy, qz``), :func:`write_tum` (TUM trajectory
 format, ``t x y z qx qy qz qw``), :func:`write_joint_csv` and :func:`write_bag` (a ROS 2 bag made with the
@@ -69,6 +71,10 @@ class SimulatedStreams:
         The true target pose of each camera sample (to render its image).
     robot_model : str or None
         The built-in arm of ``joints``.
+    camera_scale : ndarray, shape (M,)
+        Each camera sample's true scale, measured translation units per metre (its measured ``T_cam_target``
+        translation is this times the metric one, noise included): ``camera_scale * exp(camera_scale_drift *
+        t_capture / duration_s)`` of :func:`simulate_streams`; ones for a metric stream.
     """
 
     setup: str
@@ -85,6 +91,7 @@ class SimulatedStreams:
     joints: Array | None = field(default=None, repr=False)
     robot_model: str | None = None
     T_cam_target_true: Array | None = field(default=None, repr=False)
+    camera_scale: Array = field(default_factory=lambda: np.ones(0), repr=False)
 
 
 def _sines(t: Array, amp: Array, freq: Array, phase: Array) -> Array:
@@ -167,6 +174,8 @@ def simulate_streams(
     robot_gap: tuple[float, float] | None = None,
     motion: str = "pose",
     robot_model: str | None = None,
+    camera_scale: float = 1.0,
+    camera_scale_drift: float = 0.0,
     rng: np.random.Generator | int | None = 0,
 ) -> SimulatedStreams:
     """Simulate a robot stream and a camera stream of one continuous motion.
@@ -203,12 +212,26 @@ def simulate_streams(
     motion : {"pose", "joints"}
         Smooth motion of the camera around the target, or of the arm's joints (``robot_model``, default
         ``"ur5e"``; the robot stream then carries the joint angles too).
+    camera_scale : float
+        The camera stream known only up to scale (monocular SfM, visual odometry): its translations are the noisy
+        metric ones times ``s(tau) = camera_scale * exp(camera_scale_drift * tau / duration_s)``, ``tau`` the
+        capture time on the robot's clock (measured units per metre). 1 for a metric stream.
+    camera_scale_drift : float
+        Change of log scale over the stream (``tau`` from 0 to ``duration_s``); 0 for a constant scale.
     rng : Generator, int or None
 
     Returns
     -------
     SimulatedStreams
+
+    Raises
+    ------
+    ValueError
+        A scale that is not positive or a drift that is not finite.
     """
+    if not (np.isfinite(camera_scale) and camera_scale > 0 and np.isfinite(camera_scale_drift)):
+        raise ValueError(f"camera scale: expected a positive number and a finite drift, got {camera_scale!r}, "
+                         f"{camera_scale_drift!r}")
     rng = np.random.default_rng(rng)
     X, Y = _unknowns(setup, rng)
     traj = _Trajectory(rng, motion, robot_model)
@@ -272,6 +295,8 @@ def simulate_streams(
         bad = transform_from_rotvec(ax * np.deg2rad(noise.outlier_rot_deg), rng.normal(size=(k, 3))
                                     * noise.outlier_trans_mm * 1e-3 / np.sqrt(3))
         C_meas[out] = bad @ C_meas[out]
+    scale = camera_scale * np.exp(camera_scale_drift * tau / duration_s)
+    C_meas[:, :3, 3] *= scale[:, None]
     keep = blur <= blur_fail_deg
     n_blur = int((~keep).sum())
     drop = rng.random(tau.size) < drop_fraction
@@ -285,7 +310,8 @@ def simulate_streams(
     robot = TimedPoses(t_rob, E_meas, "simulated robot stream")
     camera = TimedPoses(stamps[keep], C_meas[keep], "simulated camera stream")
     return SimulatedStreams(setup, X, Y, robot, camera, float(offset_s), tau[keep], blur[keep], out[keep], n_blur,
-                            int(drop.sum()), q_meas, None if q_meas is None else traj.arm.name, C_true[keep])
+                            int(drop.sum()), q_meas, None if q_meas is None else traj.arm.name, C_true[keep],
+                            scale[keep])
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -455,10 +481,15 @@ def write_bag(
 
 def write_stream_dataset(out: str | os.PathLike[str], *, setup: str = "eye_in_hand", duration_s: float = 30.0,
                          robot_rate_hz: float = 250.0, camera_rate_hz: float = 30.0, offset_s: float = 0.1,
-                         seed: int = 0, overwrite: bool = False) -> Path:
+                         camera_scale: float = 1.0, camera_scale_drift: float = 0.0, seed: int = 0,
+                         overwrite: bool = False) -> Path:
     """A continuous-capture dataset folder (``handeyecal simulate --streams``): ``rec/`` (a ROS 2 bag: ``/tf``
     ``base -> tool0`` and ``/target_pose``), ``robot.csv`` and ``camera.tum`` (the same streams), ``config.yaml``
     (a ``streams:`` config reading the bag) and ``ground_truth.json`` (X, Y, the offset in seconds).
+
+    With ``camera_scale`` / ``camera_scale_drift`` (:func:`simulate_streams`: a visual-odometry camera stream) the
+    config sets ``camera_motion_scale: unknown`` (``drift`` with a drift) and the ground truth gives the scale model
+    and each camera sample's scale.
 
     Raises
     ------
@@ -478,13 +509,19 @@ def write_stream_dataset(out: str | os.PathLike[str], *, setup: str = "eye_in_ha
         shutil.rmtree(path)
     path.mkdir(parents=True, exist_ok=True)
     s = simulate_streams(setup, duration_s=duration_s, robot_rate_hz=robot_rate_hz, camera_rate_hz=camera_rate_hz,
-                         offset_s=offset_s, rng=seed)
+                         offset_s=offset_s, camera_scale=camera_scale, camera_scale_drift=camera_scale_drift,
+                         rng=seed)
+    scaled = camera_scale != 1.0 or camera_scale_drift != 0.0
+    mode = "drift" if camera_scale_drift != 0.0 else "unknown"
+    scale_yaml = (f"# the camera stream known only up to scale (scale {camera_scale:g}, log drift "
+                  f"{camera_scale_drift:g})\ncamera_motion_scale: {mode}\n") if scaled else ""
     write_bag(path / "rec", s.robot, s.camera)
     write_stream_csv(path / "robot.csv", s.robot)
     write_tum(path / "camera.tum", s.camera)
     atomic_write_text(path / "config.yaml", (
         f"# simulated continuous capture: offset {1e3 * offset_s:g} ms (robot clock minus camera clock)\n"
         f"setup: {setup}\n"
+        f"{scale_yaml}"
         "streams:\n"
         "  robot: {file: rec, format: bag, topic: /tf, parent_frame: base, child_frame: tool0}\n"
         "  camera: {file: rec, format: bag, topic: /target_pose}\n"
@@ -493,5 +530,10 @@ def write_stream_dataset(out: str | os.PathLike[str], *, setup: str = "eye_in_ha
     atomic_write_text(path / "ground_truth.json", json.dumps({
         "setup": setup, "X": s.X.tolist(), "Y": s.Y.tolist(), "offset_s": s.offset_s,
         "n_camera": len(s.camera), "n_robot": len(s.robot), "n_outliers": int(s.outliers.sum()),
-        "n_lost_blur": s.n_lost_blur, "n_dropped": s.n_dropped}, indent=2) + "\n")
+        "n_lost_blur": s.n_lost_blur, "n_dropped": s.n_dropped,
+        "camera_scale": camera_scale, "camera_scale_drift": camera_scale_drift,
+        "camera_scale_model": "s(tau) = camera_scale * exp(camera_scale_drift * tau / duration_s), tau the capture "
+                              "time on the robot clock, s in measured camera translation units per metre",
+        "duration_s": duration_s, "camera_t_capture_s": s.t_capture.tolist(),
+        "camera_scale_per_sample": s.camera_scale.tolist()}, indent=2) + "\n")
     return path

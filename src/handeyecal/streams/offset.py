@@ -12,6 +12,12 @@ Convention: an image stamped ``t`` on the camera's clock was taken when the robo
   stream's velocity, by central differences of the interpolant); residuals whitened by rotation and translation
   noise scales estimated from the data, a Huber weight on each image's whitened residual norm, each image weighted
   by its motion-blur weight. Its uncertainty is from the Gauss-Newton normal matrix at the solution.
+  With ``rotation_only=True`` (a camera stream known only up to scale: monocular SfM / visual odometry, possibly
+  with a slowly drifting scale) the residual is the rotation part alone, ``R_A(t_i + dt) R_X = R_Y R_B_i``, with
+  the unknowns ``R_X``, ``R_Y`` and ``dt``: it does not involve the camera's translations, so it is exactly
+  invariant to any (even time-varying) scale of them. It gives up the offset information in the translations
+  (the rotations carry most of it: the coarse stage uses them alone); the scale itself is estimated afterwards,
+  on the paired keyframes, by :func:`handeyecal.calibrate_poses` (``camera_scale=``).
 """
 
 from __future__ import annotations
@@ -242,7 +248,8 @@ class FineOffset:
     X, Y : ndarray, shape (4, 4)
         The hand-eye transform and the other unknown of the setup at the solution (``docs/conventions.md``).
     sigma_rotation_deg, sigma_translation_mm : float
-        The estimated residual noise scales (robot and camera together, per component).
+        The estimated residual noise scales (robot and camera together, per component); the translation's NaN
+        for a rotation-only adjustment (``None`` in :meth:`to_dict`).
     n_used : int
         Images in the adjustment.
     start_s : float
@@ -263,7 +270,8 @@ class FineOffset:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, milliseconds."""
         return {"offset_ms": 1e3 * self.offset_s, "sigma_ms": 1e3 * self.sigma_s, "start_ms": 1e3 * self.start_s,
-                "sigma_rotation_deg": self.sigma_rotation_deg, "sigma_translation_mm": self.sigma_translation_mm,
+                "sigma_rotation_deg": self.sigma_rotation_deg,
+                "sigma_translation_mm": self.sigma_translation_mm if np.isfinite(self.sigma_translation_mm) else None,
                 "n_used": self.n_used, "converged": self.converged}
 
 
@@ -277,6 +285,7 @@ def refine_offset(
     dt0: float,
     weights: ArrayLike | None = None,
     *,
+    rotation_only: bool = False,
     max_iter: int = 30,
 ) -> FineOffset:
     """Maximum-likelihood clock offset with X and Y: ``A_i(t_i + dt) X = Y B_i`` over the images.
@@ -298,6 +307,10 @@ def refine_offset(
     weights : array_like, shape (N,), optional
         Per-image weights in (0, 1] (the motion-blur weights): image i's residual is whitened by ``sigma /
         sqrt(w_i)``.
+    rotation_only : bool
+        Fit the rotations alone (the unknowns ``R_X``, ``R_Y``, ``dt``; the translations of X and Y stay those of
+        ``X0``, ``Y0``): for target poses whose translations are known only up to a (possibly drifting) scale.
+        ``sigma_translation_mm`` is then NaN.
     max_iter : int
         Gauss-Newton iterations at most (the noise scales, the residuals' normalised median absolute deviations,
         are re-estimated after each).
@@ -336,44 +349,54 @@ def refine_offset(
         return np.concatenate([_small_log(D[:, :3, :3]), D[:, :3, 3]], axis=1)
 
     # Gauss-Newton on whitened residuals, image weights w_i times a Huber weight on each image's whitened
-    # residual norm (continuous in the residual: no image is cut), the noise scales re-estimated each iteration
+    # residual norm (continuous in the residual: no image is cut), the noise scales re-estimated each iteration;
+    # rotation only: the rotation rows and the rotation parameters of X and Y (and dt)
+    act = np.array([0, 1, 2, 6, 7, 8, 12]) if rotation_only else np.arange(13)
+    rows = 3 if rotation_only else 6
+    na = act.size
+
+    def res(p: Array, A: Array) -> Array:
+        return resid(p, A)[:, :rows]
+
     p = np.zeros(13)
     A = flange(dt0)
-    r = resid(p, A)
+    r = res(p, A)
     sw = np.sqrt(w)[:, None]
 
     def scales(r: Array) -> Array:  # the sharp-image noise: residuals times the square roots of the blur weights
         rw = r * sw
-        return np.array([max(1.4826 * float(np.median(np.abs(rw[:, :3]))), 1e-7)] * 3
-                        + [max(1.4826 * float(np.median(np.abs(rw[:, 3:]))), 1e-7)] * 3)
+        sr = [max(1.4826 * float(np.median(np.abs(rw[:, :3]))), 1e-7)] * 3
+        st = [] if rotation_only else [max(1.4826 * float(np.median(np.abs(rw[:, 3:]))), 1e-7)] * 3
+        return np.array(sr + st)
 
     s = scales(r)
     h = np.r_[np.full(12, 1e-7), 1e-6]
     converged = False
     lam = 1e-6
-    JtWJ = np.eye(13)
+    JtWJ = np.eye(na)
     for _ in range(max_iter):
         z = r / s
         u = np.linalg.norm(z, axis=1)
         wi = w * np.minimum(1.0, HUBER_C / np.maximum(u, 1e-12))
-        J = np.empty((n, 6, 13))
-        for j in range(13):
+        J = np.empty((n, rows, na))
+        for c, j in enumerate(act):
             dp = np.zeros(13)
             dp[j] = h[j]
             if j < 12:
-                J[:, :, j] = (resid(p + dp, A) - r) / h[j] / s
+                J[:, :, c] = (res(p + dp, A) - r) / h[j] / s
             else:
-                J[:, :, j] = (resid(p + dp / 2, flange(dt0 + p[12] + h[j] / 2))
-                              - resid(p - dp / 2, flange(dt0 + p[12] - h[j] / 2))) / h[j] / s
+                J[:, :, c] = (res(p + dp / 2, flange(dt0 + p[12] + h[j] / 2))
+                              - res(p - dp / 2, flange(dt0 + p[12] - h[j] / 2))) / h[j] / s
         Jw = J * np.sqrt(wi)[:, None, None]
         zw = z * np.sqrt(wi)[:, None]
         JtWJ = np.einsum("nki,nkj->ij", Jw, Jw)
         g = np.einsum("nki,nk->i", Jw, zw)
         cost = float(np.sum(zw * zw))
         while True:
-            step = -np.linalg.solve(JtWJ + lam * np.diag(np.diag(JtWJ)), g)
+            step = np.zeros(13)
+            step[act] = -np.linalg.solve(JtWJ + lam * np.diag(np.diag(JtWJ)), g)
             A_new = flange(dt0 + p[12] + step[12])
-            r_new = resid(p + step, A_new)
+            r_new = res(p + step, A_new)
             zn = r_new / s * np.sqrt(wi)[:, None]
             if float(np.sum(zn * zn)) <= cost or lam > 1e6:
                 break
@@ -388,10 +411,10 @@ def refine_offset(
             converged = True
             break
     try:
-        sig = float(np.sqrt(max(np.linalg.inv(JtWJ)[12, 12], 0.0)))
+        sig = float(np.sqrt(max(np.linalg.inv(JtWJ)[-1, -1], 0.0)))
     except np.linalg.LinAlgError:
         sig = float("inf")
     X = se3_exp(p[:6]) @ X0
     Y = se3_exp(p[6:12]) @ Y0
-    s_rot, s_tr = s[0], s[3]
+    s_rot, s_tr = s[0], (float("nan") if rotation_only else s[3])
     return FineOffset(float(dt0 + p[12]), sig, X, Y, float(np.rad2deg(s_rot)), 1e3 * s_tr, n, float(dt0), converged)

@@ -6,6 +6,14 @@ coarsely paired keyframes -> fine offset (maximum likelihood with X and Y,
 :func:`~handeyecal.streams.offset.refine_offset`) -> the robot stream interpolated at ``t + dt`` for every image,
 the images it cannot be interpolated for dropped with the reason -> blur weights and keyframes -> pose pairs
 with per-pair timestamps, the input of :func:`handeyecal.calibrate_poses` (the pipeline's pose-level path).
+
+A camera stream known only up to scale (``camera_scale="unknown"`` or ``"drift"``: monocular SfM, visual
+odometry) needs no scale for the coarse offset (angular speeds); the start X, Y are the scale-aware
+:func:`handeyecal.calibrate_poses` on the start keyframes, and the fine offset fits the rotations alone
+(``refine_offset(rotation_only=True)``, invariant to any scale of the translations, drifting or not). The blur
+weights' camera-target distance is the measured one divided by the closed-form scale
+(:func:`handeyecal.refine.camera_scale.closed_form_scale`). The scale itself is estimated on the pairs afterwards,
+with ``t_camera`` as the views' times (``calibrate_poses(camera_scale=..., view_times=t_camera)``).
 """
 
 from __future__ import annotations
@@ -127,6 +135,7 @@ def pair_streams(
     exposure_s: float = EXPOSURE_S,
     blur_ref_deg: float = BLUR_REF_DEG,
     n_keyframes: int | None = N_KEYFRAMES,
+    camera_scale: str = "known",
     rng: int = 0,
 ) -> StreamPairing:
     """Pair a camera stream with a robot stream.
@@ -152,6 +161,9 @@ def pair_streams(
         (:mod:`handeyecal.streams.keyframes`).
     n_keyframes : int or None
         Keyframes kept (None: every pairable image).
+    camera_scale : {"known", "unknown", "drift"}
+        The camera stream's translations: metric, or up to an unknown (``"unknown"``) or slowly drifting
+        (``"drift"``) scale (the module docstring: the offset then from the rotations alone).
     rng : int
         Seed of the start values' RANSAC.
 
@@ -166,10 +178,14 @@ def pair_streams(
     DegenerateDataError
         The robot does not rotate (no offset can be estimated), too few images overlap.
     """
-    from ..problem import calibrate_poses
+    from ..problem import CAMERA_SCALE_MODES, calibrate_poses
 
+    if camera_scale not in CAMERA_SCALE_MODES:
+        raise DataError(f"camera_scale: expected one of {', '.join(CAMERA_SCALE_MODES)}, got {camera_scale!r}")
+    scaled = camera_scale != "known"
     interp = PoseInterpolator(robot, interpolation, max_gap_s)
     t, C = camera.t, camera.T
+    Cw = C  # the target poses the blur weights see (metric translations, approximately, for a scaled stream)
     coarse = fine = None
     if isinstance(offset, str):
         if offset != "estimate":
@@ -182,14 +198,20 @@ def pair_streams(
         if idx.size < 4:
             raise DataError(_too_few(interp, t + dt, camera))
         E = interp.poses(t[idx] + dt)
-        w = _weights(interp, t[idx] + dt, C[idx], exposure_s, blur_ref_deg)
+        if scaled:
+            Cw = _metric_guess(E, C, idx, setup, rng)
+        w = _weights(interp, t[idx] + dt, Cw[idx], exposure_s, blur_ref_deg)
         k0, _ = select_keyframes(E, w, N_START)
-        start = calibrate_poses(E[k0], C[idx[k0]], setup=setup, method="auto", rng=rng)
-        fine = refine_offset(interp, t[idx], C[idx], setup, start.X, start.Y, dt, w)
+        kw: dict[str, Any] = {"camera_scale": camera_scale} if scaled else {}
+        if camera_scale == "drift":
+            kw["view_times"] = t[idx[k0]]
+        start = calibrate_poses(E[k0], C[idx[k0]], setup=setup, method="auto", rng=rng, **kw)
+        fine = refine_offset(interp, t[idx], C[idx], setup, start.X, start.Y, dt, w, rotation_only=scaled)
         if abs(fine.offset_s - dt) > margin:  # moved further than the images' margin: again from there
             idx = np.flatnonzero(interp.ok(t + fine.offset_s - 0.02) & interp.ok(t + fine.offset_s + 0.02))
-            w = _weights(interp, t[idx] + fine.offset_s, C[idx], exposure_s, blur_ref_deg)
-            fine = refine_offset(interp, t[idx], C[idx], setup, fine.X, fine.Y, fine.offset_s, w)
+            w = _weights(interp, t[idx] + fine.offset_s, Cw[idx], exposure_s, blur_ref_deg)
+            fine = refine_offset(interp, t[idx], C[idx], setup, fine.X, fine.Y, fine.offset_s, w,
+                                 rotation_only=scaled)
         dt, sig, source = fine.offset_s, fine.sigma_s, "estimated"
     else:
         dt, sig, source = float(offset), 0.0, "given"
@@ -200,7 +222,9 @@ def pair_streams(
     if idx.size < 3:
         raise DataError(_too_few(interp, tr, camera))
     E = interp.poses(tr[idx])
-    w = _weights(interp, tr[idx], C[idx], exposure_s, blur_ref_deg)
+    if scaled and Cw is C:
+        Cw = _metric_guess(E, C, idx, setup, rng)
+    w = _weights(interp, tr[idx], Cw[idx], exposure_s, blur_ref_deg)
     k, _ = select_keyframes(E, w, idx.size if n_keyframes is None else n_keyframes)
     status = [f"dropped: {r}" if r else "" for r in reasons]
     kept = set(idx[k].tolist())
@@ -209,6 +233,19 @@ def pair_streams(
     sel = idx[k]
     return StreamPairing(E[k], C[sel], t[sel], tr[sel], sel, w[k], float(dt), float(sig), source, coarse, fine,
                          status, robot.name, camera.name, robot.rate_hz, camera.rate_hz, interp.gaps)
+
+
+def _metric_guess(E: Array, C: Array, idx: Array, setup: str, rng: int) -> Array:
+    """The target poses ``C`` with their translations divided by the closed-form camera scale
+    (:func:`handeyecal.refine.camera_scale.closed_form_scale` on the pairs ``E``, ``C[idx]``, at most
+    ``N_START`` of them evenly spread): for the blur weights' camera-target distance only."""
+    from ..refine.camera_scale import closed_form_scale
+
+    sel = np.unique(np.linspace(0, idx.size - 1, min(N_START, idx.size)).round().astype(np.intp))
+    _, unit = closed_form_scale(E[sel], C[idx[sel]], setup, rng=rng)
+    out = C.copy()
+    out[:, :3, 3] /= unit
+    return out
 
 
 def _too_few(interp: PoseInterpolator, tr: Array, camera: TimedPoses) -> str:
