@@ -428,3 +428,104 @@ def test_simulate_command_writes_a_streams_dataset_that_calibrates(tmp_path, cap
     r = read_pose_stream({"file": "robot.csv", "format": "xyz_quat"}, out)
     c = read_pose_stream({"file": "camera.tum", "format": "tum"}, out)
     assert len(r) == truth["n_robot"] and len(c) == truth["n_camera"]
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# a camera stream known only up to scale (visual odometry, monocular SfM): camera_motion_scale with streams
+# ------------------------------------------------------------------------------------------------------------------
+#: Tolerances in standard deviations of the estimate: 4 sigma for one Gaussian quantity (two-sided p = 6e-5 per
+#: check); the 6-vector of X's error against chi2(6) at p = 1e-3 (22.46).
+Z_TOL = 4.0
+CHI2_6_P001 = 22.46
+
+
+def _x_chi2(d, X_true):
+    """Mahalanobis distance squared of result.json's X from the truth under its own covariance (left tangent,
+    ``exp(xi) X_true = X``)."""
+    from handeyecal.se3 import se3_log
+
+    X = np.asarray(d["hand_eye"]["matrix"])
+    xi = se3_log(X @ np.linalg.inv(X_true))
+    cov = np.asarray(d["uncertainty"]["cov"])[:6, :6]
+    return float(xi @ np.linalg.solve(cov, xi))
+
+
+def _scale_at(truth_scale, truth_drift, duration_s, tau):
+    return truth_scale * np.exp(truth_drift * tau / duration_s)
+
+
+def test_scaled_tum_camera_stream_with_a_clock_offset_calibrates_end_to_end(tmp_path, capsys):
+    """A visual-odometry camera stream (translations times 0.37) 100 ms behind the robot's clock, as TUM, the robot
+    stream as CSV: the offset from the rotations alone, then the scale with X; each within its own sigma of the
+    truth."""
+    s = simulate_streams(duration_s=15, offset_s=0.1, camera_scale=0.37, rng=4)
+    np.testing.assert_allclose(s.camera_scale, 0.37)
+    write_stream_csv(tmp_path / "robot.csv", s.robot)
+    write_tum(tmp_path / "cam.tum", s.camera)
+    (tmp_path / "config.yaml").write_text(
+        "setup: eye_in_hand\n"
+        "camera_motion_scale: unknown\n"
+        "streams:\n"
+        "  robot: {file: robot.csv, format: xyz_quat}\n"
+        "  camera: {file: cam.tum, format: tum}\n"
+        "  keyframes: 40\n")
+    out = tmp_path / "out"
+    assert main(["calibrate", str(tmp_path / "config.yaml"), "--out", str(out), "--quiet", "--no-report"]) == 0, \
+        capsys.readouterr().err
+    d = json.loads((out / "result.json").read_text())
+    off = d["streams"]["offset"]
+    assert off["fine"]["sigma_translation_mm"] is None  # the rotation-only adjustment
+    assert abs(off["value_ms"] - 100.0) < Z_TOL * off["sigma_ms"], off
+    cs = d["refinement"]["camera_scale"]
+    assert cs["model"] == "constant"
+    assert abs(cs["scale"] - 0.37) < Z_TOL * cs["scale_sigma"], cs
+    assert cs["scale_sigma"] / cs["scale"] < 0.02  # measured: 0.5 % for this motion
+    assert _x_chi2(d, s.X) < CHI2_6_P001
+
+
+def test_simulated_drifting_scale_stream_calibrates_with_the_drift(tmp_path, capsys):
+    """``handeyecal simulate --streams --camera-scale 0.5 --camera-scale-drift 0.1``: the written config sets
+    ``camera_motion_scale: drift``; the calibration gives the scale at the first keyframe and the drift over the
+    keyframes' span, each within its sigma of the ground truth's model."""
+    sim = tmp_path / "sim"
+    assert main(["simulate", "--out", str(sim), "--streams", "--duration", "15", "--offset-ms", "100",
+                 "--camera-scale", "0.5", "--camera-scale-drift", "0.1", "--seed", "5"]) == 0
+    truth = json.loads((sim / "ground_truth.json").read_text())
+    assert truth["camera_scale"] == 0.5 and truth["camera_scale_drift"] == 0.1
+    tau = np.asarray(truth["camera_t_capture_s"])
+    np.testing.assert_allclose(truth["camera_scale_per_sample"], _scale_at(0.5, 0.1, 15.0, tau))
+    cfg = sim / "config.yaml"
+    assert "camera_motion_scale: drift" in cfg.read_text()
+    cfg.write_text(cfg.read_text() + "  keyframes: 40\n")
+    out = tmp_path / "out"
+    assert main(["calibrate", str(cfg), "--out", str(out), "--quiet", "--no-report"]) == 0, capsys.readouterr().err
+    d = json.loads((out / "result.json").read_text())
+    off = d["streams"]["offset"]
+    assert abs(off["value_ms"] - 100.0) < Z_TOL * off["sigma_ms"], off
+    cs = d["refinement"]["camera_scale"]
+    assert cs["model"] == "drift"
+    kf = sorted(d["streams"]["keyframes"], key=lambda k: k["t_camera_s"])  # each with its camera sample index
+    s_true = np.asarray(truth["camera_scale_per_sample"])[[kf[0]["index"], kf[-1]["index"]]]
+    assert abs(cs["scale"] - s_true[0]) < Z_TOL * cs["scale_sigma"], (cs["scale"], s_true, cs["scale_sigma"])
+    drift_true = float(np.log(s_true[1] / s_true[0]))
+    assert abs(cs["log_drift"] - drift_true) < Z_TOL * cs["log_drift_sigma"], (cs["log_drift"], drift_true)
+    assert _x_chi2(d, np.asarray(truth["X"])) < CHI2_6_P001
+
+
+def test_unknown_camera_scale_with_an_image_stream_is_a_config_error(tmp_path):
+    """Images give metric target poses (PnP on the known target): an unknown scale is refused in one line."""
+    s = simulate_streams(duration_s=1, camera_rate_hz=5, rng=1)
+    write_bag(tmp_path / "rec", s.robot, images=(s.camera.t, [np.zeros((8, 8), np.uint8)] * len(s.camera)))
+    raw = {"setup": "eye_in_hand", "camera_motion_scale": "unknown",
+           "target": {"type": "chessboard", "cols": 9, "rows": 6, "square": 0.025},
+           "streams": {"robot": {"file": "rec", "format": "bag", "topic": "/tf", "parent_frame": "base",
+                                 "child_frame": "tool0"},
+                       "camera": {"file": "rec", "format": "bag", "topic": "/camera/image_raw"}}}
+    with pytest.raises(ConfigError, match=r"^camera_motion_scale: unknown needs a camera pose stream; "
+                                          r"streams\.camera is an image topic.*metric") as exc:
+        parse_config(raw, tmp_path)
+    assert "\n" not in str(exc.value)
+    raw["streams"]["camera"]["topic"] = "/target_pose"  # no such topic: not images, so no scale error here
+    raw["camera_motion_scale"] = "sometimes"
+    with pytest.raises(ConfigError, match="camera_motion_scale: expected one of known, unknown, drift"):
+        parse_config(raw, tmp_path)
