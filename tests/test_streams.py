@@ -529,3 +529,26 @@ def test_unknown_camera_scale_with_an_image_stream_is_a_config_error(tmp_path):
     raw["camera_motion_scale"] = "sometimes"
     with pytest.raises(ConfigError, match="camera_motion_scale: expected one of known, unknown, drift"):
         parse_config(raw, tmp_path)
+
+
+def test_rotation_only_fine_offset_is_invariant_to_a_drifting_scale():
+    """The rotation-only adjustment does not see the camera's translations: a stream scaled by 0.37 with a 20 %
+    drift gives the same offset as the metric one (same noise draws), and it is within its sigma of the truth."""
+    kw = {"duration_s": 8, "offset_s": 0.1, "rng": 6}
+    metric = simulate_streams(**kw)
+    scaled = simulate_streams(camera_scale=0.37, camera_scale_drift=0.2, **kw)
+    np.testing.assert_allclose(scaled.camera.T[:, :3, :3], metric.camera.T[:, :3, :3])
+    interp = PoseInterpolator(metric.robot)
+    t = metric.camera.t
+    keep = interp.ok(t + 0.08) & interp.ok(t + 0.12)
+    start = dict(X0=metric.X, Y0=metric.Y, dt0=0.09, rotation_only=True)
+    a = refine_offset(interp, t[keep], metric.camera.T[keep], "eye_in_hand", **start)
+    b = refine_offset(interp, t[keep], scaled.camera.T[keep], "eye_in_hand", **start)
+    assert a.converged and b.converged and b.rotation_only and np.isnan(b.sigma_translation_mm)
+    assert b.offset_s == pytest.approx(a.offset_s, abs=1e-12) and b.sigma_s == pytest.approx(a.sigma_s, rel=1e-9)
+    assert abs(b.offset_s - 0.1) < Z_TOL * b.sigma_s, (b.offset_s, b.sigma_s)
+    # the full adjustment: its translation rows fit the metric stream, not the scaled one (measured: a residual
+    # translation scale of 1.2 mm against 9.0 mm), which the rotation-only one never looks at
+    f = refine_offset(interp, t[keep], metric.camera.T[keep], "eye_in_hand", metric.X, metric.Y, 0.09)
+    c = refine_offset(interp, t[keep], scaled.camera.T[keep], "eye_in_hand", metric.X, metric.Y, 0.09)
+    assert c.sigma_translation_mm > 4 * f.sigma_translation_mm, (c.sigma_translation_mm, f.sigma_translation_mm)

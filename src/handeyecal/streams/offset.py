@@ -255,6 +255,8 @@ class FineOffset:
     start_s : float
         The offset the adjustment started from.
     converged : bool
+    rotation_only : bool
+        Whether the adjustment fitted the rotations alone (a camera stream up to scale).
     """
 
     offset_s: float
@@ -266,13 +268,15 @@ class FineOffset:
     n_used: int
     start_s: float
     converged: bool
+    rotation_only: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, milliseconds."""
         return {"offset_ms": 1e3 * self.offset_s, "sigma_ms": 1e3 * self.sigma_s, "start_ms": 1e3 * self.start_s,
                 "sigma_rotation_deg": self.sigma_rotation_deg,
                 "sigma_translation_mm": self.sigma_translation_mm if np.isfinite(self.sigma_translation_mm) else None,
-                "n_used": self.n_used, "converged": self.converged}
+                "n_used": self.n_used, "converged": self.converged,
+                "rotation_only": self.rotation_only}
 
 
 def refine_offset(
@@ -417,4 +421,5 @@ def refine_offset(
     X = se3_exp(p[:6]) @ X0
     Y = se3_exp(p[6:12]) @ Y0
     s_rot, s_tr = s[0], (float("nan") if rotation_only else s[3])
-    return FineOffset(float(dt0 + p[12]), sig, X, Y, float(np.rad2deg(s_rot)), 1e3 * s_tr, n, float(dt0), converged)
+    return FineOffset(float(dt0 + p[12]), sig, X, Y, float(np.rad2deg(s_rot)), 1e3 * s_tr, n, float(dt0), converged,
+                      rotation_only)
