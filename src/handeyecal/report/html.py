@@ -965,11 +965,21 @@ def _views_section(
 _FIGURE_MIN_PX = 760
 
 
+def _figure_html(fid: str, caption: str, fig: Any) -> str:
+    """One figure as an inline SVG ``<figure>``; on a phone it keeps a readable width and scrolls inside its box,
+    so the page does not overflow."""
+    from .figures import svg_data_uri
+
+    min_px = min(_FIGURE_MIN_PX, round(96 * fig.get_figwidth()))
+    return (f'<figure id="{fid}"><div class="scroll"><img src="{svg_data_uri(fig)}" alt="{_e(caption)}" '
+            f'style="min-width:{min_px}px"></div><figcaption>{_e(caption)}</figcaption></figure>')
+
+
 def _coverage_section(result: Mapping[str, Any]) -> str:
     """Coverage of the rotation axes and of the image, and the predicted error against the number of views
     (``result.json`` ``coverage`` and ``refinement.predicted_sigma_by_n``; ``handeyecal.diagnose.coverage``)."""
     from ..plan import STOP_FRACTION
-    from .figures import sigma_by_n_figure, svg_data_uri
+    from .figures import sigma_by_n_figure
 
     cov = result.get("coverage") or {}
     rows = []
@@ -1012,10 +1022,7 @@ def _coverage_section(result: Mapping[str, Any]) -> str:
     if fig is not None:
         caption = ("Predicted one-sigma of the hand-eye transform with the first n used views (dataset order), and "
                    "its continuation for more views like the average one")
-        min_px = min(_FIGURE_MIN_PX, round(96 * fig.get_figwidth()))
-        parts.append(f'<figure id="fig-sigma-n"><div class="scroll"><img src="{svg_data_uri(fig)}" '
-                     f'alt="{_e(caption)}" style="min-width:{min_px}px"></div><figcaption>{_e(caption)}'
-                     "</figcaption></figure>")
+        parts.append(_figure_html("fig-sigma-n", caption, fig))
     parts.append("</section>")
     return "\n".join(parts)
 
@@ -1029,7 +1036,6 @@ def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorner
         reprojection_figure,
         residuals_figure,
         rotation_axes_figure,
-        svg_data_uri,
     )
     from .scene import scene_html
 
@@ -1053,10 +1059,7 @@ def _figures_section(result: Mapping[str, Any], corners: Mapping[int, ViewCorner
     for fid, caption, fig in figs:
         if fig is None:
             continue
-        # on a phone the figure keeps a readable width and scrolls inside its box; the page does not overflow
-        min_px = min(_FIGURE_MIN_PX, round(96 * fig.get_figwidth()))
-        parts.append(f'<figure id="{fid}"><div class="scroll"><img src="{svg_data_uri(fig)}" alt="{_e(caption)}" '
-                     f'style="min-width:{min_px}px"></div><figcaption>{_e(caption)}</figcaption></figure>')
+        parts.append(_figure_html(fid, caption, fig))
     parts.append(scene_html(result))
     parts.append("</section>")
     return "\n".join(parts)
@@ -1183,7 +1186,7 @@ def _streams_section(result: Mapping[str, Any]) -> str:
     """Continuous capture (``result.json`` ``streams``): the clock offset (the cross-correlation curve, the coarse
     and the refined value with its sigma), the streams' rates and gaps, the keyframes, and every dropped image with
     the reason. Empty for runs without streams."""
-    from .figures import clock_offset_figure, svg_data_uri
+    from .figures import clock_offset_figure
 
     st = result.get("streams")
     if not st:
@@ -1216,10 +1219,7 @@ def _streams_section(result: Mapping[str, Any]) -> str:
     if fig is not None:
         caption = ("Cross-correlation of the flange's and the camera's angular speed magnitude against the clock "
                    "offset; the refined value (red, two-sigma band) is the maximum-likelihood estimate")
-        min_px = min(_FIGURE_MIN_PX, round(96 * fig.get_figwidth()))
-        parts.append(f'<figure id="fig-offset"><div class="scroll"><img src="{svg_data_uri(fig)}" '
-                     f'alt="{_e(caption)}" style="min-width:{min_px}px"></div><figcaption>{_e(caption)}'
-                     "</figcaption></figure>")
+        parts.append(_figure_html("fig-offset", caption, fig))
     dropped = st.get("dropped") or []
     if dropped:
         shown = dropped[:200]
