@@ -126,12 +126,16 @@ def deviation(X: np.ndarray, X_ref: np.ndarray) -> np.ndarray:
     return np.r_[so3_log(X[:3, :3] @ X_ref[:3, :3].T), X[:3, 3] - X_ref[:3, 3]]
 
 
-def reported_blocks(unc) -> tuple[np.ndarray, np.ndarray]:
-    """The reported 3x3 covariances of X's rotation (rad^2) and of its origin (m^2), from ``cov_X``."""
+def reported_blocks(unc, expected: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The reported 3x3 covariances of X's rotation (rad^2) and of its origin (m^2), from ``cov_X``; with
+    ``expected``, those of the covariance the model expects a jackknife over views to show
+    (``Uncertainty.cov_jackknife_expected``: without the part of a correlated robot error the views share, with
+    the folds' leverage)."""
     from handeyecal.refine import point_covariance
 
-    c_origin, _ = point_covariance(unc.cov_X, unc.X, np.zeros(3), "b")
-    return np.asarray(unc.cov_X)[:3, :3], c_origin
+    C = np.asarray(unc.cov_jackknife_expected if expected else unc.cov)[:6, :6]
+    c_origin, _ = point_covariance(C, unc.X, np.zeros(3), "b")
+    return C[:3, :3], c_origin
 
 
 @dataclass
@@ -146,6 +150,16 @@ class Jackknife:
     move_r: np.ndarray  # (n,) |omega_i| / reported sigma
     names: list[str]
     cov: np.ndarray  # (6, 6) C_jack of (omega, dt), rad and m
+    sigma_exp_t_mm: float = float("nan")  # the sigma the model expects the jackknife to show
+    sigma_exp_r_deg: float = float("nan")
+
+    @property
+    def expected_t(self) -> float:
+        return self.sigma_jack_t_mm / self.sigma_exp_t_mm
+
+    @property
+    def expected_r(self) -> float:
+        return self.sigma_jack_r_deg / self.sigma_exp_r_deg
 
     @property
     def ratio_t(self) -> float:
@@ -171,7 +185,9 @@ def jackknife(X_full: np.ndarray, unc, X_folds: list[np.ndarray], names: list[st
     cov = (n - 1) / n * d.T @ d
     c_rot, c_t = reported_blocks(unc)
     s_r, s_t = np.sqrt(np.trace(c_rot)), np.sqrt(np.trace(c_t))
+    e_rot, e_t = reported_blocks(unc, expected=True)
     return Jackknife(
+        sigma_exp_t_mm=1e3 * float(np.sqrt(np.trace(e_t))), sigma_exp_r_deg=float(np.rad2deg(np.sqrt(np.trace(e_rot)))),
         sigma_rep_t_mm=1e3 * s_t, sigma_rep_r_deg=float(np.rad2deg(s_r)),
         sigma_jack_t_mm=1e3 * float(np.sqrt(np.trace(cov[3:, 3:]))),
         sigma_jack_r_deg=float(np.rad2deg(np.sqrt(np.trace(cov[:3, :3])))),
@@ -372,9 +388,10 @@ def real_datasets(names: list[str], folds_table: bool, joint_offsets: bool = Tru
         rows.append((name, res))
         details.append((name, res))
     print()
-    print("| dataset | views (used) | jackknife / reported sigma, translation | rotation | largest one-view move "
-          "| verdict | folds with another verdict | folds with other exclusions | time |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| dataset | views (used) | jackknife / reported sigma, translation | rotation | jackknife / expected, "
+          "translation, rotation | largest one-view move | verdict | folds with another verdict "
+          "| folds with other exclusions | time |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name, res in rows:
         posed = len(res.folds)
         used = res.run.n_used
@@ -383,11 +400,13 @@ def real_datasets(names: list[str], folds_table: bool, joint_offsets: bool = Tru
         failed = [f for f in res.folds if f.X is None]
         j = res.jack
         if j is None:
-            cells = ["-", "-", "no reported uncertainty" if res.run.result.uncertainty is None else "too few folds"]
+            cells = ["-", "-", "-",
+                     "no reported uncertainty" if res.run.result.uncertainty is None else "too few folds"]
         else:
             mv, what, view = j.largest()
             cells = [f"{j.ratio_t:.2f} ({j.sigma_jack_t_mm:.2f} vs {j.sigma_rep_t_mm:.2f} mm)",
                      f"{j.ratio_r:.2f} ({j.sigma_jack_r_deg:.3f} vs {j.sigma_rep_r_deg:.3f} deg)",
+                     f"{j.expected_t:.2f}, {j.expected_r:.2f}",
                      f"{mv:.2f} sigma ({what}, without {view})"]
             ok_ratio = all(RATIO_BAND[0] <= r <= RATIO_BAND[1] for r in (j.ratio_t, j.ratio_r))
             goals.append(f"- {name}: jackknife / reported sigma in [{RATIO_BAND[0]}, {RATIO_BAND[1]}]: translation "
@@ -396,6 +415,10 @@ def real_datasets(names: list[str], folds_table: bool, joint_offsets: bool = Tru
                          f"{j.names[int(np.argmax(j.move_t))]}), rotation {j.move_r.max():.2f} (without "
                          f"{j.names[int(np.argmax(j.move_r))]}): "
                          f"{verdict_str(max(j.move_t.max(), j.move_r.max()) <= MAX_MOVE_SIGMA)}")
+            ok_exp = all(RATIO_BAND[0] <= r <= RATIO_BAND[1] for r in (j.expected_t, j.expected_r))
+            goals.append(f"- {name}: jackknife / the spread the model expects of it in [{RATIO_BAND[0]}, "
+                         f"{RATIO_BAND[1]}]: translation {j.expected_t:.2f}, rotation {j.expected_r:.2f}: "
+                         f"{verdict_str(ok_exp)}")
         extra = f"; {len(failed)} folds failed" if failed else ""
         print(f"| {name} | {posed} ({used}) | " + " | ".join(cells)
               + f" | {res.verdict} | {len(flips)} of {posed} | {len(moved)} of {posed}{extra} | {res.seconds:.0f} s |")

@@ -4,13 +4,16 @@ perfect arm (it must then add next to nothing), and on its own model."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from handeyecal import calibrate_poses
 from handeyecal.errors import InvalidInputError
 from handeyecal.kinematics import get_robot
-from handeyecal.refine.systematic import _corrections, _kernel, systematic_robot_error
+from handeyecal.refine.systematic import _corrections, _kernel, expected_jackknife, systematic_robot_error
+from handeyecal.refine.uncertainty import jackknife_stability
 from handeyecal.se3 import se3_exp
 from handeyecal.simulate import KinematicErrors
 from handeyecal.simulate.dataset import _default_distances, _plan_views, default_camera, default_target
@@ -101,3 +104,54 @@ def test_bad_inputs_are_named():
         systematic_robot_error("eye_in_hand", scene.X, scene.Y, E, C[:5])
     with pytest.raises(InvalidInputError, match="setup"):
         systematic_robot_error("hand", scene.X, scene.Y, E, C)
+
+
+def _deletion_jackknife(J: np.ndarray, w: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The delete-one-view jackknife covariance of the weighted least-squares estimate, by refitting."""
+    n = J.shape[0] // 6
+    est = []
+    for i in range(n):
+        rows = np.r_[0:6 * i, 6 * i + 6:6 * n]
+        Jk, wk = J[rows], w[rows]
+        est.append(np.linalg.solve((Jk.T * wk) @ Jk, (Jk.T * wk) @ c[rows]))
+    d = np.array(est) - np.mean(est, axis=0)
+    return (n - 1) / n * d.T @ d
+
+
+def test_expected_jackknife_is_the_mean_of_real_deletion_refits():
+    """A linear problem with correlated errors: the closed form equals the Monte Carlo mean of the jackknife over
+    refits to within its sampling error (4 standard errors of the trace), and the same errors taken as
+    independent (a plausible bug) are outside it (by about 9 standard errors here)."""
+    rng = np.random.default_rng(5)
+    n, p = 10, 4
+    J = rng.normal(size=(6 * n, p))
+    w = rng.uniform(0.5, 2.0, 6 * n)
+    pos = rng.uniform(-1, 1, size=(n, 1))
+    K = np.kron(np.exp(-0.5 * (pos - pos.T) ** 2 / 1.0**2), np.eye(6))  # views close in `pos` share their error
+    V = 2.0 * K + np.diag(rng.uniform(0.1, 0.5, 6 * n))
+    L = np.linalg.cholesky(V)
+    traces = np.array([np.trace(_deletion_jackknife(J, w, L @ rng.standard_normal(6 * n))) for _ in range(3000)])
+    se = traces.std(ddof=1) / np.sqrt(traces.size)
+    exact = np.trace(expected_jackknife(J, w, V))
+    assert abs(traces.mean() - exact) < 4 * se, (traces.mean(), exact, se)
+    independent = np.trace(expected_jackknife(J, w, np.diag(np.diag(V))))
+    assert abs(traces.mean() - independent) > 5 * se, (traces.mean(), independent, se)
+
+
+def test_the_jackknife_is_judged_against_what_the_model_expects_of_it():
+    """Refits without each view on a perfect arm (8 seeds, 15 views): the jackknife's spread over what the model
+    expects of it (with the folds' leverage) is near 1 (mean in [0.75, 1.45]: the spread of one seed has about 20
+    effective degrees of freedom, and the refits re-estimate their noise), and nearer 1 than over the covariance
+    alone, which the leverage of 15 views makes read about 1.2-1.5x."""
+    expected, raw = [], []
+    for seed in range(8):
+        _scene, E, C = _session(seed, 0.0, 0.0)
+        r = calibrate_poses(E, C, "eye_in_hand")
+        u = r.uncertainty.with_systematic(systematic_robot_error("eye_in_hand", r.X, r.Y, E, C))
+        n = len(E)
+        folds = [calibrate_poses(E[np.r_[0:i, i + 1:n]], C[np.r_[0:i, i + 1:n]], "eye_in_hand") for i in range(n)]
+        Xf, Yf = np.array([f.X for f in folds]), np.array([f.Y for f in folds])
+        expected.append(jackknife_stability(u, Xf, Yf)[1].spread)
+        raw.append(jackknife_stability(replace(u, cov_jackknife_excess=np.zeros((12, 12))), Xf, Yf)[1].spread)
+    assert 0.75 < np.mean(expected) < 1.45, expected
+    assert abs(np.mean(expected) - 1) < abs(np.mean(raw) - 1), (expected, raw)

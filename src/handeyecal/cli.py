@@ -330,7 +330,7 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         name = images.get(mv["view"], f"view {mv['view']}")
         say(f"  stability         one view left out moves it at most {mv['translation_mm']:.2f} mm / "
             f"{mv['rotation_deg']:.3f} deg ({mv['sigma']:.2f} sigma, without {escape(name)}); jackknife "
-            f"{stab['jackknife_over_model_sigma']['translation']:.2f}x the noise model's sigma")
+            f"{stab['jackknife_over_model_sigma']['translation']:.2f}x the spread the model expects")
     for pt in (data.get("uncertainty") or {}).get("points", []):
         say(f"  point error       {pt['sigma_radial_mm']:.2f} mm RMS, {pt['radius95_mm']:.2f} mm at 95%: the "
             f"position error in {pt['error_frame']} of a point at {_point_label(pt)}, from the uncertainty of "

@@ -925,7 +925,7 @@ def _uncertainty_cause(
     if stab is not None and stab.factor > 1.5:
         cause = (f"the views disagree with each other: left out one at a time they move the transform "
                  f"{_fmt(stab.ratio_translation, 2)}x (translation) and {_fmt(stab.ratio_rotation, 2)}x (rotation) "
-                 f"as far as the noise model allows, so the uncertainty was scaled by {_fmt(np.sqrt(stab.factor), 3)}; "
+                 f"as far as the model expects, so the uncertainty was scaled by {_fmt(np.sqrt(stab.factor), 3)}; "
                  f"the least determined is the {weak}")
         px = None if loo_report is None else loo_report.summary().get("median_reprojection_rms_px")
         if px is not None and pnp_rms_px is not None and pnp_rms_px > 0 and px > 5 * pnp_rms_px:
@@ -1170,7 +1170,7 @@ def stability_report(stab: Stability, view_names: Sequence[str] | None = None) -
             "model_error", "info",
             f"the views disagree more than the noise model explains: left out one at a time, they move the hand-eye "
             f"transform {_fmt(stab.ratio_translation, 2)}x (translation) and {_fmt(stab.ratio_rotation, 2)}x "
-            f"(rotation) as far as its noise-model sigma says; the reported uncertainty is scaled by "
+            f"(rotation) as far as the model expects; the reported uncertainty is scaled by "
             f"{_fmt(np.sqrt(stab.factor), 3)} to cover it (jackknife over {stab.n_folds} views)",
             "systematic errors the model lacks (robot kinematics, intrinsics, board flatness): give the joint "
             "angles (joints block) so the arm's errors are estimated, or add views",

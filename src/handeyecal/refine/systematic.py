@@ -52,7 +52,13 @@ from ..se3 import as_transforms, invert, se3_exp
 
 Array = np.ndarray
 
-__all__ = ["CORRELATION_LENGTH_M", "CORRELATION_LENGTH_RAD", "SystematicRobotError", "systematic_robot_error"]
+__all__ = [
+    "CORRELATION_LENGTH_M",
+    "CORRELATION_LENGTH_RAD",
+    "SystematicRobotError",
+    "expected_jackknife",
+    "systematic_robot_error",
+]
 
 #: Correlation lengths of an arm's systematic pose error over the flange poses: metres of flange travel ...
 CORRELATION_LENGTH_M = 0.5
@@ -88,6 +94,12 @@ class SystematicRobotError:
         REML log-likelihood of the model over the white-only model (>= 0): the evidence for a correlated error.
     n_views : int
         Views it was estimated from.
+    jackknife_excess : ndarray, shape (12, 12)
+        What a jackknife over these views is expected to show beyond the covariance of the estimate, under this
+        model (white and correlated errors; :func:`expected_jackknife`), same tangent and units as ``cov``. An
+        error the views share moves every leave-one-view-out refit alike, so the jackknife sees only the part
+        that differs from view to view (a negative share); each fold's leverage makes the jackknife of a linear
+        estimate larger than its covariance (a positive share, present without correlated error too).
     """
 
     sigma_rotation_deg: float
@@ -102,6 +114,7 @@ class SystematicRobotError:
     log_scale_cov: Array = field(default_factory=lambda: np.zeros((2, 2)))
     loglik_gain: float = 0.0
     n_views: int = 0
+    jackknife_excess: Array = field(default_factory=lambda: np.zeros((12, 12)))
 
     @property
     def present(self) -> bool:
@@ -214,6 +227,65 @@ def _hessian(f: Any, x: Array, h: float = 1e-3) -> Array:
     return H
 
 
+def expected_jackknife(J: Array, weights: Array, V: Array, information: Array | None = None) -> Array:
+    """Expected leave-one-view-out jackknife covariance of a weighted least-squares estimate whose observation
+    errors have covariance ``V``.
+
+    The estimate is ``xi = A^-1 J^T W c`` with ``A = J^T W J`` (plus ``information``, a prior's, which every fold
+    keeps). Dropping view i (its six rows) moves it by ``d_i = -(A - A_i)^-1 J_i^T W_i r_i``, ``r = (I - J G) c``
+    the residuals, ``G = A^-1 J^T W`` (the exact downdate of a linear estimate), so each move is linear in the
+    errors, ``d_i = M_i c``, and the jackknife ``(n - 1)/n sum_i (d_i - dbar)(d_i - dbar)^T`` has the expectation
+    ``(n - 1)/n sum_i (M_i - Mbar) V (M_i - Mbar)^T``. With ``V`` the correlated part of the errors this is the
+    share of its covariance ``G V G^T`` that a jackknife over the views can see: an error common to all views
+    moves no fold against another.
+
+    Written by hand: the closed form of a linear estimator's jackknife is a few lines of algebra that no library
+    provides for arbitrary correlated errors.
+
+    Parameters
+    ----------
+    J : ndarray, shape (6N, p)
+        The observations' Jacobian, six rows per view.
+    weights : ndarray, shape (6N,)
+        The estimate's weights (diagonal ``W``).
+    V : ndarray, shape (6N, 6N)
+        Covariance of the observation errors whose jackknife is wanted.
+    information : ndarray, shape (p, p), optional
+        Information every fold keeps (a prior on components of the estimate).
+
+    Returns
+    -------
+    ndarray, shape (p, p)
+    """
+    m, p = J.shape
+    n = m // 6
+    JW = J.T * weights  # (p, 6N)
+    A = JW @ J + (0.0 if information is None else np.asarray(information, dtype=np.float64))
+    G = np.linalg.solve(A, JW)
+    R = np.eye(m) - J @ G  # residuals r = R c
+    B = np.empty((n, p, 6))
+    for i in range(n):  # B_i = -(A - A_i)^-1 J_i^T W_i
+        rows = slice(6 * i, 6 * i + 6)
+        Ai = JW[:, rows] @ J[rows]
+        try:
+            B[i] = -np.linalg.solve(A - Ai, JW[:, rows])
+        except np.linalg.LinAlgError:  # a view the estimate cannot do without: its fold is undetermined
+            B[i] = np.nan
+    ok = np.isfinite(B).all(axis=(1, 2))
+    B, idx = B[ok], np.flatnonzero(ok)
+    k = idx.size
+    if k < 2:
+        return np.zeros((p, p))
+    RV = R @ V @ R.T
+    blocks = RV.reshape(n, 6, n, 6)[idx][:, :, idx]  # (k, 6, k, 6): cov(r_i, r_j)
+    # sum_i M_i V M_i^T - k Mbar V Mbar^T, with M_i = B_i R_i and Mbar = (1/k) sum_i M_i
+    ar = np.arange(k)
+    diag = np.einsum("iba,iac,idc->bd", B, blocks[ar, :, ar, :], B)
+    S = np.einsum("iba,iajc->bjc", B, blocks).reshape(p, 6 * k)  # sum_i M_i V R_j^T, then times B_j^T
+    full = S @ np.transpose(B, (1, 0, 2)).reshape(p, 6 * k).T
+    return (k - 1) / k * (diag - full / k)
+
+
 def systematic_robot_error(
     setup: str,
     X: ArrayLike,
@@ -298,6 +370,9 @@ def systematic_robot_error(
         A = A + np.asarray(prior_information, dtype=np.float64)
     G = np.linalg.solve(A, J.T * Wd)  # (12, 6N)
     shares = np.stack([G @ (s * Kc) @ G.T for s, Kc in ((sr, reml.K_rot), (st, reml.K_tr))])
+    # the jackknife's expectation under the whole model (white and correlated), less the estimate's covariance
+    V = np.diag(np.where(reml.rot, wr, wt)) + sr * reml.K_rot + st * reml.K_tr
+    excess = expected_jackknife(J, Wd, V, prior_information) - G @ V @ G.T
     log_cov = np.zeros((2, 2))
     if keep.any():
         H = _hessian(reml.nll, theta)
@@ -316,4 +391,5 @@ def systematic_robot_error(
         white_rotation_deg=float(np.rad2deg(np.sqrt(wr))), white_translation_mm=float(1e3 * np.sqrt(wt)),
         length_m=float(length_m), length_rad=float(length_rad), mean_correlation=float(np.mean(off)),
         cov=shares.sum(axis=0), shares=shares, log_scale_cov=log_cov, loglik_gain=gain, n_views=n,
+        jackknife_excess=excess,
     )

@@ -421,6 +421,13 @@ class Uncertainty:
     systematic : dict or None
         The correlated robot pose error whose effect ``cov`` includes (:meth:`with_systematic`,
         ``SystematicRobotError.to_dict``); None when it is not included.
+    cov_systematic : ndarray, shape (12, 12)
+        The part of ``cov`` that correlated robot error accounts for (zeros without one).
+    cov_jackknife_excess : ndarray, shape (12, 12)
+        What a jackknife over the views is expected to show beyond ``cov`` (``SystematicRobotError.jackknife_excess``,
+        zeros when not computed): negative for the part of a correlated robot error the views share (it moves all
+        leave-one-view-out refits alike), positive for the leverage of single views (a linear estimate's
+        delete-one jackknife over-states its variance by about ``1 / (1 - h)``).
     """
 
     setup: str
@@ -437,10 +444,13 @@ class Uncertainty:
     model_error_factor: float = 1.0
     model_error_dof: float = float("inf")
     systematic: dict | None = None
+    cov_systematic: Array = field(default_factory=lambda: np.zeros((12, 12)))
+    cov_jackknife_excess: Array = field(default_factory=lambda: np.zeros((12, 12)))
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("X", "Y", "cov", "cov_intrinsics", "cov_shares", "log_scale_cov"):
+        for name in ("X", "Y", "cov", "cov_intrinsics", "cov_shares", "log_scale_cov", "cov_systematic",
+                     "cov_jackknife_excess"):
             a = np.array(getattr(self, name), dtype=float)
             a.setflags(write=False)
             object.__setattr__(self, name, a)
@@ -529,8 +539,9 @@ class Uncertainty:
         shares whose scales were estimated (``log_scale_cov``), so the regions account for their estimation."""
         if self.inflated:
             raise InvalidInputError("with_systematic: add the correlated robot error before the jackknife's factor")
-        if not getattr(error, "present", False):
-            return self
+        excess = self.cov_jackknife_excess + getattr(error, "jackknife_excess", np.zeros((12, 12)))
+        if not getattr(error, "present", False):  # nothing to add, but the jackknife's leverage stays known
+            return replace(self, cov_jackknife_excess=excess, _cache={})
         shares, log_cov = self.cov_shares, self.log_scale_cov
         if shares.shape[0] == 0:  # no noise shares: the noise model's covariance as one share of given scale
             shares, log_cov = self.cov[None], np.zeros((1, 1))
@@ -539,7 +550,8 @@ class Uncertainty:
         lc[:k, :k] = log_cov
         lc[k:, k:] = error.log_scale_cov
         return replace(self, cov=self.cov + error.cov, cov_shares=np.concatenate([shares, error.shares]),
-                       log_scale_cov=lc, systematic=error.to_dict(), _cache={})
+                       log_scale_cov=lc, systematic=error.to_dict(), cov_systematic=self.cov_systematic + error.cov,
+                       cov_jackknife_excess=excess, _cache={})
 
     def with_scaled_functional(self, row: ArrayLike, factor: float) -> Uncertainty:
         """This uncertainty with the variance of one linear function ``row . (xi_X, xi_Y)`` scaled by ``factor``
@@ -556,7 +568,9 @@ class Uncertainty:
         if v <= 0:
             return self
         M = np.eye(12) + (np.sqrt(factor) - 1.0) * np.outer(Cr, r) / v
-        return replace(self, cov=M @ self.cov @ M.T, cov_shares=M @ self.cov_shares @ M.T, _cache={})
+        return replace(self, cov=M @ self.cov @ M.T, cov_shares=M @ self.cov_shares @ M.T,
+                       cov_systematic=M @ self.cov_systematic @ M.T,
+                       cov_jackknife_excess=M @ self.cov_jackknife_excess @ M.T, _cache={})
 
     def with_model_error(self, factor: float, dof: float) -> Uncertainty:
         """This uncertainty with every covariance scaled by ``factor`` (>= 1), estimated with ``dof`` degrees of
@@ -565,8 +579,23 @@ class Uncertainty:
             raise InvalidInputError(f"model error factor: expected >= 1 with dof > 0, got {factor!r}, {dof!r}")
         f = float(factor) / self.model_error_factor if self.inflated else float(factor)
         return replace(self, cov=self.cov * f, cov_intrinsics=self.cov_intrinsics * f,
-                       cov_shares=self.cov_shares * f, model_error_factor=float(factor),
+                       cov_shares=self.cov_shares * f, cov_systematic=self.cov_systematic * f,
+                       cov_jackknife_excess=self.cov_jackknife_excess * f, model_error_factor=float(factor),
                        model_error_dof=float(dof), _cache={})
+
+    @property
+    def cov_jackknife_expected(self) -> Array:
+        """(12, 12): the covariance a jackknife over the views is expected to show under this model,
+        ``cov + cov_jackknife_excess`` (``cov`` itself where the excess is not known or would not leave it positive
+        definite)."""
+        C = self.cov + self.cov_jackknife_excess
+        if not np.any(self.cov_jackknife_excess):
+            return self.cov
+        try:
+            np.linalg.cholesky(C[:6, :6])
+        except np.linalg.LinAlgError:
+            return self.cov
+        return C
 
     @property
     def _mixed(self) -> bool:
@@ -797,11 +826,12 @@ class Stability:
         ``(n - 1) / n sum_k (e_k - e_mean)(e_k - e_mean)^T`` with ``e_k`` the tangent of fold k's estimate
         relative to the full one.
     ratio_translation, ratio_rotation : float
-        Jackknife sigma over the noise model's sigma of X: ``sqrt(tr)`` of the 3x3 covariances of X's origin
-        (translation) and of its rotation.
+        Jackknife sigma over the sigma the model expects a jackknife to show
+        (:attr:`Uncertainty.cov_jackknife_expected`): ``sqrt(tr)`` of the 3x3 covariances of X's origin
+        (translation) and of its rotation. About 1 when the model holds.
     spread : float
-        ``tr(C_model^-1 C_jack) / 6`` over X's six components: the jackknife's variance in units of the noise
-        model's (about 1 when the model holds; unbiased for an estimator linear in the views).
+        ``tr(C_expected^-1 C_jack) / 6`` over X's six components: the jackknife's variance in units of what the model
+        expects of it (about 1 when the model holds; unbiased for an estimator linear in the views).
     factor : float
         Variance factor applied to the noise model's covariance, ``max(1, spread)``.
     dof : float
@@ -814,8 +844,11 @@ class Stability:
     views : ndarray of int, shape (n_folds,)
         The view each fold left out.
     share : ndarray, shape (n_folds,)
-        Each fold's part of the jackknife spread (whitened by the noise model's covariance of X; sums to 1): a
+        Each fold's part of the jackknife spread (whitened by the expected covariance of X; sums to 1): a
         result that rests on one view has one share near 1.
+    reported_translation, reported_rotation : float
+        Jackknife sigma over the reported (model) sigma of X. Below ``ratio_*`` when the model includes a
+        correlated robot error, whose shared part no jackknife over views can see.
     """
 
     n_folds: int
@@ -830,6 +863,8 @@ class Stability:
     move_sigma: Array
     views: NDArray[np.intp]
     share: Array
+    reported_translation: float = float("nan")
+    reported_rotation: float = float("nan")
 
     @property
     def worst(self) -> int:
@@ -842,6 +877,8 @@ class Stability:
         return {
             "n_folds": self.n_folds,
             "jackknife_over_model_sigma": {"translation": self.ratio_translation, "rotation": self.ratio_rotation},
+            "jackknife_over_reported_sigma": {"translation": self.reported_translation,
+                                              "rotation": self.reported_rotation},
             "spread_over_model": self.spread,
             "variance_factor": self.factor,
             "factor_dof": self.dof,
@@ -869,9 +906,15 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
     views (Efron & Stein; Shao & Wu 1989) measures that spread without the noise model: it is consistent for
     the variance of a smooth estimator whether or not the model holds. With 8-20 folds its 6x6 estimate is too
     noisy to use as it is (its largest eigenvalues are biased up several times), so one factor is taken from it:
-    the noise model's covariance is scaled by ``k = max(1, tr(C^-1 C_jack) / 6)`` over X's six components. ``k``
-    is continuous in the data (no switch between the two), 1 when the noise model explains the spread, and its
+    the model's covariance is scaled by ``k = max(1, tr(C_e^-1 C_jack) / 6)`` over X's six components. ``k``
+    is continuous in the data (no switch between the two), 1 when the model explains the spread, and its
     estimate has about ``6 (n - 1)`` degrees of freedom, which the reported regions account for.
+
+    ``C_e`` is what the model expects the jackknife to show (:attr:`Uncertainty.cov_jackknife_expected`): the
+    reported covariance, except that of a correlated robot error only the part that differs between the views
+    counts. Judged against the whole covariance, the shared part (which moves every fold alike) would hide a
+    view-to-view spread the noise model lacks; judged against the noise model alone, the part of the correlated
+    error each view carries would read as model error.
 
     Parameters
     ----------
@@ -906,11 +949,14 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
     e = np.concatenate([tangent_error(Xf, unc.X), tangent_error(Yf, unc.Y)], axis=1)
     d = e - e.mean(axis=0)
     C_jack = (n - 1) / n * (d.T @ d)
-    C = unc.cov
+    C = unc.cov_jackknife_expected
     t_model, _ = point_covariance(C[:6, :6], unc.X, np.zeros(3), "b")
+    t_rep, _ = point_covariance(unc.cov[:6, :6], unc.X, np.zeros(3), "b")
     t_jack, _ = point_covariance(C_jack[:6, :6], unc.X, np.zeros(3), "b")
     ratio_t = float(np.sqrt(np.trace(t_jack) / np.trace(t_model)))
     ratio_r = float(np.sqrt(np.trace(C_jack[:3, :3]) / np.trace(C[:3, :3])))
+    rep_t = float(np.sqrt(np.trace(t_jack) / np.trace(t_rep)))
+    rep_r = float(np.sqrt(np.trace(C_jack[:3, :3]) / np.trace(unc.cov[:3, :3])))
     Ci = np.linalg.inv(C[:6, :6])
     spread = float(np.trace(Ci @ C_jack[:6, :6])) / 6.0
     k = max(1.0, spread)
@@ -918,10 +964,10 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
     out = unc.with_model_error(k, dof) if k > 1.0 else unc
     dt, dr = _origin_and_rotation(e[:, :6], unc.X)
     mv_t, mv_r = 1e3 * np.linalg.norm(dt, axis=1), np.rad2deg(np.linalg.norm(dr, axis=1))
-    s_t = 1e3 * np.sqrt(np.trace(t_model) * k)
-    s_r = np.rad2deg(np.sqrt(np.trace(C[:3, :3]) * k))
+    s_t = 1e3 * np.sqrt(np.trace(t_rep) * k)  # the moves in units of the reported sigma
+    s_r = np.rad2deg(np.sqrt(np.trace(unc.cov[:3, :3]) * k))
     q = np.einsum("ki,ij,kj->k", d[:, :6], Ci, d[:, :6])
     share = q / q.sum() if q.sum() > 0 else np.full(n, 1.0 / n)
     stab = Stability(n, C_jack, ratio_t, ratio_r, spread, k, dof, mv_t, mv_r, np.maximum(mv_t / s_t, mv_r / s_r),
-                     idx, share)
+                     idx, share, rep_t, rep_r)
     return out, stab

@@ -722,9 +722,9 @@ def _check_rows(result: Mapping[str, Any]) -> list[tuple[str, str, str, str, tup
         rows.append(("stability", "no single view carries the result (jackknife)",
                      f"view {_e(ls.get('view'))} carries {_num(100 * float(ls.get('share', 0)), 0)} % of the "
                      f"variance; the views move the result {_f(jk.get('translation'))}x (translation) and "
-                     f"{_f(jk.get('rotation'))}x (rotation) its noise-model sigma",
+                     f"{_f(jk.get('rotation'))}x (rotation) the spread the model expects",
                      f"no view above {_num(100 * va.REST_SHARE, 0)} % while the spread is over "
-                     f"{_f(va.REST_FACTOR, 2)}x the noise model's", _CHECK_CODES["stability"]))
+                     f"{_f(va.REST_FACTOR, 2)}x what the model expects", _CHECK_CODES["stability"]))
     return rows
 
 
