@@ -319,6 +319,12 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
         src = (data.get("uncertainty") or {}).get("source", "noise model")
         say(f"  1-sigma           rotation {sr[0]:.3f} {sr[1]:.3f} {sr[2]:.3f} deg, "
             f"translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (per axis; {src})")
+        own = unc.get("without_correlated_robot_error")
+        if own:
+            st, sr = own["sigma_translation_mm"], own["sigma_rotation_deg"]
+            say(f"                    without the error the robot poses share: rotation {sr[0]:.3f} {sr[1]:.3f} "
+                f"{sr[2]:.3f} deg, translation {st[0]:.2f} {st[1]:.2f} {st[2]:.2f} mm (the views' own noise; "
+                "near the calibration poses the shared error partly cancels)")
     for c in (data.get("refinement") or {}).get("components") or []:  # the user's values (low-DOF robots)
         if c["source"] != "data":
             say(f"  from you          {c['name']} = {c['value_mm']:.3f} mm ({c['source']}"

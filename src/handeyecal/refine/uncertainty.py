@@ -792,6 +792,12 @@ class Uncertainty:
                 "sigma_rotation_deg": self.sigma_rotation_deg(which).tolist(),
                 "sigma_translation_mm": self.sigma_translation_mm(which).tolist(),
             }
+            if self.systematic is not None:  # what the views' own noise leaves, without the shared robot error
+                own = replace(self, cov=self.cov - self.cov_systematic, _cache={})
+                out[fr[which][0]]["without_correlated_robot_error"] = {
+                    "sigma_rotation_deg": own.sigma_rotation_deg(which).tolist(),
+                    "sigma_translation_mm": own.sigma_translation_mm(which).tolist(),
+                }
         out["cov"] = self.cov.tolist()
         out["source"] = self.source
         out["model_error_factor"] = self.model_error_factor

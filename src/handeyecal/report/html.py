@@ -553,6 +553,13 @@ def _uncertainty_block(unc: Any, x_name: str, y_name: str) -> str:
                 f"<tr><th>{_e(n)}</th><td class='num'>{_vec(r or [], 4)}</td><td class='num'>{_vec(t or [], 3)}</td>"
                 "</tr>"
             )
+        own = (unc.get(n) or {}).get("without_correlated_robot_error") if isinstance(unc.get(n), Mapping) else None
+        if isinstance(own, Mapping):
+            rows.append(
+                f"<tr><td class='small'>{_e(n)} without the error the robot poses share</td>"
+                f"<td class='num'>{_vec(own.get('sigma_rotation_deg') or [], 4)}</td>"
+                f"<td class='num'>{_vec(own.get('sigma_translation_mm') or [], 3)}</td></tr>"
+            )
     parts = ['<h3>Uncertainty (one sigma)</h3>']
     if rows:
         parts.append(
