@@ -43,12 +43,12 @@ def _session(seed: int, mm: float, deg: float, setup: str = "eye_in_hand", n: in
     return scene, E, C
 
 
-def _coverage(mm: float, deg: float, seeds: range):
+def _coverage(mm: float, deg: float, seeds: range, setup: str = "eye_in_hand"):
     before, after, d2, growth = [], [], [], []
     for seed in seeds:
-        scene, E, C = _session(seed, mm, deg)
-        r = calibrate_poses(E, C, "eye_in_hand")
-        err = systematic_robot_error("eye_in_hand", r.X, r.Y, E, C)
+        scene, E, C = _session(seed, mm, deg, setup)
+        r = calibrate_poses(E, C, setup)
+        err = systematic_robot_error(setup, r.X, r.Y, E, C)
         u = r.uncertainty.with_systematic(err)
         before.append(r.uncertainty.contains(scene.X))
         after.append(u.contains(scene.X))
@@ -67,6 +67,17 @@ def test_unmodelled_arm_errors_are_covered():
     assert after.sum() >= 13, (before, after, d2)
     assert np.median(d2) > 2.5, d2
     assert np.median(growth) > 1.2
+
+
+def test_unmodelled_arm_errors_are_covered_eye_to_hand():
+    """The same errors eye-to-hand, where much of a UR's error is nearly constant in the base frame and X absorbs
+    it without a trace: the noise model's region held the truth in none of 16 seeds; with the correlated error
+    (correlation lengths 1 m / 2 rad; 0.5 m / 1 rad covered 6) at least 12 (P(X <= 11 | 16, 0.9) = 1.7 %), and not
+    inflated past honesty (median Mahalanobis² above 2.5)."""
+    before, after, d2, _growth = _coverage(0.3, 0.03, range(16), "eye_to_hand")
+    assert before.sum() <= 4
+    assert after.sum() >= 12, (before, after, d2)
+    assert np.median(d2) > 2.5, d2
 
 
 def test_a_perfect_arm_gets_next_to_nothing():

@@ -16,9 +16,14 @@ process over the views and white noise::
     cov(e_i, e_j) = k(i, j) diag(s_r² I3, s_t² I3) + [i = j] diag(w_r² I3, w_t² I3),
     k(i, j) = exp(-(|p_i - p_j|² / L_m² + angle(R_i, R_j)² / L_rad²) / 2),
 
-with correlation lengths ``L_m`` = 0.5 m and ``L_rad`` = 1 rad (kinematic errors change over about a radian of
-joint motion, which moves the flange by about half a metre; the coverage is about the same with half or twice
-these). The four scales are estimated by restricted maximum likelihood (REML) from each view's flange correction
+with correlation lengths ``L_m`` = 1 m and ``L_rad`` = 2 rad. Kinematic errors change over about a radian of joint
+motion, but what X absorbs without a trace is the part of the error the views share, and the kernel's length is
+what links it to the part the residuals show: measured on a simulated UR5e with 0.3 mm / 0.03 deg DH errors, no
+joints, 16 seeds (pose level), the truth fell inside the 95 % region eye-to-hand in 6 of 16 seeds with 0.5 m /
+1 rad, 13 with 1 m / 2 rad and 12 with 2 m / 4 rad; eye-in-hand in 15, 16 and 15 (a likelihood-weighted average
+over the three lengths gave 9 eye-to-hand: the residuals do not tell the lengths apart). On the real sets the
+longer lengths also bring the jackknife closer to what the model expects of it (ViSP 2023 0.44 / 0.61 against
+0.37 / 0.54, translation / rotation). The four scales are estimated by restricted maximum likelihood (REML) from each view's flange correction
 (the flange pose its image implies through X and Y, against the recorded one): REML integrates out X and Y, whose
 fit absorbs part of any error, so the scales are not biased low by that absorption. White residuals give
 ``s ~ 0`` (no inflation); residuals that are similar for nearby views give ``s > 0``. The correlated part's effect on
@@ -61,9 +66,9 @@ __all__ = [
 ]
 
 #: Correlation lengths of an arm's systematic pose error over the flange poses: metres of flange travel ...
-CORRELATION_LENGTH_M = 0.5
+CORRELATION_LENGTH_M = 1.0
 #: ... and radians of flange rotation.
-CORRELATION_LENGTH_RAD = 1.0
+CORRELATION_LENGTH_RAD = 2.0
 #: A correlated scale below this fraction of the white one (in variance) is taken as absent.
 NEGLIGIBLE = 1e-3
 
@@ -339,7 +344,25 @@ def systematic_robot_error(
     if not (length_m > 0 and length_rad > 0):
         raise InvalidInputError(f"correlation lengths: expected positive, got {length_m} m and {length_rad} rad")
     c, J = _jacobian(setup, X, Y, C, E)
+    P = None if prior_information is None else np.asarray(prior_information, dtype=np.float64)
     K = _kernel(E, length_m, length_rad)
+    fit = _fit(c, J, K, P)
+    sr, st, wr, wt = fit["scales"]
+    return SystematicRobotError(
+        sigma_rotation_deg=float(np.rad2deg(np.sqrt(sr))), sigma_translation_mm=float(1e3 * np.sqrt(st)),
+        white_rotation_deg=float(np.rad2deg(np.sqrt(wr))), white_translation_mm=float(1e3 * np.sqrt(wt)),
+        length_m=float(length_m), length_rad=float(length_rad),
+        mean_correlation=float(np.mean(K[~np.eye(n, dtype=bool)])), cov=fit["shares"].sum(axis=0),
+        shares=fit["shares"], log_scale_cov=fit["log_cov"], loglik_gain=fit["gain"], n_views=n,
+        jackknife_excess=fit["excess"],
+    )
+
+
+def _fit(c: Array, J: Array, K: Array, prior_information: Array | None) -> dict[str, Any]:
+    """REML fit of the four scales for one kernel ``K`` (N, N), and the correlated part's effect on X and Y:
+    ``nll`` (the REML negative log-likelihood at the optimum), ``scales`` (s_r², s_t², w_r², w_t²; rad², m²),
+    ``keep`` (which correlated scale is above :data:`NEGLIGIBLE`), ``shares`` (2, 12, 12), ``log_cov`` (2, 2),
+    ``excess`` (12, 12, :attr:`SystematicRobotError.jackknife_excess`) and ``gain``."""
     reml = _Reml(c, J, K)
     v_r = float(np.mean(c[reml.rot] ** 2)) + 1e-18
     v_t = float(np.mean(c[~reml.rot] ** 2)) + 1e-18
@@ -352,8 +375,8 @@ def systematic_robot_error(
         if best is None or res.fun < best.fun:
             best = res
     theta = np.array(best.x)
-    # the white-only model: the correlated scales at their lower bound
-    def white_only(t: Array) -> tuple[float, Array]:
+
+    def white_only(t: Array) -> tuple[float, Array]:  # the correlated scales at their lower bound
         f, g = reml.nll_grad(np.r_[lo[:2], t])
         return f, g[2:]
 
@@ -367,7 +390,7 @@ def systematic_robot_error(
     Wd = 1.0 / np.where(reml.rot, wr + sr, wt + st)
     A = J.T @ (Wd[:, None] * J)
     if prior_information is not None:
-        A = A + np.asarray(prior_information, dtype=np.float64)
+        A = A + prior_information
     G = np.linalg.solve(A, J.T * Wd)  # (12, 6N)
     shares = np.stack([G @ (s * Kc) @ G.T for s, Kc in ((sr, reml.K_rot), (st, reml.K_tr))])
     # the jackknife's expectation under the whole model (white and correlated), less the estimate's covariance
@@ -385,11 +408,5 @@ def systematic_robot_error(
             log_cov[np.ix_(idx, idx)] = inv[np.ix_(idx, idx)]
         else:  # a flat likelihood: the scale is barely determined
             log_cov[idx, idx] = 2.0
-    off = K[~np.eye(n, dtype=bool)]
-    return SystematicRobotError(
-        sigma_rotation_deg=float(np.rad2deg(np.sqrt(sr))), sigma_translation_mm=float(1e3 * np.sqrt(st)),
-        white_rotation_deg=float(np.rad2deg(np.sqrt(wr))), white_translation_mm=float(1e3 * np.sqrt(wt)),
-        length_m=float(length_m), length_rad=float(length_rad), mean_correlation=float(np.mean(off)),
-        cov=shares.sum(axis=0), shares=shares, log_scale_cov=log_cov, loglik_gain=gain, n_views=n,
-        jackknife_excess=excess,
-    )
+    return {"nll": float(best.fun), "scales": (float(sr), float(st), float(wr), float(wt)), "keep": keep,
+            "shares": shares, "log_cov": log_cov, "excess": excess, "gain": gain}

@@ -535,7 +535,7 @@ class Uncertainty:
 
     def with_systematic(self, error: Any) -> Uncertainty:
         """This uncertainty with the effect of a correlated robot pose error added
-        (:func:`handeyecal.refine.systematic.systematic_robot_error`): its covariance joins ``cov`` as two more
+        (:func:`handeyecal.refine.systematic.systematic_robot_error`): its covariance joins ``cov`` as more
         shares whose scales were estimated (``log_scale_cov``), so the regions account for their estimation."""
         if self.inflated:
             raise InvalidInputError("with_systematic: add the correlated robot error before the jackknife's factor")
@@ -545,8 +545,8 @@ class Uncertainty:
         shares, log_cov = self.cov_shares, self.log_scale_cov
         if shares.shape[0] == 0:  # no noise shares: the noise model's covariance as one share of given scale
             shares, log_cov = self.cov[None], np.zeros((1, 1))
-        k = log_cov.shape[0]
-        lc = np.zeros((k + 2, k + 2))
+        k, m = log_cov.shape[0], error.log_scale_cov.shape[0]
+        lc = np.zeros((k + m, k + m))
         lc[:k, :k] = log_cov
         lc[k:, k:] = error.log_scale_cov
         return replace(self, cov=self.cov + error.cov, cov_shares=np.concatenate([shares, error.shares]),
