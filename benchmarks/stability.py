@@ -90,6 +90,18 @@ eye-to-hand 2/10 (0/10), 2.96 (8.50); eye-in-hand over 20 seeds 16/20 (56-94 %),
 (``tests/test_systematic.py``'s sessions, 16 seeds): eye-in-hand 15/16 (8/16). Real data: the jackknife ratio
 falls where the views share an error the jackknife cannot see (pumpkin
 0.59 / 0.43, ViSP 2023 0.39 / 0.54; ViSP eye-in-hand 1.37 / 0.76).
+
+2026-12-24: the jackknife judged against what the model expects of it (``Uncertainty.cov_jackknife_expected``: the
+part of the correlated error the views share moves every fold alike, and each fold's leverage makes a jackknife
+over-state a linear estimate's variance; both from ``handeyecal.refine.systematic.expected_jackknife``), printed
+beside the ratio to the reported sigma, and the correlated error's lengths 1 m / 2 rad. Real data (``--no-sim``),
+jackknife / expected, translation / rotation (jackknife / reported in brackets): Franka 0.93 / 1.11 (the same: joints
+given, no correlated model), pumpkin 0.97 / 0.83 (0.64 / 0.31), ViSP eye-in-hand 1.17 / 1.04 (1.18 / 1.12), ViSP
+eye-to-hand 1.27 / 0.95 (1.61 / 1.32), ViSP 2023 0.45 / 0.62 (0.45 / 0.60), leo038 3.67 / 5.59 (1.91 / 3.54: its
+intrinsics are calibrated from the same images, and each fold here calibrates them again, which the pipeline's
+uncertainty does not include unless ``refine.intrinsics``). Simulated (``--no-real --level both --seeds 10
+--jack-seeds 0``), coverage before -> after: eye-in-hand images 7/10 -> 9/10, corners 7/10 -> 8/10; eye-to-hand
+images 2/10 -> 6/10, corners 2/10 -> 7/10.
 """
 
 from __future__ import annotations
