@@ -162,7 +162,9 @@ def test_distortion_check_finds_the_missing_lens_distortion_of_factory_intrinsic
 
 def test_distortion_check_is_skipped_for_intrinsics_calibrated_from_the_images(default_run):
     data, _ = default_run("leo038")
-    assert data["intrinsics"]["source"] == "calibrated"
+    # calibrated from the images, then refined with the hand-eye transform (the default for such intrinsics)
+    assert data["intrinsics"]["source"] == "refined (start: calibrated)"
+    assert any("refine.intrinsics: false" in n for n in data["notes"])
     assert "distortion" not in data["checks"]["figures"]
 
 

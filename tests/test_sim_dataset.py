@@ -324,3 +324,25 @@ def test_pipeline_relocates_tag_corners_through_the_calibrated_distortion(tmp_pa
     assert source == "calibrated"
     assert np.abs(camera.K - SMALL.K).max() < 0.05
     np.testing.assert_allclose(camera.dist[:2], SMALL.dist[:2], atol=1e-3)
+
+
+def test_intrinsics_calibrated_from_the_images_are_refined_with_the_hand_eye_transform(tmp_path):
+    """No camera block: the intrinsics come from the same corners, and by default they are refined with X, so that
+    their error is in X's uncertainty. Two seeds of 15 views against the truth: the truth is inside the default's
+    95 % region each time; held at calibrateCamera's estimate (``refine.intrinsics: false``, the old default) it
+    is far outside (Mahalanobis² over 100: over 10 seeds its median was about 11,000, the default's 3.6, and the
+    default's translation error 8x smaller, 0.011 against 0.092 mm)."""
+    from handeyecal.pipeline import run_calibration
+
+    for seed in (100, 101):
+        d = simulate_dataset(tmp_path / f"s{seed}", n_views=15, seed=seed)
+        cfg_dict = yaml.safe_load((d.path / "config.yaml").read_text())
+        del cfg_dict["camera"]
+        (d.path / "default.yaml").write_text(yaml.safe_dump(cfg_dict))
+        (d.path / "held.yaml").write_text(yaml.safe_dump({**cfg_dict, "refine": {"intrinsics": False}}))
+        truth = read_ground_truth(d.path)
+        runs = {n: run_calibration(load_config(d.path / f"{n}.yaml"), cache_dir=d.path / "cache", progress=False)
+                for n in ("default", "held")}
+        assert "camera" in runs["default"].result.refinement and "camera" not in runs["held"].result.refinement
+        assert runs["default"].result.uncertainty.contains(truth.X)
+        assert runs["held"].result.uncertainty.mahalanobis2(truth.X) > 100

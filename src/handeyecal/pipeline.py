@@ -282,6 +282,16 @@ def run_calibration(
     else:
         stages.line(f"detecting the {config.target.type} in {n} images")
         camera, source, intr_rms, detections, poses = image_views(config, robot.T, cache_dir, progress, workers)
+        if source == "calibrated" and "intrinsics" not in config.refine and config.method == "auto":
+            # intrinsics calibrated from these very corners: refined with X, so that their error is in X's
+            # uncertainty and the folds re-estimate them. Held at calibrateCamera's estimate, on simulated 15-view
+            # sets the truth lay outside X's 95 % region in 10 of 10 seeds (Mahalanobis² in the thousands) and
+            # the translation error was several times larger (notes in data/config.md, `refine`)
+            config = replace(config, refine={**config.refine, "intrinsics": True})
+            note = ("intrinsics calibrated from these images: refined with the hand-eye transform, so that their "
+                    "uncertainty is in X's (refine.intrinsics: false holds them at the calibration)")
+            notes = (*notes, note)
+            stages.line(note)
         images = [_display(p, base) for p in config.image_paths]
         T_cam_target = [p.T_cam_target if p.ok else None for p in poses]
         reasons = [p.reason for p in poses]  # empty for a good view, a warning for an ambiguous one

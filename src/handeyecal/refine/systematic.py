@@ -17,18 +17,18 @@ process over the views and white noise::
     k(i, j) = exp(-(|p_i - p_j|² / L_m² + angle(R_i, R_j)² / L_rad²) / 2),
 
 with correlation lengths ``L_m`` = 1 m and ``L_rad`` = 2 rad. Kinematic errors change over about a radian of joint
-motion, but what X absorbs without a trace is the part of the error the views share, and the kernel's length is
-what links it to the part the residuals show: measured on a simulated UR5e with 0.3 mm / 0.03 deg DH errors, no
-joints, 16 seeds (pose level), the truth fell inside the 95 % region eye-to-hand in 6 of 16 seeds with 0.5 m /
-1 rad, 13 with 1 m / 2 rad and 12 with 2 m / 4 rad; eye-in-hand in 15, 16 and 15 (a likelihood-weighted average
-over the three lengths gave 9 eye-to-hand: the residuals do not tell the lengths apart). On the real sets the
-longer lengths also bring the jackknife closer to what the model expects of it (ViSP 2023 0.44 / 0.61 against
-0.37 / 0.54, translation / rotation). The four scales are estimated by restricted maximum likelihood (REML) from each view's flange correction
+motion, but what X absorbs without a trace is the part of the error the views share, and the kernel's length is what
+links it to the part the residuals show: measured on a simulated UR5e with 0.3 mm / 0.03 deg DH errors, no joints,
+16 seeds (pose level), the truth fell inside the 95 % region eye-to-hand in 6 of 16 seeds with 0.5 m / 1 rad, 13
+with 1 m / 2 rad and 12 with 2 m / 4 rad; eye-in-hand in 15, 16 and 15 (a likelihood-weighted average over the three
+lengths gave 9 eye-to-hand: the residuals do not tell the lengths apart). On the real sets the longer lengths also
+bring the jackknife closer to what the model expects of it (ViSP 2023 0.44 / 0.61 against 0.37 / 0.54, translation /
+rotation). The four scales are estimated by restricted maximum likelihood (REML) from each view's flange correction
 (the flange pose its image implies through X and Y, against the recorded one): REML integrates out X and Y, whose
-fit absorbs part of any error, so the scales are not biased low by that absorption. White residuals give
-``s ~ 0`` (no inflation); residuals that are similar for nearby views give ``s > 0``. The correlated part's effect on
-the estimate is ``G K_s G^T`` with ``G`` the sensitivity of the weighted least-squares estimate of ``(xi_X, xi_Y)``
-to the views' flange errors: that covariance is added to the noise model's (:meth:`Uncertainty.with_systematic`).
+fit absorbs part of any error, so the scales are not biased low by that absorption. White residuals give ``s ~ 0``
+(no inflation); residuals that are similar for nearby views give ``s > 0``. The correlated part's effect on the
+estimate is ``G K_s G^T`` with ``G`` the sensitivity of the weighted least-squares estimate of ``(xi_X, xi_Y)`` to
+the views' flange errors: that covariance is added to the noise model's (:meth:`Uncertainty.with_systematic`).
 
 What no data can show is not covered: the part of the error common to every view that X or Y absorbs exactly (a
 constant flange-frame error for an eye-in-hand X, a constant base-frame error for an eye-to-hand X) is seen only
