@@ -256,9 +256,11 @@ def run_calibration(
     for note in notes:
         stages.line(note)
     streams_info = None
+    paired = None
     if config.streams is not None:  # continuous capture: the pose pairs from the streams
         stages.line("reading the streams, estimating the clock offset, pairing")
-        robot, tracker, streams_info = stream_pose_tables(config)
+        paired = _pair_config_streams(config)
+        robot, tracker, streams_info = _stream_tables(*paired)
     else:
         robot, tracker = load_pose_tables(config)
     base = _config_dir(config)
@@ -346,6 +348,14 @@ def run_calibration(
                 f"checks and validation {t_end - t_check:.1f} s)")
     if honest is not None:  # the uncertainty with the model error the jackknife over views measured
         result = replace(result, uncertainty=honest)
+    if paired is not None and streams_info is not None:  # X's covariance marginal over the estimated clock offset
+        from .streams.uncertainty import offset_uncertainty
+
+        spec = config.streams
+        assert spec is not None
+        result, term = offset_uncertainty(result, paired[2], paired[0], interpolation=spec.interpolation,
+                                          max_gap_s=spec.max_gap_s, camera_scale=config.camera_motion_scale)
+        streams_info["offset"]["x_uncertainty"] = term
     if diagnosis is not None:
         from .diagnose.coverage import coverage_summary
 
@@ -393,8 +403,13 @@ def stream_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable,
     ConfigError, DataError, DegenerateDataError
         From the readers and the pairing (a file, line or topic named; a gap named).
     """
+    return _stream_tables(*_pair_config_streams(config))
+
+
+def _pair_config_streams(config: CalibrationConfig) -> tuple[Any, Any, Any, list[dict[str, Any]]]:
+    """The robot stream, the camera stream, their :class:`~handeyecal.streams.StreamPairing` and the images
+    without a target pose, of a ``streams:`` config (:func:`stream_pose_tables`)."""
     from .errors import ConfigError
-    from .io.poses import PoseTable
     from .streams import pair_streams
     from .streams.reader import (
         is_image_topic,
@@ -432,6 +447,14 @@ def stream_pose_tables(config: CalibrationConfig) -> tuple[PoseTable, PoseTable,
                            interpolation=spec.interpolation, max_gap_s=spec.max_gap_s, exposure_s=spec.exposure_s,
                            blur_ref_deg=spec.blur_ref_deg, n_keyframes=spec.keyframes,
                            camera_scale=config.camera_motion_scale)
+    return robot, camera, pairing, failed
+
+
+def _stream_tables(robot: Any, camera: Any, pairing: Any, failed: list[dict[str, Any]]
+                   ) -> tuple[PoseTable, PoseTable, dict[str, Any]]:
+    """:func:`stream_pose_tables`'s tables and account from :func:`_pair_config_streams`."""
+    from .io.poses import PoseTable
+
     idx = pairing.camera_index.tolist()
     cam_src = [camera.sources[i] if camera.sources else f"{camera.name}[{i}]" for i in idx]
     names = tuple(f"{camera.name}[{i}] t={t:.4f}s" for i, t in zip(idx, pairing.t_camera, strict=True))
@@ -1136,6 +1159,9 @@ def _uncertainty_dict(run: CalibrationRun) -> dict[str, Any] | None:
     if unc is None:
         return None
     out = unc.to_dict()
+    term = ((run.streams or {}).get("offset") or {}).get("x_uncertainty") or {}
+    if term.get("included"):  # the clock offset's share (streams.offset.x_uncertainty)
+        out["source"] += " + clock offset"
     points = list(run.config.uncertainty_points)
     what = "from the config's uncertainty_points"
     if not points:

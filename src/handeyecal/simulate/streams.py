@@ -114,13 +114,15 @@ def _look_at_many(eye: Array, target: Array, roll: Array) -> Array:
 class _Trajectory:
     """The true relative pose ``T_cam_target(tau)`` (pose motion) or joint angles ``q(tau)``, at robot times."""
 
-    def __init__(self, rng: np.random.Generator, motion: str, robot_model: str | None, n_sines: int = 3) -> None:
+    def __init__(self, rng: np.random.Generator, motion: str, robot_model: str | None, n_sines: int = 3,
+                 speed: float = 1.0, sweep_deg_s: float = 0.0, amplitude: float = 1.0) -> None:
         self.motion = motion
+        self.sweep = np.deg2rad(sweep_deg_s)
         k = n_sines
         if motion == "pose":
             # azimuth, elevation (rad), distance (m), roll (rad): amplitudes, frequencies 0.05-0.3 Hz
             amps = [np.deg2rad(35), np.deg2rad(15), 0.08, np.deg2rad(30)]
-            self.p = [(rng.uniform(0.4, 1.0, k) * a / np.sqrt(k), rng.uniform(0.05, 0.3, k),
+            self.p = [(amplitude * rng.uniform(0.4, 1.0, k) * a / np.sqrt(k), speed * rng.uniform(0.05, 0.3, k),
                        rng.uniform(0, 2 * np.pi, k)) for a in amps]
         else:
             from ..kinematics import get_robot
@@ -128,12 +130,13 @@ class _Trajectory:
             self.arm = get_robot(robot_model or "ur5e")
             J = self.arm.n_joints
             self.q0 = np.asarray(self.arm.q_home, dtype=np.float64)
-            self.p = [(rng.uniform(0.4, 1.0, k) * np.deg2rad(12) / np.sqrt(k), rng.uniform(0.05, 0.3, k),
+            self.p = [(rng.uniform(0.4, 1.0, k) * np.deg2rad(12) / np.sqrt(k), speed * rng.uniform(0.05, 0.3, k),
                        rng.uniform(0, 2 * np.pi, k)) for _ in range(J)]
 
     def cam_target(self, tau: Array) -> Array:
         """``T_cam_target`` (N, 4, 4) of the pose motion."""
         az, el, dist, roll = (_sines(tau, *p) for p in self.p)
+        az = az + self.sweep * tau
         el = el + np.deg2rad(50)
         dist = dist + 0.5
         eye = np.stack([dist * np.cos(el) * np.cos(az), dist * np.cos(el) * np.sin(az), dist * np.sin(el)], axis=1)
@@ -176,6 +179,9 @@ def simulate_streams(
     robot_model: str | None = None,
     camera_scale: float = 1.0,
     camera_scale_drift: float = 0.0,
+    speed: float = 1.0,
+    sweep_deg_s: float = 0.0,
+    amplitude: float = 1.0,
     rng: np.random.Generator | int | None = 0,
 ) -> SimulatedStreams:
     """Simulate a robot stream and a camera stream of one continuous motion.
@@ -218,6 +224,15 @@ def simulate_streams(
         capture time on the robot's clock (measured units per metre). 1 for a metric stream.
     camera_scale_drift : float
         Change of log scale over the stream (``tau`` from 0 to ``duration_s``); 0 for a constant scale.
+    speed : float
+        Multiplies the motion's frequencies (0.05-0.3 Hz at 1): the same path, ``speed`` times faster (the
+        same random draws otherwise, so a fast stream is comparable with a slow one).
+    sweep_deg_s : float
+        With ``motion="pose"``: the camera also circles the target at this azimuth rate, degrees per second (a
+        sweep: the velocity has a steady part, so a clock offset error moves every pose the same way).
+    amplitude : float
+        With ``motion="pose"``: multiplies the sinusoids' amplitudes (azimuth 35 deg, elevation 15 deg, distance
+        80 mm, roll 30 deg at most at 1).
     rng : Generator, int or None
 
     Returns
@@ -234,7 +249,10 @@ def simulate_streams(
                          f"{camera_scale_drift!r}")
     rng = np.random.default_rng(rng)
     X, Y = _unknowns(setup, rng)
-    traj = _Trajectory(rng, motion, robot_model)
+    if not (np.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed: expected a positive number, got {speed!r}")
+    traj = _Trajectory(rng, motion, robot_model, speed=speed, sweep_deg_s=sweep_deg_s,
+                        amplitude=amplitude)
     if motion == "joints":  # the unknowns put the target half a metre in front of the camera at the home pose
         E0 = traj.arm.fk(traj.q0)
         C0 = make_transform(np.diag([1.0, -1.0, -1.0]) @ so3_exp(np.array([np.pi, 0, 0])), [-0.1, -0.07, 0.5])

@@ -257,6 +257,10 @@ class FineOffset:
     converged : bool
     rotation_only : bool
         Whether the adjustment fitted the rotations alone (a camera stream up to scale).
+    cov : ndarray, shape (13, 13)
+        The joint covariance of ``(xi_X, xi_Y, dt)`` at the solution (left tangents ``exp(xi) X``, rotation first,
+        rad, m; s), the inverse of the Gauss-Newton normal matrix; for a rotation-only adjustment the translation
+        rows and columns (not parameters of it) are zero.
     """
 
     offset_s: float
@@ -269,6 +273,14 @@ class FineOffset:
     start_s: float
     converged: bool
     rotation_only: bool = False
+    cov: Array = field(default_factory=lambda: np.zeros((13, 13)), repr=False)
+
+    @property
+    def dt_regression(self) -> Array:
+        """``K = -cov[xi, dt] / var(dt)``, (12,): the change of the adjustment's ``(xi_X, xi_Y)`` per second of
+        offset at fixed data (``H_xixi^-1 H_xi,dt``), the term the offset's error couples into X and Y with."""
+        v = float(self.cov[12, 12])
+        return -self.cov[:12, 12] / v if v > 0 else np.zeros(12)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, milliseconds."""
@@ -414,12 +426,14 @@ def refine_offset(
         if small and stable:
             converged = True
             break
+    cov = np.zeros((13, 13))
     try:
-        sig = float(np.sqrt(max(np.linalg.inv(JtWJ)[-1, -1], 0.0)))
+        cov[np.ix_(act, act)] = np.linalg.inv(JtWJ)
+        sig = float(np.sqrt(max(cov[12, 12], 0.0)))
     except np.linalg.LinAlgError:
         sig = float("inf")
     X = se3_exp(p[:6]) @ X0
     Y = se3_exp(p[6:12]) @ Y0
     s_rot, s_tr = s[0], (float("nan") if rotation_only else s[3])
     return FineOffset(float(dt0 + p[12]), sig, X, Y, float(np.rad2deg(s_rot)), 1e3 * s_tr, n, float(dt0), converged,
-                      rotation_only)
+                      rotation_only, cov)
