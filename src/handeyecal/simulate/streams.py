@@ -387,6 +387,7 @@ def write_bag(
     images: tuple[Array, list[NDArray[np.uint8]]] | None = None,
     image_topic: str = "/camera/image_raw",
     compressed: bool = False,
+    tf_chain: list[tuple[str, str, str]] | None = None,
 ) -> None:
     """Write streams into a new ROS 2 bag (a folder) with the ``rosbags`` package (no ROS needed).
 
@@ -407,6 +408,13 @@ def write_bag(
     images : (t (M,), list of (H, W) uint8 arrays), optional
         Grey images on ``image_topic``: ``sensor_msgs/Image`` (mono8), or ``CompressedImage`` (PNG) with
         ``compressed``.
+    tf_chain : list of (parent, child, kind), optional
+        The robot transform ``T_parent_frame_child_frame`` published as a chain of TF edges instead of one: the
+        edges in order from ``parent_frame`` to ``child_frame``, ``kind`` ``"static"`` (a fixed transform on
+        ``/tf_static``), ``"dynamic"`` (on ``tf_topic`` at every robot sample, all the dynamic edges of a sample in
+        one message, as ``robot_state_publisher`` does), ``"inverted"`` (dynamic, published as ``child -> parent``)
+        or ``"sparse"`` (dynamic, at every second robot sample only). Every dynamic edge but the last moves on its
+        own (a smooth swing); the last one is what makes the chain's product the robot pose at each sample.
 
     Stream times are seconds; negative times are shifted so the bag starts at 1000 s (ROS stamps are unsigned),
     the same shift for every stream.
@@ -442,7 +450,9 @@ def write_bag(
     if static:
         msgs.append((t_first, "/tf_static", TF(transforms=[tfs(t_first, T, a, b) for (a, b), T in static.items()]),
                      "tf2_msgs/msg/TFMessage"))
-    if robot is not None:
+    if robot is not None and tf_chain:
+        msgs += _chain_messages(robot, tf_chain, parent_frame, child_frame, tf_topic, tfs, TF, t_first)
+    elif robot is not None:
         msgs += [(t, tf_topic, TF(transforms=[tfs(t, T, parent_frame, child_frame)]), "tf2_msgs/msg/TFMessage")
                  for t, T in zip(robot.t, robot.T, strict=True)]
     if camera is not None:
@@ -495,6 +505,51 @@ def write_bag(
                 conns[topic] = w.add_connection(topic, typ, typestore=ts)
         for t, topic, msg, typ in msgs:
             w.write(conns[topic], int(round((t + shift) * 1e9)), ts.serialize_cdr(msg, typ))
+
+
+def _chain_messages(robot: TimedPoses, chain: list[tuple[str, str, str]], parent: str, child: str, topic: str,
+                    tfs: Any, TF: Any, t_first: float) -> list[tuple[float, str, Any, str]]:
+    """The TF messages of :func:`write_bag`'s ``tf_chain``: ``(t, topic, message, type)``."""
+    kinds = ("static", "dynamic", "inverted", "sparse")
+    linked = all(chain[j][1] == chain[j + 1][0] for j in range(len(chain) - 1))
+    if chain[0][0] != parent or chain[-1][1] != child or not linked:
+        raise ValueError(f"tf_chain: expected edges from {parent!r} to {child!r}, each starting where the previous "
+                         f"ends, got {chain!r}")
+    if any(k not in kinds for _, _, k in chain):
+        raise ValueError(f"tf_chain: edge kinds are {', '.join(kinds)}, got {[k for _, _, k in chain]!r}")
+    dyn = [j for j, (_, _, k) in enumerate(chain) if k != "static"]
+    if not dyn:
+        raise ValueError("tf_chain: needs at least one dynamic edge")
+    n, t = len(robot), robot.t
+    E = np.empty((len(chain), n, 4, 4))
+    for j, (_, _, k) in enumerate(chain):
+        if k == "static":  # a fixed link transform
+            E[j] = transform_from_rotvec(np.array([0.3, -0.2, 0.5]) * (j + 1) / len(chain),
+                                         np.array([0.05, 0.02, 0.1 * (j + 1)]))
+        elif j != dyn[-1]:  # a joint swinging on its own
+            ang = 0.4 * np.sin(2 * np.pi * 0.3 * t + j)
+            E[j] = transform_from_rotvec(np.stack([0.3 * ang, 0.2 * ang, ang], axis=1),
+                                         np.array([0.0, 0.0, 0.08]))
+    last = dyn[-1]
+    before = np.tile(np.eye(4), (n, 1, 1))
+    for j in range(last):
+        before = before @ E[j]
+    after = np.tile(np.eye(4), (n, 1, 1))
+    for j in range(len(chain) - 1, last, -1):
+        after = E[j] @ after
+    E[last] = invert(before) @ robot.T @ invert(after)
+    out: list[tuple[float, str, Any, str]] = []
+    static = [tfs(t_first, E[j][0], a, b) for j, (a, b, k) in enumerate(chain) if k == "static"]
+    if static:
+        out.append((t_first, "/tf_static", TF(transforms=static), "tf2_msgs/msg/TFMessage"))
+    for i in range(n):
+        tr = []
+        for j, (a, b, k) in enumerate(chain):
+            if k == "static" or (k == "sparse" and i % 2):
+                continue
+            tr.append(tfs(t[i], invert(E[j][i]), b, a) if k == "inverted" else tfs(t[i], E[j][i], a, b))
+        out.append((t[i], topic, TF(transforms=tr), "tf2_msgs/msg/TFMessage"))
+    return out
 
 
 def write_stream_dataset(out: str | os.PathLike[str], *, setup: str = "eye_in_hand", duration_s: float = 30.0,

@@ -10,8 +10,10 @@ A stream is described by a mapping (one entry of the config's ``streams:`` block
 - ``format: bag``: a ROS 2 bag folder or a ROS 1 ``.bag`` read with ``rosbags`` (no ROS install): ``topic`` of type
   ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``, ``TransformStamped`` or ``nav_msgs/Odometry``, or
   ``tf2_msgs/TFMessage`` (``/tf`` and ``/tf_static``) with ``parent_frame`` and ``child_frame``: the transform
-  ``T_parent_child``, directly or inverted when the tree holds ``child -> parent``; ``sensor_msgs/JointState``
-  for joint streams (``joint_names`` selects and orders the joints). Times are the header stamps.
+  ``T_parent_child`` composed along the TF tree's chain between them (each edge inverted where the chain runs
+  from child to parent, static edges constant, the moving ones interpolated at the slowest one's stamps);
+  ``sensor_msgs/JointState`` for joint streams (``joint_names`` selects and orders the joints). Times are the
+  header stamps.
 
 Joint streams (:func:`read_joint_stream`) become flange poses through a built-in arm's forward kinematics
 (:func:`joints_to_poses`). Errors name the file, line or topic and what was expected and found.
@@ -218,7 +220,6 @@ def _topic(reader: Any, p: Path, topic: Any, what: str, types: Sequence[str]) ->
 
 
 def _bag_poses(p: Path, block: Mapping[str, Any], what: str) -> TimedPoses:
-    from ..se3 import invert
     from ..se3 import make_transform as mk
 
     reader = _open_bag(p)
@@ -230,22 +231,13 @@ def _bag_poses(p: Path, block: Mapping[str, Any], what: str) -> TimedPoses:
         if tf and not (isinstance(parent, str) and isinstance(child, str)):
             raise ConfigError(f"{what}: topic {topic} is a TF topic; give parent_frame and child_frame (the "
                               f"transform T_parent_child to read)")
-        if tf:  # the static tree too, for the message that lists what exists
-            conns = conns + [c for c in reader.connections if c.topic == "/tf_static"]
-        t, T, src, edges = [], [], [], set()
+        if tf:
+            static = [c for c in reader.connections if c.topic == "/tf_static" and c.topic != topic
+                      and c.msgtype == "tf2_msgs/msg/TFMessage"]
+            return _tf_chain(reader, p, topic, conns, static, parent.lstrip("/"), child.lstrip("/"), mk)
+        t, T, src = [], [], []
         for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
             msg = reader.deserialize(raw, conn.msgtype)
-            if tf:
-                for tr in msg.transforms:
-                    a, b = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
-                    edges.add(f"{a}->{b}")
-                    if {a, b} != {parent.lstrip("/"), child.lstrip("/")}:
-                        continue
-                    M = _tf_matrix(tr.transform, mk)
-                    t.append(_stamp(tr))
-                    T.append(M if a == parent.lstrip("/") else invert(M))
-                    src.append(f"{p.name} {conn.topic} #{k}")
-                continue
             if conn.msgtype.endswith("TransformStamped"):
                 M = _tf_matrix(msg.transform, mk)
             else:
@@ -256,14 +248,138 @@ def _bag_poses(p: Path, block: Mapping[str, Any], what: str) -> TimedPoses:
             src.append(f"{p.name} {topic} #{k}")
     finally:
         reader.close()
-    if tf and not t:
-        raise DataError(f"{p.name} topic {topic}: no transform between {parent!r} and {child!r}; the bag's "
-                        f"transforms: {', '.join(sorted(edges)) or 'none'}")
     if not t:
         raise DataError(f"{p.name} topic {topic}: no message")
     order = np.argsort(np.asarray(t), kind="stable")
-    name = f"{p.name} {topic}" + (f" {parent}->{child}" if tf else "")
-    return TimedPoses(np.asarray(t)[order], np.asarray(T)[order], name, tuple(src[i] for i in order))
+    return TimedPoses(np.asarray(t)[order], np.asarray(T)[order], f"{p.name} {topic}", tuple(src[i] for i in order))
+
+
+def _tf_chain(reader: Any, p: Path, topic: str, conns: list[Any], static_conns: list[Any], parent: str, child: str,
+              mk: Any) -> TimedPoses:
+    """``T_parent_child`` from the TF tree of a bag: the edges of ``topic`` (dynamic) and ``/tf_static`` (static)
+    composed along the chain between the two frames (each edge ``T_a_b`` as published, inverted where the chain
+    runs from child to parent).
+
+    The times are the stamps of the chain's slowest dynamic edge (fewest samples): the composed pose is only as
+    fine as its slowest edge, and its samples are the ones measured; every other dynamic edge is interpolated at
+    them (SLERP, linear translation; samples outside another edge's span or in its gaps are left out), static
+    edges are constant. An edge with a single message on ``topic`` is constant too. A chain with no dynamic edge
+    is refused (a constant, not a stream).
+    """
+    from ..se3 import invert
+
+    edges: dict[tuple[str, str], dict[str, Any]] = {}
+    for is_static, cs in ((False, conns), (True, static_conns)):
+        if not cs:
+            continue
+        for k, (conn, _, raw) in enumerate(reader.messages(connections=cs)):
+            msg = reader.deserialize(raw, conn.msgtype)
+            for tr in msg.transforms:
+                a, b = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
+                e = edges.setdefault((a, b), {"static": is_static, "t": [], "T": [], "src": []})
+                e["static"] = e["static"] and is_static
+                e["t"].append(_stamp(tr))
+                e["T"].append(_tf_matrix(tr.transform, mk))
+                e["src"].append(f"{p.name} {conn.topic} #{k}")
+    listed = ", ".join(sorted(f"{a}->{b}" for a, b in edges)) or "none"
+    path = _tf_path(edges, parent, child)
+    if path is None:
+        raise DataError(f"{p.name} topic {topic}: no transform between {parent!r} and {child!r}"
+                        f"{_tf_missing(edges, parent, child)}; the bag's transforms: {listed}")
+    parts = []
+    for a, b in path:
+        forward = (a, b) in edges
+        e = edges[(a, b) if forward else (b, a)]
+        t = np.asarray(e["t"])
+        order = np.argsort(t, kind="stable")
+        t, T = t[order], np.asarray(e["T"])[order]
+        keep = np.r_[np.diff(t) > 0, True]  # repeated stamps: the last message of each
+        t, T, src = t[keep], T[keep], [e["src"][i] for i in order[keep]]
+        parts.append({"edge": f"{a}->{b}", "forward": forward, "t": t, "T": T, "src": src,
+                      "static": e["static"] or t.size == 1})
+    dynamic = [q for q in parts if not q["static"]]
+    chain = " -> ".join([parent] + [b for _, b in path])
+    name = f"{p.name} {topic} {parent}->{child}" + (f" (chain {chain})" if len(path) > 1 else "")
+    if not dynamic:
+        raise DataError(f"{p.name}: the chain {chain} has only static transforms (on /tf_static or sent once); a "
+                        f"stream needs a moving one on {topic}")
+    base = min(dynamic, key=lambda q: q["t"].size)
+    tq = base["t"]
+    ok = np.ones(tq.size, dtype=bool)
+    mats = []
+    for q in parts:
+        if q["static"]:
+            M = np.broadcast_to(q["T"][-1], (tq.size, 4, 4))
+        elif q is base:
+            M = q["T"]
+        else:
+            from .interpolate import PoseInterpolator
+
+            ip = PoseInterpolator(TimedPoses(q["t"], q["T"], f"{p.name} {topic} {q['edge']}"), "linear")
+            ok &= ip.ok(tq)
+            M = ip.poses(tq)
+        mats.append(M if q["forward"] else invert(np.asarray(M)))
+    out = np.tile(np.eye(4), (tq.size, 1, 1))
+    for M in mats:
+        out = out @ M
+    if not ok.any():
+        raise DataError(f"{p.name} topic {topic}: the dynamic transforms of the chain {chain} do not overlap in "
+                        "time")
+    return TimedPoses(tq[ok], out[ok], name, tuple(s for s, g in zip(base["src"], ok, strict=True) if g))
+
+
+def _tf_path(edges: Mapping[tuple[str, str], Any], start: str, goal: str) -> list[tuple[str, str]] | None:
+    """The frames' chain from ``start`` to ``goal`` in the (undirected) TF tree, as hops ``(from, to)``; None when
+    they are not connected (breadth first: the shortest chain)."""
+    nbr: dict[str, list[str]] = {}
+    for a, b in edges:
+        nbr.setdefault(a, []).append(b)
+        nbr.setdefault(b, []).append(a)
+    if start not in nbr or goal not in nbr:
+        return None
+    prev: dict[str, str | None] = {start: None}
+    queue = [start]
+    while queue:
+        f = queue.pop(0)
+        if f == goal:
+            break
+        for g in sorted(nbr[f]):
+            if g not in prev:
+                prev[g] = f
+                queue.append(g)
+    if goal not in prev:
+        return None
+    hops = []
+    f = goal
+    while prev[f] is not None:
+        hops.append((prev[f], f))
+        f = prev[f]  # type: ignore[assignment]
+    return hops[::-1]
+
+
+def _tf_missing(edges: Mapping[tuple[str, str], Any], parent: str, child: str) -> str:
+    """What the chain lacks, for the error: a frame no transform names, or the two frame trees that a missing
+    transform would join."""
+    frames = {f for e in edges for f in e}
+    absent = [f for f in (parent, child) if f not in frames]
+    if absent:
+        return " (" + " and ".join(f"{f!r}" for f in absent) + " in no transform)"
+
+    def tree(f: str) -> list[str]:
+        seen, todo = {f}, [f]
+        while todo:
+            g = todo.pop()
+            for a, b in edges:
+                for x, y in ((a, b), (b, a)):
+                    if x == g and y not in seen:
+                        seen.add(y)
+                        todo.append(y)
+        return sorted(seen)
+
+    if len(edges) and (parent, child) not in edges and (child, parent) not in edges:
+        return (f" (no chain: missing a transform joining {{{', '.join(tree(parent))}}} to "
+                f"{{{', '.join(tree(child))}}})")
+    return ""
 
 
 def _tf_matrix(tr: Any, mk: Any) -> Array:
