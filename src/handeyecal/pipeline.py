@@ -435,12 +435,16 @@ def _pair_config_streams(config: CalibrationConfig) -> tuple[Any, Any, Any, list
         if config.target is None:
             raise ConfigError("target: missing; the image stream streams.camera needs the target's description")
         intr = config.camera
+        folder = spec.camera.get("format") == "images"
+        if intr is None and folder:
+            raise ConfigError("camera: missing; the image folder streams.camera needs the camera's intrinsics "
+                              "(camera: {intrinsics: file} or inline K, dist, width, height)")
         if intr is None:
             intr = read_camera_info(spec.base_dir / str(spec.camera["file"]),
                                     str(spec.camera.get("camera_info_topic", "/camera_info")))
-        bag = Path(str(spec.camera["file"])).name
+        src = Path(str(spec.camera["file"])).name
         camera, failed = detect_image_stream(iter_image_stream(spec.camera, spec.base_dir), config.target, intr,
-                                             f"{bag} {spec.camera['topic']}")
+                                             f"{src}/" if folder else f"{src} {spec.camera['topic']}")
     else:
         camera = read_pose_stream(spec.camera, spec.base_dir, "streams.camera")
     pairing = pair_streams(robot, camera, config.setup, offset=spec.offset, max_offset_s=spec.max_offset_s,

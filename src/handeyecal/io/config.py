@@ -231,7 +231,10 @@ class StreamsSpec:
     @property
     def paths(self) -> list[Path]:
         """The stream files (for the inputs' digest)."""
-        return [self.base_dir / str(b["file"]) for b in (self.robot, self.joints, self.camera) if b is not None]
+        out = [self.base_dir / str(b["file"]) for b in (self.robot, self.joints, self.camera) if b is not None]
+        if self.camera.get("times") is not None:  # an image folder's times CSV
+            out.append(self.base_dir / str(self.camera["times"]))
+        return out
 
     @classmethod
     def from_config(cls, block: Any, base: Path) -> StreamsSpec:
@@ -262,6 +265,15 @@ class StreamsSpec:
             check_keys(sub, STREAM_KEYS, f"streams.{key}")
             if not (base / str(sub["file"])).expanduser().exists():
                 raise ConfigError(f"streams.{key}.file: {base / str(sub['file'])} not found")
+            if sub.get("format") == "images":  # an image folder: its times from a CSV or the file names
+                if key != "camera":
+                    raise ConfigError(f"streams.{key}.format: images is for the camera stream only")
+                if (sub.get("times") is None) == (sub.get("time_pattern") is None):
+                    raise ConfigError("streams.camera: an image folder needs exactly one of 'times' (a CSV with a "
+                                      "time and an image column) or 'time_pattern' (a regular expression whose "
+                                      "first group is the time in the file name)")
+                if sub.get("times") is not None and not (base / str(sub["times"])).expanduser().is_file():
+                    raise ConfigError(f"streams.camera.times: {base / str(sub['times'])} not found")
         j = block.get("joints")
         if j is not None and str(j.get("model", "")).lower() not in ROBOTS:
             raise ConfigError(f"streams.joints.model: expected one of {', '.join(sorted(ROBOTS))}, got "
@@ -501,8 +513,8 @@ def parse_config(
 
         if is_image_topic(streams.camera, streams.base_dir):
             raise ConfigError(f"camera_motion_scale: {motion_scale} needs a camera pose stream; streams.camera is "
-                              "an image topic, whose target poses (PnP on the known target) are metric: remove "
-                              "camera_motion_scale")
+                              "an image topic or folder, whose target poses (PnP on the known target) are metric: "
+                              "remove camera_motion_scale")
 
     return CalibrationConfig(
         setup=setup,

@@ -21,6 +21,7 @@ Joint streams (:func:`read_joint_stream`) become flange poses through a built-in
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -41,7 +42,12 @@ __all__ = ["STREAM_KEYS", "TimedJoints", "is_image_topic", "iter_image_stream", 
 
 #: Keys of one stream's block.
 STREAM_KEYS = tuple(k for k in SPEC_KEYS if k not in ("files", "json_key")) + (
-    "time_column", "time_unit", "topic", "parent_frame", "child_frame", "joint_names", "model", "camera_info_topic")
+    "time_column", "time_unit", "topic", "parent_frame", "child_frame", "joint_names", "model", "camera_info_topic",
+    "times", "time_pattern", "image_column")
+#: Image file suffixes of an image folder stream (``format: images``).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+#: Default names of the image column of an image folder's times CSV.
+IMAGE_NAMES = ("image", "file", "filename", "name", "path", "frame")
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 TIME_NAMES = ("t", "time", "timestamp", "stamp", "times", "times")
@@ -517,7 +523,10 @@ def read_camera_info(path: str | os.PathLike[str], topic: str = "/camera_info") 
 
 
 def is_image_topic(block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".") -> bool:
-    """Whether a stream block names a bag topic of images (``sensor_msgs/Image`` or ``CompressedImage``)."""
+    """Whether a stream block is an image stream: a bag topic of images (``sensor_msgs/Image`` or
+    ``CompressedImage``) or an image folder (``format: images``)."""
+    if block.get("format") == "images":
+        return True
     p = (Path(base_dir) / str(block.get("file", ""))).expanduser()
     if not p.exists() or not _is_bag(block, p) or not block.get("topic"):
         return False
@@ -567,6 +576,9 @@ def iter_image_stream(block: Mapping[str, Any], base_dir: str | os.PathLike[str]
         As :func:`read_pose_stream`; an image that cannot be decoded (named).
     """
     p = _path(block, Path(base_dir), what)
+    if block.get("format") == "images":
+        yield from _iter_image_folder(p, block, Path(base_dir), what)
+        return
     reader = _open_bag(p)
     try:
         topic = block.get("topic")
@@ -577,3 +589,90 @@ def iter_image_stream(block: Mapping[str, Any], base_dir: str | os.PathLike[str]
             yield _stamp(msg), _decode(msg, conn.msgtype, where), f"{p.name} {topic} #{k}"
     finally:
         reader.close()
+
+
+def image_folder_times(block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".",
+                       what: str = "streams.camera") -> list[tuple[float, Path, str]]:
+    """The images of an image folder stream (``format: images``, ``file`` the folder) and their times, in time order:
+    ``(t, path, source)``, seconds on the camera's clock.
+
+    The times come from ``times`` (a CSV with a header: a time column, ``time_column`` / ``time_unit`` as for pose
+    CSVs, and an image column, ``image_column``, default the first of ``image``, ``file``, ``filename``, ``name``,
+    ``path``, ``frame``: file names relative to the folder) or from ``time_pattern`` (a regular expression searched
+    in each image file name, its first group, or the group named ``t``, the time in ``time_unit``).
+
+    Raises
+    ------
+    ConfigError
+        Not a folder; neither or both of ``times`` and ``time_pattern``; a pattern without a group or that does not
+        compile; the times file missing.
+    DataError
+        An image listed in the times file that is not in the folder (file and line), a file name the pattern does
+        not match, a time that is not a number, two images with the same time, no image.
+    """
+    import re
+
+    p = _path(block, Path(base_dir), what)
+    if not p.is_dir():
+        raise ConfigError(f"{what}.file: {p} is not a folder; format: images reads a folder of images")
+    times, pattern = block.get("times"), block.get("time_pattern")
+    if (times is None) == (pattern is None):
+        raise ConfigError(f"{what}: give exactly one of 'times' (a CSV with a time and an image column) or "
+                          "'time_pattern' (a regular expression whose first group is the time in the file name)")
+    scale = _time_scale(block, what)
+    out: list[tuple[float, Path, str]] = []
+    if pattern is not None:
+        try:
+            rx = re.compile(str(pattern))
+        except re.error as exc:
+            raise ConfigError(f"{what}.time_pattern: {pattern!r} is not a regular expression: {exc}") from None
+        if rx.groups < 1:
+            raise ConfigError(f"{what}.time_pattern: {pattern!r} has no group; put the time in parentheses, e.g. "
+                              r"'frame_(\d+\.\d+)'")
+        g = "t" if "t" in rx.groupindex else 1
+        for f in sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES):
+            m = rx.search(f.name)
+            if m is None:
+                raise DataError(f"{f.name}: the file name does not match {what}.time_pattern {pattern!r}")
+            try:
+                out.append((float(m.group(g)) * scale, f, f.name))
+            except (TypeError, ValueError):
+                raise DataError(f"{f.name}: the time_pattern group matched {m.group(g)!r}, not a number") from None
+    else:
+        tp = (Path(base_dir) / str(times)).expanduser()
+        if not tp.is_file():
+            raise ConfigError(f"{what}.times: {tp} not found")
+        t, src = _csv_times(tp, block, what)
+        lines = [ln for ln in tp.read_text(encoding="utf-8", errors="replace").splitlines()
+                 if ln.split("#", 1)[0].strip()]
+        header = [re.sub(r"[^0-9a-z_]", "", h.lower()) for h in re.split(r"[,;\t]+", lines[0]) if h.strip()]
+        col = block.get("image_column")
+        names = [str(col).lower()] if col is not None else list(IMAGE_NAMES)
+        j = next((header.index(n) for n in names if n in header), None)
+        if j is None:
+            want = col if col is not None else ", ".join(IMAGE_NAMES)
+            raise DataError(f"{tp.name} line 1: expected an image column ({want}), found {', '.join(header)}")
+        for tt, line, where in zip(t, lines[1:], src, strict=True):
+            cells = [c.strip() for c in re.split(r"[,;\t]+", line.split("#", 1)[0].strip())]
+            f = p / cells[j] if j < len(cells) else p
+            if j >= len(cells) or not f.is_file():
+                raise DataError(f"{where.replace(':', ' line ')}: image {cells[j] if j < len(cells) else ''!r} not "
+                                f"found in {p}")
+            out.append((float(tt), f, f.name))
+    if not out:
+        raise DataError(f"{p}: no image ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+    out.sort(key=lambda r: r[0])
+    for a, b in itertools.pairwise(out):
+        if not b[0] > a[0]:
+            raise DataError(f"{p.name}: images {a[2]} and {b[2]} have the same time {a[0]:.6f} s; times must increase")
+    return out
+
+
+def _iter_image_folder(p: Path, block: Mapping[str, Any], base: Path, what: str) -> Any:
+    import cv2
+
+    for t, f, src in image_folder_times(block, base, what):
+        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise DataError(f"{f}: cannot be read as an image")
+        yield t, img, f"{p.name}/{src}"
