@@ -124,3 +124,41 @@ def test_a_given_offset_adds_no_term_and_the_run_reports_the_term(tmp_path, caps
     assert term["included"] and term["sigma_dt_ms"] == pytest.approx(d["streams"]["offset"]["sigma_ms"])
     assert d["uncertainty"]["source"].endswith(" + clock offset")
     assert term["x_sigma_with"]["translation_mm"] >= term["x_sigma_without"]["translation_mm"]
+
+
+def test_a_rotation_only_offset_is_said_in_the_terminal_and_the_report(tmp_path, capsys):
+    """A camera stream up to scale: the fine offset from the rotations alone, said on the terminal and in the
+    report's Streams section, with the offset's share of X's variance."""
+    from handeyecal.cli import main
+    from handeyecal.simulate.streams import write_stream_csv, write_tum
+
+    s = simulate_streams(duration_s=10, offset_s=0.1, camera_scale=0.37, rng=4)
+    write_stream_csv(tmp_path / "robot.csv", s.robot)
+    write_tum(tmp_path / "cam.tum", s.camera)
+    (tmp_path / "config.yaml").write_text(
+        "setup: eye_in_hand\n"
+        "camera_motion_scale: unknown\n"
+        "streams:\n"
+        "  robot: {file: robot.csv, format: xyz_quat}\n"
+        "  camera: {file: cam.tum, format: tum}\n"
+        "  keyframes: 30\n")
+    out = tmp_path / "out"
+    assert main(["calibrate", str(tmp_path / "config.yaml"), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    line = next(ln for ln in text.splitlines() if "clock offset" in ln)
+    assert "from the rotations only" in line and "up to scale" in line, line
+    assert any(ln.strip().startswith("offset in X") for ln in text.splitlines()), text
+    html = (out / "report.html").read_text()
+    assert "the maximum-likelihood value with the rotations alone" in html
+    assert "Offset in X&#x27;s uncertainty" in html or "Offset in X's uncertainty" in html
+    d = json.loads((out / "result.json").read_text())
+    assert d["streams"]["offset"]["fine"]["rotation_only"] is True
+    # a metric stream says neither
+    s2 = simulate_streams(duration_s=8, offset_s=0.1, rng=4)
+    write_stream_csv(tmp_path / "robot.csv", s2.robot)
+    write_tum(tmp_path / "cam.tum", s2.camera)
+    (tmp_path / "config.yaml").write_text((tmp_path / "config.yaml").read_text().replace(
+        "camera_motion_scale: unknown\n", ""))
+    assert main(["calibrate", str(tmp_path / "config.yaml"), "--out", str(tmp_path / "o2"), "--no-report"]) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if "clock offset" in ln)
+    assert "rotations" not in line and "(estimated; robot clock minus camera clock)" in line, line

@@ -303,9 +303,15 @@ def _print_summary(data: dict, out_dir: str | None = None) -> None:
     st_info = data.get("streams")
     if st_info:  # continuous capture: the clock offset and the pairing
         off = st_info["offset"]
-        how = (f"± {off['sigma_ms']:.3f} ms (estimated; robot clock minus camera clock)"
-               if off["source"] == "estimated" else "(given)")
+        rot_only = bool((off.get("fine") or {}).get("rotation_only"))
+        how = (f"± {off['sigma_ms']:.3f} ms (estimated"
+               + (" from the rotations only: the camera's translations are up to scale" if rot_only else "")
+               + "; robot clock minus camera clock)" if off["source"] == "estimated" else "(given)")
         say(f"  clock offset      {off['value_ms']:.3f} ms {how}")
+        term = off.get("x_uncertainty") or {}
+        if term.get("included"):
+            say(f"  offset in X       {100 * term['x_variance_share']:.0f} % of X's variance is the offset's "
+                "uncertainty (included in X's sigmas)")
         say(f"  pairing           {st_info['n_keyframes']} keyframes of {st_info['camera']['n_samples']} camera "
             f"samples, {st_info['n_dropped']} dropped (result.json streams.dropped gives each reason)")
     val = data.get("validation") or {}

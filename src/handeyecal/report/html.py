@@ -1197,10 +1197,21 @@ def _streams_section(result: Mapping[str, Any]) -> str:
         c, f = off.get("coarse") or {}, off.get("fine") or {}
         ru = ("" if c.get("runner_up_ms") is None else
               f"; the next peak, at {_num(c['runner_up_ms'], 1)} ms, reaches r = {_num(c['runner_up_correlation'], 3)}")
+        fitted = ("the rotations alone (R_X, R_Y and the offset: the camera stream's translations are known only "
+                  "up to scale)" if f.get("rotation_only") else "X and Y")
         rows.append(("Clock offset", f"<b>{_num(off['value_ms'], 3)} ms ± {_num(off['sigma_ms'], 3)} ms</b> "
-                     f"(robot clock minus camera clock, one sigma): the maximum-likelihood value with X and Y "
+                     f"(robot clock minus camera clock, one sigma): the maximum-likelihood value with {fitted} "
                      f"over {f.get('n_used', '?')} images, started from the cross-correlation peak at "
                      f"{_num(c.get('offset_ms'), 2)} ms (r = {_num(c.get('peak_correlation'), 3)}{ru})"))
+        term = off.get("x_uncertainty") or {}
+        if term.get("included"):
+            w0, w1 = term["x_sigma_without"], term["x_sigma_with"]
+            rows.append(("Offset in X's uncertainty",
+                         f"{_num(100 * term['x_variance_share'], 0)} % of X's variance: X's one sigma (norm over "
+                         f"the axes) {_num(w0['rotation_deg'], 3)} deg, {_num(w0['translation_mm'], 3)} mm at the "
+                         f"estimated offset, {_num(w1['rotation_deg'], 3)} deg, {_num(w1['translation_mm'], 3)} mm "
+                         f"with its uncertainty (the reported one; X moves by "
+                         f"{_num(term['dX_ddt_translation_mm_per_ms'], 3)} mm per ms of offset)"))
     else:
         rows.append(("Clock offset", f"{_num(off.get('value_ms'), 3)} ms, given in the config"))
     rob, cam = st.get("robot") or {}, st.get("camera") or {}
