@@ -81,6 +81,81 @@ def one(seed: int, offset_s: float, rate: float) -> dict[str, float]:
     return out
 
 
+def scaled(seed: int, mode: str) -> dict[str, float]:
+    """A camera stream known only up to scale (visual odometry): 20 s at 30 Hz, 100 ms offset, the translations
+    times 0.37 (``mode="unknown"``) or times ``0.5 exp(0.1 tau / 20 s)`` (``"drift"``). Solved in the same run:
+
+    - **est**: ``pair_streams(camera_scale=mode)`` (the offset from the rotations alone) and
+      ``calibrate_poses(camera_scale=mode)`` on the keyframes (the drift against their camera times), X's
+      covariance marginal over the offset (``offset_uncertainty``);
+    - **true scale**: the same keyframes with the true per-sample scale divided out, calibrated as metric poses
+      (only the scale differs).
+
+    Returns the scale's relative error and its z (error over sigma; for a drift the scale at the first keyframe
+    and the log drift over the keyframes' span), the offset error, X's errors of both runs, and X's squared
+    Mahalanobis distance (chi-square 6) with and without the offset's term."""
+    from handeyecal.refine.uncertainty import tangent_error
+    from handeyecal.streams.uncertainty import offset_uncertainty
+
+    drift = 0.1 if mode == "drift" else 0.0
+    scale0 = 0.5 if mode == "drift" else 0.37
+    s = simulate_streams(duration_s=20, robot_rate_hz=250, camera_rate_hz=30, offset_s=0.1, camera_scale=scale0,
+                         camera_scale_drift=drift, rng=7000 + seed)
+    p = pair_streams(s.robot, s.camera, s.setup, camera_scale=mode)
+    kw = {"view_times": p.t_camera} if mode == "drift" else {}
+    r = calibrate_poses(p.T_base_ee, p.T_cam_target, setup=s.setup, camera_scale=mode, **kw)
+    r2, _ = offset_uncertainty(r, p, s.robot, camera_scale=mode)
+    cs = r.refinement["camera_scale"]
+    truth = s.camera_scale[p.camera_index]
+    first, last = int(np.argmin(p.t_camera)), int(np.argmax(p.t_camera))
+    out = {"offset_ms": 1e3 * abs(p.offset_s - 0.1), "scale_rel": abs(cs["scale"] / truth[first] - 1.0),
+           "scale_z": (cs["scale"] - truth[first]) / cs["scale_sigma"]}
+    if mode == "drift":
+        out["drift_z"] = (cs["log_drift"] - float(np.log(truth[last] / truth[first]))) / cs["log_drift_sigma"]
+    C = p.T_cam_target.copy()
+    C[:, :3, 3] /= truth[:, None]
+    r_true = calibrate_poses(p.T_base_ee, C, setup=s.setup)
+    out["est_r"], out["est_t"] = x_error(r.X, s.X)
+    out["tru_r"], out["tru_t"] = x_error(r_true.X, s.X)
+    e = tangent_error(r.X, s.X)
+    out["m2_without"] = float(e @ np.linalg.solve(r.uncertainty.cov[:6, :6], e))
+    out["m2_with"] = float(e @ np.linalg.solve(r2.uncertainty.cov[:6, :6], e))
+    return out
+
+
+def scaled_table(n_seeds: int) -> None:
+    """Print :func:`scaled` over seeds: medians, the scale's z spread and 95 % coverage with its two-sided 99 %
+    binomial band, X's coverage with and without the offset's term."""
+    from scipy.stats import binom, chi2
+
+    lo, hi = binom.ppf(0.005, n_seeds, 0.95) / n_seeds, binom.ppf(0.995, n_seeds, 0.95) / n_seeds
+    q95 = chi2.ppf(0.95, 6)
+    print(f"\nscaled camera streams (visual odometry), {n_seeds} seeds: 95 % coverage band for {n_seeds} seeds "
+          f"[{lo:.2f}, {hi:.2f}]")
+    print("mode    | offset err ms | scale rel err | scale z: sd  cov95 | drift z: sd  cov95 | X err est deg mm "
+          "| true scale deg mm | ratio t | X cov95 with / without offset term")
+    for mode in ("unknown", "drift"):
+        rows = [scaled(seed, mode) for seed in range(n_seeds)]
+
+        def med(k: str, rows: list = rows) -> float:
+            return statistics.median(r[k] for r in rows)
+
+        z = np.array([r["scale_z"] for r in rows])
+        dz = np.array([r.get("drift_z", np.nan) for r in rows])
+        cov_with = np.mean([r["m2_with"] <= q95 for r in rows])
+        cov_without = np.mean([r["m2_without"] <= q95 for r in rows])
+        drift = (f"{np.std(dz, ddof=1):5.2f} {np.mean(np.abs(dz) <= 1.96):5.2f}" if mode == "drift"
+                 else "    -     -")
+        print(f"{mode:7s} | {med('offset_ms'):13.3f} | {med('scale_rel'):13.5f} | {np.std(z, ddof=1):9.2f} "
+              f"{np.mean(np.abs(z) <= 1.96):5.2f} | {drift:>18s} | {med('est_r'):6.4f} {med('est_t'):6.3f}  "
+              f"| {med('tru_r'):6.4f} {med('tru_t'):7.3f}  | {med('est_t') / med('tru_t'):7.2f} "
+              f"| {cov_with:.2f} / {cov_without:.2f}")
+        print(f"          6-dof Mahalanobis sum {sum(r['m2_with'] for r in rows):.1f} with the offset's term, "
+              f"{sum(r['m2_without'] for r in rows):.1f} without (two-sided 99 % band for {n_seeds} seeds: "
+              f"[{chi2.ppf(0.005, 6 * n_seeds):.1f}, {chi2.ppf(0.995, 6 * n_seeds):.1f}]); scale z mean "
+              f"{np.mean(z):+.2f}")
+
+
 def timing(n_camera: int) -> tuple[float, float, float]:
     """Seconds of pairing + keyframes and of solve + refine, and the peak traced memory of the pairing (MB, a
     second run under ``tracemalloc``), for ``n_camera`` camera samples at 60 Hz (the robot at 250 Hz)."""
@@ -101,7 +176,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="2 seeds, offsets 0 and 100 ms, 30 Hz")
     ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--scaled-seeds", type=int, default=None, help="seeds of the scaled-stream table (20; quick 4)")
+    ap.add_argument("--scaled-only", action="store_true", help="only the scaled-stream table")
     args = ap.parse_args()
+    if args.scaled_only:
+        scaled_table(args.scaled_seeds or (4 if args.quick else 20))
+        return
     seeds = range(args.seeds or (2 if args.quick else 5))
     offsets = (0.0, 0.1) if args.quick else (0.0, 0.02, 0.1, 0.5)
     rates = (30.0,) if args.quick else (10.0, 30.0, 60.0)
@@ -131,6 +211,7 @@ def main() -> None:
           f"ratio estimated / true offset: rotation {overall('est_r') / overall('tru_r'):.3f}, translation "
           f"{overall('est_t') / overall('tru_t'):.3f} (goal <= 1.1); OpenCV PARK nearest / estimated: rotation "
           f"{overall('park_r') / overall('est_r'):.1f}x, translation {overall('park_t') / overall('est_t'):.1f}x")
+    scaled_table(args.scaled_seeds or (4 if args.quick else 20))
     print("\nlarge N (60 Hz camera, 250 Hz robot): camera samples | pairing + keyframes s | solve + refine s | "
           "pairing peak memory MB")
     for n in ((2500, 5000) if args.quick else (2500, 5000, 10000)):
