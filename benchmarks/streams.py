@@ -18,9 +18,11 @@ the same run:
   nearest to the camera's own timestamp (what a script does without a clock model).
 
 Printed per camera rate and offset (medians over seeds): the offset error (ms), X's rotation (deg) and translation
-(mm) error with the estimated and the true offset and their ratio (goal <= 1.1), and OpenCV's. Then the large-N
-timing: pairing + keyframes + solve + refine for 2.5k, 5k and 10k camera samples, seconds and peak traced memory
-(MB; linear in N is the goal).
+(mm) error with the estimated and the true offset and their ratio (goal <= 1.1), and OpenCV's. Then the scaled
+camera streams (:func:`scaled`: unknown scale and drift; the scale's error, the spread of its z and its 95 %
+coverage over seeds, X against the true-scale run, X's coverage with and without the offset's term; ``--scaled-only``
+runs this table alone). Then the large-N timing: pairing + keyframes, solve + refine, the offset's term, for 2.5k,
+5k and 10k camera samples, CPU seconds and peak traced memory (MB; linear in N is the goal).
 """
 
 from __future__ import annotations
@@ -129,9 +131,10 @@ def scaled_table(n_seeds: int) -> None:
     from scipy.stats import binom, chi2
 
     lo, hi = binom.ppf(0.005, n_seeds, 0.95) / n_seeds, binom.ppf(0.995, n_seeds, 0.95) / n_seeds
+    sd_lo, sd_hi = (float(np.sqrt(chi2.ppf(q, n_seeds - 1) / (n_seeds - 1))) for q in (0.005, 0.995))
     q95 = chi2.ppf(0.95, 6)
-    print(f"\nscaled camera streams (visual odometry), {n_seeds} seeds: 95 % coverage band for {n_seeds} seeds "
-          f"[{lo:.2f}, {hi:.2f}]")
+    print(f"\nscaled camera streams (visual odometry), {n_seeds} seeds: two-sided 99 % bands for {n_seeds} seeds: "
+          f"95 % coverage [{lo:.2f}, {hi:.2f}], sd of z [{sd_lo:.2f}, {sd_hi:.2f}]")
     print("mode    | offset err ms | scale rel err | scale z: sd  cov95 | drift z: sd  cov95 | X err est deg mm "
           "| true scale deg mm | ratio t | X cov95 with / without offset term")
     for mode in ("unknown", "drift"):
@@ -156,31 +159,36 @@ def scaled_table(n_seeds: int) -> None:
               f"{np.mean(z):+.2f}")
 
 
-def timing(n_camera: int) -> tuple[float, float, float]:
-    """Seconds of pairing + keyframes and of solve + refine, and the peak traced memory of the pairing (MB, a
-    second run under ``tracemalloc``), for ``n_camera`` camera samples at 60 Hz (the robot at 250 Hz)."""
+def timing(n_camera: int) -> tuple[float, float, float, float]:
+    """CPU seconds (user + sys of this process) of pairing + keyframes, of solve + refine and of the offset's term
+    in X's covariance (``offset_uncertainty``), and the peak traced memory of the pairing (MB, a second run under
+    ``tracemalloc``), for ``n_camera`` camera samples at 60 Hz (the robot at 250 Hz)."""
+    from handeyecal.streams.uncertainty import offset_uncertainty
+
     s = simulate_streams(duration_s=n_camera / 60.0, robot_rate_hz=250, camera_rate_hz=60, offset_s=0.1, rng=5)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     p = pair_streams(s.robot, s.camera, s.setup)
-    t1 = time.perf_counter()
-    calibrate_poses(p.T_base_ee, p.T_cam_target, setup=s.setup)
-    t2 = time.perf_counter()
+    t1 = time.process_time()
+    r = calibrate_poses(p.T_base_ee, p.T_cam_target, setup=s.setup)
+    t2 = time.process_time()
+    offset_uncertainty(r, p, s.robot)
+    t3 = time.process_time()
     tracemalloc.start()
     pair_streams(s.robot, s.camera, s.setup)
     peak = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
-    return t1 - t0, t2 - t1, peak
+    return t1 - t0, t2 - t1, t3 - t2, peak
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="2 seeds, offsets 0 and 100 ms, 30 Hz")
     ap.add_argument("--seeds", type=int, default=None)
-    ap.add_argument("--scaled-seeds", type=int, default=None, help="seeds of the scaled-stream table (20; quick 4)")
+    ap.add_argument("--scaled-seeds", type=int, default=None, help="seeds of the scaled-stream table (40; quick 4)")
     ap.add_argument("--scaled-only", action="store_true", help="only the scaled-stream table")
     args = ap.parse_args()
     if args.scaled_only:
-        scaled_table(args.scaled_seeds or (4 if args.quick else 20))
+        scaled_table(args.scaled_seeds or (4 if args.quick else 40))
         return
     seeds = range(args.seeds or (2 if args.quick else 5))
     offsets = (0.0, 0.1) if args.quick else (0.0, 0.02, 0.1, 0.5)
@@ -211,12 +219,12 @@ def main() -> None:
           f"ratio estimated / true offset: rotation {overall('est_r') / overall('tru_r'):.3f}, translation "
           f"{overall('est_t') / overall('tru_t'):.3f} (goal <= 1.1); OpenCV PARK nearest / estimated: rotation "
           f"{overall('park_r') / overall('est_r'):.1f}x, translation {overall('park_t') / overall('est_t'):.1f}x")
-    scaled_table(args.scaled_seeds or (4 if args.quick else 20))
-    print("\nlarge N (60 Hz camera, 250 Hz robot): camera samples | pairing + keyframes s | solve + refine s | "
-          "pairing peak memory MB")
+    scaled_table(args.scaled_seeds or (4 if args.quick else 40))
+    print("\nlarge N (60 Hz camera, 250 Hz robot), CPU seconds: camera samples | pairing + keyframes | solve + "
+          "refine | offset term in X's covariance | pairing peak memory MB")
     for n in ((2500, 5000) if args.quick else (2500, 5000, 10000)):
-        a, b, m = timing(n)
-        print(f"  {n:6d} | {a:6.2f} | {b:6.2f} | {m:7.1f}")
+        a, b, c, m = timing(n)
+        print(f"  {n:6d} | {a:6.2f} | {b:6.2f} | {c:6.2f} | {m:7.1f}")
 
 
 if __name__ == "__main__":
