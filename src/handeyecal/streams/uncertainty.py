@@ -1,4 +1,4 @@
-"""The clock offset's uncertainty in X's and Y's: the covariance of the calibration marginal over the offset.
+"""The clock offset's uncertainty in X's and Y's covariance: the calibration's covariance marginal over the offset.
 
 The calibration of a stream runs in two steps: the offset ``dt`` is estimated by the maximum-likelihood
 adjustment over all the images (:func:`~handeyecal.streams.offset.refine_offset`, with X and Y), then X and Y by
@@ -21,7 +21,9 @@ rejected ones left out). The cross term ``c`` is not zero, because the keyframes
 was estimated from. With linearised maximum-likelihood estimators both, the offset's error is ``s^2`` times the
 efficient score ``sum_i (J_i,dt - J_i,theta K)^T W e_i`` over all images (``K = H_theta^-1 H_theta,dt`` of the
 offset's adjustment, :attr:`~handeyecal.streams.offset.FineOffset.dt_regression`), and the keyframe estimate's
-error ``H_kf^-1 sum_kf J_i,theta^T W e_i``; their covariance is ``c = s^2 (K_kf - K)`` with ``K_kf = -G``. So::
+error ``H_kf^-1 sum_kf J_i,theta^T W e_i``; their covariance is ``c = s^2 (K_kf - K)`` with ``K_kf = -G`` (exact
+when both weight the residuals by their noise; approximate here: the offset's adjustment whitens by one rotation
+and one translation scale, the refinement by its per-axis noise model). So::
 
     cov = S + s^2 [K K^T - (K_kf - K)(K_kf - K)^T]
 
@@ -34,8 +36,11 @@ in ``S`` (``c_t = S_tr S_rr^-1 c_r``: the translation estimate's dependence on t
 The term is added as one more share of the covariance with a given scale (``Uncertainty.cov_shares``), after the
 jackknife's model error factor (the folds all share the same ``dt_hat``, so their spread does not contain it);
 negative eigenvalues of the term (the cross term can lower the variance along some direction; the estimates
-of ``G`` and ``K`` can make it slightly indefinite) are set to zero, a conservative choice. Measured coverage:
-``tests/test_streams_uncertainty.py``.
+of ``G`` and ``K`` can make it slightly indefinite) are set to zero, a conservative choice. Measured coverage
+(``tests/test_streams_uncertainty.py``, 20 seeds of an arm's joints at twice the default speed, every image a
+keyframe, along the direction the term enlarges most, chi-square(20) band 7.4-40.0): 24.6 with the term, 60.0
+without it for a camera stream up to scale; 26.3 and 46.2 for a metric one. With 100 of ~600 images as keyframes
+and the default motion the term is a few per cent of X's variance.
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import DataError
 from ..se3 import se3_log
 from .interpolate import PoseInterpolator, TimedPoses
 
@@ -122,7 +128,11 @@ def offset_uncertainty(result: Any, pairing: Any, robot: TimedPoses | PoseInterp
     theta = []
     for sign in (1.0, -1.0):
         E = interp.poses(pairing.t_robot[kept] + sign * h)
-        ref = refine_poses(E, C, result.setup, result.X, result.Y, **kw)
+        try:
+            ref = refine_poses(E, C, result.setup, result.X, result.Y, **kw)
+        except DataError as exc:  # the keyframes' refinement cannot be re-run (too few views left): say so
+            return result, {"included": False, "reason": f"the refinement at the offset +- {1e3 * h:g} ms failed: "
+                                                          f"{exc}"}
         theta.append(np.r_[_tangent(ref.X, result.X), _tangent(ref.Y, result.Y)])
     G = (theta[0] - theta[1]) / (2.0 * h)
     K = fine.dt_regression
