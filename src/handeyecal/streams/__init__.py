@@ -7,7 +7,10 @@
 - :mod:`~handeyecal.streams.keyframes`: smooth motion-blur weights and informative keyframes;
 - :mod:`~handeyecal.streams.pairing`: :func:`pair_streams`, whose pose pairs and per-pair timestamps feed
   :func:`handeyecal.calibrate_poses`;
-- :mod:`~handeyecal.streams.reader`: CSV, TUM and ROS 1 / ROS 2 bags (``rosbags``, imported only to read a bag).
+- :mod:`~handeyecal.streams.uncertainty`: :func:`offset_uncertainty`, X's and Y's covariance marginal over the
+  estimated offset;
+- :mod:`~handeyecal.streams.reader`: CSV, TUM and ROS 1 / ROS 2 bags (``rosbags``, imported only to read a bag;
+  TF chains composed between two frames), image folders with their times.
 
 Conventions: ``docs/conventions.md``; the offset ``dt`` is robot clock minus camera clock.
 """
@@ -18,6 +21,7 @@ from .interpolate import PoseInterpolator, TimedPoses, angular_speed
 from .keyframes import blur_angle, blur_weights, select_keyframes
 from .offset import CoarseOffset, FineOffset, coarse_offset, refine_offset
 from .pairing import StreamPairing, pair_streams
+from .uncertainty import offset_uncertainty
 
 __all__ = [
     "CoarseOffset",
@@ -29,6 +33,7 @@ __all__ = [
     "blur_angle",
     "blur_weights",
     "coarse_offset",
+    "offset_uncertainty",
     "pair_streams",
     "refine_offset",
     "select_keyframes",

@@ -37,8 +37,8 @@ from .interpolate import TimedPoses
 
 Array = NDArray[np.float64]
 
-__all__ = ["STREAM_KEYS", "TimedJoints", "is_image_topic", "iter_image_stream", "joints_to_poses", "read_camera_info",
-           "read_joint_stream", "read_pose_stream"]
+__all__ = ["STREAM_KEYS", "TimedJoints", "image_folder_times", "is_image_topic", "iter_image_stream", "joints_to_poses",
+           "read_camera_info", "read_joint_stream", "read_pose_stream"]
 
 #: Keys of one stream's block.
 STREAM_KEYS = tuple(k for k in SPEC_KEYS if k not in ("files", "json_key")) + (
