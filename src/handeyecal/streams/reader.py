@@ -10,8 +10,10 @@ A stream is described by a mapping (one entry of the config's ``streams:`` block
 - ``format: bag``: a ROS 2 bag folder or a ROS 1 ``.bag`` read with ``rosbags`` (no ROS install): ``topic`` of type
   ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``, ``TransformStamped`` or ``nav_msgs/Odometry``, or
   ``tf2_msgs/TFMessage`` (``/tf`` and ``/tf_static``) with ``parent_frame`` and ``child_frame``: the transform
-  ``T_parent_child``, directly or inverted when the tree holds ``child -> parent``; ``sensor_msgs/JointState``
-  for joint streams (``joint_names`` selects and orders the joints). Times are the header stamps.
+  ``T_parent_child`` composed along the TF tree's chain between them (each edge inverted where the chain runs
+  from child to parent, static edges constant, the moving ones interpolated at the slowest one's stamps);
+  ``sensor_msgs/JointState`` for joint streams (``joint_names`` selects and orders the joints). Times are the
+  header stamps.
 
 Joint streams (:func:`read_joint_stream`) become flange poses through a built-in arm's forward kinematics
 (:func:`joints_to_poses`). Errors name the file, line or topic and what was expected and found.
@@ -19,6 +21,7 @@ Joint streams (:func:`read_joint_stream`) become flange poses through a built-in
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -34,12 +37,17 @@ from .interpolate import TimedPoses
 
 Array = NDArray[np.float64]
 
-__all__ = ["STREAM_KEYS", "TimedJoints", "is_image_topic", "iter_image_stream", "joints_to_poses", "read_camera_info",
-           "read_joint_stream", "read_pose_stream"]
+__all__ = ["STREAM_KEYS", "TimedJoints", "image_folder_times", "is_image_topic", "iter_image_stream", "joints_to_poses",
+           "read_camera_info", "read_joint_stream", "read_pose_stream"]
 
 #: Keys of one stream's block.
 STREAM_KEYS = tuple(k for k in SPEC_KEYS if k not in ("files", "json_key")) + (
-    "time_column", "time_unit", "topic", "parent_frame", "child_frame", "joint_names", "model", "camera_info_topic")
+    "time_column", "time_unit", "topic", "parent_frame", "child_frame", "joint_names", "model", "camera_info_topic",
+    "times", "time_pattern", "image_column")
+#: Image file suffixes of an image folder stream (``format: images``).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+#: Default names of the image column of an image folder's times CSV.
+IMAGE_NAMES = ("image", "file", "filename", "name", "path", "frame")
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 TIME_NAMES = ("t", "time", "timestamp", "stamp", "times", "times")
@@ -218,7 +226,6 @@ def _topic(reader: Any, p: Path, topic: Any, what: str, types: Sequence[str]) ->
 
 
 def _bag_poses(p: Path, block: Mapping[str, Any], what: str) -> TimedPoses:
-    from ..se3 import invert
     from ..se3 import make_transform as mk
 
     reader = _open_bag(p)
@@ -230,22 +237,13 @@ def _bag_poses(p: Path, block: Mapping[str, Any], what: str) -> TimedPoses:
         if tf and not (isinstance(parent, str) and isinstance(child, str)):
             raise ConfigError(f"{what}: topic {topic} is a TF topic; give parent_frame and child_frame (the "
                               f"transform T_parent_child to read)")
-        if tf:  # the static tree too, for the message that lists what exists
-            conns = conns + [c for c in reader.connections if c.topic == "/tf_static"]
-        t, T, src, edges = [], [], [], set()
+        if tf:
+            static = [c for c in reader.connections if c.topic == "/tf_static" and c.topic != topic
+                      and c.msgtype == "tf2_msgs/msg/TFMessage"]
+            return _tf_chain(reader, p, topic, conns, static, parent.lstrip("/"), child.lstrip("/"), mk)
+        t, T, src = [], [], []
         for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
             msg = reader.deserialize(raw, conn.msgtype)
-            if tf:
-                for tr in msg.transforms:
-                    a, b = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
-                    edges.add(f"{a}->{b}")
-                    if {a, b} != {parent.lstrip("/"), child.lstrip("/")}:
-                        continue
-                    M = _tf_matrix(tr.transform, mk)
-                    t.append(_stamp(tr))
-                    T.append(M if a == parent.lstrip("/") else invert(M))
-                    src.append(f"{p.name} {conn.topic} #{k}")
-                continue
             if conn.msgtype.endswith("TransformStamped"):
                 M = _tf_matrix(msg.transform, mk)
             else:
@@ -256,14 +254,138 @@ def _bag_poses(p: Path, block: Mapping[str, Any], what: str) -> TimedPoses:
             src.append(f"{p.name} {topic} #{k}")
     finally:
         reader.close()
-    if tf and not t:
-        raise DataError(f"{p.name} topic {topic}: no transform between {parent!r} and {child!r}; the bag's "
-                        f"transforms: {', '.join(sorted(edges)) or 'none'}")
     if not t:
         raise DataError(f"{p.name} topic {topic}: no message")
     order = np.argsort(np.asarray(t), kind="stable")
-    name = f"{p.name} {topic}" + (f" {parent}->{child}" if tf else "")
-    return TimedPoses(np.asarray(t)[order], np.asarray(T)[order], name, tuple(src[i] for i in order))
+    return TimedPoses(np.asarray(t)[order], np.asarray(T)[order], f"{p.name} {topic}", tuple(src[i] for i in order))
+
+
+def _tf_chain(reader: Any, p: Path, topic: str, conns: list[Any], static_conns: list[Any], parent: str, child: str,
+              mk: Any) -> TimedPoses:
+    """``T_parent_child`` from the TF tree of a bag: the edges of ``topic`` (dynamic) and ``/tf_static`` (static)
+    composed along the chain between the two frames (each edge ``T_a_b`` as published, inverted where the chain
+    runs from child to parent).
+
+    The times are the stamps of the chain's slowest dynamic edge (fewest samples): the composed pose is only as
+    fine as its slowest edge, and its samples are the ones measured; every other dynamic edge is interpolated at
+    them (SLERP, linear translation; samples outside another edge's span or in its gaps are left out), static
+    edges are constant. An edge with a single message on ``topic`` is constant too. A chain with no dynamic edge
+    is refused (a constant, not a stream).
+    """
+    from ..se3 import invert
+
+    edges: dict[tuple[str, str], dict[str, Any]] = {}
+    for is_static, cs in ((False, conns), (True, static_conns)):
+        if not cs:
+            continue
+        for k, (conn, _, raw) in enumerate(reader.messages(connections=cs)):
+            msg = reader.deserialize(raw, conn.msgtype)
+            for tr in msg.transforms:
+                a, b = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
+                e = edges.setdefault((a, b), {"static": is_static, "t": [], "T": [], "src": []})
+                e["static"] = e["static"] and is_static
+                e["t"].append(_stamp(tr))
+                e["T"].append(_tf_matrix(tr.transform, mk))
+                e["src"].append(f"{p.name} {conn.topic} #{k}")
+    listed = ", ".join(sorted(f"{a}->{b}" for a, b in edges)) or "none"
+    path = _tf_path(edges, parent, child)
+    if path is None:
+        raise DataError(f"{p.name} topic {topic}: no transform between {parent!r} and {child!r}"
+                        f"{_tf_missing(edges, parent, child)}; the bag's transforms: {listed}")
+    parts = []
+    for a, b in path:
+        forward = (a, b) in edges
+        e = edges[(a, b) if forward else (b, a)]
+        t = np.asarray(e["t"])
+        order = np.argsort(t, kind="stable")
+        t, T = t[order], np.asarray(e["T"])[order]
+        keep = np.r_[np.diff(t) > 0, True]  # repeated stamps: the last message of each
+        t, T, src = t[keep], T[keep], [e["src"][i] for i in order[keep]]
+        parts.append({"edge": f"{a}->{b}", "forward": forward, "t": t, "T": T, "src": src,
+                      "static": e["static"] or t.size == 1})
+    dynamic = [q for q in parts if not q["static"]]
+    chain = " -> ".join([parent] + [b for _, b in path])
+    name = f"{p.name} {topic} {parent}->{child}" + (f" (chain {chain})" if len(path) > 1 else "")
+    if not dynamic:
+        raise DataError(f"{p.name}: the chain {chain} has only static transforms (on /tf_static or sent once); a "
+                        f"stream needs a moving one on {topic}")
+    base = min(dynamic, key=lambda q: q["t"].size)
+    tq = base["t"]
+    ok = np.ones(tq.size, dtype=bool)
+    mats = []
+    for q in parts:
+        if q["static"]:
+            M = np.broadcast_to(q["T"][-1], (tq.size, 4, 4))
+        elif q is base:
+            M = q["T"]
+        else:
+            from .interpolate import PoseInterpolator
+
+            ip = PoseInterpolator(TimedPoses(q["t"], q["T"], f"{p.name} {topic} {q['edge']}"), "linear")
+            ok &= ip.ok(tq)
+            M = ip.poses(tq)
+        mats.append(M if q["forward"] else invert(np.asarray(M)))
+    out = np.tile(np.eye(4), (tq.size, 1, 1))
+    for M in mats:
+        out = out @ M
+    if not ok.any():
+        raise DataError(f"{p.name} topic {topic}: the dynamic transforms of the chain {chain} do not overlap in "
+                        "time")
+    return TimedPoses(tq[ok], out[ok], name, tuple(s for s, g in zip(base["src"], ok, strict=True) if g))
+
+
+def _tf_path(edges: Mapping[tuple[str, str], Any], start: str, goal: str) -> list[tuple[str, str]] | None:
+    """The frames' chain from ``start`` to ``goal`` in the (undirected) TF tree, as hops ``(from, to)``; None when
+    they are not connected (breadth first: the shortest chain)."""
+    nbr: dict[str, list[str]] = {}
+    for a, b in edges:
+        nbr.setdefault(a, []).append(b)
+        nbr.setdefault(b, []).append(a)
+    if start not in nbr or goal not in nbr:
+        return None
+    prev: dict[str, str | None] = {start: None}
+    queue = [start]
+    while queue:
+        f = queue.pop(0)
+        if f == goal:
+            break
+        for g in sorted(nbr[f]):
+            if g not in prev:
+                prev[g] = f
+                queue.append(g)
+    if goal not in prev:
+        return None
+    hops = []
+    f = goal
+    while prev[f] is not None:
+        hops.append((prev[f], f))
+        f = prev[f]  # type: ignore[assignment]
+    return hops[::-1]
+
+
+def _tf_missing(edges: Mapping[tuple[str, str], Any], parent: str, child: str) -> str:
+    """What the chain lacks, for the error: a frame no transform names, or the two frame trees that a missing
+    transform would join."""
+    frames = {f for e in edges for f in e}
+    absent = [f for f in (parent, child) if f not in frames]
+    if absent:
+        return " (" + " and ".join(f"{f!r}" for f in absent) + " in no transform)"
+
+    def tree(f: str) -> list[str]:
+        seen, todo = {f}, [f]
+        while todo:
+            g = todo.pop()
+            for a, b in edges:
+                for x, y in ((a, b), (b, a)):
+                    if x == g and y not in seen:
+                        seen.add(y)
+                        todo.append(y)
+        return sorted(seen)
+
+    if len(edges) and (parent, child) not in edges and (child, parent) not in edges:
+        return (f" (no chain: missing a transform joining {{{', '.join(tree(parent))}}} to "
+                f"{{{', '.join(tree(child))}}})")
+    return ""
 
 
 def _tf_matrix(tr: Any, mk: Any) -> Array:
@@ -401,7 +523,10 @@ def read_camera_info(path: str | os.PathLike[str], topic: str = "/camera_info") 
 
 
 def is_image_topic(block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".") -> bool:
-    """Whether a stream block names a bag topic of images (``sensor_msgs/Image`` or ``CompressedImage``)."""
+    """Whether a stream block is an image stream: a bag topic of images (``sensor_msgs/Image`` or
+    ``CompressedImage``) or an image folder (``format: images``)."""
+    if block.get("format") == "images":
+        return True
     p = (Path(base_dir) / str(block.get("file", ""))).expanduser()
     if not p.exists() or not _is_bag(block, p) or not block.get("topic"):
         return False
@@ -451,6 +576,9 @@ def iter_image_stream(block: Mapping[str, Any], base_dir: str | os.PathLike[str]
         As :func:`read_pose_stream`; an image that cannot be decoded (named).
     """
     p = _path(block, Path(base_dir), what)
+    if block.get("format") == "images":
+        yield from _iter_image_folder(p, block, Path(base_dir), what)
+        return
     reader = _open_bag(p)
     try:
         topic = block.get("topic")
@@ -461,3 +589,90 @@ def iter_image_stream(block: Mapping[str, Any], base_dir: str | os.PathLike[str]
             yield _stamp(msg), _decode(msg, conn.msgtype, where), f"{p.name} {topic} #{k}"
     finally:
         reader.close()
+
+
+def image_folder_times(block: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".",
+                       what: str = "streams.camera") -> list[tuple[float, Path, str]]:
+    """The images of an image folder stream (``format: images``, ``file`` the folder) and their times, in time order:
+    ``(t, path, source)``, seconds on the camera's clock.
+
+    The times come from ``times`` (a CSV with a header: a time column, ``time_column`` / ``time_unit`` as for pose
+    CSVs, and an image column, ``image_column``, default the first of ``image``, ``file``, ``filename``, ``name``,
+    ``path``, ``frame``: file names relative to the folder) or from ``time_pattern`` (a regular expression searched
+    in each image file name, its first group, or the group named ``t``, the time in ``time_unit``).
+
+    Raises
+    ------
+    ConfigError
+        Not a folder; neither or both of ``times`` and ``time_pattern``; a pattern without a group or that does not
+        compile; the times file missing.
+    DataError
+        An image listed in the times file that is not in the folder (file and line), a file name the pattern does
+        not match, a time that is not a number, two images with the same time, no image.
+    """
+    import re
+
+    p = _path(block, Path(base_dir), what)
+    if not p.is_dir():
+        raise ConfigError(f"{what}.file: {p} is not a folder; format: images reads a folder of images")
+    times, pattern = block.get("times"), block.get("time_pattern")
+    if (times is None) == (pattern is None):
+        raise ConfigError(f"{what}: give exactly one of 'times' (a CSV with a time and an image column) or "
+                          "'time_pattern' (a regular expression whose first group is the time in the file name)")
+    scale = _time_scale(block, what)
+    out: list[tuple[float, Path, str]] = []
+    if pattern is not None:
+        try:
+            rx = re.compile(str(pattern))
+        except re.error as exc:
+            raise ConfigError(f"{what}.time_pattern: {pattern!r} is not a regular expression: {exc}") from None
+        if rx.groups < 1:
+            raise ConfigError(f"{what}.time_pattern: {pattern!r} has no group; put the time in parentheses, e.g. "
+                              r"'frame_(\d+\.\d+)'")
+        g = "t" if "t" in rx.groupindex else 1
+        for f in sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES):
+            m = rx.search(f.name)
+            if m is None:
+                raise DataError(f"{f.name}: the file name does not match {what}.time_pattern {pattern!r}")
+            try:
+                out.append((float(m.group(g)) * scale, f, f.name))
+            except (TypeError, ValueError):
+                raise DataError(f"{f.name}: the time_pattern group matched {m.group(g)!r}, not a number") from None
+    else:
+        tp = (Path(base_dir) / str(times)).expanduser()
+        if not tp.is_file():
+            raise ConfigError(f"{what}.times: {tp} not found")
+        t, src = _csv_times(tp, block, what)
+        lines = [ln for ln in tp.read_text(encoding="utf-8", errors="replace").splitlines()
+                 if ln.split("#", 1)[0].strip()]
+        header = [re.sub(r"[^0-9a-z_]", "", h.lower()) for h in re.split(r"[,;\t]+", lines[0]) if h.strip()]
+        col = block.get("image_column")
+        names = [str(col).lower()] if col is not None else list(IMAGE_NAMES)
+        j = next((header.index(n) for n in names if n in header), None)
+        if j is None:
+            want = col if col is not None else ", ".join(IMAGE_NAMES)
+            raise DataError(f"{tp.name} line 1: expected an image column ({want}), found {', '.join(header)}")
+        for tt, line, where in zip(t, lines[1:], src, strict=True):
+            cells = [c.strip() for c in re.split(r"[,;\t]+", line.split("#", 1)[0].strip())]
+            f = p / cells[j] if j < len(cells) else p
+            if j >= len(cells) or not f.is_file():
+                raise DataError(f"{where.replace(':', ' line ')}: image {cells[j] if j < len(cells) else ''!r} not "
+                                f"found in {p}")
+            out.append((float(tt), f, f.name))
+    if not out:
+        raise DataError(f"{p}: no image ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+    out.sort(key=lambda r: r[0])
+    for a, b in itertools.pairwise(out):
+        if not b[0] > a[0]:
+            raise DataError(f"{p.name}: images {a[2]} and {b[2]} have the same time {a[0]:.6f} s; times must increase")
+    return out
+
+
+def _iter_image_folder(p: Path, block: Mapping[str, Any], base: Path, what: str) -> Any:
+    import cv2
+
+    for t, f, src in image_folder_times(block, base, what):
+        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise DataError(f"{f}: cannot be read as an image")
+        yield t, img, f"{p.name}/{src}"
