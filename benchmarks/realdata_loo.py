@@ -44,7 +44,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from handeyecal.diagnose import loo_validation
 from handeyecal.io.config import load_config, load_joint_table, load_pose_tables
-from handeyecal.pipeline import image_views, refine_views
+from handeyecal.pipeline import image_views, refine_views, with_intrinsics_default
 from handeyecal.problem import absolute_form, chordal_mean
 from handeyecal.se3 import invert, make_transform
 from realdata import DATASETS, DATASETS_DIR, dataset_config
@@ -93,7 +93,8 @@ def load_views(name: str, **refine: object) -> tuple | None:
         cfg = replace(cfg, refine={**cfg.refine, **refine})
         robot, _ = load_pose_tables(cfg)
         joint_table = load_joint_table(cfg, len(robot))
-        camera, _, _, dets, poses = image_views(cfg, robot.T, workers=1)
+        camera, source, _, dets, poses = image_views(cfg, robot.T, workers=1)
+        cfg, _ = with_intrinsics_default(cfg, source)  # as the pipeline: intrinsics from these images are refined
     idx = [i for i, p in enumerate(poses) if p.ok]
     Q = None if joint_table is None else joint_table.q[idx]
     C = np.stack([poses[i].T_cam_target for i in idx])

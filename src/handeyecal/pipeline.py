@@ -284,14 +284,8 @@ def run_calibration(
     else:
         stages.line(f"detecting the {config.target.type} in {n} images")
         camera, source, intr_rms, detections, poses = image_views(config, robot.T, cache_dir, progress, workers)
-        if source == "calibrated" and "intrinsics" not in config.refine and config.method == "auto":
-            # intrinsics calibrated from these very corners: refined with X, so that their error is in X's
-            # uncertainty and the folds re-estimate them. Held at calibrateCamera's estimate, on simulated 15-view
-            # sets the truth lay outside X's 95 % region in 10 of 10 seeds (Mahalanobis² in the thousands) and
-            # the translation error was several times larger (notes in data/config.md, `refine`)
-            config = replace(config, refine={**config.refine, "intrinsics": True})
-            note = ("intrinsics calibrated from these images: refined with the hand-eye transform, so that their "
-                    "uncertainty is in X's (refine.intrinsics: false holds them at the calibration)")
+        config, note = with_intrinsics_default(config, source)
+        if note:
             notes = (*notes, note)
             stages.line(note)
         images = [_display(p, base) for p in config.image_paths]
@@ -660,6 +654,22 @@ def _one_axis_motion(start: HandEyeResult) -> Any:
     return OneAxisMotion(np.asarray(lo["axis_X"]), np.asarray(lo["axis_Y"]), lo["tilt_rms_deg"],
                          float("inf") if lo["tilt_F"] is None else lo["tilt_F"], lo["tilt_F_crit"],
                          lo["axis_spread_deg"])
+
+
+def with_intrinsics_default(config: CalibrationConfig, source: str) -> tuple[CalibrationConfig, str | None]:
+    """The config with ``refine.intrinsics`` defaulted for intrinsics of this ``source``, and the note that says so.
+
+    Intrinsics calibrated from these very corners (``source == "calibrated"``: no camera block) are refined with X
+    unless the config says otherwise, so that their error is in X's uncertainty and the leave-one-view-out folds
+    re-estimate them. Held at calibrateCamera's estimate, on simulated 15-view sets the truth lay outside X's 95 %
+    region in 10 of 10 seeds (Mahalanobis² in the thousands) and the translation error was 8x larger
+    (``tests/test_sim_dataset.py``). Given intrinsics stay as they are.
+    """
+    if source != "calibrated" or "intrinsics" in config.refine or config.method != "auto":
+        return config, None
+    return (replace(config, refine={**config.refine, "intrinsics": True}),
+            "intrinsics calibrated from these images: refined with the hand-eye transform, so that their "
+            "uncertainty is in X's (refine.intrinsics: false holds them at the calibration)")
 
 
 def refine_views(
