@@ -107,10 +107,12 @@ def _chain(setup: str, X: Array, Y: Array, E: Array, p: Array, view: NDArray[np.
     RX, tX = X[:3, :3], X[:3, 3]
     RE, tE = E[view, :3, :3], E[view, :3, 3]
     q_y = p @ Y[:3, :3].T + Y[:3, 3]
+    # stacked (1, 3) @ (3, 3) products: numpy's matmul loop, about twice as fast as einsum's on small stacks
     if setup == "eye_in_hand":
-        q_x = np.einsum("mji,mj->mi", RE, q_y - tE)  # q_ee = inv(E) q_base
+        q_x = (q_y - tE)[:, None, :] @ RE  # q_ee = inv(E) q_base: rows (R_E^T v)^T = v^T R_E
     else:
-        q_x = np.einsum("mij,mj->mi", RE, q_y) + tE  # q_base = E q_ee
+        q_x = q_y[:, None, :] @ np.swapaxes(RE, 1, 2) + tE[:, None, :]  # q_base = E q_ee
+    q_x = q_x[:, 0, :]
     return _ChainPoints((q_x - tX) @ RX, q_x, q_y, RX, RE)
 
 
@@ -126,14 +128,27 @@ def _chain_jacobians(setup: str, c: _ChainPoints, Jp: Array) -> tuple[Array, Arr
     - eye-to-hand, ``p_cam = R_X^T (E Y p - t_X)``: ``dX = [L x q_base, -L]``, ``dY = [-(L R_E) x q_ee, L R_E]``,
       ``dE = dY``.
     """
-    L = Jp @ c.R_x.T
-    Ja = np.concatenate([np.cross(L, c.q_x[:, None, :]), -L], axis=-1)
-    if setup == "eye_in_hand":
-        LR = np.einsum("mki,mji->mkj", L, c.R_e)  # L @ R_E^T
-    else:
-        LR = L @ c.R_e
-    Jb = np.concatenate([-np.cross(LR, c.q_y[:, None, :]), LR], axis=-1)
+    M, k = Jp.shape[0], Jp.shape[1]
+    L = (Jp.reshape(-1, 3) @ c.R_x.T).reshape(M, k, 3)  # one BLAS product for all rows
+    Ja = np.empty((M, k, 6))
+    _cross_rows(L, c.q_x, Ja[..., :3])
+    np.negative(L, out=Ja[..., 3:])
+    Jb = np.empty((M, k, 6))
+    LR = Jb[..., 3:]
+    np.matmul(L, np.swapaxes(c.R_e, 1, 2) if setup == "eye_in_hand" else c.R_e, out=LR)  # L R_E^T or L R_E
+    _cross_rows(LR, c.q_y, Jb[..., :3])
+    np.negative(Jb[..., :3], out=Jb[..., :3])
     return (Ja, Jb, Ja) if setup == "eye_in_hand" else (Ja, Jb, Jb)
+
+
+def _cross_rows(L: Array, q: Array, out: Array) -> None:
+    """``out[m, j] = L[m, j] x q[m]`` for ``L`` (M, k, 3) and ``q`` (M, 3), written into ``out`` (M, k, 3): the
+    components of ``np.cross``, without its broadcasting and temporaries."""
+    q0, q1, q2 = q[:, None, 0], q[:, None, 1], q[:, None, 2]
+    L0, L1, L2 = L[..., 0], L[..., 1], L[..., 2]
+    np.subtract(L1 * q2, L2 * q1, out=out[..., 0])
+    np.subtract(L2 * q0, L0 * q2, out=out[..., 1])
+    np.subtract(L0 * q1, L1 * q0, out=out[..., 2])
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -383,6 +398,14 @@ class ComponentPriorBlock:
 # ----------------------------------------------------------------------------------------------------------------
 # the problem
 # ----------------------------------------------------------------------------------------------------------------
+def _view_runs(row_view: NDArray[np.intp]) -> int:
+    """The largest k in (6, 3, 2) such that the rows come in consecutive runs of k with the same view, else 1."""
+    for k in (6, 3, 2):
+        if row_view.size % k == 0 and (row_view.reshape(-1, k) == row_view[::k, None]).all():
+            return k
+    return 1
+
+
 class Problem:
     """Parameter and residual blocks laid out for the solver (:mod:`handeyecal.refine.solver`).
 
@@ -427,6 +450,9 @@ class Problem:
             groups.append(np.asarray(ids, np.intp)[b.group] if nb else np.zeros(0, np.intp))
             views.append(b.row_view)
         self.m = m
+        # rows of one point come in runs of k with the same view (a corner's u and v, a pose's 6 components): the
+        # flange chain rule is then one stacked (k, 6) @ (6, 6) product per point, not one per row
+        self._runs = [_view_runs(b.row_view) for b in self.residuals]
         self.group_names = tuple(names)
         self.group = np.concatenate(groups).astype(np.intp)
         self.row_view = np.concatenate(views).astype(np.intp)
@@ -510,16 +536,18 @@ class Problem:
         Jr = se3_left_jacobian(-st.d) if self.nv else None  # right Jacobian of each view's correction
         # E_kin exp(h K) exp(d) = E exp(h Ad(exp(-d)) K): the kinematic twist seen at the corrected pose
         Kd = (adjoint(se3_exp(-st.d)) @ K if self.nv else K) if nq else None
-        for b, sl in zip(self.residuals, self.rows, strict=True):
+        for b, sl, k in zip(self.residuals, self.rows, self._runs, strict=True):
             lin = b.linearize(st)
             r[sl] = lin.r
             for name, J in lin.J.items():
                 Jg[sl, self.cols[name]] = J
             if lin.J_flange is not None:
+                Jf = lin.J_flange.reshape(-1, k, 6)
+                pv = b.row_view[::k]
                 if nq:
-                    Jg[sl, self.cols["kinematics"]] = np.einsum("ri,rij->rj", lin.J_flange, Kd[b.row_view])
+                    Jg[sl, self.cols["kinematics"]] = (Jf @ Kd[pv]).reshape(-1, nq)
                 if self.nv:
-                    Jl[sl] = np.einsum("ri,rij->rj", lin.J_flange, Jr[b.row_view])
+                    Jl[sl] = (Jf @ Jr[pv]).reshape(-1, 6)
             if lin.J_local is not None and self.nv:
                 Jl[sl] = lin.J_local
         if not recentred:  # off the reference: chain rule through each block's increment

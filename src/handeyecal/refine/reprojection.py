@@ -273,15 +273,20 @@ class _Intrinsics:
             Jd[:, 0, 1] = g * x * y
             Jd[:, 1, 0] = g * x * y
             Jd[:, 1, 1] = scale + g * y * y
-        uv = np.stack([fx * xd + s * yd + self.theta[2], fy * yd + self.theta[3]], axis=-1)
+        uv = np.empty((M, 2))
+        uv[:, 0] = fx * xd + s * yd + self.theta[2]
+        uv[:, 1] = fy * yd + self.theta[3]
         Kd = np.array([[fx, s], [0.0, fy]])
-        Jxy = np.zeros((M, 2, 3))
-        Jxy[:, 0, 0] = 1.0 / z
-        Jxy[:, 1, 1] = 1.0 / z
-        Jxy[:, 0, 2] = -x / z
-        Jxy[:, 1, 2] = -y / z
-        KJd = np.einsum("ij,mjk->mik", Kd, Jd)
-        Jp = KJd @ Jxy
+        # Jp = Kd Jd Jxy with Jxy = [[1/z, 0, -x/z], [0, 1/z, -y/z]], written out per entry (the stacked 2x2 and
+        # 2x3 products cost more in numpy's per-matrix overhead than in arithmetic)
+        KJd = (Kd @ Jd) if s != 0.0 else Jd * np.array([[fx], [fy]])
+        iz, xz, yz = 1.0 / z, -x / z, -y / z
+        Jp = np.empty((M, 2, 3))
+        for i in (0, 1):
+            a, b = KJd[:, i, 0], KJd[:, i, 1]
+            Jp[:, i, 0] = a * iz
+            Jp[:, i, 1] = b * iz
+            Jp[:, i, 2] = a * xz + b * yz
         if not want_theta:
             return uv, Jp, None
         Jt = np.zeros((M, 2, self.theta.size))

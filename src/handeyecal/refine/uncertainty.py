@@ -84,12 +84,12 @@ def normal_blocks(Jg: Array, Jl: Array | None, S: sparse.csr_matrix | None, w: A
     if nv == 0 or Jl is None or (S is None and per_view is None):
         return NormalBlocks(gg, np.zeros((0, ng, 6)), np.zeros((0, 6, 6)))
     if per_view is not None:
-        # sums of c outer products per view (einsum's optimised path: batched BLAS, 4x a plain broadcast)
+        # sums of c outer products per view: stacked (k, c) @ (c, 6) products (einsum's optimised path does the
+        # same batched product but spends more in planning it, einsum_path, than in the product at these sizes)
         c = per_view
         Jl3 = Jl.reshape(nv, c, 6)
-        gl = (np.einsum("vci,vcj->vij", Jgw.reshape(nv, c, ng), Jl3, optimize=True) if Jg.any()
-              else np.zeros((nv, ng, 6)))
-        ll = np.einsum("vci,vcj->vij", (Jl * w[:, None]).reshape(nv, c, 6), Jl3, optimize=True)
+        gl = (np.swapaxes(Jgw.reshape(nv, c, ng), 1, 2) @ Jl3 if Jg.any() else np.zeros((nv, ng, 6)))
+        ll = np.swapaxes((Jl * w[:, None]).reshape(nv, c, 6), 1, 2) @ Jl3
         return NormalBlocks(gg, gl, ll)
     Jlw = Jl * w[:, None]
     if Jg.any():
