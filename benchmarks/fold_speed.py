@@ -73,16 +73,24 @@ def worker(name: str, cache: Path, out: Path) -> None:
         timed.__name__ = getattr(fn, "__name__", "fold_fit")
         return timed
 
+    full_iters: list[int] = []
+    inner_refine = pl.refine_views
+
+    def counted_refine(*args, **kwargs):
+        ref = inner_refine(*args, **kwargs)
+        full_iters.append(int(ref.n_vce_iterations))
+        return ref
+
     pl._reprojection_fold_fit = timed_make
+    pl.refine_views = counted_refine
     with tempfile.TemporaryDirectory() as tmp:
         config = load_config(dataset_config(name, Path(tmp)))
         t0, w0 = _cpu(), time.perf_counter()
         run = pl.run_calibration(config, cache_dir=cache, progress=False, workers=1)
         t_run, w_run = _cpu() - t0, time.perf_counter() - w0
         d = pl.result_dict(run, command=["fold_speed"])
-    ref = d.get("refinement", {})
     json.dump({"run": t_run, "wall": w_run, "folds": fold_cpu[0], "fold_iters": fold_iters,
-               "full_iters": ref.get("n_vce_iterations"), "result": d}, out.open("w"), default=float)
+               "full_iters": full_iters, "result": d}, out.open("w"), default=float)
 
 
 def _leaves(node, path=""):
@@ -178,8 +186,8 @@ def _print_row(row: dict) -> None:
     name, med, it = row["name"], row["med"], row["it"]
     line = [f"{name:22s}"]
     for c in med:
-        line.append(f"{c}: run {med[c]['run']:6.2f} s cpu (wall {med[c]['wall']:5.2f}), folds {med[c]['folds']:5.2f} s, "
-                    f"iters/fold mean {it[c][0]:4.1f} max {it[c][1]:3d}, full {it[c][2]}")
+        line.append(f"{c}: run {med[c]['run']:6.2f} s cpu (wall {med[c]['wall']:5.2f}), folds {med[c]['folds']:5.2f} "
+                    f"s cpu; iterations per fold mean {it[c][0]:4.1f} max {it[c][1]:3d}, full fit {it[c][2]}")
     if "base" in med:
         line.append(f"ratio base/this: run {med['base']['run'] / med['this']['run']:.2f}x, folds "
                     f"{med['base']['folds'] / max(med['this']['folds'], 1e-9):.2f}x")
