@@ -1087,7 +1087,7 @@ class _ImageRefinement:
         x0 = np.zeros(model.n_params)
         if self.robot_free:
             x0[model.ng :] = self.d_all[idx].ravel()
-        state = solve(model, x0, *model.noise_arrays(self.noise), self.opts.loss)
+        state = solve(model, x0, *model.noise_arrays(self.noise), self.opts.loss, extrapolate=True)
         self.noise = model.with_scales(self.noise, state.scales)
         self.X, self.Y, self.intr, d, _ = model.unpack(state.x)
         s_prev, self.s_target = self.s_target, model.scale(state.x)

@@ -22,7 +22,7 @@ from scipy import sparse
 from scipy.optimize import least_squares
 
 from ..errors import InvalidInputError
-from .robust import RobustLoss, StudentBlocks, masked_rho, row_rho, row_weights, view_indicator
+from .robust import RobustLoss, StudentBlocks, masked_rho, view_indicator
 from .uncertainty import (
     MarginalCovariance,
     NormalBlocks,
@@ -83,8 +83,13 @@ class _Whitened:
         self.rs = r * inv_s
         Jgs = Jg * inv_s[:, None]
         Jls = Jl * inv_s[:, None] if Jl is not None else None
-        self.w = row_weights(eng.loss, eng.robust_rows, self.rs)
-        rho = row_rho(eng.loss, eng.robust_rows, self.rs)
+        # the robust rows' weights and loss from one evaluation of the loss (row_weights and row_rho each do one)
+        rho = self.rs * self.rs
+        self.w = np.ones(r.size)
+        if eng.robust_idx is not None:
+            out = eng.loss.rho(rho[eng.robust_idx])
+            self.w[eng.robust_idx] = out[1]
+            rho[eng.robust_idx] = out[0]
         self.view_weight = None
         if eng.t_blocks is not None:
             tb = eng.t_blocks
@@ -127,6 +132,7 @@ class _Engine:
         if t_blocks is not None:
             robust_rows = robust_rows & ~t_blocks.rows
         self.robust_rows = robust_rows
+        self.robust_idx = np.flatnonzero(robust_rows) if loss is not None and robust_rows.any() else None
         self.group = model.group
         self.nv = model.nv
         self.G = n_groups
@@ -143,6 +149,13 @@ class _Engine:
         self._info: tuple[NDArray[np.intp], Array, Array] | None = None
         #: Size of the last scale step in its own standard errors (``step^T I step``), for the convergence test.
         self.step_mahalanobis = np.inf
+        #: The information (K, K) of the log scales the last step used (zero outside the estimated groups).
+        self.step_info: Array | None = None
+
+    def reset_damping(self) -> None:
+        """Forget the last step (after the point moved by something other than the iteration's own step)."""
+        self._beta = 1.0
+        self._prev = None
 
     def vce(self, wh: _Whitened, scales: Array, estimate, floors, cov: MarginalCovariance) -> tuple[Array, Array]:
         """Förstner's variance-component update; returns (new scales, redundancies).
@@ -177,6 +190,8 @@ class _Engine:
         forstner = np.log(np.maximum(num[idx], 1e-30) / red[idx])
         score = 0.5 * (num[idx] - red[idx])
         info = self._information(cov, wh, scales, idx)
+        self.step_info = np.zeros((self.G, self.G))
+        self.step_info[np.ix_(idx, idx)] = info
         try:
             step = np.linalg.solve(info, score)
         except np.linalg.LinAlgError:
@@ -236,6 +251,68 @@ class _Engine:
         return self._beta * step
 
 
+class _Extrapolation:
+    """Aitken extrapolation of the joint iteration (parameters and log scales) along its slowest mode.
+
+    With the Student-t view blocks both halves of an iteration converge linearly: the scales' EM step (the t
+    weights move with the scale) and the parameters' IRLS step (the weights move with the residuals). Measured on
+    the public datasets' leave-one-out folds (pumpkin), the late steps shrank by a near-constant factor of 0.7-0.85
+    along one direction for 20-30 iterations, and the iteration stopped about 1e-3 sigma short of its fixed point
+    in X. When the last three steps ``D_k`` (the parameter step and the log-scale step of an iteration) point the
+    same way (successive cosines above ``COS``, in the normal matrix's metric for the parameters and the scales'
+    information for the scales) and shrink by similar ratios (all within ``Q_TOL`` of each other, their mean q in
+    ``Q_RANGE``), the sum of the remaining steps, ``q / (1 - q) D_k``, is added at once. The iteration then goes
+    on as before and its own stopping rule decides: the extrapolation only moves the point it continues from
+    (pumpkin's folds: 44 iterations to 30, and 3-10x closer to the fixed point when they stop).
+    """
+
+    COS = 0.99
+    Q_TOL = 0.1
+    Q_RANGE = (0.3, 0.92)
+
+    def __init__(self) -> None:
+        self.hist: list[tuple[Array, Array, Array]] = []
+
+    def jumped(self) -> None:
+        """Start the history again (the point moved by an extrapolation)."""
+        self.hist = []
+
+    def push(self, N: NormalBlocks, dg: Array, dl: Array, dtheta: Array, info: Array | None
+             ) -> tuple[Array, Array, Array] | None:
+        """Record an iteration's steps (global (ng,), per-view (nv, 6), log scales (K,)); return the increments
+        ``(dg, dl, dtheta)`` to add, or None."""
+        self.hist = [*self.hist[-2:], (dg.copy(), dl.copy(), dtheta.copy())]
+        if len(self.hist) < 3:
+            return None
+        qs = []
+        for (g0, l0, t0), (g1, l1, t1) in zip(self.hist[:-1], self.hist[1:], strict=False):
+            pp, pc, cc = _n_inner(N, g0, l0, g0, l0), _n_inner(N, g0, l0, g1, l1), _n_inner(N, g1, l1, g1, l1)
+            if pp <= 0 or cc <= 0 or pc / np.sqrt(pp * cc) < self.COS:
+                return None
+            qs.append(np.sqrt(cc / pp))
+            if info is not None and np.any(t0 @ info):
+                tp, tc, tt = t0 @ info @ t0, t0 @ info @ t1, t1 @ info @ t1
+                if tp <= 0 or tt <= 0 or tc / np.sqrt(tp * tt) < self.COS:
+                    return None
+                qs.append(np.sqrt(tt / tp))
+        q = np.array(qs)
+        if q.max() - q.min() > self.Q_TOL or not (self.Q_RANGE[0] <= q.mean() <= self.Q_RANGE[1]):
+            return None
+        q_last = float(q[len(q) // 2:].mean())  # the ratios of the last pair of steps
+        f = q_last / (1.0 - q_last)
+        g, lv, t = self.hist[-1]
+        return f * g, f * lv, f * t
+
+
+def _n_inner(N: NormalBlocks, ga: Array, la: Array, gb: Array, lb: Array) -> float:
+    """``a^T N b`` for block-arrow N and vectors split into global (ng,) and per-view (nv, 6) parts."""
+    out = float(ga @ N.gg @ gb)
+    if la.size:
+        out += float(np.einsum("vi,vij,vj->", la, N.ll, lb) + np.einsum("i,vij,vj->", ga, N.gl, lb)
+                     + np.einsum("i,vij,vj->", gb, N.gl, la))
+    return out
+
+
 def _schur_step(N: NormalBlocks, grad_g: Array, grad_l: Array, lam: float) -> tuple[Array, Array]:
     """Levenberg-Marquardt step of a block-arrow system, solved by the Schur complement on the view blocks."""
     A = N.gg + lam * np.diag(np.diag(N.gg) + 1e-12)
@@ -267,6 +344,7 @@ def adjust(
     vce_tol: float = 1e-3,
     param_names: tuple[str, ...] | None = None,
     t_blocks: StudentBlocks | None = None,
+    extrapolate: bool = False,
 ) -> _AdjustState:
     """Robust weighted least squares with the noise scales estimated by variance-component estimation.
 
@@ -283,6 +361,11 @@ def adjust(
     trust-region with LSMR, kept for cross-checks) needs roughly 80 evaluations per solve and one solve per scale
     update, about 50x slower at 20 views (measured); its dense exact mode does an SVD of the whole Jacobian per
     step.
+
+    ``extrapolate``: where the joint iteration of parameters and scales converges linearly along one direction
+    (the Student-t view blocks' EM and IRLS), add the remaining steps' sum at once (:class:`_Extrapolation`); the
+    same fixed point and stopping rule, in fewer iterations and closer to the fixed point when it stops. Off by
+    default (the pose level has not been measured with it); the image level turns it on.
     """
     if solver == "scipy":
         if t_blocks is not None:
@@ -308,9 +391,12 @@ def adjust(
     # the same residuals): it is frozen there. It still counts as estimated for the predictive regions.
     active_est = estimate.copy()
     starved = np.zeros(scales.size, int)
+    acc = _Extrapolation() if extrapolate else None
+    scales_before = scales.copy()
     for it in range(max_iter):
         # scale update at the current point
         vce_ok = True
+        scales_before = scales
         if active_est.any() and it > 0:
             new, red = eng.vce(wh, scales, active_est, floors, cov)
             starved = np.where(active_est & (red < 1.0), starved + 1, 0)
@@ -367,6 +453,26 @@ def adjust(
         if gn_done and not active_est.any():
             converged = True
             break
+        if acc is not None:
+            jump = acc.push(wh.N, dg, dl, np.log(scales / scales_before), eng.step_info)
+            if jump is not None and not gn_done:
+                jg, jl, jt = jump
+                big = float(np.max(np.abs(jt), initial=0.0))
+                if big > 0.5:  # at most a factor e in a variance, as the scale step (the same cap)
+                    jg, jl, jt = jg * (0.5 / big), jl * (0.5 / big), jt * (0.5 / big)
+                xt = x.copy()
+                xt[:ng] += jg
+                if model.nv:
+                    xt[ng:] += jl.ravel()
+                x = model.recentre(xt)
+                moved = active_est & (jt != 0)
+                scales = np.where(moved, np.maximum(scales * np.exp(jt), floors), scales)
+                r, Jg, Jl = model.evaluate(x)
+                nfev += 1
+                wh = _Whitened(eng, r, Jg, Jl, scales)
+                cov = marginal_covariance(wh.N, param_names)
+                eng.reset_damping()
+                acc.jumped()
     cov = marginal_covariance(wh.N, param_names)
     if estimate.any():
         _, red = eng.vce(wh, scales, estimate, floors, cov)
