@@ -126,6 +126,35 @@ def compare(a: dict, b: dict) -> tuple[float, str, list[str]]:
     return worst, where, other
 
 
+def key_figures(d: dict) -> dict[str, float | str]:
+    """The figures a user reads: X's sigmas, the noise scales, the jackknife factor, the held-out errors, the
+    verdict (``result.json`` paths)."""
+    out: dict[str, float | str] = {}
+    unc = d.get("uncertainty") or {}
+    name = d["frames"]["X"] if isinstance(d.get("frames"), dict) and "X" in d["frames"] else None
+    xs = unc.get(name) if name else next((v for k, v in unc.items() if k.startswith("T_") and isinstance(v, dict)),
+                                         None)
+    if xs:
+        out["sigma_rot_deg"] = float(np.linalg.norm(xs["sigma_rotation_deg"]))
+        out["sigma_trans_mm"] = float(np.linalg.norm(xs["sigma_translation_mm"]))
+    noise = d.get("refinement", {}).get("noise", {})
+    for k in ("sigma_px", "sigma_robot_rotation_deg", "sigma_robot_translation_mm"):
+        if noise.get(k) is not None:
+            out[k] = float(noise[k])
+    if unc.get("model_error_factor") is not None:
+        out["jackknife_factor"] = float(unc["model_error_factor"])
+    loo = d.get("validation", {}).get("loo", {})
+    px = [v for v in loo.get("reprojection_rms_px") or [] if v is not None]
+    if px:
+        out["loo_mean_px"] = float(np.mean(px))
+    for k in ("median_translation_mm", "median_rotation_deg"):
+        if loo.get("summary", {}).get(k) is not None:
+            out["loo_" + k] = float(loo["summary"][k])
+    out["verdict"] = str(d.get("verdict", {}).get("level"))
+    out["converged"] = str(d.get("refinement", {}).get("converged"))
+    return out
+
+
 def x_sigma(a: dict, b: dict) -> float:
     """Largest component of X's tangent difference (b relative to a) over the reported sigma of a."""
     from handeyecal.se3 import invert, se3_log
@@ -177,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
             if "base" in out:
                 row["cmp"] = compare(out["base"][-1]["result"], out["this"][-1]["result"])
                 row["xsig"] = x_sigma(out["base"][-1]["result"], out["this"][-1]["result"])
+                row["keys"] = (key_figures(out["base"][-1]["result"]), key_figures(out["this"][-1]["result"]))
             rows.append(row)
             _print_row(row)
     return 0
@@ -194,6 +224,16 @@ def _print_row(row: dict) -> None:
         worst, where, other = row["cmp"]
         line.append(f"result.json: max rel diff {worst:.2e} at {where or '-'}; X diff {row['xsig']:.2e} sigma"
                     + (f"; {len(other)} non-numeric differences: " + "; ".join(other[:5]) if other else ""))
+    if "keys" in row:
+        ka, kb = row["keys"]
+        parts = []
+        for k in ka:
+            a, b = ka[k], kb.get(k)
+            if isinstance(a, str) or isinstance(b, str):
+                parts.append(f"{k} {a}" + ("" if a == b else f" -> {b}"))
+            else:
+                parts.append(f"{k} {a:.6g} ({(b - a) / abs(a) if a else b - a:+.1e})")
+        line.append("key figures (base, relative change): " + ", ".join(parts))
     print("\n    ".join(line), flush=True)
 
 

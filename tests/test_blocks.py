@@ -88,3 +88,17 @@ def test_a_new_block_is_solved_by_the_same_solver(setup):
     assert np.all(np.abs(tangent_error(X, scene.X)) < 5 * sigma[:6])
     assert np.linalg.norm(Y[:3, 3] - survey.t) < 5e-4
     assert 0.2 < prob.with_scales(noise, state.scales)["corners"].sigma < 0.4
+
+
+def test_one_twist_exponential_is_the_stacked_one():
+    # the solver's exponential of one twist (Rodrigues, blocks._exp_one) against se3.se3_exp (scipy's rotation),
+    # from the small-angle series branch (below 1e-4 rad) to near pi, to round-off
+    from handeyecal.refine.blocks import _exp_one
+    from handeyecal.se3 import se3_exp
+
+    rng = np.random.default_rng(5)
+    for angle in (0.0, 1e-9, 5e-5, 1e-4, 2e-4, 0.3, 2.0, 3.1):
+        for _ in range(5):
+            axis = rng.normal(size=3)
+            xi = np.r_[angle * axis / np.linalg.norm(axis), rng.normal(scale=0.5, size=3)]
+            np.testing.assert_allclose(_exp_one(xi), se3_exp(xi), rtol=0, atol=4e-16 * (1 + np.abs(xi).max()))

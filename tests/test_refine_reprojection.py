@@ -269,6 +269,47 @@ def test_scipy_least_squares_reaches_the_same_optimum(setup):
 
 
 @pytest.mark.parametrize("setup", SETUPS)
+def test_extrapolated_iteration_stops_closer_to_the_fixed_point_in_fewer_iterations(setup, monkeypatch):
+    # With the Student-t view blocks and every noise scale estimated, the joint iteration converges linearly (EM on
+    # the scales, IRLS on the parameters); the extrapolation (solver._Extrapolation) adds the remaining steps along
+    # the slow direction. Reference: the plain iteration run to a tolerance 1e-3 times the default's.
+    from handeyecal.refine import solver
+    from handeyecal.refine.robust import RobustLoss
+
+    scene, obs, E = simulate(setup, n_views=8, sigma_px=0.3, robot=(0.03, 0.15), seed=21)
+    X0, Y0 = start(scene, 21)
+    intr = _Intrinsics.from_camera(CAM)
+
+    def run(extrapolate):
+        model = _ReprojectionModel(setup, obs.xyz_target, obs.uv, obs.view, E, intr, np.zeros(0, np.intp), X0, Y0,
+                                   True, view_dof=VIEW_DOF)
+        st = solver.solve(model, np.zeros(model.n_params), np.array([0.5, np.deg2rad(0.05), 2e-4]),
+                          np.ones(3, bool), np.array([1e-6, 1e-7, 1e-8]), RobustLoss(), extrapolate=extrapolate)
+        return model.unpack(st.x)[:2], st
+
+    plain, st_plain = run(False)
+    fast, st_fast = run(True)
+    monkeypatch.setattr(solver, "VCE_STEP_SE", 1e-6)
+    monkeypatch.setitem(solver.adjust.__kwdefaults__, "vce_tol", 1e-9)
+    monkeypatch.setitem(solver.adjust.__kwdefaults__, "max_iter", 5000)
+    ref, st_ref = run(False)
+    assert st_plain.converged and st_fast.converged and st_ref.converged
+    assert st_fast.n_iter < st_plain.n_iter
+    sd = np.sqrt(np.diag(st_ref.cov.gg))[:12]
+
+    def dist(sol):  # largest tangent component of (X, Y) from the reference, in the reference's sigmas
+        return max(np.max(np.abs(tangent_error(a, b)) / sd[6 * k : 6 * k + 6])
+                   for k, (a, b) in enumerate(zip(sol, ref, strict=True)))
+
+    # the plain iteration stops within a few 1e-3 sigma of its fixed point; the extrapolated one within 1e-3
+    assert dist(fast) < 1e-3
+    assert dist(fast) <= dist(plain) + 1e-4
+    np.testing.assert_allclose(st_fast.scales, st_ref.scales, rtol=1e-3)
+    # and the fixed point is the estimate the other tests check against the truth: X within 4.5 sigma of it
+    assert np.all(np.abs(tangent_error(ref[0], scene.X)) < 4.5 * sd[:6])
+
+
+@pytest.mark.parametrize("setup", SETUPS)
 def test_intrinsics_are_refined_jointly(setup):
     scene, obs, E = simulate(setup, n_views=20, sigma_px=0.2, seed=10)
     K = CAM.K.copy()

@@ -848,7 +848,6 @@ def _reprojection_fold_fit(
 
     scale = result.refinement.get("target", {})
     opts = config.refine
-    noise_start = _fold_noise_start(result) if FOLD_NOISE_START else None
 
     def reprojection_refinement(keep: NDArray[np.bool_]) -> Any:
         obs = _observations(config, [d for d, k in zip(detections, keep, strict=True) if k])
@@ -858,28 +857,9 @@ def _reprojection_fold_fit(
                                    refine_intrinsics=opts.get("intrinsics", False),
                                    target_scale=scale.get("scale", 1.0),
                                    estimate_target_scale=bool(scale.get("estimated")), priors=config.priors,
-                                   noise_start=noise_start,
                                    **_kinematics_args(config, None if joints is None else joints[keep]))
 
     return reprojection_refinement
-
-
-#: Start the leave-one-out folds' noise scales at the full fit's (:func:`_fold_noise_start`).
-FOLD_NOISE_START = True
-
-
-def _fold_noise_start(result: HandEyeResult) -> tuple[float, float, float] | None:
-    """The full fit's noise scales ``(sigma_px, sigma_robot_rotation_rad, sigma_robot_translation_m)``, where the
-    folds' estimates of them start (a fold's differ by a few per cent: its scale iteration starts next to its end
-    instead of at the generic 0.5 px / 0.05 deg / 0.2 mm), or None when one is missing or not positive (the robot
-    taken as exact). The folds' optimum is the same (``tests/test_pipeline_realdata.py``)."""
-    noise = result.refinement.get("noise", {})
-    try:
-        start = (float(noise["sigma_px"]), float(np.deg2rad(noise["sigma_robot_rotation_deg"])),
-                 1e-3 * float(noise["sigma_robot_translation_mm"]))
-    except (KeyError, TypeError):
-        return None
-    return start if all(np.isfinite(v) and v > 0 for v in start) else None
 
 
 def _pose_fold_fit(

@@ -191,10 +191,33 @@ class SE3Parameter:
         return tuple(f"{self.name}.{a}" for a in ("rx", "ry", "rz", "tx", "ty", "tz"))
 
     def value(self, dx: Array) -> Array:
-        return se3_exp(dx) @ self.ref if np.any(dx) else self.ref
+        return _exp_one(dx) @ self.ref if np.any(dx) else self.ref
 
     def chain(self, dx: Array) -> Array | None:
         return se3_left_jacobian(dx) if np.any(dx) else None
+
+
+def _exp_one(xi: Array) -> Array:
+    """``se3_exp`` of one twist (6,) -> (4, 4), by Rodrigues' formula with series for small angles.
+
+    The solver takes it twice per evaluation (X and Y) and twice per recentring; ``se3_exp`` goes through scipy's
+    ``Rotation`` (a quaternion), whose per-call overhead was several times the arithmetic. Equal to it to
+    round-off (``tests/test_blocks.py``).
+    """
+    w, v = xi[:3], xi[3:]
+    t2 = float(w @ w)
+    t = np.sqrt(t2)
+    if t < 1e-4:
+        a, b, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    else:
+        s, co = np.sin(t), np.cos(t)
+        a, b, c = s / t, (1.0 - co) / t2, (t - s) / (t2 * t)
+    W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    W2 = W @ W
+    T = np.eye(4)
+    T[:3, :3] += a * W + b * W2
+    T[:3, 3] = v + (b * W + c * W2) @ v
+    return T
 
     def recentre(self, dx: Array) -> None:
         self.ref = self.value(dx)

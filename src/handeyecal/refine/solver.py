@@ -268,7 +268,7 @@ class _Extrapolation:
 
     COS = 0.99
     Q_TOL = 0.1
-    Q_RANGE = (0.3, 0.92)
+    Q_RANGE = (0.3, 0.98)
 
     def __init__(self) -> None:
         self.hist: list[tuple[Array, Array, Array]] = []
