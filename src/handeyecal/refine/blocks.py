@@ -196,6 +196,9 @@ class SE3Parameter:
     def chain(self, dx: Array) -> Array | None:
         return se3_left_jacobian(dx) if np.any(dx) else None
 
+    def recentre(self, dx: Array) -> None:
+        self.ref = self.value(dx)
+
 
 def _exp_one(xi: Array) -> Array:
     """``se3_exp`` of one twist (6,) -> (4, 4), by Rodrigues' formula with series for small angles.
@@ -218,9 +221,6 @@ def _exp_one(xi: Array) -> Array:
     T[:3, :3] += a * W + b * W2
     T[:3, 3] = v + (b * W + c * W2) @ v
     return T
-
-    def recentre(self, dx: Array) -> None:
-        self.ref = self.value(dx)
 
 
 class VectorParameter:
