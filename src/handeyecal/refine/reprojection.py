@@ -283,10 +283,10 @@ class _Intrinsics:
         iz, xz, yz = 1.0 / z, -x / z, -y / z
         Jp = np.empty((M, 2, 3))
         for i in (0, 1):
-            a, b = KJd[:, i, 0], KJd[:, i, 1]
-            Jp[:, i, 0] = a * iz
-            Jp[:, i, 1] = b * iz
-            Jp[:, i, 2] = a * xz + b * yz
+            k0, k1 = KJd[:, i, 0], KJd[:, i, 1]
+            Jp[:, i, 0] = k0 * iz
+            Jp[:, i, 1] = k1 * iz
+            Jp[:, i, 2] = k0 * xz + k1 * yz
         if not want_theta:
             return uv, Jp, None
         Jt = np.zeros((M, 2, self.theta.size))

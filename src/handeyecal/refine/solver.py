@@ -105,12 +105,20 @@ class _Whitened:
         self.grad_l = np.asarray(eng.S @ (wr[:, None] * Jls)) if eng.nv else np.zeros((0, 6))
         self.blocks = [
             normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv, c)
-            for sel, Sg, c in zip(eng.sel, eng.S_groups, eng.per_view, strict=True)
+            for sel, Sg, c in zip(eng.take, eng.S_groups, eng.per_view, strict=True)
         ]
         N = self.blocks[0]
         for b in self.blocks[1:]:
             N = N + b
         self.N = N
+
+
+def _as_slice(mask: NDArray[np.bool_]) -> slice | NDArray[np.bool_]:
+    """``mask`` (m,) as the slice of its true entries when they are contiguous, else ``mask`` itself."""
+    idx = np.flatnonzero(mask)
+    if idx.size and idx[-1] - idx[0] + 1 == idx.size:
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return mask
 
 
 def _per_view(row_view: NDArray[np.intp], nv: int) -> int | None:
@@ -137,6 +145,8 @@ class _Engine:
         self.nv = model.nv
         self.G = n_groups
         self.sel = [model.group == g for g in range(n_groups)]
+        # a group's rows as a slice where they are contiguous (the corners): a view of the arrays, not a copy
+        self.take = [_as_slice(sel) for sel in self.sel]
         self.S = view_indicator(model.row_view, model.nv) if model.nv else None
         self.S_groups = [self.S[:, s] if model.nv else None for s in self.sel]
         self.per_view = [_per_view(model.row_view[s], model.nv) for s in self.sel]
@@ -285,8 +295,10 @@ class _Extrapolation:
         if len(self.hist) < 3:
             return None
         qs = []
-        for (g0, l0, t0), (g1, l1, t1) in zip(self.hist[:-1], self.hist[1:], strict=False):
-            pp, pc, cc = _n_inner(N, g0, l0, g0, l0), _n_inner(N, g0, l0, g1, l1), _n_inner(N, g1, l1, g1, l1)
+        Nd = [_n_times(N, g, lv) for g, lv, _ in self.hist]
+        for k in (0, 1):
+            (g0, l0, t0), (g1, l1, t1) = self.hist[k], self.hist[k + 1]
+            pp, pc, cc = _dot(g0, l0, Nd[k]), _dot(g1, l1, Nd[k]), _dot(g1, l1, Nd[k + 1])
             if pp <= 0 or cc <= 0 or pc / np.sqrt(pp * cc) < self.COS:
                 return None
             qs.append(np.sqrt(cc / pp))
@@ -304,13 +316,16 @@ class _Extrapolation:
         return f * g, f * lv, f * t
 
 
-def _n_inner(N: NormalBlocks, ga: Array, la: Array, gb: Array, lb: Array) -> float:
-    """``a^T N b`` for block-arrow N and vectors split into global (ng,) and per-view (nv, 6) parts."""
-    out = float(ga @ N.gg @ gb)
-    if la.size:
-        out += float(np.einsum("vi,vij,vj->", la, N.ll, lb) + np.einsum("i,vij,vj->", ga, N.gl, lb)
-                     + np.einsum("i,vij,vj->", gb, N.gl, la))
-    return out
+def _n_times(N: NormalBlocks, g: Array, lv: Array) -> tuple[Array, Array]:
+    """The block-arrow product ``N (g, l)``: global part (ng,) and per-view part (nv, 6)."""
+    if not lv.size:
+        return N.gg @ g, lv
+    return N.gg @ g + np.tensordot(N.gl, lv, axes=([0, 2], [0, 1])), (g @ N.gl) + (N.ll @ lv[:, :, None])[:, :, 0]
+
+
+def _dot(g: Array, lv: Array, y: tuple[Array, Array]) -> float:
+    """``(g, l) . y`` for vectors split into global and per-view parts."""
+    return float(g @ y[0] + np.vdot(lv, y[1]))
 
 
 def _schur_step(N: NormalBlocks, grad_g: Array, grad_l: Array, lam: float) -> tuple[Array, Array]:
