@@ -102,3 +102,23 @@ def test_one_twist_exponential_is_the_stacked_one():
             axis = rng.normal(size=3)
             xi = np.r_[angle * axis / np.linalg.norm(axis), rng.normal(scale=0.5, size=3)]
             np.testing.assert_allclose(_exp_one(xi), se3_exp(xi), rtol=0, atol=4e-16 * (1 + np.abs(xi).max()))
+
+
+def test_padded_normal_blocks_are_the_sparse_ones():
+    # normal_blocks with each view's rows gathered and zero-padded (views with unequal numbers of rows, a ChArUco
+    # board) against the products with the sparse view indicator; a view without rows gives zero blocks
+    from handeyecal.refine.robust import view_indicator
+    from handeyecal.refine.uncertainty import normal_blocks, view_padding
+
+    rng = np.random.default_rng(2)
+    counts = np.array([7, 0, 12, 3, 9])
+    row_view = np.repeat(np.arange(5), counts)[rng.permutation(counts.sum())]
+    m = row_view.size
+    Jg, Jl, w = rng.normal(size=(m, 14)), rng.normal(size=(m, 6)), rng.uniform(0.2, 1.0, m)
+    S = view_indicator(row_view, 5)
+    pad = view_padding(S)
+    assert pad is not None and pad.shape == (5, 12)
+    a, b = normal_blocks(Jg, Jl, S, w, 5), normal_blocks(Jg, Jl, S, w, 5, pad=pad)
+    for x, y in ((a.gg, b.gg), (a.gl, b.gl), (a.ll, b.ll)):
+        np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12)
+    assert not b.ll[1].any() and not b.gl[1].any()

@@ -29,6 +29,7 @@ from .uncertainty import (
     marginal_covariance,
     normal_blocks,
     variance_component_information,
+    view_padding,
 )
 
 Array = NDArray[np.float64]
@@ -104,8 +105,8 @@ class _Whitened:
         self.grad_g = Jgs.T @ wr
         self.grad_l = np.asarray(eng.S @ (wr[:, None] * Jls)) if eng.nv else np.zeros((0, 6))
         self.blocks = [
-            normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv, c)
-            for sel, Sg, c in zip(eng.take, eng.S_groups, eng.per_view, strict=True)
+            normal_blocks(Jgs[sel], Jls[sel] if eng.nv else None, Sg, self.w[sel], eng.nv, c, pad)
+            for sel, Sg, c, pad in zip(eng.take, eng.S_groups, eng.per_view, eng.pads, strict=True)
         ]
         N = self.blocks[0]
         for b in self.blocks[1:]:
@@ -150,6 +151,8 @@ class _Engine:
         self.S = view_indicator(model.row_view, model.nv) if model.nv else None
         self.S_groups = [self.S[:, s] if model.nv else None for s in self.sel]
         self.per_view = [_per_view(model.row_view[s], model.nv) for s in self.sel]
+        self.pads = [view_padding(Sg) if Sg is not None and c is None else None
+                     for Sg, c in zip(self.S_groups, self.per_view, strict=True)]
         self.n_per_group = np.array([s.sum() for s in self.sel])
         self.robust_group = np.array([loss is not None and bool(robust_rows[s].any()) for s in self.sel])
         self.t_group = np.array([t_blocks is not None and bool(t_blocks.rows[s].any()) for s in self.sel])

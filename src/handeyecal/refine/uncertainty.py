@@ -70,13 +70,36 @@ class NormalBlocks:
         return NormalBlocks(self.gg + other.gg, self.gl + other.gl, self.ll + other.ll)
 
 
+def view_padding(S: sparse.csr_matrix) -> NDArray[np.intp] | None:
+    """The rows of each view as an (nv, c) index into the rows, c the most rows of a view, padded with m (the
+    index of an appended zero row): for :func:`normal_blocks`' stacked products; None where the padding would
+    more than double the rows (views with very unequal numbers of rows: the products with S are then cheaper)."""
+    nv, m = S.shape
+    counts = np.diff(S.indptr)
+    c = int(counts.max(initial=0))
+    if c == 0 or nv * c > 2 * m + 64:
+        return None
+    idx = np.full((nv, c), m, np.intp)
+    idx[np.arange(c) < counts[:, None]] = S.indices  # row by row: each view's rows in order
+    return idx
+
+
+def _padded(A: Array, pad: NDArray[np.intp]) -> Array:
+    """``A`` (m, k) gathered to (nv, c, k) by a :func:`view_padding` index, zero rows for the padding."""
+    ext = np.zeros((A.shape[0] + 1, A.shape[1]))
+    ext[:-1] = A
+    return ext[pad]
+
+
 def normal_blocks(Jg: Array, Jl: Array | None, S: sparse.csr_matrix | None, w: Array, nv: int,
-                  per_view: int | None = None) -> NormalBlocks:
+                  per_view: int | None = None, pad: NDArray[np.intp] | None = None) -> NormalBlocks:
     """Blocks of ``J^T diag(w) J`` for rows with global Jacobian ``Jg`` (m, ng) and local ``Jl`` (m, 6).
 
     ``S`` is the (nv, m) view indicator of the rows (``robust.view_indicator``); with ``nv == 0`` there are no
     local parameters. ``per_view``: the rows are view by view, that many each (``row_view == repeat(arange(nv),
     per_view)``), and the sums over each view's rows are broadcast products instead of products with S.
+    ``pad``: :func:`view_padding` of S, the same with each view's rows gathered and padded with zero rows (views
+    with unequal numbers of rows: the corners of a ChArUco board or of a partly seen one).
     """
     ng = Jg.shape[1]
     Jgw = Jg * w[:, None]
@@ -92,6 +115,10 @@ def normal_blocks(Jg: Array, Jl: Array | None, S: sparse.csr_matrix | None, w: A
         ll = np.swapaxes((Jl * w[:, None]).reshape(nv, c, 6), 1, 2) @ Jl3
         return NormalBlocks(gg, gl, ll)
     Jlw = Jl * w[:, None]
+    if pad is not None:
+        Jl3 = _padded(Jl, pad)
+        gl = np.swapaxes(_padded(Jgw, pad), 1, 2) @ Jl3 if Jg.any() else np.zeros((nv, ng, 6))
+        return NormalBlocks(gg, gl, np.swapaxes(_padded(Jlw, pad), 1, 2) @ Jl3)
     if Jg.any():
         gl = (S @ (Jgw[:, :, None] * Jl[:, None, :]).reshape(-1, ng * 6)).reshape(nv, ng, 6)
     else:  # rows that see no global parameter (priors on the nuisance)
