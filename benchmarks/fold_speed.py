@@ -4,6 +4,11 @@ Usage::
 
     git worktree add --detach /tmp/base main      # the code to compare with (a worktree of your own)
     python benchmarks/fold_speed.py --base /tmp/base [--datasets NAME ...] [--repeat 3]
+    python benchmarks/fold_speed.py                 # this code alone: the times and iteration counts
+
+The base runs this file with ``PYTHONPATH`` at its ``src`` (the file itself needs only what both have: the
+pipeline's ``_reprojection_fold_fit``, wrapped to time the folds, and ``refine_views``, wrapped to count the full
+fit's iterations).
 
 For each dataset of ``tests/realdata.py`` (skipped with a message when its folder is absent) a fresh process per
 code base and repeat (interleaved: base, this, base, this, ...; the machine's load varies) loads the config and runs
@@ -16,10 +21,12 @@ process; the machine is shared, wall time is not comparable):
 - ``iters``: the Levenberg-Marquardt / noise-scale iterations per fold (mean, max) and the full fit's.
 
 Then it compares the two ``result.json`` dictionaries (``handeyecal.pipeline.result_dict``; provenance, timings and
-iteration counts left out): the largest relative difference over every number, the key where it occurs, and X's
-difference in units of its reported sigma (tangent of ``X_this`` relative to ``X_base``, divided per component by
-the reported one-sigma). "Same results" is a relative difference below 1e-6, or below 1e-3 sigma where the
-iteration order changed.
+iteration counts left out): the largest relative difference over every number, the key where it occurs (an entry
+near zero, a covariance's off-diagonal, makes the largest relative figure look large), X's difference in units of
+its reported sigma (tangent of ``X_this`` relative to ``X_base``, divided per component by the reported one-sigma),
+and the figures a user reads (X's sigmas, noise scales, jackknife factor, held-out errors, verdict) with their
+relative change. "Same results" is a relative difference below 1e-6, or below 1e-3 sigma where the iteration
+order changed.
 """
 
 from __future__ import annotations
