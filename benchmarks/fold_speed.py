@@ -5,6 +5,7 @@ Usage::
     git worktree add --detach /tmp/base main      # the code to compare with (a worktree of your own)
     python benchmarks/fold_speed.py --base /tmp/base [--datasets NAME ...] [--repeat 3]
     python benchmarks/fold_speed.py                 # this code alone: the times and iteration counts
+    python benchmarks/fold_speed.py --base /tmp/base --reference   # and the folds against their fixed points
 
 The base runs this file with ``PYTHONPATH`` at its ``src`` (the file itself needs only what both have: the
 pipeline's ``_reprojection_fold_fit``, wrapped to time the folds, and ``refine_views``, wrapped to count the full
@@ -56,13 +57,22 @@ def _cpu() -> float:
     return t.user + t.system
 
 
-def worker(name: str, cache: Path, out: Path) -> None:
-    """One timed run of ``run_calibration`` on ``name`` with the code on ``sys.path``; writes JSON to ``out``."""
+def worker(name: str, cache: Path, out: Path, tight: bool = False) -> None:
+    """One timed run of ``run_calibration`` on ``name`` with the code on ``sys.path``; writes JSON to ``out``.
+
+    ``tight``: the solver's tolerances 1e-3 times the default's (``VCE_STEP_SE`` 1e-6, ``vce_tol`` 1e-9, up to 3000
+    iterations): the folds' fixed points, the reference the folds' results are judged against."""
     import handeyecal.pipeline as pl
     from handeyecal.io.config import load_config
 
+    if tight:
+        from handeyecal.refine import solver
+
+        solver.VCE_STEP_SE = 1e-6
+        solver.adjust.__kwdefaults__.update(vce_tol=1e-9, max_iter=3000)
     fold_cpu = [0.0]
     fold_iters: list[int] = []
+    folds: list[dict] = []
     inner_make = pl._reprojection_fold_fit
 
     def timed_make(*args, **kwargs):
@@ -75,6 +85,9 @@ def worker(name: str, cache: Path, out: Path) -> None:
             finally:
                 fold_cpu[0] += _cpu() - t0
             fold_iters.append(int(res.n_vce_iterations))
+            folds.append({"X": res.X.tolist(), "Y": res.Y.tolist(), "converged": bool(res.converged),
+                          "sd": np.sqrt(np.diag(res.uncertainty.cov)).tolist(),
+                          "scales": [res.sigma_px, res.sigma_robot_rotation_rad, res.sigma_robot_translation_m]})
             return res
 
         timed.__name__ = getattr(fn, "__name__", "fold_fit")
@@ -97,7 +110,22 @@ def worker(name: str, cache: Path, out: Path) -> None:
         t_run, w_run = _cpu() - t0, time.perf_counter() - w0
         d = pl.result_dict(run, command=["fold_speed"])
     json.dump({"run": t_run, "wall": w_run, "folds": fold_cpu[0], "fold_iters": fold_iters,
-               "full_iters": full_iters, "result": d}, out.open("w"), default=float)
+               "full_iters": full_iters, "result": d, "fold_results": folds}, out.open("w"), default=float)
+
+
+def fold_distance(folds: list[dict], ref: list[dict]) -> tuple[float, float, float, int]:
+    """How far each fold's result is from the reference's (the fixed point): the largest and the median over folds
+    of the largest tangent component of (X, Y) in the reference's sigmas, the largest relative difference of a
+    noise scale, and the folds that did not converge."""
+    from handeyecal.se3 import invert, se3_log
+
+    z, ds = [], []
+    for a, b in zip(folds, ref, strict=True):
+        e = np.concatenate([se3_log(np.array(a[k]) @ invert(np.array(b[k]))) for k in ("X", "Y")])
+        z.append(float(np.max(np.abs(e) / np.array(b["sd"]))))
+        ds.append(float(np.max(np.abs(np.array(a["scales"]) / np.array(b["scales"]) - 1.0))))
+    return max(z, default=np.nan), float(np.median(z)) if z else np.nan, max(ds, default=np.nan), sum(
+        not a["converged"] for a in folds)
 
 
 def _leaves(node, path=""):
@@ -180,10 +208,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--base", type=Path, required=False, help="a checkout of the code to compare with")
     p.add_argument("--datasets", nargs="+", default=list(DATASETS))
     p.add_argument("--repeat", type=int, default=2)
+    p.add_argument("--reference", action="store_true",
+                   help="also run this code's folds to a tolerance 1e-3 times the default's and print how far each "
+                        "code's folds stop from those fixed points")
     p.add_argument("--worker", nargs=3, metavar=("NAME", "CACHE", "OUT"), help=argparse.SUPPRESS)
+    p.add_argument("--tight", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.worker:
-        worker(a.worker[0], Path(a.worker[1]), Path(a.worker[2]))
+        worker(a.worker[0], Path(a.worker[1]), Path(a.worker[2]), a.tight)
         return 0
     codes = {"this": REPO / "src"}
     if a.base is not None:
@@ -205,11 +237,18 @@ def main(argv: list[str] | None = None) -> int:
                                    env=dict(env0, PYTHONPATH=str(src)), cwd=tmp)
                     if r > 0:
                         out[code].append(json.loads(f.read_text()))
+            if a.reference:
+                f = Path(tmp) / f"{name}_reference.json"
+                subprocess.run([sys.executable, __file__, "--worker", name, str(cache), str(f), "--tight"],
+                               check=True, env=dict(env0, PYTHONPATH=str(REPO / "src")), cwd=tmp)
+                ref = json.loads(f.read_text())["fold_results"]
             med = {c: {k: float(np.median([o[k] for o in v])) for k in ("run", "folds", "wall")}
                    for c, v in out.items()}
             it = {c: (float(np.mean(v[-1]["fold_iters"])) if v[-1]["fold_iters"] else float("nan"),
                       max(v[-1]["fold_iters"], default=0), v[-1]["full_iters"]) for c, v in out.items()}
             row = {"name": name, "med": med, "it": it}
+            if a.reference:
+                row["ref"] = {c: fold_distance(v[-1]["fold_results"], ref) for c, v in out.items()}
             if "base" in out:
                 row["cmp"] = compare(out["base"][-1]["result"], out["this"][-1]["result"])
                 row["xsig"] = x_sigma(out["base"][-1]["result"], out["this"][-1]["result"])
@@ -231,6 +270,10 @@ def _print_row(row: dict) -> None:
         worst, where, other = row["cmp"]
         line.append(f"result.json: max rel diff {worst:.2e} at {where or '-'}; X diff {row['xsig']:.2e} sigma"
                     + (f"; {len(other)} non-numeric differences: " + "; ".join(other[:5]) if other else ""))
+    if "ref" in row:
+        line.append("folds from their fixed points (X, Y in sigmas: max, median; noise scales: max relative; not "
+                    "converged): " + "; ".join(f"{c} {z:.1e}, {zm:.1e}; {ds:.1e}; {nc}"
+                                                for c, (z, zm, ds, nc) in row["ref"].items()))
     if "keys" in row:
         ka, kb = row["keys"]
         parts = []
