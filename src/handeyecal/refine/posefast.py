@@ -1,0 +1,473 @@
+"""The pose-level maximum-likelihood estimate for the plain case, with each view's flange nuisance marginalised.
+
+:func:`refine_poses_fast` estimates the same model as :func:`handeyecal.refine.refine_poses` without joints,
+camera covariances, component priors or a camera scale (``calibrate_poses``'s default): ``A_i X = Y B_i`` on SE(3),
+each view's measured target pose with per-axis camera noise (decoupled error: rotation about the target origin and
+the origin's translation, camera axes; six components, four below 10 views), each recorded flange pose with a
+rotation noise (right perturbation, flange frame) whose size is estimated with them, the flange translation noise
+absorbed into the camera translation components (``refine.posegraph``'s module notes say why it is not separable).
+
+Instead of 6 nuisance parameters per view eliminated by a Schur complement on rebuilt residual blocks, each view's
+flange perturbation ``d_i ~ N(0, s_r² I3)`` is marginalised analytically: linearised, the view's camera error is
+``e_i = J_i xi + J_d,i d_i + eps_i`` (``xi`` the 12 tangent parameters of X and Y), so ``e_i ~ N(J_i xi, S_i)``
+with
+
+``S_i = sum_k s_k² G_k,i``, ``G_k,i`` = the camera axis selectors of group k and ``J_d,i[:, :3] J_d,i[:, :3]^T``
+for the robot rotation,
+
+the same likelihood as the Schur complement's to first order in the flange noise. Gauss-Newton on the 12
+parameters, the variance components by Fisher scoring on the restricted likelihood (REML; the score and the
+information from per-view traces ``tr(P G_k)``, ``tr(P G_k P G_l)`` with the rank-12 projection written out), each
+view's weight a Huber weight on its Mahalanobis length (IRLS, threshold at the 99 % point of chi with 6 dof, so a
+view as good as the noise says keeps weight 1), the views tested by their innovation and excluded only when they
+fail the chi-square test at ``alpha``. Every step is vectorised over the views (batched 6x6 algebra): time and
+memory O(N), no loop over views.
+
+This module is part of the math core and never imports OpenCV.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import special
+
+from .._stats import chi2_ppf
+from ..errors import DegenerateDataError, InvalidInputError
+from ..se3 import as_transforms, invert, se3_exp, se3_log
+from .blocks import State
+from .posegraph import POOLED_GROUPS, TrackerPoseBlock, _psd
+from .reprojection import SIGMA_FLOORS, RefinementResult, _check_setup, _implied_T_base_ee, _too_few_views
+from .robust import RansacResult, ViewDiagnostics, chi2_sf, ransac_views, start_values
+from .uncertainty import Uncertainty
+
+Array = NDArray[np.float64]
+
+__all__ = ["SUBSAMPLE_VIEWS", "refine_poses_fast", "start_subsample"]
+
+#: Above this many views the start (RANSAC and the closed forms) is computed on this many evenly spaced views and
+#: the inlier test then run on all of them (O(N); the start only has to be inside the ML estimate's basin).
+SUBSAMPLE_VIEWS = 200
+#: Huber threshold on a view's Mahalanobis length (6 dof): the square root of chi-square's 99 % point.
+HUBER_C = float(np.sqrt(chi2_ppf(0.99, 6)))
+#: The iterations stop when the Gauss-Newton step and the scoring step are below this many standard errors.
+STEP_SE = 1e-3
+
+
+def _huber_kappa(c: float, k: int = 6) -> float:
+    """``E[w(q) q] / k`` for ``q ~ chi2(k)`` and the Huber weight ``w = min(1, c / sqrt(q))``: the factor that
+    makes the weighted sums of squares consistent for Gaussian views (``E[q; q <= c²] = k P(chi2_{k+2} <= c²)``,
+    ``E[sqrt(q); q > c²] = sqrt(2) Gamma((k+1)/2) / Gamma(k/2) P(chi2_{k+1} > c²)``)."""
+    c2 = c * c
+    inner = k * special.gammainc(0.5 * (k + 2), 0.5 * c2)
+    root = np.sqrt(2.0) * np.exp(special.gammaln(0.5 * (k + 1)) - special.gammaln(0.5 * k))
+    outer = c * root * special.gammaincc(0.5 * (k + 1), 0.5 * c2)
+    return float((inner + outer) / k)
+
+
+HUBER_KAPPA = _huber_kappa(HUBER_C)
+
+
+def start_subsample(n: int) -> NDArray[np.intp] | None:
+    """The views (evenly spaced, in order) the start is computed on for ``n`` views, or None for all of them."""
+    if n <= SUBSAMPLE_VIEWS:
+        return None
+    return np.unique(np.round(np.linspace(0, n - 1, SUBSAMPLE_VIEWS)).astype(np.intp))
+
+
+def _start(E: Array, C: Array, setup: str, X0: Array | None, Y0: Array | None, ransac: bool,
+           rng: Any, closed_form: Any) -> tuple[Array, Array, NDArray[np.bool_], RansacResult | None]:
+    """Start values and first selection: :func:`handeyecal.refine.robust.start_values` up to
+    :data:`SUBSAMPLE_VIEWS` views; beyond, RANSAC on the subsample (``closed_form`` is then that of the subsample)
+    and its inlier test, with its robust scales, on every view."""
+    n = E.shape[0]
+    sub = start_subsample(n)
+    if sub is None or not ransac:
+        return start_values(E, C, setup, np.ones(n, bool), X0, Y0, ransac, rng, min_ransac_views=4,
+                            closed_form=closed_form)
+    from ..formulation import absolute_form, view_residuals
+
+    res = ransac_views(E[sub], C[sub], setup, rng=rng, closed_form=closed_form)
+    A, B = absolute_form(setup, E, C)
+    r, t = view_residuals(A, B, res.X, res.Y)
+    t = 1e3 * t
+    limit = chi2_ppf(1.0 - 1e-6, 6)  # ransac_views's default alpha
+    inl = (r / res.sigma_rotation_deg) ** 2 + (t / res.sigma_translation_mm) ** 2 <= limit
+    full = RansacResult(X=res.X, Y=res.Y, inliers=inl, rotation_deg=r, translation_mm=t,
+                        sigma_rotation_deg=res.sigma_rotation_deg, sigma_translation_mm=res.sigma_translation_mm,
+                        n_samples=res.n_samples, method=res.method)
+    X = res.X if X0 is None else as_transforms(X0, "X0", single=True)
+    Y = res.Y if Y0 is None else as_transforms(Y0, "Y0", single=True)
+    return X, Y, inl, full
+
+
+class _Views:
+    """Each view's linearised camera error at (X, Y) with the flange poses as recorded: ``e`` (n, 6), ``J``
+    (n, 6, 12) with respect to ``(xi_X, xi_Y)`` (left perturbations), ``Jd`` (n, 6, 6) with respect to the flange
+    pose's right perturbation (:class:`handeyecal.refine.posegraph.TrackerPoseBlock`)."""
+
+    def __init__(self, setup: str, E: Array, C: Array, X: Array, Y: Array) -> None:
+        n = E.shape[0]
+        lin = TrackerPoseBlock(C, None).linearize(State(setup, {"X": X, "Y": Y}, E, np.zeros((n, 6))))
+        self.e = lin.r.reshape(n, 6)
+        self.J = np.concatenate([lin.J["X"].reshape(n, 6, 6), lin.J["Y"].reshape(n, 6, 6)], axis=2)
+        self.Jd = lin.J_flange.reshape(n, 6, 6)
+
+
+class _Noise:
+    """The variance components: ``n_cam`` camera groups (per axis, or pooled) and the robot rotation."""
+
+    def __init__(self, pooled: bool) -> None:
+        self.cam_group = POOLED_GROUPS if pooled else np.arange(6)
+        self.n_cam = int(self.cam_group.max()) + 1
+        self.K = self.n_cam + 1
+        sel = np.zeros((self.n_cam, 6))
+        sel[self.cam_group, np.arange(6)] = 1.0
+        self.sel = sel  # (n_cam, 6) the axes of each camera group
+        floors = np.array([SIGMA_FLOORS["rot"]] * 3 + [SIGMA_FLOORS["trans"]] * 3)
+        self.floors = np.r_[[floors[self.cam_group == g].min() for g in range(self.n_cam)], SIGMA_FLOORS["rot"]]
+
+    def components(self, v: _Views) -> Array:
+        """``G_k,i`` (K, n, 6, 6) at unit scales."""
+        n = v.e.shape[0]
+        G = np.zeros((self.K, n, 6, 6))
+        idx = np.arange(6)
+        G[: self.n_cam, :, idx, idx] = self.sel[:, None, :]
+        Jr = v.Jd[:, :, :3]
+        G[-1] = Jr @ np.swapaxes(Jr, 1, 2)
+        return G
+
+
+def _sym_inv(S: Array) -> Array:
+    """Inverses of symmetric positive definite (n, 6, 6), by Cholesky."""
+    L = np.linalg.cholesky(S)
+    Li = np.linalg.inv(L)
+    return np.swapaxes(Li, 1, 2) @ Li
+
+
+class _Fit:
+    """One fit on a selection of views: X, Y, the scales, the weights and the information at the optimum."""
+
+    X: Array
+    Y: Array
+    s2: Array  # (K,) variance components
+    est: NDArray[np.bool_]  # (K,) still estimated (not frozen)
+    w: Array  # (m,) Huber weights of the fitted views
+    cov: Array  # (12, 12)
+    shares: Array  # (K, 12, 12)
+    log_cov: Array  # (K, K)
+    red: Array  # (K,)
+    n_iter: int
+    converged: bool
+    S: Array  # (m, 6, 6) the views' predicted covariances
+    d: Array  # (m, 6) the flange perturbations' posterior means
+
+
+def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _Noise, robust: bool,
+         estimate: bool, max_iter: int = 100) -> _Fit:
+    """Gauss-Newton on (X, Y) with IRLS weights, interleaved with REML Fisher scoring of the variance components.
+
+    Each iteration: linearise, the views' covariances ``S_i`` and their inverses ``W_i``, the Huber weights
+    ``w_i`` of ``q_i = e_i^T W_i e_i``, the weighted normal matrix ``M = sum w_i J_i^T W_i J_i``; a scoring step on
+    ``theta_k = log s_k²`` (score ``(sum w_i e_i^T W_i G~_k W_i e_i / kappa - tr(P G~_k)) / 2`` with
+    ``G~_k = s_k² G_k`` and ``tr(P G~_k) = sum tr(W_i G~_k,i) - tr(M^-1 A_k)``, ``A_k = sum w_i J_i^T W_i G~_k,i W_i
+    J_i``; information ``tr(P G~_k P G~_l) / 2`` from the same per-view products), then the Gauss-Newton step
+    ``-M^-1 sum w_i J_i^T W_i e_i`` with the new scales. A component whose redundancy ``tr(P G~_k)`` stays below 1
+    for 3 iterations is not determined by the data: it is frozen (``refine.solver``'s rule).
+    """
+    K = noise.K
+    kappa = HUBER_KAPPA if robust else 1.0
+    est = np.full(K, estimate)
+    starved = np.zeros(K, int)
+    converged = False
+    info = np.eye(K)
+    it = 0
+    prev_step: Array | None = None
+    beta = 1.0
+    for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported)
+        v = _Views(setup, E, C, X, Y)
+        G = noise.components(v)  # (K, m, 6, 6)
+        Gt = G * s2[:, None, None, None]
+        S = Gt.sum(axis=0)
+        W = _sym_inv(S)
+        We = np.einsum("vij,vj->vi", W, v.e)
+        q = np.einsum("vi,vi->v", v.e, We)
+        w = np.minimum(1.0, HUBER_C / np.sqrt(np.maximum(q, 1e-300))) if robust else np.ones_like(q)
+        WJ = W @ v.J  # (m, 6, 12)
+        M = np.einsum("v,vai,vaj->ij", w, v.J, WJ)
+        g = np.einsum("v,vai,va->i", w, v.J, We)
+        Minv = np.linalg.inv(M)
+        scale_step = 0.0
+        if est.any():
+            WG = W[None] @ Gt  # (K, m, 6, 6) W_i G~_k,i
+            num = np.einsum("v,vi,kvij,vj->k", w, We, Gt, We) / kappa
+            A = np.einsum("v,vai,kvab,vbj->kij", w, WJ, Gt, WJ)  # (K, 12, 12)
+            MA = Minv[None] @ A
+            red = np.einsum("kvii->k", WG) - np.einsum("kii->k", MA)
+            H = WJ @ Minv @ np.swapaxes(WJ, 1, 2) * w[:, None, None]  # (m, 6, 6) W J M^-1 J^T W
+            HG = H[None] @ Gt
+            info = 0.5 * (np.einsum("kvab,lvba->kl", WG, WG) - 2.0 * np.einsum("kvab,lvba->kl", HG, WG)
+                          + np.einsum("kab,lba->kl", MA, MA))
+            starved = np.where(est & (red < 1.0), starved + 1, 0)
+            est &= starved < 3
+            idx = np.flatnonzero(est)
+            if idx.size:
+                score = 0.5 * (num[idx] - red[idx])
+                forstner = np.log(np.maximum(num[idx], 1e-300) / np.maximum(red[idx], 1e-9))
+                try:
+                    step = np.linalg.solve(info[np.ix_(idx, idx)], score)
+                except np.linalg.LinAlgError:
+                    step = forstner
+                if not (np.all(np.isfinite(step))
+                        and np.all((np.sign(step) == np.sign(forstner)) | (np.abs(forstner) < 0.02))):
+                    step = forstner
+                # damping from the last two steps (refine.solver._Engine._damped): along the ridge where two
+                # components explain the same residuals the scoring step overshoots and would oscillate
+                Ii = info[np.ix_(idx, idx)]
+                if prev_step is not None and prev_step.shape == step.shape:
+                    pp = float(prev_step @ Ii @ prev_step)
+                    if pp > 1e-12 and float(step @ Ii @ step) > 1e-12:
+                        gain = (1.0 - float(step @ Ii @ prev_step) / pp) / beta
+                        beta = float(np.clip(1.0 / gain, 0.2, 1.0)) if gain > 0 else 1.0
+                else:
+                    beta = 1.0
+                prev_step = step.copy()
+                step = np.clip(beta * step, -1.0, 1.0)
+                scale_step = float(step @ Ii @ step)
+                new = np.maximum(s2[idx] * np.exp(step), noise.floors[idx] ** 2)
+                at_floor = (new <= noise.floors[idx] ** 2 * (1 + 1e-9)) & (
+                    s2[idx] <= noise.floors[idx] ** 2 * (1 + 1e-9))
+                if np.all(at_floor | (np.abs(np.log(new / s2[idx])) < 1e-3)):
+                    scale_step = 0.0
+                s2 = s2.copy()
+                s2[idx] = new
+        dxi = -Minv @ g
+        gn = float(dxi @ M @ dxi)
+        X = se3_exp(dxi[:6]) @ X
+        Y = se3_exp(dxi[6:]) @ Y
+        if gn < STEP_SE**2 and scale_step < STEP_SE**2:
+            converged = True
+            break
+    # the information, shares and redundancies at the final point and scales
+    v = _Views(setup, E, C, X, Y)
+    Gt = noise.components(v) * s2[:, None, None, None]
+    S = Gt.sum(axis=0)
+    W = _sym_inv(S)
+    We = np.einsum("vij,vj->vi", W, v.e)
+    q = np.einsum("vi,vi->v", v.e, We)
+    w = np.minimum(1.0, HUBER_C / np.sqrt(np.maximum(q, 1e-300))) if robust else np.ones_like(q)
+    WJ = W @ v.J
+    M = np.einsum("v,vai,vaj->ij", w, v.J, WJ)
+    Minv = np.linalg.inv(M)
+    A = np.einsum("v,vai,kvab,vbj->kij", w, WJ, Gt, WJ)
+    WG = W[None] @ Gt
+    MA = Minv[None] @ A
+    red = np.einsum("kvii->k", WG) - np.einsum("kii->k", MA)
+    H = WJ @ Minv @ np.swapaxes(WJ, 1, 2) * w[:, None, None]
+    HG = H[None] @ Gt
+    info = 0.5 * (np.einsum("kvab,lvba->kl", WG, WG) - 2.0 * np.einsum("kvab,lvba->kl", HG, WG)
+                  + np.einsum("kab,lba->kl", MA, MA))
+    log_cov = np.zeros((K, K))
+    e_idx = np.flatnonzero(np.full(K, estimate))  # every estimated component counts for the regions
+    if e_idx.size:
+        sub = info[np.ix_(e_idx, e_idx)]
+        try:
+            log_cov[np.ix_(e_idx, e_idx)] = np.linalg.inv(sub)
+        except np.linalg.LinAlgError:
+            log_cov[np.ix_(e_idx, e_idx)] = np.linalg.pinv(sub)
+    f = _Fit()
+    f.X, f.Y, f.s2, f.est, f.w, f.red, f.n_iter, f.converged, f.S = X, Y, s2, est, w, red, it, converged, S
+    d = np.zeros((v.e.shape[0], 6))
+    d[:, :3] = -s2[-1] * np.einsum("vai,va->vi", v.Jd[:, :, :3], We)
+    f.d = d
+    f.cov = 0.5 * (Minv + Minv.T)
+    f.shares = Minv[None] @ A @ Minv[None]
+    f.log_cov = _psd(log_cov)
+    return f
+
+
+def _start_scales(setup: str, E: Array, C: Array, X: Array, Y: Array, noise: _Noise) -> Array:
+    """Start variances: half of each camera axis's robust spread to the camera, the mean rotation spread's other
+    half to the robot (``refine.posegraph``'s start), none below the floors."""
+    e = TrackerPoseBlock(C, None).error(setup, X, Y, E)
+    rms2 = np.median(e**2, axis=0) / 0.455 + 1e-24  # median of chi2(1) = 0.455
+    cam = np.bincount(noise.cam_group, weights=rms2) / np.bincount(noise.cam_group)
+    rob = np.mean(rms2[:3]) / 2.0
+    return np.maximum(np.r_[cam / 2.0, rob], noise.floors**2)
+
+
+def _view_tests(setup: str, E: Array, C: Array, fit: _Fit, noise: _Noise, in_fit: NDArray[np.bool_],
+                alpha: float) -> dict[str, Array]:
+    """Every view's innovation under its predicted covariance ``S_i`` (plus ``J_i C_xy J_i^T`` for views out of
+    the fit, whose error is a prediction); chi-square with 6 dof for a consistent view
+    (``refine.posegraph._pose_view_tests``)."""
+    v = _Views(setup, E, C, fit.X, fit.Y)
+    S = (noise.components(v) * fit.s2[:, None, None, None]).sum(axis=0)
+    S = S + (~in_fit)[:, None, None] * (v.J @ fit.cov @ np.swapaxes(v.J, 1, 2))
+    ev, V = np.linalg.eigh(0.5 * (S + np.swapaxes(S, 1, 2)))
+    ev = np.maximum(ev, 1e-3 * ev.max(axis=1, keepdims=True))
+    c1 = np.einsum("vi,vij,vj->v", v.e, (V / ev[:, None, :]) @ np.swapaxes(V, 1, 2), v.e)
+    corr = invert(E) @ _implied_T_base_ee(setup, fit.X, fit.Y, C)
+    return {
+        "innovation": c1, "p": chi2_sf(c1, 6),
+        "corr_deg": np.rad2deg(np.linalg.norm(se3_log(corr)[:, :3], axis=1)),
+        "corr_mm": 1e3 * np.linalg.norm(corr[:, :3, 3], axis=1),
+        "fail": c1 > chi2_ppf(1.0 - alpha, 6),
+    }
+
+
+def refine_poses_fast(
+    T_base_ee: ArrayLike,
+    T_cam_target: ArrayLike,
+    setup: str = "eye_in_hand",
+    X0: ArrayLike | None = None,
+    Y0: ArrayLike | None = None,
+    *,
+    robust: bool = True,
+    estimate_noise: bool = True,
+    reject_views: bool = True,
+    alpha: float = 1e-3,
+    ransac: bool = True,
+    max_rounds: int = 6,
+    rng: np.random.Generator | int | None = 0,
+    closed_form: Any = None,
+) -> RefinementResult:
+    """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), robot rotation and per-axis camera noise estimated, each
+    view's flange nuisance marginalised (module notes); the model of :func:`handeyecal.refine.refine_poses`
+    without ``cov_cam``, ``sigma_robot``, joints, priors or camera scale.
+
+    Parameters
+    ----------
+    T_base_ee : array_like, shape (N, 4, 4)
+        Recorded flange poses in the robot base, metres (``docs/conventions.md``).
+    T_cam_target : array_like, shape (N, 4, 4)
+        Measured target poses in the camera frame, metres.
+    setup : {"eye_in_hand", "eye_to_hand"}
+    X0, Y0 : array_like, shape (4, 4), optional
+        Start values (``T_ee_cam`` / ``T_base_target`` or ``T_base_cam`` / ``T_ee_target``); by default RANSAC's.
+    robust : bool
+        Huber weights on the views' Mahalanobis lengths (threshold :data:`HUBER_C`); False: Gaussian.
+    estimate_noise : bool
+        Estimate the variance components (False: held at their start values, the data's robust spreads).
+    reject_views : bool
+        Exclude views whose innovation fails the chi-square (6 dof) test at ``alpha``; re-test after each round.
+    alpha : float
+    ransac : bool
+        RANSAC over views for the start and the first selection (above :data:`SUBSAMPLE_VIEWS` views on an
+        evenly spaced subsample of that many, its inlier test then on all views).
+    max_rounds : int
+    rng : numpy.random.Generator or int or None
+        Randomness of RANSAC.
+    closed_form : HandEyeResult, optional
+        The best closed form of the views RANSAC runs on (all of them, or :func:`start_subsample`'s), when the
+        caller has it.
+
+    Returns
+    -------
+    RefinementResult
+        As :func:`handeyecal.refine.refine_poses`'s (``camera`` None, the image fields NaN, ``extra`` with the
+        per-axis camera noise, ``sigma_robot_translation_m`` NaN: absorbed); ``views.weight`` are the Huber
+        weights of the views in the fit (0 for views out).
+
+    Raises
+    ------
+    InvalidInputError
+        Bad shapes.
+    DegenerateDataError
+        Fewer than 3 consistent views, or data that do not determine X and Y.
+    """
+    t0 = time.perf_counter()
+    _check_setup(setup)
+    E = as_transforms(T_base_ee, "T_base_ee")
+    C = as_transforms(T_cam_target, "T_cam_target")
+    n = E.shape[0]
+    if C.shape[0] != n:
+        raise InvalidInputError(f"T_base_ee has {n} poses but T_cam_target has {C.shape[0]}")
+    if n < 3:
+        raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
+    X, Y, active, ransac_res = _start(E, C, setup, None if X0 is None else np.asarray(X0, float),
+                                      None if Y0 is None else np.asarray(Y0, float), ransac, rng, closed_form)
+    noise = _Noise(pooled=int(active.sum()) < 10)
+    s2 = _start_scales(setup, E[active], C[active], X, Y, noise)
+    seen: list[bytes] = []
+    tests: dict[str, Array] | None = None
+    fit: _Fit | None = None
+    rounds = n_iter = 0
+    for _ in range(max_rounds):
+        rounds += 1
+        if active.sum() < 3:
+            raise _too_few_views(active, _reasons(tests, active, alpha), [])
+        try:
+            fit = _fit(setup, E[active], C[active], X, Y, s2, noise, robust, estimate_noise)
+        except np.linalg.LinAlgError as exc:
+            raise DegenerateDataError(f"the {int(active.sum())} views do not determine X and Y (singular "
+                                      "information)", quantity="n_views", value=float(active.sum())) from exc
+        n_iter += fit.n_iter
+        X, Y, s2 = fit.X, fit.Y, fit.s2
+        if not reject_views:
+            break
+        tests = _view_tests(setup, E, C, fit, noise, active, alpha)
+        passed = ~tests["fail"]
+        if (passed == active).all():
+            break
+        key = passed.tobytes()
+        if key in seen:
+            break
+        seen.append(active.tobytes())
+        active = passed
+    assert fit is not None
+    return _result(setup, E, fit, noise, active, tests, alpha, ransac_res, rounds, n_iter,
+                   estimate_noise, time.perf_counter() - t0)
+
+
+def _reasons(tests: dict[str, Array] | None, active: NDArray[np.bool_], alpha: float) -> list[str]:
+    from .posegraph import _pose_reasons
+
+    return _pose_reasons(tests, active, alpha)
+
+
+def _result(setup: str, E: Array, fit: _Fit, noise: _Noise, active: NDArray[np.bool_],
+            tests: dict[str, Array] | None, alpha: float, ransac_res: RansacResult | None, rounds: int, n_iter: int,
+            estimated: bool, elapsed: float) -> RefinementResult:
+    """The :class:`RefinementResult` of the last fit (the views it used: ``active`` when the rounds converged)."""
+    n = E.shape[0]
+    nan = np.full(n, np.nan)
+    innov, pval, cdeg, cmm = (nan.copy() for _ in range(4)) if tests is None else (
+        tests["innovation"], tests["p"], tests["corr_deg"], tests["corr_mm"])
+    reasons = _reasons(tests, active, alpha)
+    weight = np.zeros(n)
+    if fit.w.size == int(active.sum()):
+        weight[active] = fit.w
+    else:  # max_rounds ran out with a new selection: the fitted views are not those in ``active``
+        weight[active] = 1.0
+    views = ViewDiagnostics(active, innov, pval, cdeg, cmm, nan, nan, tuple(reasons), alpha, weight=weight)
+    sigma = np.sqrt(fit.s2)
+    rob_rot = float(sigma[-1])
+    K = noise.K + 1  # groups as refine_poses reports them: camera..., robot.rotation, robot.translation
+    shares = np.zeros((K, 12, 12))
+    shares[: noise.K] = fit.shares
+    log_cov = np.zeros((K, K))
+    log_cov[: noise.K, : noise.K] = fit.log_cov
+    unc = Uncertainty(setup=setup, X=fit.X, Y=fit.Y, cov=fit.cov, sigma_robot_rotation_rad=rob_rot,
+                      sigma_robot_translation_m=float("nan"), cov_shares=shares, log_scale_cov=log_cov)
+    # the flange poses' posterior means d_i = -Q J_d^T S^-1 e_i (Q = s_r² on the rotation, the translation absorbed)
+    E_est = E.copy()
+    idx = np.flatnonzero(active)
+    if fit.d.shape[0] == idx.size:
+        E_est[idx] = E[idx] @ se3_exp(fit.d)
+    cam = sigma[: noise.n_cam][noise.cam_group]
+    extra = {"sigma_cam_rotation_deg": np.rad2deg(cam[:3]), "sigma_cam_translation_mm": 1e3 * cam[3:6],
+             "robot_noise_absorbed": False, "robot_translation_absorbed": True,
+             "camera_components": "pooled" if noise.n_cam == 4 else "per_axis", "solver": "posefast"}
+    red = {"camera": float(fit.red[: noise.n_cam].sum()), "robot_rotation": float(fit.red[-1]),
+           "robot_translation": 0.0}
+    return RefinementResult(
+        setup=setup, X=fit.X, Y=fit.Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views,
+        sigma_px=float("nan"), sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=float("nan"),
+        noise_estimated={"camera": estimated, "robot": estimated}, redundancy=red,
+        reprojection_rms_px=float("nan"), converged=fit.converged, n_rounds=rounds, n_vce_iterations=n_iter,
+        n_evaluations=n_iter + rounds, elapsed_s=elapsed, ransac=ransac_res, extra=extra,
+    )
