@@ -130,6 +130,13 @@ class _Noise:
         floors = np.array([SIGMA_FLOORS["rot"]] * 3 + [SIGMA_FLOORS["trans"]] * 3)
         self.floors = np.r_[[floors[self.cam_group == g].min() for g in range(self.n_cam)], SIGMA_FLOORS["rot"]]
 
+    def atoms(self, s2: Array) -> Array:
+        """(K, 7): component k is ``sum_a P[k, a] atom_a`` (camera axes 0..5, the robot rotation) at scales s2."""
+        P = np.zeros((self.K, 7))
+        P[self.cam_group, np.arange(6)] = s2[self.cam_group]
+        P[-1, 6] = s2[-1]
+        return P
+
     def components(self, v: _Views) -> Array:
         """``G_k,i`` (K, n, 6, 6) at unit scales."""
         n = v.e.shape[0]
@@ -162,8 +169,72 @@ class _Fit:
     red: Array  # (K,)
     n_iter: int
     converged: bool
-    S: Array  # (m, 6, 6) the views' predicted covariances
     d: Array  # (m, 6) the flange perturbations' posterior means
+
+
+class _Point:
+    """The weighted normal equations and the REML quantities at one (X, Y) and scales (m views, K components).
+
+    The components are sums of 7 unit *atoms*: the camera axes ``D_a = e_a e_a^T`` (a = 0..5) and the robot
+    rotation ``R_i = Jr_i Jr_i^T`` (``Jr`` the flange rotation's columns of ``J_d``), ``G~_k = s_k² sum_{atoms of
+    k} atom``; every trace is written out per atom from the per-view products ``W``, ``W J``, ``W Jr``,
+    ``Jr^T W Jr``, ``H = w W J M^-1 J^T W`` (O(m) elementwise work, no K-fold 6x6 products):
+    ``tr(W D_a W D_b) = W_ab²``, ``tr(W D_a W R) = |(W Jr)_a|²``, ``tr(W R W R) = |Jr^T W Jr|_F²``, the same with
+    one W replaced by H for the projection's correction.
+    """
+
+    def __init__(self, v: _Views, s2: Array, noise: _Noise, robust: bool, reml: bool) -> None:
+        m = v.e.shape[0]
+        Jr = v.Jd[:, :, :3]
+        S = np.zeros((m, 6, 6))
+        idx6 = np.arange(6)
+        S[:, idx6, idx6] = s2[noise.cam_group]
+        S += s2[-1] * (Jr @ np.swapaxes(Jr, 1, 2))
+        W = _sym_inv(S)
+        We = (W @ v.e[:, :, None])[:, :, 0]
+        q = np.einsum("vi,vi->v", v.e, We)
+        w = np.minimum(1.0, HUBER_C / np.sqrt(np.maximum(q, 1e-300))) if robust else np.ones(m)
+        WJ = W @ v.J  # (m, 6, 12)
+        wJ = (v.J * w[:, None, None]).reshape(-1, 12)
+        M = wJ.T @ WJ.reshape(-1, 12)
+        self.M = M = 0.5 * (M + M.T)
+        self.g = wJ.T @ We.ravel()
+        self.Minv = Minv = np.linalg.inv(M)
+        self.w, self.We = w, We
+        if not reml:
+            return
+        P = noise.atoms(s2)  # (K, 7) the components as sums of atoms, with their scales
+        rw = np.sqrt(w)
+        Z = WJ * rw[:, None, None]
+        WJr = W @ Jr  # (m, 6, 3)
+        U = (np.swapaxes(Jr, 1, 2) @ WJ) * rw[:, None, None]  # (m, 3, 12) sqrt(w) Jr^T W J
+        A = np.empty((7, 12, 12))
+        for a in range(6):
+            A[a] = Z[:, a, :].T @ Z[:, a, :]
+        Uf = U.reshape(-1, 12)
+        A[6] = Uf.T @ Uf
+        u = np.einsum("vai,va->vi", Jr, We)  # Jr^T W e
+        num = np.r_[np.einsum("v,va->a", w, We**2), np.einsum("v,vi->", w, u**2)]
+        PW = np.swapaxes(Jr, 1, 2) @ WJr  # (m, 3, 3) Jr^T W Jr
+        trWG = np.r_[np.einsum("vaa->a", W), np.einsum("vii->", PW)]
+        MA = Minv[None] @ A  # (7, 12, 12)
+        red = trWG - np.einsum("kii->k", MA)
+        H = ((WJ.reshape(-1, 12) @ Minv).reshape(m, 6, 12) @ np.swapaxes(WJ, 1, 2)) * w[:, None, None]
+        Hr = H @ Jr
+        Q = np.swapaxes(Jr, 1, 2) @ Hr  # Jr^T H Jr
+        T1 = np.empty((7, 7))
+        T2 = np.empty((7, 7))
+        T1[:6, :6] = np.einsum("vab,vab->ab", W, W)
+        T2[:6, :6] = np.einsum("vab,vab->ab", H, W)
+        T1[:6, 6] = T1[6, :6] = np.einsum("vac,vac->a", WJr, WJr)
+        T2[:6, 6] = T2[6, :6] = np.einsum("vac,vac->a", Hr, WJr)
+        T1[6, 6] = float(np.einsum("vij,vij->", PW, PW))
+        T2[6, 6] = float(np.einsum("vij,vij->", Q, PW))
+        T3 = np.einsum("iab,jba->ij", MA, MA)
+        self.A = np.einsum("ka,aij->kij", P, A)
+        self.num = P @ num
+        self.red = P @ red
+        self.info = 0.5 * (P @ (T1 - 2.0 * T2 + T3) @ P.T)
 
 
 def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _Noise, robust: bool,
@@ -183,42 +254,25 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
     est = np.full(K, estimate)
     starved = np.zeros(K, int)
     converged = False
-    info = np.eye(K)
     it = 0
     prev_step: Array | None = None
     beta = 1.0
+    floor2 = noise.floors**2
     for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported)
-        v = _Views(setup, E, C, X, Y)
-        G = noise.components(v)  # (K, m, 6, 6)
-        Gt = G * s2[:, None, None, None]
-        S = Gt.sum(axis=0)
-        W = _sym_inv(S)
-        We = np.einsum("vij,vj->vi", W, v.e)
-        q = np.einsum("vi,vi->v", v.e, We)
-        w = np.minimum(1.0, HUBER_C / np.sqrt(np.maximum(q, 1e-300))) if robust else np.ones_like(q)
-        WJ = W @ v.J  # (m, 6, 12)
-        M = np.einsum("v,vai,vaj->ij", w, v.J, WJ)
-        g = np.einsum("v,vai,va->i", w, v.J, We)
-        Minv = np.linalg.inv(M)
+        pt = _Point(_Views(setup, E, C, X, Y), s2, noise, robust, bool(est.any()))
         scale_step = 0.0
         if est.any():
-            WG = W[None] @ Gt  # (K, m, 6, 6) W_i G~_k,i
-            num = np.einsum("v,vi,kvij,vj->k", w, We, Gt, We) / kappa
-            A = np.einsum("v,vai,kvab,vbj->kij", w, WJ, Gt, WJ)  # (K, 12, 12)
-            MA = Minv[None] @ A
-            red = np.einsum("kvii->k", WG) - np.einsum("kii->k", MA)
-            H = WJ @ Minv @ np.swapaxes(WJ, 1, 2) * w[:, None, None]  # (m, 6, 6) W J M^-1 J^T W
-            HG = H[None] @ Gt
-            info = 0.5 * (np.einsum("kvab,lvba->kl", WG, WG) - 2.0 * np.einsum("kvab,lvba->kl", HG, WG)
-                          + np.einsum("kab,lba->kl", MA, MA))
+            red, info = pt.red, pt.info
+            num = pt.num / kappa
             starved = np.where(est & (red < 1.0), starved + 1, 0)
             est &= starved < 3
             idx = np.flatnonzero(est)
             if idx.size:
                 score = 0.5 * (num[idx] - red[idx])
                 forstner = np.log(np.maximum(num[idx], 1e-300) / np.maximum(red[idx], 1e-9))
+                Ii = info[np.ix_(idx, idx)]
                 try:
-                    step = np.linalg.solve(info[np.ix_(idx, idx)], score)
+                    step = np.linalg.solve(Ii, score)
                 except np.linalg.LinAlgError:
                     step = forstner
                 if not (np.all(np.isfinite(step))
@@ -226,7 +280,6 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
                     step = forstner
                 # damping from the last two steps (refine.solver._Engine._damped): along the ridge where two
                 # components explain the same residuals the scoring step overshoots and would oscillate
-                Ii = info[np.ix_(idx, idx)]
                 if prev_step is not None and prev_step.shape == step.shape:
                     pp = float(prev_step @ Ii @ prev_step)
                     if pp > 1e-12 and float(step @ Ii @ step) > 1e-12:
@@ -237,15 +290,14 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
                 prev_step = step.copy()
                 step = np.clip(beta * step, -1.0, 1.0)
                 scale_step = float(step @ Ii @ step)
-                new = np.maximum(s2[idx] * np.exp(step), noise.floors[idx] ** 2)
-                at_floor = (new <= noise.floors[idx] ** 2 * (1 + 1e-9)) & (
-                    s2[idx] <= noise.floors[idx] ** 2 * (1 + 1e-9))
+                new = np.maximum(s2[idx] * np.exp(step), floor2[idx])
+                at_floor = (new <= floor2[idx] * (1 + 1e-9)) & (s2[idx] <= floor2[idx] * (1 + 1e-9))
                 if np.all(at_floor | (np.abs(np.log(new / s2[idx])) < 1e-3)):
                     scale_step = 0.0
                 s2 = s2.copy()
                 s2[idx] = new
-        dxi = -Minv @ g
-        gn = float(dxi @ M @ dxi)
+        dxi = -pt.Minv @ pt.g
+        gn = float(dxi @ pt.M @ dxi)
         X = se3_exp(dxi[:6]) @ X
         Y = se3_exp(dxi[6:]) @ Y
         if gn < STEP_SE**2 and scale_step < STEP_SE**2:
@@ -253,38 +305,20 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
             break
     # the information, shares and redundancies at the final point and scales
     v = _Views(setup, E, C, X, Y)
-    Gt = noise.components(v) * s2[:, None, None, None]
-    S = Gt.sum(axis=0)
-    W = _sym_inv(S)
-    We = np.einsum("vij,vj->vi", W, v.e)
-    q = np.einsum("vi,vi->v", v.e, We)
-    w = np.minimum(1.0, HUBER_C / np.sqrt(np.maximum(q, 1e-300))) if robust else np.ones_like(q)
-    WJ = W @ v.J
-    M = np.einsum("v,vai,vaj->ij", w, v.J, WJ)
-    Minv = np.linalg.inv(M)
-    A = np.einsum("v,vai,kvab,vbj->kij", w, WJ, Gt, WJ)
-    WG = W[None] @ Gt
-    MA = Minv[None] @ A
-    red = np.einsum("kvii->k", WG) - np.einsum("kii->k", MA)
-    H = WJ @ Minv @ np.swapaxes(WJ, 1, 2) * w[:, None, None]
-    HG = H[None] @ Gt
-    info = 0.5 * (np.einsum("kvab,lvba->kl", WG, WG) - 2.0 * np.einsum("kvab,lvba->kl", HG, WG)
-                  + np.einsum("kab,lba->kl", MA, MA))
+    pt = _Point(v, s2, noise, robust, True)
     log_cov = np.zeros((K, K))
-    e_idx = np.flatnonzero(np.full(K, estimate))  # every estimated component counts for the regions
-    if e_idx.size:
-        sub = info[np.ix_(e_idx, e_idx)]
+    if estimate:  # every estimated component counts for the regions (frozen ones too, as refine.solver)
         try:
-            log_cov[np.ix_(e_idx, e_idx)] = np.linalg.inv(sub)
+            log_cov = np.linalg.inv(pt.info)
         except np.linalg.LinAlgError:
-            log_cov[np.ix_(e_idx, e_idx)] = np.linalg.pinv(sub)
+            log_cov = np.linalg.pinv(pt.info)
     f = _Fit()
-    f.X, f.Y, f.s2, f.est, f.w, f.red, f.n_iter, f.converged, f.S = X, Y, s2, est, w, red, it, converged, S
+    f.X, f.Y, f.s2, f.est, f.w, f.red, f.n_iter, f.converged = X, Y, s2, est, pt.w, pt.red, it, converged
     d = np.zeros((v.e.shape[0], 6))
-    d[:, :3] = -s2[-1] * np.einsum("vai,va->vi", v.Jd[:, :, :3], We)
+    d[:, :3] = -s2[-1] * np.einsum("vai,va->vi", v.Jd[:, :, :3], pt.We)
     f.d = d
-    f.cov = 0.5 * (Minv + Minv.T)
-    f.shares = Minv[None] @ A @ Minv[None]
+    f.cov = 0.5 * (pt.Minv + pt.Minv.T)
+    f.shares = pt.Minv[None] @ pt.A @ pt.Minv[None]
     f.log_cov = _psd(log_cov)
     return f
 
