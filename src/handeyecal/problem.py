@@ -41,6 +41,7 @@ from .lowdof import (
     undetermined_message,
 )
 from .refine import refine_poses
+from .refine.posefast import refine_poses_fast, start_subsample
 from .se3 import as_transforms
 from .solvers.degeneracy import check_motions
 from .solvers.pairing import make_pairs
@@ -63,6 +64,12 @@ __all__ = [
 #: (moving the result 0.7 deg away from the published ones); at 1e-9 (chi-square 6 dof > 55) all good views stay
 #: in, while a wrongly recorded pose (degrees, centimetres) still scores in the thousands.
 VIEW_TEST_ALPHA = 1e-9
+
+#: The solver of ``method="auto"`` in the plain case (no joints, ``cov_cam`` or priors, metric camera poses):
+#: ``"posefast"`` (default), :func:`handeyecal.refine.posefast.refine_poses_fast`, each view's flange nuisance
+#: marginalised, O(N); ``"block"``: :func:`handeyecal.refine.refine_poses` as for the other cases (the same
+#: model; kept for cross-checks and ``benchmarks/solvers.py --poses``, which times both).
+PLAIN_SOLVER = "posefast"
 
 
 def calibrate_poses(
@@ -170,9 +177,14 @@ def calibrate_poses(
         return _calibrate_up_to_scale(T_base_ee, T_cam_target, setup, method, camera_scale, view_times, rng,
                                       dict(alpha=VIEW_TEST_ALPHA, joints=joints, robot=robot, cov_cam=cov_cam,
                                            kinematics=kinematics, priors=priors, scale_segments=scale_segments))
+    # the plain case (no joints, camera covariances or priors): the marginalised solver (refine.posefast), whose
+    # start above SUBSAMPLE_VIEWS views is RANSAC and the closed forms on an evenly spaced subsample of them
+    plain = method == "auto" and joints is None and cov_cam is None and not priors and PLAIN_SOLVER == "posefast"
+    sub = start_subsample(np.shape(T_base_ee)[0]) if plain and np.ndim(T_base_ee) == 3 else None
     try:
-        cf = calibrate_closed_form(T_base_ee, T_cam_target, setup, "closed_form" if method == "auto" else method,
-                                   pairing=pairing, rng=rng)
+        cf = calibrate_closed_form(*((T_base_ee, T_cam_target) if sub is None else _subsample(T_base_ee, T_cam_target,
+                                                                                            sub)),
+                                   setup, "closed_form" if method == "auto" else method, pairing=pairing, rng=rng)
     except DegenerateDataError as exc:
         if exc.quantity != "axis_spread_deg":
             raise
@@ -198,7 +210,10 @@ def calibrate_poses(
         motion = None
         # RANSAC's solve on its inliers is this closed form when they are all the views (same pairing and rng)
         same = pairing == "auto" and isinstance(rng, int) and rng == 0
-        ref = refine_poses(E, C, setup, ransac=True, rng=rng, closed_form=cf if same else None, **kw)
+        if plain:
+            ref = refine_poses_fast(E, C, setup, alpha=VIEW_TEST_ALPHA, rng=rng, closed_form=cf if same else None)
+        else:
+            ref = refine_poses(E, C, setup, ransac=True, rng=rng, closed_form=cf if same else None, **kw)
         start, candidates = cf.method, cf.candidates
     summary = refinement_summary(ref, start)
     summary.update(low_dof_summary(setup, ref.X, ref.Y, ref.uncertainty.cov, priors, motion))
@@ -206,6 +221,14 @@ def calibrate_poses(
         A, B = absolute_form(setup, ref.kinematic_flange_poses(E, np.asarray(joints, dtype=np.float64)), C)
     r, t = view_residuals(A, B, ref.X, ref.Y)
     return HandEyeResult(setup, ref.X, ref.Y, "ml_poses", r, t * 1e3, candidates, ref.uncertainty, summary)
+
+
+def _subsample(T_base_ee: ArrayLike, T_cam_target: ArrayLike, sub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The views ``sub`` of both stacks (unequal counts are left to the full stacks' check)."""
+    E, C = np.asarray(T_base_ee), np.asarray(T_cam_target)
+    if E.shape[0] != C.shape[0]:
+        return E, C
+    return E[sub], C[sub]
 
 
 #: Values of ``calibrate_poses(camera_scale=...)``.

@@ -37,10 +37,17 @@ from scipy import special
 
 from .._stats import chi2_ppf
 from ..errors import DegenerateDataError, InvalidInputError
-from ..se3 import as_transforms, invert, se3_exp, se3_log
-from .blocks import State
+from ..se3 import _so3_left_jacobian_inv, as_transforms, invert, se3_exp, se3_log, so3_log
+from .blocks import _chain, _chain_jacobians
 from .posegraph import POOLED_GROUPS, TrackerPoseBlock, _psd
-from .reprojection import SIGMA_FLOORS, RefinementResult, _check_setup, _implied_T_base_ee, _too_few_views
+from .reprojection import (
+    SIGMA_FLOORS,
+    RefinementResult,
+    _check_setup,
+    _implied_T_base_ee,
+    _predicted_T_cam_target,
+    _too_few_views,
+)
 from .robust import RansacResult, ViewDiagnostics, chi2_sf, ransac_views, start_values
 from .uncertainty import Uncertainty
 
@@ -107,14 +114,32 @@ def _start(E: Array, C: Array, setup: str, X0: Array | None, Y0: Array | None, r
 class _Views:
     """Each view's linearised camera error at (X, Y) with the flange poses as recorded: ``e`` (n, 6), ``J``
     (n, 6, 12) with respect to ``(xi_X, xi_Y)`` (left perturbations), ``Jd`` (n, 6, 6) with respect to the flange
-    pose's right perturbation (:class:`handeyecal.refine.posegraph.TrackerPoseBlock`)."""
+    pose's right perturbation. The error and its derivatives of
+    :class:`handeyecal.refine.posegraph.TrackerPoseBlock` (``tests/test_posefast.py`` checks they agree), with the
+    inverse Jacobian of the rotation error in closed form and the predicted poses computed once.
+    """
 
     def __init__(self, setup: str, E: Array, C: Array, X: Array, Y: Array) -> None:
         n = E.shape[0]
-        lin = TrackerPoseBlock(C, None).linearize(State(setup, {"X": X, "Y": Y}, E, np.zeros((n, 6))))
-        self.e = lin.r.reshape(n, 6)
-        self.J = np.concatenate([lin.J["X"].reshape(n, 6, 6), lin.J["Y"].reshape(n, 6, 6)], axis=2)
-        self.Jd = lin.J_flange.reshape(n, 6, 6)
+        C_pred = _predicted_T_cam_target(setup, X, Y, E)
+        e_rot = so3_log(C[:, :3, :3] @ np.swapaxes(C_pred[:, :3, :3], 1, 2))
+        self.e = np.concatenate([e_rot, C[:, :3, 3] - C_pred[:, :3, 3]], axis=1)
+        c = _chain(setup, X, Y, E, np.zeros((n, 3)), np.arange(n))
+        Ja_t, Jb_t, Jd_t = _chain_jacobians(setup, c, np.broadcast_to(np.eye(3), (n, 3, 3)))
+        RXt = X[:3, :3].T
+        RE = E[:, :3, :3]
+        Jb_r = np.zeros((n, 3, 6))
+        Jb_r[:, :, :3] = RXt @ (np.swapaxes(RE, 1, 2) if setup == "eye_in_hand" else RE)
+        # e_rot = log(exp(e0) exp(-phi)): de = -Jr^-1(e0) dphi, Jr(e) = Jl(-e)
+        Jr_inv = _so3_left_jacobian_inv(-e_rot)
+        J = np.empty((n, 6, 12))
+        J[:, :3, :3] = Jr_inv @ RXt  # -Jr^-1 (-R_X^T)
+        J[:, :3, 3:6] = 0.0
+        J[:, :3, 6:] = -(Jr_inv @ Jb_r)
+        J[:, 3:, :6] = -Ja_t
+        J[:, 3:, 6:] = -Jb_t
+        self.J = J
+        self.Jd = J[:, :, :6] if setup == "eye_in_hand" else J[:, :, 6:]
 
 
 class _Noise:
@@ -259,7 +284,8 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
     beta = 1.0
     floor2 = noise.floors**2
     for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported)
-        pt = _Point(_Views(setup, E, C, X, Y), s2, noise, robust, bool(est.any()))
+        v = _Views(setup, E, C, X, Y)
+        pt = _Point(v, s2, noise, robust, bool(est.any()))
         scale_step = 0.0
         if est.any():
             red, info = pt.red, pt.info
@@ -303,9 +329,11 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
         if gn < STEP_SE**2 and scale_step < STEP_SE**2:
             converged = True
             break
-    # the information, shares and redundancies at the final point and scales
-    v = _Views(setup, E, C, X, Y)
-    pt = _Point(v, s2, noise, robust, True)
+    # the information, shares and redundancies: those of the last iteration's point when it converged (its last
+    # steps are below STEP_SE of the standard errors), else at the final point and scales
+    if not (converged and hasattr(pt, "info")):
+        v = _Views(setup, E, C, X, Y)
+        pt = _Point(v, s2, noise, robust, True)
     log_cov = np.zeros((K, K))
     if estimate:  # every estimated component counts for the regions (frozen ones too, as refine.solver)
         try:
@@ -341,9 +369,14 @@ def _view_tests(setup: str, E: Array, C: Array, fit: _Fit, noise: _Noise, in_fit
     v = _Views(setup, E, C, fit.X, fit.Y)
     S = (noise.components(v) * fit.s2[:, None, None, None]).sum(axis=0)
     S = S + (~in_fit)[:, None, None] * (v.J @ fit.cov @ np.swapaxes(v.J, 1, 2))
-    ev, V = np.linalg.eigh(0.5 * (S + np.swapaxes(S, 1, 2)))
-    ev = np.maximum(ev, 1e-3 * ev.max(axis=1, keepdims=True))
-    c1 = np.einsum("vi,vij,vj->v", v.e, (V / ev[:, None, :]) @ np.swapaxes(V, 1, 2), v.e)
+    S = 0.5 * (S + np.swapaxes(S, 1, 2))
+    try:
+        Si = _sym_inv(S)
+    except np.linalg.LinAlgError:  # near-singular: eigenvalues clipped at 1e-3 of the largest
+        ev, V = np.linalg.eigh(S)
+        ev = np.maximum(ev, 1e-3 * ev.max(axis=1, keepdims=True))
+        Si = (V / ev[:, None, :]) @ np.swapaxes(V, 1, 2)
+    c1 = np.einsum("vi,vi->v", v.e, (Si @ v.e[:, :, None])[:, :, 0])
     corr = invert(E) @ _implied_T_base_ee(setup, fit.X, fit.Y, C)
     return {
         "innovation": c1, "p": chi2_sf(c1, 6),
