@@ -37,15 +37,13 @@ from scipy import special
 
 from .._stats import chi2_ppf
 from ..errors import DegenerateDataError, InvalidInputError
-from ..se3 import _so3_left_jacobian_inv, as_transforms, invert, se3_exp, se3_log, so3_log
-from .blocks import _chain, _chain_jacobians
+from ..se3 import _so3_left_jacobian_inv, as_transforms, invert, se3_exp, se3_log, skew, so3_log
 from .posegraph import POOLED_GROUPS, TrackerPoseBlock, _psd
 from .reprojection import (
     SIGMA_FLOORS,
     RefinementResult,
     _check_setup,
     _implied_T_base_ee,
-    _predicted_T_cam_target,
     _too_few_views,
 )
 from .robust import RansacResult, ViewDiagnostics, chi2_sf, ransac_views, start_values
@@ -62,6 +60,7 @@ SUBSAMPLE_VIEWS = 200
 HUBER_C = float(np.sqrt(chi2_ppf(0.99, 6)))
 #: The iterations stop when the Gauss-Newton step and the scoring step are below this many standard errors.
 STEP_SE = 1e-3
+DEBUG = False
 
 
 def _huber_kappa(c: float, k: int = 6) -> float:
@@ -111,33 +110,56 @@ def _start(E: Array, C: Array, setup: str, X0: Array | None, Y0: Array | None, r
     return X, Y, inl, full
 
 
+def _so3_log_small(R: Array) -> Array:
+    """Rotation vectors (n, 3) of rotations (n, 3, 3): ``atan2`` on the axis part below 3 rad (accurate there and
+    several times faster than scipy's quaternion route), :func:`handeyecal.se3.so3_log` above."""
+    ax = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    s = np.linalg.norm(ax, axis=1)
+    c = 0.5 * (R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0)
+    th = np.arctan2(s, c)
+    f = np.where(s > 1e-12, th / np.where(s > 1e-12, s, 1.0), 1.0 + s * s / 6.0)
+    out = ax * f[:, None]
+    big = th > 3.0
+    if big.any():
+        out[big] = so3_log(R[big])
+    return out
+
+
 class _Views:
     """Each view's linearised camera error at (X, Y) with the flange poses as recorded: ``e`` (n, 6), ``J``
     (n, 6, 12) with respect to ``(xi_X, xi_Y)`` (left perturbations), ``Jd`` (n, 6, 6) with respect to the flange
-    pose's right perturbation. The error and its derivatives of
-    :class:`handeyecal.refine.posegraph.TrackerPoseBlock` (``tests/test_posefast.py`` checks they agree), with the
-    inverse Jacobian of the rotation error in closed form and the predicted poses computed once.
+    pose's right perturbation: the error and derivatives of :class:`handeyecal.refine.posegraph.TrackerPoseBlock`
+    (``tests/test_posefast.py`` checks they agree) written out for the target origin.
+
+    With ``q_x`` the target origin in X's parent frame (flange eye-in-hand, base eye-to-hand), ``L = R_X^T R_E^T``
+    (eye-in-hand) or ``R_X^T R_E`` (eye-to-hand) and ``Jr^-1`` the inverse right Jacobian of the rotation error:
+    rotation rows ``[Jr^-1 R_X^T, 0, -Jr^-1 L, 0]``, translation rows ``[-R_X^T [q_x]x, R_X^T, L [t_Y]x, -L]``; the
+    flange's columns are X's eye-in-hand, Y's eye-to-hand.
     """
 
     def __init__(self, setup: str, E: Array, C: Array, X: Array, Y: Array) -> None:
         n = E.shape[0]
-        C_pred = _predicted_T_cam_target(setup, X, Y, E)
-        e_rot = so3_log(C[:, :3, :3] @ np.swapaxes(C_pred[:, :3, :3], 1, 2))
-        self.e = np.concatenate([e_rot, C[:, :3, 3] - C_pred[:, :3, 3]], axis=1)
-        c = _chain(setup, X, Y, E, np.zeros((n, 3)), np.arange(n))
-        Ja_t, Jb_t, Jd_t = _chain_jacobians(setup, c, np.broadcast_to(np.eye(3), (n, 3, 3)))
-        RXt = X[:3, :3].T
-        RE = E[:, :3, :3]
-        Jb_r = np.zeros((n, 3, 6))
-        Jb_r[:, :, :3] = RXt @ (np.swapaxes(RE, 1, 2) if setup == "eye_in_hand" else RE)
+        RXt, tX, RY, tY = X[:3, :3].T, X[:3, 3], Y[:3, :3], Y[:3, 3]
+        RE, tE = E[:, :3, :3], E[:, :3, 3]
+        if setup == "eye_in_hand":
+            L = RXt @ np.swapaxes(RE, 1, 2)
+            q_x = np.einsum("vji,vj->vi", RE, tY - tE)
+        else:
+            L = RXt @ RE
+            q_x = np.einsum("vij,j->vi", RE, tY) + tE
+        R_pred = L @ RY
+        t_pred = (q_x - tX) @ RXt.T
+        e_rot = _so3_log_small(C[:, :3, :3] @ np.swapaxes(R_pred, 1, 2))
+        self.e = np.concatenate([e_rot, C[:, :3, 3] - t_pred], axis=1)
         # e_rot = log(exp(e0) exp(-phi)): de = -Jr^-1(e0) dphi, Jr(e) = Jl(-e)
         Jr_inv = _so3_left_jacobian_inv(-e_rot)
-        J = np.empty((n, 6, 12))
-        J[:, :3, :3] = Jr_inv @ RXt  # -Jr^-1 (-R_X^T)
-        J[:, :3, 3:6] = 0.0
-        J[:, :3, 6:] = -(Jr_inv @ Jb_r)
-        J[:, 3:, :6] = -Ja_t
-        J[:, 3:, 6:] = -Jb_t
+        J = np.zeros((n, 6, 12))
+        J[:, :3, :3] = Jr_inv @ RXt
+        J[:, :3, 6:9] = -(Jr_inv @ L)
+        J[:, 3:, :3] = -(RXt @ skew(q_x))
+        J[:, 3:, 3:6] = RXt
+        J[:, 3:, 6:9] = L @ skew(tY)
+        J[:, 3:, 9:] = -L
         self.J = J
         self.Jd = J[:, :, :6] if setup == "eye_in_hand" else J[:, :, 6:]
 
@@ -173,11 +195,38 @@ class _Noise:
         return G
 
 
+def _inv3_sym(K: Array) -> Array:
+    """Inverses of symmetric (n, 3, 3) by the adjugate; LinAlgError when one is singular."""
+    a, b, c = K[:, 0, 0], K[:, 0, 1], K[:, 0, 2]
+    d, e, f = K[:, 1, 1], K[:, 1, 2], K[:, 2, 2]
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    if not (np.all(np.isfinite(det)) and np.all(det > 0)):
+        raise np.linalg.LinAlgError("singular view covariance")
+    out = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], axis=1).reshape(-1, 3, 3)
+    return out / det[:, None, None]
+
+
+def _woodbury_inv(d: Array, Jr: Array, sr2: float) -> Array:
+    """``(diag(d) + sr2 Jr Jr^T)^-1`` (n, 6, 6) for ``Jr`` (n, 6, 3), by the Woodbury identity (a 3x3 inverse per
+    view instead of a 6x6 one): ``D^-1 - D^-1 Jr (I / sr2 + Jr^T D^-1 Jr)^-1 Jr^T D^-1``."""
+    Di = 1.0 / d
+    DJ = Jr * Di[None, :, None]
+    K = np.swapaxes(Jr, 1, 2) @ DJ
+    K[:, np.arange(3), np.arange(3)] += 1.0 / sr2
+    W = -(DJ @ _inv3_sym(K) @ np.swapaxes(DJ, 1, 2))
+    W[:, np.arange(6), np.arange(6)] += Di
+    return W
+
+
 def _sym_inv(S: Array) -> Array:
-    """Inverses of symmetric positive definite (n, 6, 6), by Cholesky."""
-    L = np.linalg.cholesky(S)
-    Li = np.linalg.inv(L)
-    return np.swapaxes(Li, 1, 2) @ Li
+    """Inverses of symmetric positive definite (n, 6, 6) (LU: a third of Cholesky's cost in numpy's batched
+    routines), symmetrised; LinAlgError when one is not finite."""
+    Si = np.linalg.inv(S)
+    if not np.isfinite(Si).all():
+        raise np.linalg.LinAlgError("singular view covariance")
+    return 0.5 * (Si + np.swapaxes(Si, 1, 2))
 
 
 class _Fit:
@@ -211,11 +260,7 @@ class _Point:
     def __init__(self, v: _Views, s2: Array, noise: _Noise, robust: bool, reml: bool) -> None:
         m = v.e.shape[0]
         Jr = v.Jd[:, :, :3]
-        S = np.zeros((m, 6, 6))
-        idx6 = np.arange(6)
-        S[:, idx6, idx6] = s2[noise.cam_group]
-        S += s2[-1] * (Jr @ np.swapaxes(Jr, 1, 2))
-        W = _sym_inv(S)
+        W = _woodbury_inv(s2[noise.cam_group], Jr, s2[-1])
         We = (W @ v.e[:, :, None])[:, :, 0]
         q = np.einsum("vi,vi->v", v.e, We)
         w = np.minimum(1.0, HUBER_C / np.sqrt(np.maximum(q, 1e-300))) if robust else np.ones(m)
@@ -326,6 +371,8 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
         gn = float(dxi @ pt.M @ dxi)
         X = se3_exp(dxi[:6]) @ X
         Y = se3_exp(dxi[6:]) @ Y
+        if DEBUG:
+            print(it, gn, scale_step, s2)
         if gn < STEP_SE**2 and scale_step < STEP_SE**2:
             converged = True
             break
