@@ -58,8 +58,9 @@ __all__ = ["SUBSAMPLE_VIEWS", "refine_poses_fast", "start_subsample"]
 SUBSAMPLE_VIEWS = 200
 #: Huber threshold on a view's Mahalanobis length (6 dof): the square root of chi-square's 99 % point.
 HUBER_C = float(np.sqrt(chi2_ppf(0.99, 6)))
-#: The iterations stop when the Gauss-Newton step and the scoring step are below this many standard errors.
-STEP_SE = 1e-3
+#: The iterations stop when the Gauss-Newton step and the scoring step are below this many standard errors (or
+#: every variance changes by less than 0.1 %).
+STEP_SE = 1e-2
 DEBUG = False
 
 
@@ -96,12 +97,25 @@ def _start(E: Array, C: Array, setup: str, X0: Array | None, Y0: Array | None, r
                             closed_form=closed_form)
     from ..formulation import absolute_form, view_residuals
 
-    res = ransac_views(E[sub], C[sub], setup, rng=rng, closed_form=closed_form)
+    # the inlier solve: Shah's closed form (the ML fit starts from it; the best of several would cost a pairing and
+    # six solvers again), or the caller's best closed form of the subsample when every view of it is an inlier
+    res = ransac_views(E[sub], C[sub], setup, rng=rng, final_method="shah")
+    if closed_form is not None and res.inliers.all():
+        res = RansacResult(X=closed_form.X, Y=closed_form.Y, inliers=res.inliers, rotation_deg=res.rotation_deg,
+                           translation_mm=res.translation_mm, sigma_rotation_deg=res.sigma_rotation_deg,
+                           sigma_translation_mm=res.sigma_translation_mm, n_samples=res.n_samples,
+                           method=res.method)
     A, B = absolute_form(setup, E, C)
     r, t = view_residuals(A, B, res.X, res.Y)
     t = 1e3 * t
-    limit = chi2_ppf(1.0 - 1e-6, 6)  # ransac_views's default alpha
-    inl = (r / res.sigma_rotation_deg) ** 2 + (t / res.sigma_translation_mm) ** 2 <= limit
+    # the inlier test on every view: ransac_views's (alpha 1e-6), per camera axis (the camera error's robust scale
+    # on each axis from the subsample's inliers): its isotropic test left good views out where the depth noise
+    # dominates, and every such view costs a second round
+    e = _Views(setup, E, C, res.X, res.Y).e
+    scale = 1.4826 * np.median(np.abs(e[sub[res.inliers]]), axis=0) + 1e-15
+    inl = np.sum((e / scale) ** 2, axis=1) <= chi2_ppf(1.0 - 1e-6, 6)
+    if inl.sum() < 3:
+        inl = (r / res.sigma_rotation_deg) ** 2 + (t / res.sigma_translation_mm) ** 2 <= chi2_ppf(1.0 - 1e-6, 6)
     full = RansacResult(X=res.X, Y=res.Y, inliers=inl, rotation_deg=r, translation_mm=t,
                         sigma_rotation_deg=res.sigma_rotation_deg, sigma_translation_mm=res.sigma_translation_mm,
                         n_samples=res.n_samples, method=res.method)
