@@ -6,6 +6,7 @@ Usage::
     python benchmarks/solvers.py --quick    # 10 seeds, smaller speed sweep (under about a minute on 2 cores)
     python benchmarks/solvers.py --poses    # only calibrate_poses (default, ML) against OpenCV PARK, and memory
     python benchmarks/solvers.py --poses --sizes 1000                  # the same at 1000 poses only
+    python benchmarks/solvers.py --poses --no-block   # without the previous default's (block path) timing
 
 On a machine shared with other jobs set ``OPENBLAS_NUM_THREADS=1``: the refinement's products are 12 columns
 wide and gain nothing from BLAS threads, which spin against the other processes (measured on 2 busy cores:
@@ -474,12 +475,28 @@ def _peak_mib(fn: Callable[[], object]) -> float:
     return peak / 2**20
 
 
-def pose_level(sizes: tuple[int, ...] = (1000, 10000)) -> list[tuple[str, int, float, float | None, float]]:
-    """(setup, N, calibrate_poses s, OpenCV PARK s or None, peak MiB) per setup and N ('combined' noise).
+def _cpu_time(fn: Callable[[], object], runs: int) -> float:
+    """Median over ``runs`` calls of the CPU time (user + sys of this process) of one call, seconds."""
+    times = []
+    for _ in range(runs):
+        t0 = time.process_time()
+        fn()
+        times.append(time.process_time() - t0)
+    return float(np.median(times))
 
-    PARK (``cv2.calibrateHandEye``, every pair of views, O(N^2)) is timed in the same process at 1000 poses
-    only (about 6 s a call there, 100x that at 10000); calibrate_poses is the default ``method="auto"``.
+
+def pose_level(sizes: tuple[int, ...] = (1000, 10000), block: bool = True) -> list[tuple]:
+    """(setup, N, ours s, ours CPU s, block s or None, block CPU s or None, OpenCV PARK s or None, peak MiB) per
+    setup and N ('combined' noise).
+
+    "ours" is ``calibrate_poses``'s default (``method="auto"``: in this plain case the marginalised solver,
+    ``handeyecal.refine.posefast``); "block" the same call with ``handeyecal.problem.PLAIN_SOLVER = "block"`` (the
+    block framework's ``refine_poses``, the default before it; one run at 10000 poses, 10-20 s), timed in the
+    same process, interleaved with ours, for the before/after figures. PARK (``cv2.calibrateHandEye``, every pair
+    of views, O(N^2)) is timed at 1000 poses only (about 6 s a call there, 100x that at 10000).
     """
+    import handeyecal.problem as problem
+
     out = []
     for setup in SETUPS:
         for n in sizes:
@@ -489,25 +506,41 @@ def pose_level(sizes: tuple[int, ...] = (1000, 10000)) -> list[tuple[str, int, f
                 return calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup=setup)
 
             t_ours = _median_time(ours, 3)
+            c_ours = _cpu_time(ours, 3)
+            t_blk = c_blk = None
+            if block:
+                problem.PLAIN_SOLVER = "block"
+                try:
+                    runs = 1 if n > 2000 else 3
+                    t_blk = _median_time(ours, runs)
+                    c_blk = _cpu_time(ours, runs)
+                finally:
+                    problem.PLAIN_SOLVER = "posefast"
             t_cv = None
             if n <= 1000:
                 cin = cv_inputs_hand_eye(setup, ds.T_base_ee, ds.T_cam_target)
                 t_cv = _median_time(lambda cin=cin: cv_hand_eye(cv2.CALIB_HAND_EYE_PARK, cin), 1)
-            out.append((setup, n, t_ours, t_cv, _peak_mib(ours)))
+            out.append((setup, n, t_ours, c_ours, t_blk, c_blk, t_cv, _peak_mib(ours)))
     return out
 
 
 def print_pose_level(rows) -> None:
     print("\n## calibrate_poses (method='auto': RANSAC, closed-form start, ML with robot and camera noise estimated,")
-    print("## view tests, uncertainty) against OpenCV PARK in the same process ('combined' noise)\n")
-    print(f"{'setup':<12} {'N':>6} {'ours ms':>9} {'PARK ms':>9} {'PARK/ours':>10} {'peak MiB':>9} {'MiB/1k':>7}")
-    for setup, n, t_o, t_c, mib in rows:
+    print("## view tests, uncertainty) against OpenCV PARK in the same process ('combined' noise)")
+    print("## ours = the default (refine.posefast); block = PLAIN_SOLVER='block' (refine_poses, previous default)\n")
+    print(f"{'setup':<12} {'N':>6} {'ours ms':>9} {'ours CPU':>9} {'block ms':>9} {'blk CPU':>9} {'blk/ours':>9} "
+          f"{'PARK ms':>9} {'PARK/ours':>10} {'peak MiB':>9} {'MiB/1k':>7}")
+    for setup, n, t_o, c_o, t_b, c_b, t_c, mib in rows:
+        tb = "-" if t_b is None else f"{t_b * 1e3:9.0f}"
+        cb = "-" if c_b is None else f"{c_b * 1e3:9.0f}"
+        rb = "-" if c_b is None else f"{c_b / c_o:9.1f}"
         tc = "-" if t_c is None else f"{t_c * 1e3:9.0f}"
         ratio = "-" if t_c is None else f"{t_c / t_o:10.1f}"
-        print(f"{setup:<12} {n:6d} {t_o * 1e3:9.0f} {tc:>9} {ratio:>10} {mib:9.1f} {mib / n * 1e3:7.2f}")
+        print(f"{setup:<12} {n:6d} {t_o * 1e3:9.1f} {c_o * 1e3:9.1f} {tb:>9} {cb:>9} {rb:>9} {tc:>9} {ratio:>10} "
+              f"{mib:9.1f} {mib / n * 1e3:7.2f}")
     print("\nGoals (issue 14, goal 2):")
     for setup in SETUPS:
-        rs = {n: (t_o, t_c, mib) for s_, n, t_o, t_c, mib in rows if s_ == setup}
+        rs = {n: (t_o, t_c, mib) for s_, n, t_o, _, _, _, t_c, mib in rows if s_ == setup}
         if 1000 in rs and rs[1000][1]:
             r = rs[1000][1] / rs[1000][0]
             print(f"  {setup}: N = 1000, >= 100x OpenCV PARK: {r:.1f}x {'PASS' if r >= 100 else 'FAIL'}")
@@ -525,10 +558,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=None, help="number of seeds for the accuracy tables")
     p.add_argument("--poses", action="store_true", help="only calibrate_poses against OpenCV PARK, and memory")
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000], help="poses for --poses (1000 10000)")
+    p.add_argument("--no-block", action="store_true",
+                   help="--poses without the block path's before/after timing (10-20 s a call at 10000 poses)")
     args = p.parse_args(argv)
     if args.poses:
         print(f"handeyecal calibrate_poses benchmark, OpenCV {cv2.__version__}, numpy {np.__version__}")
-        print_pose_level(pose_level(tuple(args.sizes)))
+        print_pose_level(pose_level(tuple(args.sizes), block=not args.no_block))
         return 0
     n_seeds = args.seeds or (10 if args.quick else 50)
     t0 = time.perf_counter()

@@ -342,7 +342,7 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
     prev_step: Array | None = None
     beta = 1.0
     floor2 = noise.floors**2
-    for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported)
+    for it in range(1, max_iter + 1):
         v = _Views(setup, E, C, X, Y)
         pt = _Point(v, s2, noise, robust, bool(est.any()))
         scale_step = 0.0
