@@ -322,7 +322,7 @@ class _Point:
 
 
 def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _Noise, robust: bool,
-         estimate: bool, max_iter: int = 100) -> _Fit:
+         estimate: NDArray[np.bool_], max_iter: int = 100) -> _Fit:
     """Gauss-Newton on (X, Y) with IRLS weights, interleaved with REML Fisher scoring of the variance components.
 
     Each iteration: linearise, the views' covariances ``S_i`` and their inverses ``W_i``, the Huber weights
@@ -335,7 +335,7 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
     """
     K = noise.K
     kappa = HUBER_KAPPA if robust else 1.0
-    est = np.full(K, estimate)
+    est = estimate.copy()
     starved = np.zeros(K, int)
     converged = False
     it = 0
@@ -396,11 +396,13 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
         v = _Views(setup, E, C, X, Y)
         pt = _Point(v, s2, noise, robust, True)
     log_cov = np.zeros((K, K))
-    if estimate:  # every estimated component counts for the regions (frozen ones too, as refine.solver)
+    e_idx = np.flatnonzero(estimate)  # every estimated component counts for the regions (frozen ones too)
+    if e_idx.size:
+        sub = pt.info[np.ix_(e_idx, e_idx)]
         try:
-            log_cov = np.linalg.inv(pt.info)
+            log_cov[np.ix_(e_idx, e_idx)] = np.linalg.inv(sub)
         except np.linalg.LinAlgError:
-            log_cov = np.linalg.pinv(pt.info)
+            log_cov[np.ix_(e_idx, e_idx)] = np.linalg.pinv(sub)
     f = _Fit()
     f.X, f.Y, f.s2, f.est, f.w, f.red, f.n_iter, f.converged = X, Y, s2, est, pt.w, pt.red, it, converged
     d = np.zeros((v.e.shape[0], 6))
@@ -462,6 +464,7 @@ def refine_poses_fast(
     max_rounds: int = 6,
     rng: np.random.Generator | int | None = 0,
     closed_form: Any = None,
+    robot_noise: bool = True,
 ) -> RefinementResult:
     """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), robot rotation and per-axis camera noise estimated, each
     view's flange nuisance marginalised (module notes); the model of :func:`handeyecal.refine.refine_poses`
@@ -492,6 +495,9 @@ def refine_poses_fast(
     closed_form : HandEyeResult, optional
         The best closed form of the views RANSAC runs on (all of them, or :func:`start_subsample`'s), when the
         caller has it.
+    robot_noise : bool
+        Model the flange rotation noise (default). False: the flange poses taken as exact, the camera noise alone
+        estimated (the model the errors-in-variables one replaced; for comparisons).
 
     Returns
     -------
@@ -520,6 +526,9 @@ def refine_poses_fast(
                                       None if Y0 is None else np.asarray(Y0, float), ransac, rng, closed_form)
     noise = _Noise(pooled=int(active.sum()) < 10)
     s2 = _start_scales(setup, E[active], C[active], X, Y, noise)
+    estimate = np.full(noise.K, estimate_noise)
+    if not robot_noise:
+        s2[-1], estimate[-1] = noise.floors[-1] ** 2, False
     seen: list[bytes] = []
     tests: dict[str, Array] | None = None
     fit: _Fit | None = None
@@ -529,7 +538,7 @@ def refine_poses_fast(
         if active.sum() < 3:
             raise _too_few_views(active, _reasons(tests, active, alpha), [])
         try:
-            fit = _fit(setup, E[active], C[active], X, Y, s2, noise, robust, estimate_noise)
+            fit = _fit(setup, E[active], C[active], X, Y, s2, noise, robust, estimate)
         except np.linalg.LinAlgError as exc:
             raise DegenerateDataError(f"the {int(active.sum())} views do not determine X and Y (singular "
                                       "information)", quantity="n_views", value=float(active.sum())) from exc
@@ -548,7 +557,7 @@ def refine_poses_fast(
         active = passed
     assert fit is not None
     return _result(setup, E, fit, noise, active, tests, alpha, ransac_res, rounds, n_iter,
-                   estimate_noise, time.perf_counter() - t0)
+                   estimate_noise, robot_noise, time.perf_counter() - t0)
 
 
 def _reasons(tests: dict[str, Array] | None, active: NDArray[np.bool_], alpha: float) -> list[str]:
@@ -559,7 +568,7 @@ def _reasons(tests: dict[str, Array] | None, active: NDArray[np.bool_], alpha: f
 
 def _result(setup: str, E: Array, fit: _Fit, noise: _Noise, active: NDArray[np.bool_],
             tests: dict[str, Array] | None, alpha: float, ransac_res: RansacResult | None, rounds: int, n_iter: int,
-            estimated: bool, elapsed: float) -> RefinementResult:
+            estimated: bool, robot_noise: bool, elapsed: float) -> RefinementResult:
     """The :class:`RefinementResult` of the last fit (the views it used: ``active`` when the rounds converged)."""
     n = E.shape[0]
     nan = np.full(n, np.nan)
@@ -595,7 +604,7 @@ def _result(setup: str, E: Array, fit: _Fit, noise: _Noise, active: NDArray[np.b
     return RefinementResult(
         setup=setup, X=fit.X, Y=fit.Y, camera=None, T_base_ee=E_est, uncertainty=unc, views=views,
         sigma_px=float("nan"), sigma_robot_rotation_rad=rob_rot, sigma_robot_translation_m=float("nan"),
-        noise_estimated={"camera": estimated, "robot": estimated}, redundancy=red,
+        noise_estimated={"camera": estimated, "robot": estimated and robot_noise}, redundancy=red,
         reprojection_rms_px=float("nan"), converged=fit.converged, n_rounds=rounds, n_vce_iterations=n_iter,
         n_evaluations=n_iter + rounds, elapsed_s=elapsed, ransac=ransac_res, extra=extra,
     )

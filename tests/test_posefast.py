@@ -1,0 +1,195 @@
+"""The marginalised pose-level solver (``handeyecal.refine.posefast``), ``calibrate_poses``'s default in the plain
+case: its linearisation, agreement with the block framework's optimum of the same model, coverage against the
+simulator's truth, its advantage over the camera-noise-only model, and the subsampled start at large N."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from honesty import assert_calibrated, assert_coverage
+from test_pose_eiv import binomial_bounds, sigmas
+
+import handeyecal
+import handeyecal.problem as problem
+from handeyecal.refine import crlb_poses, point_covariance, refine_poses
+from handeyecal.refine.blocks import State
+from handeyecal.refine.posefast import SUBSAMPLE_VIEWS, _Views, _woodbury_inv, refine_poses_fast
+from handeyecal.refine.posegraph import TrackerPoseBlock
+from handeyecal.se3 import invert, se3_exp, se3_log
+from handeyecal.simulate import NoiseModel, simulate_poses
+
+SETUPS = ("eye_in_hand", "eye_to_hand")
+NOISE = NoiseModel(robot_rot_deg=0.03, robot_trans_mm=0.3, cam_rot_deg=0.05, cam_trans_mm=0.2)
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_views_linearisation_is_the_tracker_blocks(setup):
+    """Errors and Jacobians of the written-out linearisation equal TrackerPoseBlock's (away from the optimum,
+    large noise, so that the rotation errors' inverse Jacobians are far from the identity)."""
+    ds = simulate_poses(setup, 25, NoiseModel(robot_rot_deg=0.5, robot_trans_mm=2, cam_rot_deg=0.5, cam_trans_mm=3),
+                        rng=1)
+    X = se3_exp(np.r_[0.01, 0.02, -0.01, 0.003, 0.002, 0.001]) @ ds.scene.X
+    Y = se3_exp(np.r_[-0.02, 0.01, 0.015, -0.002, 0.004, 0.001]) @ ds.scene.Y
+    v = _Views(setup, ds.T_base_ee, ds.T_cam_target, X, Y)
+    lin = TrackerPoseBlock(ds.T_cam_target, None).linearize(State(setup, {"X": X, "Y": Y}, ds.T_base_ee,
+                                                                   np.zeros((25, 6))))
+    np.testing.assert_allclose(v.e, lin.r.reshape(25, 6), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(v.J[:, :, :6], lin.J["X"].reshape(25, 6, 6), rtol=0, atol=1e-11)
+    np.testing.assert_allclose(v.J[:, :, 6:], lin.J["Y"].reshape(25, 6, 6), rtol=0, atol=1e-11)
+    np.testing.assert_allclose(v.Jd, lin.J_flange.reshape(25, 6, 6), rtol=0, atol=1e-11)
+
+
+def test_woodbury_inverse():
+    rng = np.random.default_rng(0)
+    d = rng.uniform(1e-6, 1e-4, 6)
+    Jr = rng.normal(size=(50, 6, 3))
+    S = np.diag(d) + 3e-6 * Jr @ np.swapaxes(Jr, 1, 2)
+    np.testing.assert_allclose(_woodbury_inv(d, Jr, 3e-6) @ S, np.broadcast_to(np.eye(6), S.shape), atol=1e-9)
+
+
+def _tangent_sigma_units(res_a, res_b):
+    """X's and Y's difference between two results in units of ``res_b``'s standard errors (12,)."""
+    d = np.r_[se3_log(res_a.X @ invert(res_b.X)), se3_log(res_a.Y @ invert(res_b.Y))]
+    return d / np.sqrt(np.diag(res_b.uncertainty.cov))
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+@pytest.mark.parametrize("n_views", [8, 20])
+def test_same_optimum_as_the_block_framework(setup, n_views):
+    """The same model (per-axis camera noise, pooled below 10 views, robot rotation noise, Gaussian, no view
+    tests, the same start): the block framework (flange poses as nuisance parameters, Schur complement) and the
+    marginalised solver agree on X and Y within 0.05 of a standard error, on the noise scales within 5 % and on
+    the standard errors within 5 % (the two differ by second-order terms in the flange noise: the block path
+    linearises the chain at the flange posteriors, this one at the recorded poses). Four seeds each."""
+    for seed in range(4):
+        ds = simulate_poses(setup, n_views, NOISE, rng=40 + seed)
+        rng = np.random.default_rng(seed)
+        X0 = se3_exp(rng.normal(scale=[0.01] * 3 + [0.005] * 3)) @ ds.scene.X
+        Y0 = se3_exp(rng.normal(scale=[0.01] * 3 + [0.005] * 3)) @ ds.scene.Y
+        blk = refine_poses(ds.T_base_ee, ds.T_cam_target, setup, X0, Y0, robust_loss=None, reject_views=False,
+                           ransac=False)
+        fast = refine_poses_fast(ds.T_base_ee, ds.T_cam_target, setup, X0, Y0, robust=False, reject_views=False,
+                                 ransac=False)
+        assert fast.converged
+        assert np.abs(_tangent_sigma_units(fast, blk)).max() < 0.05, (seed, _tangent_sigma_units(fast, blk))
+        for key in ("sigma_cam_rotation_deg", "sigma_cam_translation_mm"):
+            np.testing.assert_allclose(fast.extra[key], blk.extra[key], rtol=0.05, err_msg=f"{key} seed {seed}")
+        assert fast.extra["camera_components"] == blk.extra["camera_components"]
+        if blk.redundancy["robot_rotation"] > 1.0:  # determined (else frozen in both, at different values)
+            np.testing.assert_allclose(fast.sigma_robot_rotation_rad, blk.sigma_robot_rotation_rad, rtol=0.05)
+        np.testing.assert_allclose(np.sqrt(np.diag(fast.uncertainty.cov)), np.sqrt(np.diag(blk.uncertainty.cov)),
+                                   rtol=0.05)
+        np.testing.assert_allclose(fast.uncertainty.cov_shares.sum(axis=0), fast.uncertainty.cov, rtol=1e-6,
+                                   atol=1e-18)
+
+
+def test_default_path_is_the_marginalised_solver_and_keeps_the_result_fields():
+    """``calibrate_poses``'s plain case runs refine.posefast; the block path (``PLAIN_SOLVER = "block"``) on the
+    same data gives the same X within a fraction of its standard error and the same refinement keys."""
+    ds = simulate_poses("eye_in_hand", 20, NOISE, rng=5)
+    res = handeyecal.calibrate_poses(ds.T_base_ee, ds.T_cam_target, "eye_in_hand")
+    problem.PLAIN_SOLVER = "block"
+    try:
+        blk = handeyecal.calibrate_poses(ds.T_base_ee, ds.T_cam_target, "eye_in_hand")
+    finally:
+        problem.PLAIN_SOLVER = "posefast"
+    assert res.method == blk.method == "ml_poses"
+    assert set(res.refinement) == set(blk.refinement)
+    assert set(res.refinement["noise"]) == set(blk.refinement["noise"])
+    assert res.refinement["camera_noise"]["model"] == blk.refinement["camera_noise"]["model"]
+    assert res.refinement["noise"]["sigma_robot_translation_mm"] is None
+    assert res.rotation_residuals_deg.shape == blk.rotation_residuals_deg.shape == (20,)
+    # Huber (per view here, per row there) and the linearisation point differ: a fraction of a standard error
+    assert np.abs(_tangent_sigma_units(res, blk)).max() < 0.3
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# coverage and accuracy against the simulator's truth
+# ----------------------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def default_runs():
+    """60 ``calibrate_poses`` defaults, both setups, 20 views, robot and camera noise: per run the Mahalanobis
+    distance of the true (X, Y) and of X, and the 95 % region's verdict."""
+    out = []
+    for k, seed in enumerate(range(1300, 1360)):
+        setup = SETUPS[k % 2]
+        ds = simulate_poses(setup, 20, NOISE, rng=seed)
+        u = handeyecal.calibrate_poses(ds.T_base_ee, ds.T_cam_target, setup).uncertainty
+        out.append((u.mahalanobis2(ds.scene.X, ds.scene.Y), u.mahalanobis2(ds.scene.X),
+                    bool(u.contains(ds.scene.X)), u.mahalanobis2(ds.scene.X) <= u.region_threshold(0.5)))
+    return out
+
+
+def test_default_covers_the_truth_two_sided(default_runs):
+    """The pooled Mahalanobis statistics (X and Y, 12 dof; X, 6 dof) inside tests/honesty.py's two-sided bounds
+    for 60 runs, and the truth inside the 95 % and the 50 % region as often as the binomial ranges for 60 runs
+    allow (the 50 % level sees a covariance that is too large, which the 95 % level cannot with 60 runs)."""
+    m2_xy, m2_x, inside95, inside50 = (np.array(c) for c in zip(*default_runs, strict=True))
+    assert_calibrated(m2_xy, 12, what="X and Y")
+    assert_calibrated(m2_x, 6, what="X")
+    assert_coverage(inside95, 0.95, what="95 % region of X")
+    lo, hi = binomial_bounds(inside50.size, 0.5)
+    assert lo <= int(inside50.sum()) <= hi, (int(inside50.sum()), lo, hi)
+
+
+def test_the_coverage_check_rejects_a_covariance_3x_off(default_runs):
+    """The same runs with the covariance 3x too large or too small fail the pooled check: the test can fail."""
+    m2_xy = np.array([r[0] for r in default_runs])
+    for c in (3.0, 1.0 / 3.0):
+        with pytest.raises(AssertionError, match="outside"):
+            assert_calibrated(m2_xy / c, 12)
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_near_the_bound_and_better_than_the_camera_noise_only_model(setup):
+    """Equal robot and camera noise (0.05 deg / 0.5 mm, isotropic), 15 views: the RMS translation error of X over
+    16 seeds within 1.1x the pose-level bound plus 3 of its sampling sds, and a smaller mean squared error than the
+    deliberately worse model that takes the flange poses as exact (camera noise alone estimated) eye-in-hand;
+    eye-to-hand (the robot's rotation noise weakly separable, tests/test_pose_eiv.py) not worse by more than 2
+    standard errors of the paired difference."""
+    noise = NoiseModel(robot_rot_deg=0.05, robot_trans_mm=0.5, cam_rot_deg=0.05, cam_trans_mm=0.5)
+    s_cam, s_rob = sigmas(noise)
+    err, err_cam, bound = [], [], []
+    for seed in range(16):
+        ds = simulate_poses(setup, 15, noise, rng=800 + seed)
+        res = refine_poses_fast(ds.T_base_ee, ds.T_cam_target, setup, reject_views=False)
+        cam = refine_poses_fast(ds.T_base_ee, ds.T_cam_target, setup, reject_views=False, robot_noise=False)
+        err.append(1e3 * np.linalg.norm(res.X[:3, 3] - ds.scene.X[:3, 3]))
+        err_cam.append(1e3 * np.linalg.norm(cam.X[:3, 3] - ds.scene.X[:3, 3]))
+        B = crlb_poses(ds.scene.T_base_ee, ds.scene.T_cam_target, setup, ds.scene.X, ds.scene.Y, s_rob,
+                       sigma_cam=s_cam)[:6, :6]
+        bound.append(1e6 * np.trace(point_covariance(B, ds.scene.X, np.zeros(3), "b")[0]))
+    e2 = np.square(err)
+    ratio = np.sqrt(e2.mean() / np.mean(bound))
+    sd = ratio * 0.5 * e2.std() / (e2.mean() * np.sqrt(e2.size))
+    assert ratio < 1.1 + 3.0 * sd, (ratio, sd)
+    d = e2 - np.square(err_cam)
+    tol = 0.0 if setup == "eye_in_hand" else 2.0 * d.std(ddof=1) / np.sqrt(d.size)
+    assert d.mean() < tol, (np.sqrt(np.mean(e2)), np.sqrt(np.mean(np.square(err_cam))), tol)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# large N: the subsampled start, gross outliers
+# ----------------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("setup", SETUPS)
+def test_large_n_start_on_a_subsample_excludes_gross_views(setup):
+    """400 views (above SUBSAMPLE_VIEWS, so RANSAC and the closed forms run on a subsample): 6 views with a wrong
+    flange pose (3-6 deg, 1-3 cm), two of them inside the subsample, are excluded and no good view is (the view
+    test at calibrate_poses's alpha 1e-9: 400 good views fail it with probability 4e-7), and the truth is inside
+    the 99.9 % region of X and Y."""
+    n = 400
+    assert n > SUBSAMPLE_VIEWS
+    ds = simulate_poses(setup, n, NOISE, rng=7)
+    E = ds.T_base_ee.copy()
+    bad = np.array([0, 13, 150, 201, 333, 399])  # 0 and 399 are in the evenly spaced subsample
+    rng = np.random.default_rng(3)
+    for i in bad:
+        w = rng.normal(size=3)
+        w *= np.deg2rad(rng.uniform(3, 6)) / np.linalg.norm(w)
+        v = rng.normal(size=3)
+        v *= rng.uniform(0.01, 0.03) / np.linalg.norm(v)
+        E[i] = E[i] @ se3_exp(np.r_[w, v])
+    res = handeyecal.calibrate_poses(E, ds.T_cam_target, setup)
+    assert sorted(res.refinement["excluded_views"]) == bad.tolist()
+    u = res.uncertainty
+    assert u.mahalanobis2(ds.scene.X, ds.scene.Y) <= u.region_threshold(0.999, which="XY")
