@@ -31,6 +31,7 @@ Usage::
     python benchmarks/accuracy.py --out bench_out            # full run (40 seeds per regime)
     python benchmarks/accuracy.py --out bench_out --quick    # 8 seeds, fewer sweep values (about 1-2 minutes)
     python benchmarks/accuracy.py --out bench_out --levels pose --seeds 40   # the pose-level regimes only
+    python benchmarks/accuracy.py --out bench_blk --levels pose --pose-solver block   # the previous default
 """
 
 from __future__ import annotations
@@ -528,9 +529,15 @@ def main(argv: list[str] | None = None) -> int:
                     choices=["eye_in_hand", "eye_to_hand"])
     ap.add_argument("--levels", nargs="+", default=["image", "pose"], choices=["image", "pose"],
                     help="image-level regimes (corners, refine_reprojection), pose-level ones (calibrate_poses)")
+    ap.add_argument("--pose-solver", default="posefast", choices=["posefast", "block"],
+                    help="calibrate_poses's plain-case solver (handeyecal.problem.PLAIN_SOLVER): the default "
+                         "(refine.posefast) or the block framework's refine_poses (the previous default)")
     args = ap.parse_args(argv)
 
+    import handeyecal.problem
     from handeyecal.targets import TargetSpec
+
+    handeyecal.problem.PLAIN_SOLVER = args.pose_solver
 
     args.out.mkdir(parents=True, exist_ok=True)
     n_seeds = args.seeds or (8 if args.quick else 40)

@@ -62,6 +62,8 @@ HUBER_C = float(np.sqrt(chi2_ppf(0.99, 6)))
 #: every variance changes by less than 0.1 %).
 STEP_SE = 1e-2
 DEBUG = False
+#: A variance component whose redundancy stays below 1 for this many iterations is frozen (not determined).
+STARVED_ITERATIONS = 10
 
 
 def _huber_kappa(c: float, k: int = 6) -> float:
@@ -350,7 +352,7 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
             red, info = pt.red, pt.info
             num = pt.num / kappa
             starved = np.where(est & (red < 1.0), starved + 1, 0)
-            est &= starved < 3
+            est &= starved < STARVED_ITERATIONS
             idx = np.flatnonzero(est)
             if idx.size:
                 score = 0.5 * (num[idx] - red[idx])
