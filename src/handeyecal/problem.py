@@ -105,7 +105,11 @@ def calibrate_poses(
         the median over all candidates, so neither unit dominates). ``"auto"`` (default) is the maximum-likelihood
         estimate: RANSAC over views and the best closed form on its inliers as the start, then AX=YB on SE(3)
         with the robot and camera noise modelled and estimated from the data, views that do not fit excluded
-        (:func:`handeyecal.refine.refine_poses`); the result then carries its ``uncertainty``.
+        (:func:`handeyecal.refine.refine_poses`); the result then carries its ``uncertainty``. Without
+        ``joints``, ``cov_cam`` and ``prior`` (metric camera poses) the same model is solved with each view's
+        flange nuisance marginalised (:func:`handeyecal.refine.posefast.refine_poses_fast`, O(N) time and memory:
+        about 50 ms CPU at 1000 poses, 0.25 s at 10000), its start above 200 views computed on 200 evenly spaced
+        ones (``refinement["start"]`` and ``candidates`` are then those of that subsample).
     pairing : {"auto", "all", "informative", "consecutive"}
         How views are paired into motions for the AX=XB solvers (``handeyecal.solvers.pairing.make_pairs``).
         ``"auto"`` (default) takes every pair while there are at most 2000 (up to 63 views), as OpenCV does, and

@@ -6,13 +6,17 @@
   (:func:`pnp_covariance`: a PnP pose's covariance from its corners, for its ``cov_cam``; :func:`crlb_poses`: its
   Cramér-Rao bound); with ``camera_scale=True`` target poses known only up to scale (monocular SfM), the scale
   (drifting, or per segment) estimated with X and Y (:mod:`.camera_scale`);
+- :func:`refine_poses_fast` (:mod:`.posefast`): ``refine_poses``'s model without joints, camera covariances,
+  priors or scale, each view's flange nuisance marginalised (vectorised over views, O(N)): ``calibrate_poses``'s
+  default in that case;
 - :class:`Uncertainty`: covariance of X and Y, per-axis sigmas, predicted position errors;
 - :func:`ransac_views`: RANSAC over views on closed forms.
 
 Layout: :mod:`.blocks` (parameter and residual blocks, the :class:`~.blocks.Problem` that assembles them),
 :mod:`.solver` (Levenberg-Marquardt with the Schur step, noise-scale estimation, covariance), :mod:`.options`
 (:class:`~.options.RefineOptions`), :mod:`.robust` (losses, rounds of view tests, RANSAC); the two levels
-(:mod:`.reprojection`, :mod:`.posegraph`) define their measurement blocks and thin entry points. Imports run one
+(:mod:`.reprojection`, :mod:`.posegraph`) define their measurement blocks and thin entry points; :mod:`.posefast`
+imports ``posegraph`` (its block, to share the error model) and writes its own vectorised solver. Imports run one
 way: ``posegraph -> reprojection -> solver, blocks, options -> robust, uncertainty, kinematic_model``;
 :mod:`.camera_scale` (the scaled target-pose block) imports ``posegraph``, which imports it only inside
 ``refine_poses``.
@@ -22,6 +26,7 @@ The math core: never imports OpenCV. Conventions: ``docs/conventions.md``.
 
 from __future__ import annotations
 
+from .posefast import refine_poses_fast
 from .posegraph import crlb_poses, pnp_covariance, refine_poses
 from .reprojection import (
     CornerObservations,
@@ -48,6 +53,7 @@ __all__ = [
     "quadratic_form_quantile",
     "ransac_views",
     "refine_poses",
+    "refine_poses_fast",
     "refine_reprojection",
     "tangent_error",
     "view_information",
