@@ -7,8 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy import stats
-from honesty import assert_calibrated, assert_coverage
-from test_pose_eiv import binomial_bounds, sigmas
 
 import handeyecal
 import handeyecal.problem as problem
@@ -18,6 +16,8 @@ from handeyecal.refine.posefast import SUBSAMPLE_VIEWS, _Views, _woodbury_inv, r
 from handeyecal.refine.posegraph import TrackerPoseBlock
 from handeyecal.se3 import invert, se3_exp, se3_log
 from handeyecal.simulate import NoiseModel, simulate_poses
+from honesty import assert_calibrated, assert_coverage
+from test_pose_eiv import binomial_bounds, sigmas
 
 SETUPS = ("eye_in_hand", "eye_to_hand")
 NOISE = NoiseModel(robot_rot_deg=0.03, robot_trans_mm=0.3, cam_rot_deg=0.05, cam_trans_mm=0.2)
