@@ -486,8 +486,8 @@ def _cpu_time(fn: Callable[[], object], runs: int) -> float:
 
 
 def pose_level(sizes: tuple[int, ...] = (1000, 10000), block: bool = True) -> list[tuple]:
-    """(setup, N, ours s, ours CPU s, block s or None, block CPU s or None, OpenCV PARK s or None, peak MiB) per
-    setup and N ('combined' noise).
+    """(setup, N, ours s, ours CPU s, block s, block CPU s, OpenCV PARK s, PARK CPU s, peak MiB) per setup and N
+    ('combined' noise; None where not timed).
 
     "ours" is ``calibrate_poses``'s default (``method="auto"``: in this plain case the marginalised solver,
     ``handeyecal.refine.posefast``); "block" the same call with ``handeyecal.problem.PLAIN_SOLVER = "block"`` (the
@@ -516,11 +516,12 @@ def pose_level(sizes: tuple[int, ...] = (1000, 10000), block: bool = True) -> li
                     c_blk = _cpu_time(ours, runs)
                 finally:
                     problem.PLAIN_SOLVER = "posefast"
-            t_cv = None
+            t_cv = c_cv = None
             if n <= 1000:
                 cin = cv_inputs_hand_eye(setup, ds.T_base_ee, ds.T_cam_target)
                 t_cv = _median_time(lambda cin=cin: cv_hand_eye(cv2.CALIB_HAND_EYE_PARK, cin), 1)
-            out.append((setup, n, t_ours, c_ours, t_blk, c_blk, t_cv, _peak_mib(ours)))
+                c_cv = _cpu_time(lambda cin=cin: cv_hand_eye(cv2.CALIB_HAND_EYE_PARK, cin), 1)
+            out.append((setup, n, t_ours, c_ours, t_blk, c_blk, t_cv, c_cv, _peak_mib(ours)))
     return out
 
 
@@ -529,21 +530,25 @@ def print_pose_level(rows) -> None:
     print("## view tests, uncertainty) against OpenCV PARK in the same process ('combined' noise)")
     print("## ours = the default (refine.posefast); block = PLAIN_SOLVER='block' (refine_poses, previous default)\n")
     print(f"{'setup':<12} {'N':>6} {'ours ms':>9} {'ours CPU':>9} {'block ms':>9} {'blk CPU':>9} {'blk/ours':>9} "
-          f"{'PARK ms':>9} {'PARK/ours':>10} {'peak MiB':>9} {'MiB/1k':>7}")
-    for setup, n, t_o, c_o, t_b, c_b, t_c, mib in rows:
+          f"{'PARK ms':>9} {'PARK CPU':>9} {'PARK/ours':>10} {'(CPU)':>6} {'peak MiB':>9} {'MiB/1k':>7}")
+    for setup, n, t_o, c_o, t_b, c_b, t_c, c_c, mib in rows:
         tb = "-" if t_b is None else f"{t_b * 1e3:9.0f}"
         cb = "-" if c_b is None else f"{c_b * 1e3:9.0f}"
         rb = "-" if c_b is None else f"{c_b / c_o:9.1f}"
         tc = "-" if t_c is None else f"{t_c * 1e3:9.0f}"
+        cc = "-" if c_c is None else f"{c_c * 1e3:9.0f}"
         ratio = "-" if t_c is None else f"{t_c / t_o:10.1f}"
-        print(f"{setup:<12} {n:6d} {t_o * 1e3:9.1f} {c_o * 1e3:9.1f} {tb:>9} {cb:>9} {rb:>9} {tc:>9} {ratio:>10} "
-              f"{mib:9.1f} {mib / n * 1e3:7.2f}")
-    print("\nGoals (issue 14, goal 2):")
+        rc = "-" if c_c is None else f"{c_c / c_o:6.0f}"
+        print(f"{setup:<12} {n:6d} {t_o * 1e3:9.1f} {c_o * 1e3:9.1f} {tb:>9} {cb:>9} {rb:>9} {tc:>9} {cc:>9} "
+              f"{ratio:>10} {rc:>6} {mib:9.1f} {mib / n * 1e3:7.2f}")
+    print("\nGoals (issue 14, goal 2; wall time, and CPU time, which the other jobs on a shared machine disturb less):")
     for setup in SETUPS:
-        rs = {n: (t_o, t_c, mib) for s_, n, t_o, _, _, _, t_c, mib in rows if s_ == setup}
+        rs = {n: (t_o, t_c, mib, c_o, c_c) for s_, n, t_o, c_o, _, _, t_c, c_c, mib in rows if s_ == setup}
         if 1000 in rs and rs[1000][1]:
             r = rs[1000][1] / rs[1000][0]
-            print(f"  {setup}: N = 1000, >= 100x OpenCV PARK: {r:.1f}x {'PASS' if r >= 100 else 'FAIL'}")
+            rc = rs[1000][4] / rs[1000][3]
+            print(f"  {setup}: N = 1000, >= 100x OpenCV PARK: {r:.1f}x {'PASS' if r >= 100 else 'FAIL'} "
+                  f"(CPU {rc:.0f}x {'PASS' if rc >= 100 else 'FAIL'})")
         if 10000 in rs:
             t = rs[10000][0]
             print(f"  {setup}: N = 10000 under 1 s: {t:.2f} s {'PASS' if t < 1.0 else 'FAIL'}")
