@@ -62,6 +62,11 @@ HUBER_C = float(np.sqrt(chi2_ppf(0.99, 6)))
 #: every variance changes by less than 0.1 %).
 STEP_SE = 1e-2
 DEBUG = False
+#: Below this many views the camera noise has four components (tilt about x and y, roll, lateral x and y, depth:
+#: PnP's symmetry), as in ``refine.posegraph``; six per-axis ones from it on.
+POOLED_BELOW = 10
+#: A variance's floor relative to the largest one of the same unit, in sigma (:meth:`_Noise.floors2`).
+RELATIVE_FLOOR = 1e-2
 #: A variance component whose redundancy stays below 1 for this many iterations is frozen (not determined).
 STARVED_ITERATIONS = 10
 
@@ -192,6 +197,16 @@ class _Noise:
         self.sel = sel  # (n_cam, 6) the axes of each camera group
         floors = np.array([SIGMA_FLOORS["rot"]] * 3 + [SIGMA_FLOORS["trans"]] * 3)
         self.floors = np.r_[[floors[self.cam_group == g].min() for g in range(self.n_cam)], SIGMA_FLOORS["rot"]]
+        rot = np.r_[[bool(np.any(self.cam_group[:3] == g)) for g in range(self.n_cam)], True]
+        self.rotation = rot  # (K,) which components are rotation variances (rad²), the others translation (m²)
+
+    def floors2(self, s2: Array) -> Array:
+        """The variances' floors at s2: the absolute ones, and ``RELATIVE_FLOOR²`` of the largest variance of the
+        same unit (rotation, translation). A variance that small is zero for X and Y, and its rows weighed 1e8 or
+        more times the others made the normal matrix and the views' inverses lose their digits (measured: 15
+        views, the roll variance driven to 1e-13 rad², Gauss-Newton did not converge in 100 iterations)."""
+        rel = np.where(self.rotation, s2[self.rotation].max(), s2[~self.rotation].max()) * RELATIVE_FLOOR**2
+        return np.maximum(self.floors**2, rel)
 
     def atoms(self, s2: Array) -> Array:
         """(K, 7): component k is ``sum_a P[k, a] atom_a`` (camera axes 0..5, the robot rotation) at scales s2."""
@@ -211,29 +226,62 @@ class _Noise:
         return G
 
 
-def _inv3_sym(K: Array) -> Array:
-    """Inverses of symmetric (n, 3, 3) by the adjugate; LinAlgError when one is singular."""
+def _inv3_sym(K: Array) -> tuple[Array, NDArray[np.bool_]]:
+    """Inverses of symmetric positive definite (n, 3, 3) by the adjugate, and which of them are well conditioned
+    (the determinant above 1e-10 of the product of the diagonal; the others are to be inverted otherwise)."""
     a, b, c = K[:, 0, 0], K[:, 0, 1], K[:, 0, 2]
     d, e, f = K[:, 1, 1], K[:, 1, 2], K[:, 2, 2]
     c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
     c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
     det = a * c00 + b * c01 + c * c02
-    if not (np.all(np.isfinite(det)) and np.all(det > 0)):
-        raise np.linalg.LinAlgError("singular view covariance")
+    ok = np.isfinite(det) & (det > 1e-10 * np.abs(a * d * f))
     out = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], axis=1).reshape(-1, 3, 3)
-    return out / det[:, None, None]
+    return out / np.where(ok, det, 1.0)[:, None, None], ok
 
 
 def _woodbury_inv(d: Array, Jr: Array, sr2: float) -> Array:
     """``(diag(d) + sr2 Jr Jr^T)^-1`` (n, 6, 6) for ``Jr`` (n, 6, 3), by the Woodbury identity (a 3x3 inverse per
-    view instead of a 6x6 one): ``D^-1 - D^-1 Jr (I / sr2 + Jr^T D^-1 Jr)^-1 Jr^T D^-1``."""
+    view instead of a 6x6 one): ``D^-1 - D^-1 Jr (I / sr2 + Jr^T D^-1 Jr)^-1 Jr^T D^-1``; views whose 3x3 matrix
+    is ill conditioned (variances at their floors next to large ones) are inverted directly."""
+    if d.max() > 1e8 * d.min():  # the identity's subtraction would lose the small variances' digits
+        return _sym_inv(np.diag(d) + sr2 * (Jr @ np.swapaxes(Jr, 1, 2)))
     Di = 1.0 / d
     DJ = Jr * Di[None, :, None]
     K = np.swapaxes(Jr, 1, 2) @ DJ
     K[:, np.arange(3), np.arange(3)] += 1.0 / sr2
-    W = -(DJ @ _inv3_sym(K) @ np.swapaxes(DJ, 1, 2))
+    Ki, ok = _inv3_sym(K)
+    W = -(DJ @ Ki @ np.swapaxes(DJ, 1, 2))
     W[:, np.arange(6), np.arange(6)] += Di
+    if not ok.all():
+        bad = ~ok
+        S = np.diag(d) + sr2 * (Jr[bad] @ np.swapaxes(Jr[bad], 1, 2))
+        W[bad] = _sym_inv(S)
     return W
+
+
+def _robust_cost(q: Array, robust: bool) -> float:
+    """``sum rho(sqrt(q_i))``: ``q`` below ``HUBER_C²``, ``2 c sqrt(q) - c²`` above (Huber on the views'
+    Mahalanobis lengths; the IRLS weight ``min(1, c / sqrt(q))`` is its derivative over ``2 sqrt(q)``), or
+    ``sum q`` (Gaussian)."""
+    if not robust:
+        return float(np.sum(q))
+    r = np.sqrt(np.maximum(q, 0.0))
+    return float(np.sum(np.where(r <= HUBER_C, q, 2.0 * HUBER_C * r - HUBER_C**2)))
+
+
+def _inv_scaled(M: Array) -> Array:
+    """Inverse of a symmetric positive (semi-)definite matrix after scaling it to unit diagonal (its columns mix
+    radians and metres, and variances at their floors weigh some rows 1e8 times more); pseudo-inverse when
+    singular."""
+    dm = np.sqrt(np.clip(np.diag(M), 1e-300, None))
+    Mn = M / np.outer(dm, dm)
+    try:
+        Mi = np.linalg.inv(Mn)
+    except np.linalg.LinAlgError:
+        Mi = np.linalg.pinv(Mn, hermitian=True)
+    if not np.isfinite(Mi).all():
+        Mi = np.linalg.pinv(Mn, hermitian=True)
+    return Mi / np.outer(dm, dm)
 
 
 def _sym_inv(S: Array) -> Array:
@@ -285,8 +333,9 @@ class _Point:
         M = wJ.T @ WJ.reshape(-1, 12)
         self.M = M = 0.5 * (M + M.T)
         self.g = wJ.T @ We.ravel()
-        self.Minv = Minv = np.linalg.inv(M)
+        self.Minv = Minv = _inv_scaled(M)
         self.w, self.We = w, We
+        self.cost = _robust_cost(q, robust)
         if not reml:
             return
         P = noise.atoms(s2)  # (K, 7) the components as sums of atoms, with their scales
@@ -343,10 +392,11 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
     it = 0
     prev_step: Array | None = None
     beta = 1.0
-    floor2 = noise.floors**2
+    v_next: _Views | None = None
     for it in range(1, max_iter + 1):
-        v = _Views(setup, E, C, X, Y)
+        v = _Views(setup, E, C, X, Y) if v_next is None else v_next
         pt = _Point(v, s2, noise, robust, bool(est.any()))
+        s_used = s2
         scale_step = 0.0
         if est.any():
             red, info = pt.red, pt.info
@@ -377,16 +427,29 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
                 prev_step = step.copy()
                 step = np.clip(beta * step, -1.0, 1.0)
                 scale_step = float(step @ Ii @ step)
+                floor2 = noise.floors2(s2)
                 new = np.maximum(s2[idx] * np.exp(step), floor2[idx])
                 at_floor = (new <= floor2[idx] * (1 + 1e-9)) & (s2[idx] <= floor2[idx] * (1 + 1e-9))
                 if np.all(at_floor | (np.abs(np.log(new / s2[idx])) < 1e-3)):
                     scale_step = 0.0
                 s2 = s2.copy()
                 s2[idx] = new
+        # the Gauss-Newton step at the scales it was computed with, halved until the robust cost does not rise
+        # (the next linearisation is that of the accepted point)
         dxi = -pt.Minv @ pt.g
         gn = float(dxi @ pt.M @ dxi)
-        X = se3_exp(dxi[:6]) @ X
-        Y = se3_exp(dxi[6:]) @ Y
+        for _ in range(10):
+            Xt, Yt = se3_exp(dxi[:6]) @ X, se3_exp(dxi[6:]) @ Y
+            vt = _Views(setup, E, C, Xt, Yt)
+            Wt = _woodbury_inv(s_used[noise.cam_group], vt.Jd[:, :, :3], s_used[-1])
+            qt = np.einsum("vi,vij,vj->v", vt.e, Wt, vt.e)
+            if _robust_cost(qt, robust) <= pt.cost * (1.0 + 1e-12) + 1e-12:
+                X, Y, v_next = Xt, Yt, vt
+                break
+            dxi = 0.5 * dxi
+            gn *= 0.25
+        else:
+            gn, v_next = 0.0, v  # no descent: at the optimum for these scales to round-off
         if DEBUG:
             print(it, gn, scale_step, s2)
         if gn < STEP_SE**2 and scale_step < STEP_SE**2:
@@ -526,7 +589,7 @@ def refine_poses_fast(
         raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
     X, Y, active, ransac_res = _start(E, C, setup, None if X0 is None else np.asarray(X0, float),
                                       None if Y0 is None else np.asarray(Y0, float), ransac, rng, closed_form)
-    noise = _Noise(pooled=int(active.sum()) < 10)
+    noise = _Noise(pooled=int(active.sum()) < POOLED_BELOW)
     s2 = _start_scales(setup, E[active], C[active], X, Y, noise)
     estimate = np.full(noise.K, estimate_noise)
     if not robot_noise:
