@@ -530,6 +530,7 @@ def refine_poses_fast(
     rng: np.random.Generator | int | None = 0,
     closed_form: Any = None,
     robot_noise: bool = True,
+    pooled: bool | None = None,
 ) -> RefinementResult:
     """Maximum-likelihood ``A_i X = Y B_i`` on SE(3), robot rotation and per-axis camera noise estimated, each
     view's flange nuisance marginalised (module notes); the model of :func:`handeyecal.refine.refine_poses`
@@ -563,6 +564,9 @@ def refine_poses_fast(
     robot_noise : bool
         Model the flange rotation noise (default). False: the flange poses taken as exact, the camera noise alone
         estimated (the model the errors-in-variables one replaced; for comparisons).
+    pooled : bool, optional
+        Four camera noise components (tilt about x and y, roll, lateral x and y, depth) instead of six per-axis
+        ones; by default below :data:`POOLED_BELOW` views in the first fit.
 
     Returns
     -------
@@ -589,7 +593,7 @@ def refine_poses_fast(
         raise DegenerateDataError(f"only {n} views; need at least 3", quantity="n_views", value=float(n))
     X, Y, active, ransac_res = _start(E, C, setup, None if X0 is None else np.asarray(X0, float),
                                       None if Y0 is None else np.asarray(Y0, float), ransac, rng, closed_form)
-    noise = _Noise(pooled=int(active.sum()) < POOLED_BELOW)
+    noise = _Noise(pooled=int(active.sum()) < POOLED_BELOW if pooled is None else bool(pooled))
     s2 = _start_scales(setup, E[active], C[active], X, Y, noise)
     estimate = np.full(noise.K, estimate_noise)
     if not robot_noise:
