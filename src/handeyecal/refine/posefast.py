@@ -3,7 +3,7 @@
 :func:`refine_poses_fast` estimates the same model as :func:`handeyecal.refine.refine_poses` without joints,
 camera covariances, component priors or a camera scale (``calibrate_poses``'s default): ``A_i X = Y B_i`` on SE(3),
 each view's measured target pose with per-axis camera noise (decoupled error: rotation about the target origin and
-the origin's translation, camera axes; six components, four below 10 views), each recorded flange pose with a
+the origin's translation, camera axes; six components, four below 20 views: :data:`POOLED_BELOW`), each recorded flange pose with a
 rotation noise (right perturbation, flange frame) whose size is estimated with them, the flange translation noise
 absorbed into the camera translation components (``refine.posegraph``'s module notes say why it is not separable).
 
@@ -63,8 +63,13 @@ HUBER_C = float(np.sqrt(chi2_ppf(0.99, 6)))
 STEP_SE = 1e-2
 DEBUG = False
 #: Below this many views the camera noise has four components (tilt about x and y, roll, lateral x and y, depth:
-#: PnP's symmetry), as in ``refine.posegraph``; six per-axis ones from it on.
-POOLED_BELOW = 10
+#: PnP's symmetry), six per-axis ones from it on (``refine.posegraph`` pools below 10). With 15 views the two
+#: extra components' estimation noise cost accuracy: ``benchmarks/accuracy.py --levels pose --seeds 40``, pooled
+#: against per axis, median rotation error over the best closed form's 1.11 against 1.30 (eye-in-hand, 0.05 deg /
+#: 0.5 mm on both), median translation 1.09 against 1.24 (eye-to-hand, robot noise only), no regime worse by more
+#: than two bootstrap sds against three; at 30 views the two are within 2 % of each other in RMS (both setups,
+#: 40 seeds).
+POOLED_BELOW = 20
 #: A variance's floor relative to the largest one of the same unit, in sigma (:meth:`_Noise.floors2`).
 RELATIVE_FLOOR = 1e-2
 #: A variance component whose redundancy stays below 1 for this many iterations is frozen (not determined).
