@@ -3,9 +3,10 @@
 :func:`refine_poses_fast` estimates the same model as :func:`handeyecal.refine.refine_poses` without joints,
 camera covariances, component priors or a camera scale (``calibrate_poses``'s default): ``A_i X = Y B_i`` on SE(3),
 each view's measured target pose with per-axis camera noise (decoupled error: rotation about the target origin and
-the origin's translation, camera axes; six components, four below 20 views: :data:`POOLED_BELOW`), each recorded flange pose with a
-rotation noise (right perturbation, flange frame) whose size is estimated with them, the flange translation noise
-absorbed into the camera translation components (``refine.posegraph``'s module notes say why it is not separable).
+the origin's translation, camera axes; six components, four below 20 views: :data:`POOLED_BELOW`), each recorded
+flange pose with a rotation noise (right perturbation, flange frame) whose size is estimated with them, the flange
+translation noise absorbed into the camera translation components (``refine.posegraph``'s module notes say why it
+is not separable).
 
 Instead of 6 nuisance parameters per view eliminated by a Schur complement on rebuilt residual blocks, each view's
 flange perturbation ``d_i ~ N(0, s_r² I3)`` is marginalised analytically: linearised, the view's camera error is
