@@ -166,32 +166,53 @@ def test_the_coverage_check_rejects_a_covariance_3x_off(default_runs):
             assert_calibrated(m2_xy / c, 12)
 
 
-@pytest.mark.parametrize("setup", SETUPS)
-def test_near_the_bound_and_better_than_the_camera_noise_only_model(setup):
-    """Equal robot and camera noise (0.05 deg / 0.5 mm, isotropic), 15 views: the RMS translation error of X over
-    16 seeds within 1.1x the pose-level bound plus 3 of its sampling sds, and a smaller mean squared error than the
-    deliberately worse model that takes the flange poses as exact (camera noise alone estimated) eye-in-hand;
-    eye-to-hand (the robot's rotation noise weakly separable, tests/test_pose_eiv.py) not worse by more than 2
-    standard errors of the paired difference."""
-    noise = NoiseModel(robot_rot_deg=0.05, robot_trans_mm=0.5, cam_rot_deg=0.05, cam_trans_mm=0.5)
+def _paired_errors(setup, noise, n_views, seeds, **kw):
+    """Translation errors of X (mm) of the default model and of the camera-noise-only one (flange poses taken as
+    exact), and the pose-level bound's mean squared translation error (mm²), per seed."""
     s_cam, s_rob = sigmas(noise)
     err, err_cam, bound = [], [], []
-    for seed in range(16):
-        ds = simulate_poses(setup, 15, noise, rng=800 + seed)
-        res = refine_poses_fast(ds.T_base_ee, ds.T_cam_target, setup, reject_views=False)
-        cam = refine_poses_fast(ds.T_base_ee, ds.T_cam_target, setup, reject_views=False, robot_noise=False)
+    for seed in seeds:
+        ds = simulate_poses(setup, n_views, noise, rng=seed)
+        res = refine_poses_fast(ds.T_base_ee, ds.T_cam_target, setup, reject_views=False, **kw)
+        cam = refine_poses_fast(ds.T_base_ee, ds.T_cam_target, setup, reject_views=False, robot_noise=False, **kw)
         err.append(1e3 * np.linalg.norm(res.X[:3, 3] - ds.scene.X[:3, 3]))
         err_cam.append(1e3 * np.linalg.norm(cam.X[:3, 3] - ds.scene.X[:3, 3]))
         B = crlb_poses(ds.scene.T_base_ee, ds.scene.T_cam_target, setup, ds.scene.X, ds.scene.Y, s_rob,
                        sigma_cam=s_cam)[:6, :6]
         bound.append(1e6 * np.trace(point_covariance(B, ds.scene.X, np.zeros(3), "b")[0]))
-    e2 = np.square(err)
-    ratio = np.sqrt(e2.mean() / np.mean(bound))
+    return np.square(err), np.square(err_cam), np.array(bound)
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_equal_noise_near_the_bound_and_no_worse_than_the_camera_noise_only_model(setup):
+    """Equal robot and camera noise (0.05 deg / 0.5 mm), 15 views: the RMS translation error of X over 16 seeds
+    within 1.1x the pose-level bound plus 3 of its sampling sds, and its mean squared error not above the
+    camera-noise-only model's by more than 2 standard errors of the paired difference (measured over 64 seeds
+    eye-in-hand: RMS 0.948 against 0.947 mm pooled, 0.969 against 0.988 per axis: at equal noise the robot's
+    rotation noise, the part the camera-only model misses, is a small share of the error)."""
+    noise = NoiseModel(robot_rot_deg=0.05, robot_trans_mm=0.5, cam_rot_deg=0.05, cam_trans_mm=0.5)
+    e2, e2_cam, bound = _paired_errors(setup, noise, 15, range(800, 816))
+    ratio = np.sqrt(e2.mean() / bound.mean())
     sd = ratio * 0.5 * e2.std() / (e2.mean() * np.sqrt(e2.size))
     assert ratio < 1.1 + 3.0 * sd, (ratio, sd)
-    d = e2 - np.square(err_cam)
-    tol = 0.0 if setup == "eye_in_hand" else 2.0 * d.std(ddof=1) / np.sqrt(d.size)
-    assert d.mean() < tol, (np.sqrt(np.mean(e2)), np.sqrt(np.mean(np.square(err_cam))), tol)
+    d = e2 - e2_cam
+    assert d.mean() < 2.0 * d.std(ddof=1) / np.sqrt(d.size), (np.sqrt(e2.mean()), np.sqrt(e2_cam.mean()))
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_robot_rotation_noise_modelled_beats_the_camera_noise_only_model(setup):
+    """Robot rotation noise dominant (0.1 deg / 0.05 mm against the camera's 0.01 deg / 0.1 mm), 20 views, 16
+    seeds: the camera-only model takes the flange rotation's lever-arm errors for uncorrelated camera noise; the
+    default's mean squared translation error is smaller by more than 2 standard errors of the paired difference
+    (measured over 32 seeds: RMS 0.150 against 0.568 mm eye-in-hand, 0.183 against 0.307 eye-to-hand, 5.4 and
+    4.8 standard errors), and within 1.1x the bound plus 3 of its sampling sds."""
+    noise = NoiseModel(robot_rot_deg=0.1, robot_trans_mm=0.05, cam_rot_deg=0.01, cam_trans_mm=0.1)
+    e2, e2_cam, bound = _paired_errors(setup, noise, 20, range(900, 916))
+    d = e2 - e2_cam
+    assert d.mean() < -2.0 * d.std(ddof=1) / np.sqrt(d.size), (np.sqrt(e2.mean()), np.sqrt(e2_cam.mean()))
+    ratio = np.sqrt(e2.mean() / bound.mean())
+    sd = ratio * 0.5 * e2.std() / (e2.mean() * np.sqrt(e2.size))
+    assert ratio < 1.1 + 3.0 * sd, (ratio, sd)
 
 
 # ----------------------------------------------------------------------------------------------------------------
