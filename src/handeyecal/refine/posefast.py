@@ -62,7 +62,6 @@ HUBER_C = float(np.sqrt(chi2_ppf(0.99, 6)))
 #: The iterations stop when the Gauss-Newton step and the scoring step are below this many standard errors (or
 #: every variance changes by less than 0.1 %).
 STEP_SE = 1e-2
-DEBUG = False
 #: Below this many views the camera noise has four components (tilt about x and y, roll, lateral x and y, depth:
 #: PnP's symmetry), six per-axis ones from it on (``refine.posegraph`` pools below 10). With 15 views the two
 #: extra components' estimation noise cost accuracy: ``benchmarks/accuracy.py --levels pose --seeds 40``, pooled
@@ -399,7 +398,7 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
     prev_step: Array | None = None
     beta = 1.0
     v_next: _Views | None = None
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported after the loop)
         v = _Views(setup, E, C, X, Y) if v_next is None else v_next
         pt = _Point(v, s2, noise, robust, bool(est.any()))
         s_used = s2
@@ -456,8 +455,6 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
             gn *= 0.25
         else:
             gn, v_next = 0.0, v  # no descent: at the optimum for these scales to round-off
-        if DEBUG:
-            print(it, gn, scale_step, s2)
         if gn < STEP_SE**2 and scale_step < STEP_SE**2:
             converged = True
             break
