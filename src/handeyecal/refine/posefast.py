@@ -448,7 +448,8 @@ def _fit(setup: str, E: Array, C: Array, X: Array, Y: Array, s2: Array, noise: _
             vt = _Views(setup, E, C, Xt, Yt)
             Wt = _woodbury_inv(s_used[noise.cam_group], vt.Jd[:, :, :3], s_used[-1])
             qt = np.einsum("vi,vij,vj->v", vt.e, Wt, vt.e)
-            if _robust_cost(qt, robust) <= pt.cost * (1.0 + 1e-12) + 1e-12:
+            # a step below STEP_SE of the standard errors changes the cost by less than its round-off: accepted
+            if gn < STEP_SE**2 or _robust_cost(qt, robust) <= pt.cost * (1.0 + 1e-9):
                 X, Y, v_next = Xt, Yt, vt
                 break
             dxi = 0.5 * dxi
