@@ -12,7 +12,7 @@ import handeyecal
 import handeyecal.problem as problem
 from handeyecal.refine import crlb_poses, point_covariance, refine_poses
 from handeyecal.refine.blocks import State
-from handeyecal.refine.posefast import SUBSAMPLE_VIEWS, _Views, _woodbury_inv, refine_poses_fast
+from handeyecal.refine.posefast import SUBSAMPLE_VIEWS, _Views, _woodbury_inv, refine_poses_fast, start_subsample
 from handeyecal.refine.posegraph import TrackerPoseBlock
 from handeyecal.se3 import invert, se3_exp, se3_log
 from handeyecal.simulate import NoiseModel, simulate_poses
@@ -228,7 +228,10 @@ def test_large_n_start_on_a_subsample_excludes_gross_views(setup):
     assert n > SUBSAMPLE_VIEWS
     ds = simulate_poses(setup, n, NOISE, rng=7)
     E = ds.T_base_ee.copy()
-    bad = np.array([0, 13, 150, 201, 333, 399])  # 0 and 399 are in the evenly spaced subsample
+    sub = start_subsample(n)
+    outside = np.setdiff1d(np.arange(n), sub)[[5, 60, 100, 160]]
+    bad = np.sort(np.r_[0, 399, outside])  # 0 and 399 are in the evenly spaced subsample, the others not
+    assert np.isin([0, 399], sub).all()
     rng = np.random.default_rng(3)
     for i in bad:
         w = rng.normal(size=3)
@@ -240,3 +243,12 @@ def test_large_n_start_on_a_subsample_excludes_gross_views(setup):
     assert sorted(res.refinement["excluded_views"]) == bad.tolist()
     u = res.uncertainty
     assert u.mahalanobis2(ds.scene.X, ds.scene.Y) <= stats.chi2.ppf(0.999, 12)
+    # the same views without the wrong ones in the subsample: its closed form fits every view of it, RANSAC's
+    # minimal sets are skipped, and the four wrong views outside it are still found
+    E[[0, 399]] = ds.T_base_ee[[0, 399]]
+    fast = refine_poses_fast(E, ds.T_cam_target, setup, alpha=1e-9,
+                             closed_form=handeyecal.calibrate_poses(E[sub], ds.T_cam_target[sub], setup,
+                                                                    method="closed_form"))
+    assert fast.ransac.n_samples == 0
+    assert list(fast.views.excluded) == outside.tolist()
+    assert fast.uncertainty.mahalanobis2(ds.scene.X, ds.scene.Y) <= stats.chi2.ppf(0.999, 12)

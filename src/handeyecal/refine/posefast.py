@@ -38,7 +38,7 @@ from scipy import special
 
 from .._stats import chi2_ppf
 from ..errors import DegenerateDataError, InvalidInputError
-from ..se3 import _so3_left_jacobian_inv, as_transforms, invert, se3_exp, se3_log, skew, so3_log
+from ..se3 import _so3_left_jacobian_inv, as_transforms, invert, se3_exp, skew, so3_log
 from .posegraph import POOLED_GROUPS, TrackerPoseBlock, _psd
 from .reprojection import (
     SIGMA_FLOORS,
@@ -47,7 +47,7 @@ from .reprojection import (
     _implied_T_base_ee,
     _too_few_views,
 )
-from .robust import RansacResult, ViewDiagnostics, chi2_sf, ransac_views, start_values
+from .robust import RansacResult, ViewDiagnostics, _robust_scales, chi2_sf, ransac_views, start_values
 from .uncertainty import Uncertainty
 
 Array = NDArray[np.float64]
@@ -109,10 +109,25 @@ def _start(E: Array, C: Array, setup: str, X0: Array | None, Y0: Array | None, r
                             closed_form=closed_form)
     from ..formulation import absolute_form, view_residuals
 
+    limit = chi2_ppf(1.0 - 1e-6, 6)  # ransac_views's default alpha
+    res = None
+    if closed_form is not None:
+        # the caller's best closed form of the subsample, when every view of it passes the per-axis test against it
+        # (a gross error in the subsample stands out against the median scale and sends it to RANSAC): what RANSAC
+        # would end with, without its minimal sets (30 or more closed-form solves)
+        e = _Views(setup, E[sub], C[sub], closed_form.X, closed_form.Y).e
+        scale = 1.4826 * np.median(np.abs(e), axis=0) + 1e-15
+        if np.all(np.sum((e / scale) ** 2, axis=1) <= limit):
+            r, t = view_residuals(*absolute_form(setup, E[sub], C[sub]), closed_form.X, closed_form.Y)
+            s_rot, s_trans = _robust_scales(r, 1e3 * t)
+            res = RansacResult(X=closed_form.X, Y=closed_form.Y, inliers=np.ones(sub.size, bool), rotation_deg=r,
+                               translation_mm=1e3 * t, sigma_rotation_deg=s_rot, sigma_translation_mm=s_trans,
+                               n_samples=0, method=closed_form.method)
     # the inlier solve: Shah's closed form (the ML fit starts from it; the best of several would cost a pairing and
     # six solvers again), or the caller's best closed form of the subsample when every view of it is an inlier
-    res = ransac_views(E[sub], C[sub], setup, rng=rng, final_method="shah")
-    if closed_form is not None and res.inliers.all():
+    if res is None:
+        res = ransac_views(E[sub], C[sub], setup, rng=rng, final_method="shah")
+    if closed_form is not None and res.inliers.all() and res.n_samples:
         res = RansacResult(X=closed_form.X, Y=closed_form.Y, inliers=res.inliers, rotation_deg=res.rotation_deg,
                            translation_mm=res.translation_mm, sigma_rotation_deg=res.sigma_rotation_deg,
                            sigma_translation_mm=res.sigma_translation_mm, n_samples=res.n_samples,
@@ -125,9 +140,9 @@ def _start(E: Array, C: Array, setup: str, X0: Array | None, Y0: Array | None, r
     # dominates, and every such view costs a second round
     e = _Views(setup, E, C, res.X, res.Y).e
     scale = 1.4826 * np.median(np.abs(e[sub[res.inliers]]), axis=0) + 1e-15
-    inl = np.sum((e / scale) ** 2, axis=1) <= chi2_ppf(1.0 - 1e-6, 6)
+    inl = np.sum((e / scale) ** 2, axis=1) <= limit
     if inl.sum() < 3:
-        inl = (r / res.sigma_rotation_deg) ** 2 + (t / res.sigma_translation_mm) ** 2 <= chi2_ppf(1.0 - 1e-6, 6)
+        inl = (r / res.sigma_rotation_deg) ** 2 + (t / res.sigma_translation_mm) ** 2 <= limit
     full = RansacResult(X=res.X, Y=res.Y, inliers=inl, rotation_deg=r, translation_mm=t,
                         sigma_rotation_deg=res.sigma_rotation_deg, sigma_translation_mm=res.sigma_translation_mm,
                         n_samples=res.n_samples, method=res.method)
@@ -499,20 +514,25 @@ def _view_tests(setup: str, E: Array, C: Array, fit: _Fit, noise: _Noise, in_fit
     the fit, whose error is a prediction); chi-square with 6 dof for a consistent view
     (``refine.posegraph._pose_view_tests``)."""
     v = _Views(setup, E, C, fit.X, fit.Y)
-    S = (noise.components(v) * fit.s2[:, None, None, None]).sum(axis=0)
-    S = S + (~in_fit)[:, None, None] * (v.J @ fit.cov @ np.swapaxes(v.J, 1, 2))
-    S = 0.5 * (S + np.swapaxes(S, 1, 2))
-    try:
-        Si = _sym_inv(S)
-    except np.linalg.LinAlgError:  # near-singular: eigenvalues clipped at 1e-3 of the largest
-        ev, V = np.linalg.eigh(S)
-        ev = np.maximum(ev, 1e-3 * ev.max(axis=1, keepdims=True))
-        Si = (V / ev[:, None, :]) @ np.swapaxes(V, 1, 2)
+    Jr = v.Jd[:, :, :3]
+    Si = _woodbury_inv(fit.s2[noise.cam_group], Jr, fit.s2[-1])
+    out = np.flatnonzero(~in_fit)
+    if out.size:
+        S = np.zeros((out.size, 6, 6))
+        S[:, np.arange(6), np.arange(6)] = fit.s2[noise.cam_group]
+        S += fit.s2[-1] * (Jr[out] @ np.swapaxes(Jr[out], 1, 2)) + v.J[out] @ fit.cov @ np.swapaxes(v.J[out], 1, 2)
+        S = 0.5 * (S + np.swapaxes(S, 1, 2))
+        try:
+            Si[out] = _sym_inv(S)
+        except np.linalg.LinAlgError:  # near-singular: eigenvalues clipped at 1e-3 of the largest
+            ev, V = np.linalg.eigh(S)
+            ev = np.maximum(ev, 1e-3 * ev.max(axis=1, keepdims=True))
+            Si[out] = (V / ev[:, None, :]) @ np.swapaxes(V, 1, 2)
     c1 = np.einsum("vi,vi->v", v.e, (Si @ v.e[:, :, None])[:, :, 0])
     corr = invert(E) @ _implied_T_base_ee(setup, fit.X, fit.Y, C)
     return {
         "innovation": c1, "p": chi2_sf(c1, 6),
-        "corr_deg": np.rad2deg(np.linalg.norm(se3_log(corr)[:, :3], axis=1)),
+        "corr_deg": np.rad2deg(np.linalg.norm(_so3_log_small(corr[:, :3, :3]), axis=1)),
         "corr_mm": 1e3 * np.linalg.norm(corr[:, :3, 3], axis=1),
         "fail": c1 > chi2_ppf(1.0 - alpha, 6),
     }
