@@ -108,7 +108,7 @@ def calibrate_poses(
         (:func:`handeyecal.refine.refine_poses`); the result then carries its ``uncertainty``. Without
         ``joints``, ``cov_cam`` and ``prior`` (metric camera poses) the same model is solved with each view's
         flange nuisance marginalised (:func:`handeyecal.refine.posefast.refine_poses_fast`, O(N) time and memory:
-        about 50 ms CPU at 1000 poses, 0.25 s at 10000), its start above 200 views computed on 200 evenly spaced
+        about 50 ms at 1000 poses, 0.3 s at 10000, one thread), its start above 200 views computed on 200 evenly spaced
         ones (``refinement["start"]`` and ``candidates`` are then those of that subsample).
     pairing : {"auto", "all", "informative", "consecutive"}
         How views are paired into motions for the AX=XB solvers (``handeyecal.solvers.pairing.make_pairs``).
