@@ -149,20 +149,27 @@ def test_expected_jackknife_is_the_mean_of_real_deletion_refits():
     assert abs(traces.mean() - independent) > 5 * se, (traces.mean(), independent, se)
 
 
-def test_the_jackknife_is_judged_against_what_the_model_expects_of_it():
-    """Refits without each view on a perfect arm (8 seeds, 15 views): the jackknife's spread over what the model
-    expects of it (with the folds' leverage) is near 1 (mean in [0.75, 1.45]: the spread of one seed has about 20
-    effective degrees of freedom, and the refits re-estimate their noise), and nearer 1 than over the covariance
-    alone, which the leverage of 15 views makes read about 1.2-1.5x."""
+@pytest.mark.parametrize(("mm", "deg", "setup", "raw_below"), [
+    (0.0, 0.0, "eye_in_hand", None),
+    (0.3, 0.03, "eye_in_hand", 0.8),
+    (0.3, 0.03, "eye_to_hand", 0.6),
+])
+def test_the_jackknife_is_judged_against_what_the_model_expects_of_it(mm, deg, setup, raw_below):
+    """Refits of ``calibrate_poses`` without each view (10 seeds of 15 views): the jackknife's spread over what the
+    model expects of it (its shared part invisible to the folds, their leverage added) is near 1 on a perfect arm
+    and on one with unmodelled DH errors (mean in [0.65, 1.35]: one seed's spread varies by about 0.3, so the mean
+    of 10 by 0.1), while over the reported covariance, whose shared part no fold can see, it reads far below 1 where
+    the arm's error is shared (measured 0.63 and 0.41), and would let the factor hide a spread the model lacks."""
     expected, raw = [], []
-    for seed in range(8):
-        _scene, E, C = _session(seed, 0.0, 0.0)
-        r = calibrate_poses(E, C, "eye_in_hand")
-        u = r.uncertainty.with_systematic(systematic_robot_error("eye_in_hand", r.X, r.Y, E, C))
+    for seed in range(10):
+        _scene, E, C = _session(seed, mm, deg, setup)
+        r = calibrate_poses(E, C, setup)
+        u = r.uncertainty.with_systematic(systematic_robot_error(setup, r.X, r.Y, E, C))
         n = len(E)
-        folds = [calibrate_poses(E[np.r_[0:i, i + 1:n]], C[np.r_[0:i, i + 1:n]], "eye_in_hand") for i in range(n)]
+        folds = [calibrate_poses(E[np.r_[0:i, i + 1:n]], C[np.r_[0:i, i + 1:n]], setup) for i in range(n)]
         Xf, Yf = np.array([f.X for f in folds]), np.array([f.Y for f in folds])
         expected.append(jackknife_stability(u, Xf, Yf)[1].spread)
         raw.append(jackknife_stability(replace(u, cov_jackknife_excess=np.zeros((12, 12))), Xf, Yf)[1].spread)
-    assert 0.75 < np.mean(expected) < 1.45, expected
-    assert abs(np.mean(expected) - 1) < abs(np.mean(raw) - 1), (expected, raw)
+    assert 0.65 < np.mean(expected) < 1.35, expected
+    if raw_below is not None:
+        assert np.mean(raw) < raw_below, raw
