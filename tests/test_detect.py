@@ -348,6 +348,90 @@ def test_large_image_is_searched_reduced_and_refined_at_full_resolution() -> Non
     assert e.max() < 0.3
 
 
+def _sb_image_sizes(monkeypatch) -> list[tuple[int, int]]:
+    """Record the (width, height) of every image ``findChessboardCornersSB`` is called on."""
+    sizes: list[tuple[int, int]] = []
+    real = cv2.findChessboardCornersSB
+
+    def spy(image, *args, **kwargs):
+        sizes.append((image.shape[1], image.shape[0]))
+        return real(image, *args, **kwargs)
+
+    monkeypatch.setattr(cv2, "findChessboardCornersSB", spy)
+    return sizes
+
+
+def test_half_resolution_search_is_as_accurate_as_the_full_one(monkeypatch) -> None:
+    """640 x 480 boards are searched at 320 x 240 and refined at full resolution: against the true corners, the
+    error is the full-resolution search's (cornerSubPix converges to the same saddle point from either start)."""
+    from handeyecal.detect.detectors import _detect_chessboard
+
+    sizes = _sb_image_sizes(monkeypatch)
+    err = {True: [], False: []}
+    diff = []
+    for k, T in enumerate(_random_poses(CHESS, (0.45, 0.6), 8, seed=23)):
+        img = render(CHESS, T, blur=0.5 + 0.1 * (k % 4), noise=2.0, rng=100 + k)
+        sizes.clear()
+        fast = _detect_chessboard(img, CHESS, "fast")
+        assert sizes[0] == (320, 240)  # the reduced search ran first ...
+        assert fast.ok and len(sizes) == 1, fast.reason  # ... and found the board
+        full = _detect_chessboard(img, CHESS, "full", reduced=False)
+        assert full.ok and sizes[1:] == [(640, 480)], full.reason
+        err[True].append(errors_px(fast, CHESS, T))
+        err[False].append(errors_px(full, CHESS, T))
+        diff.append(np.linalg.norm(fast.uv - full.uv, axis=1))
+    e_fast, e_full, d = (np.concatenate(x) for x in (err[True], err[False], diff))
+    print(f"corner RMS vs truth: half-resolution search {rms(e_fast):.4f} px, full {rms(e_full):.4f} px; "
+          f"|fast - full| median {np.median(d):.2e} max {d.max():.2e} px")
+    # the same refinement from a start < 0.3 px away: the two corner sets agree far below the corner noise
+    # (0.035 px RMS), so the errors against the truth agree too
+    assert d.max() < 0.01
+    assert abs(rms(e_fast) - rms(e_full)) < 0.002
+    assert rms(e_fast) < 0.06
+
+
+def test_reduced_search_falls_back_to_full_resolution(monkeypatch) -> None:
+    """A board the half-resolution search misses (or places badly) is searched again at full resolution: the views
+    found never drop."""
+    from handeyecal.detect import detectors as D
+
+    T = pose(CHESS, 0.5, 20.0, -10.0, 5.0)
+    img = render(CHESS, T, rng=7)
+    real = cv2.findChessboardCornersSB
+    full = D._detect_chessboard(img, CHESS, "full", reduced=False)
+    assert full.ok
+    # 1. the reduced search finds nothing
+    monkeypatch.setattr(cv2, "findChessboardCornersSB",
+                        lambda im, *a, **k: (False, None) if im.shape[1] < 640 else real(im, *a, **k))
+    det = D._detect_chessboard(img, CHESS, "x")
+    assert det.ok and det.detector == "findChessboardCornersSB"
+    np.testing.assert_allclose(det.uv, full.uv, atol=1e-9)
+    # 2. the reduced search puts every corner 0.4 spacing off: the refinement moves them back more than
+    # _MAX_REFINE_SHIFT of the spacing, so the full-resolution search decides
+    def off(im, *a, **k):
+        found, c = real(im, *a, **k)
+        if im.shape[1] < 640 and found:
+            g = c.reshape(-1, 2)
+            step = np.linalg.norm(g[1] - g[0])
+            c = c + np.float32(0.4 * step)  # along the image diagonal: 0.57 spacing away
+        return found, c
+
+    monkeypatch.setattr(cv2, "findChessboardCornersSB", off)
+    det = D._detect_chessboard(img, CHESS, "x")
+    assert det.ok
+    np.testing.assert_allclose(det.uv, full.uv, atol=1e-9)
+    # 3. squares too small for the half-resolution search (about 5 px at full resolution): found at full
+    monkeypatch.setattr(cv2, "findChessboardCornersSB", real)
+    sizes = _sb_image_sizes(monkeypatch)
+    T_far = pose(CHESS, 3.6, 10.0, 5.0, 0.0)
+    far = render(CHESS, T_far, blur=0.4, noise=0.5, rng=8)
+    det_far = D._detect_chessboard(far, CHESS, "far")
+    det_far_full = D._detect_chessboard(far, CHESS, "far", reduced=False)
+    assert det_far_full.ok, det_far_full.reason
+    assert det_far.ok and sizes[0] == (320, 240) and (640, 480) in sizes
+    np.testing.assert_allclose(det_far.uv, det_far_full.uv, atol=1e-9)
+
+
 def test_colour_and_16_bit_images_are_accepted() -> None:
     T = pose(CHESS, 0.45, 20.0)
     grey = render(CHESS, T)

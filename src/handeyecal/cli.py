@@ -23,7 +23,10 @@ EXIT_DATA = 3
 _BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # numpy's and scipy's BLAS (see main)
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The command line's parser; given ``argv``, the ``simulate`` options are added only when its command is
+    ``simulate`` (they come from :mod:`handeyecal.simulate.dataset`, whose imports every other command would pay
+    for nothing)."""
     from ._version import __version__
 
     p = argparse.ArgumentParser(
@@ -112,11 +115,12 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--seed", type=int, default=0, help="seed of the candidate sampling (default: %(default)s)")
     pl.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
-    from .simulate.dataset import add_simulate_arguments
+    sim = sub.add_parser("simulate", help="render a simulated dataset with exact ground truth (images, poses, config)")
+    command = next((a for a in argv if not a.startswith("-")), None) if argv is not None else "simulate"
+    if command == "simulate":
+        from .simulate.dataset import add_simulate_arguments
 
-    add_simulate_arguments(
-        sub.add_parser("simulate", help="render a simulated dataset with exact ground truth (images, poses, config)")
-    )
+        add_simulate_arguments(sim)
     return p
 
 
@@ -465,7 +469,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for var in _BLAS_THREAD_VARS:
         os.environ.setdefault(var, "1")
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = _parser().parse_args(argv)
+    args = _parser(argv).parse_args(argv)
     args.argv = argv
     from .errors import HandEyeError
 

@@ -60,7 +60,8 @@ __all__ = [
 ]
 
 #: Bumped whenever a change can alter detected points; part of the cache key (:mod:`handeyecal.detect.cache`).
-DETECTOR_VERSION = "3"
+#: "4": chessboards are searched at half resolution first (:func:`_search_image`).
+DETECTOR_VERSION = "4"
 
 Array = NDArray[np.float64]
 
@@ -69,6 +70,11 @@ _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 60, 1e-4
 _MIN_EDGE_STEP = 8.0
 #: Images larger than this (longest side, px) are searched at a reduced scale, then refined at full resolution.
 _MAX_SEARCH_SIDE = 2000
+#: Chessboards in images at least this large (longest side, px) are searched at half resolution or less first.
+_REDUCED_SEARCH_MIN_SIDE = 640
+#: A reduced search is kept only when no refined corner moved farther than this fraction of the corner spacing
+#: from where the reduced image put it (else the refinement may have slid to a neighbouring corner).
+_MAX_REFINE_SHIFT = 0.25
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -423,12 +429,18 @@ def _subpix(gray: NDArray[np.uint8], uv: Array, spacing_px: float) -> Array:
     return out.reshape(-1, 2).astype(np.float64)
 
 
-def _search_image(gray: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], float]:
-    """A reduced copy of very large images for the search, and the factor from it back to full resolution."""
+def _search_image(gray: NDArray[np.uint8], reduce: bool = False) -> tuple[NDArray[np.uint8], float]:
+    """A reduced copy of the image for the search, and the factor from it back to full resolution.
+
+    Images longer than ``_MAX_SEARCH_SIDE`` are always reduced (to at most 1600 px); with ``reduce``, images of
+    ``_REDUCED_SEARCH_MIN_SIDE`` px or more are reduced at least by 2 (``cv2.INTER_AREA``).
+    """
     side = max(gray.shape)
-    if side <= _MAX_SEARCH_SIDE:
+    f = math.ceil(side / (_MAX_SEARCH_SIDE / 1.25)) if side > _MAX_SEARCH_SIDE else 1
+    if reduce and side >= _REDUCED_SEARCH_MIN_SIDE:
+        f = max(f, 2)
+    if f == 1:
         return gray, 1.0
-    f = math.ceil(side / (_MAX_SEARCH_SIDE / 1.25))
     small = cv2.resize(gray, (gray.shape[1] // f, gray.shape[0] // f), interpolation=cv2.INTER_AREA)
     return small, float(gray.shape[1]) / small.shape[1]
 
@@ -438,7 +450,17 @@ def _to_full(uv_small: Array, scale: float) -> Array:
     return (uv_small + 0.5) * scale - 0.5
 
 
-def _detect_chessboard(gray: NDArray[np.uint8], target: TargetSpec, name: str) -> Detection:
+def _detect_chessboard(gray: NDArray[np.uint8], target: TargetSpec, name: str, *, reduced: bool = True) -> Detection:
+    """Chessboard corners: searched with ``findChessboardCornersSB`` (then ``findChessboardCorners``), refined with
+    ``cornerSubPix`` at full resolution.
+
+    With ``reduced`` (the default) an image of ``_REDUCED_SEARCH_MIN_SIDE`` px or more is searched at half
+    resolution first (``findChessboardCornersSB`` takes 2-2.5x less time there on the real datasets, and it finds
+    boards with 8 px squares), and the corners are refined on the full image with a window from the full-resolution
+    corner spacing: the accuracy is the full image's (``cornerSubPix`` converges to the same saddle point from
+    either start). The full-resolution searches follow when the reduced one finds nothing, or when a refined corner
+    ends more than ``_MAX_REFINE_SHIFT`` of the spacing away from its start, so the views found never drop.
+    """
     cols, rows = int(target.cols), int(target.rows)
     size = (gray.shape[1], gray.shape[0])
     work, scale = _search_image(gray)
@@ -449,19 +471,29 @@ def _detect_chessboard(gray: NDArray[np.uint8], target: TargetSpec, name: str) -
     # 8 grey levels, tilts up to 60 deg) and on every real dataset the exhaustive search never found a board that
     # these two missed, at 3x the time (1-3 s per image when the board size is wrong); the accuracy flag gains
     # nothing once cornerSubPix has run.
-    attempts = (
-        ("findChessboardCornersSB", lambda: cv2.findChessboardCornersSB(work, pattern, flags=sb)),
-        ("findChessboardCorners", lambda: cv2.findChessboardCorners(work, pattern, flags=classic)),
-    )
-    for method, run in attempts:
-        found, corners = run()
-        if found and corners is not None and len(corners) == cols * rows:
-            uv = _to_full(corners.reshape(-1, 2).astype(np.float64), scale)
-            uv = _subpix(gray, uv, _min_spacing_px(uv, cols))
-            uv, why = canonical_order(uv, target, gray)
-            if why:
-                return failed_detection(name, why, size, method)
-            return Detection(name, True, "", np.arange(cols * rows), uv, size, method)
+    attempts = [
+        ("findChessboardCornersSB", work, scale, lambda im: cv2.findChessboardCornersSB(im, pattern, flags=sb)),
+        ("findChessboardCorners", work, scale, lambda im: cv2.findChessboardCorners(im, pattern, flags=classic)),
+    ]
+    if reduced:
+        small, f = _search_image(gray, reduce=True)
+        if f != scale:
+            attempts.insert(0, ("findChessboardCornersSB", small, f, attempts[0][3]))
+    for k, (method, image, s, run) in enumerate(attempts):
+        found, corners = run(image)
+        if not (found and corners is not None and len(corners) == cols * rows):
+            continue
+        start = _to_full(corners.reshape(-1, 2).astype(np.float64), s)
+        spacing = _min_spacing_px(start, cols)
+        uv = _subpix(gray, start, spacing)
+        if reduced and k == 0 and s != scale:
+            shift = float(np.max(np.linalg.norm(uv - start, axis=1)))
+            if not shift <= _MAX_REFINE_SHIFT * spacing:
+                continue  # the full-resolution searches decide
+        uv, why = canonical_order(uv, target, gray)
+        if why:
+            return failed_detection(name, why, size, method)
+        return Detection(name, True, "", np.arange(cols * rows), uv, size, method)
     return failed_detection(
         name,
         f"no chessboard {cols}x{rows} found; check the inner-corner count (a board of {cols + 1}x{rows + 1} "

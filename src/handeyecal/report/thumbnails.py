@@ -348,35 +348,51 @@ def _draw(img: NDArray[np.uint8], corners: ViewCorners | None, scale: float, mag
     r = max(2.0, 0.012 * w)
     thick = max(1, round(w / 900))
 
-    def fix(p: Array) -> tuple[int, int]:
-        return int(round(p[0] * f)), int(round(p[1] * f))
+    # The coordinates are converted to fixed point for all points at once and the crosses and plus signs drawn
+    # with one cv2.polylines call per colour: the same segments (cv2.polylines draws each 2-point open polyline
+    # as cv2.line does), without a Python call per line.
+    def fix(p: Array) -> NDArray[np.int32]:
+        return np.round(p * f).astype(np.int32)
 
-    def inside(p: Array) -> bool:
-        return bool(np.isfinite(p).all() and -w < p[0] < 2 * w and -h < p[1] < 2 * h)
+    def inside(p: Array) -> NDArray[np.bool_]:
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(p).all(axis=1) & (-w < p[:, 0]) & (p[:, 0] < 2 * w) & (-h < p[:, 1]) & (p[:, 1] < 2 * h)
+
+    def segments(a: Array, b: Array) -> list[NDArray[np.int32]]:
+        return list(np.stack([fix(a), fix(b)], axis=1))
 
     # drawn-image pixel centres: u_img + 0.5 = scale * (u + 0.5)
     def to_img(uv: Array) -> Array:
-        return scale * (uv + 0.5) - 0.5
+        return scale * (np.asarray(uv, dtype=np.float64).reshape(-1, 2) + 0.5) - 0.5
 
     # detected first, predicted last: the red crosses (what the calibration claims) stay on top
-    for p in to_img(corners.uv_detected):
-        cv2.circle(img, fix(p), int(round(r * f)), _GREEN, thick, cv2.LINE_AA, shift)
+    radius = int(round(r * f))
+    for x, y in fix(to_img(corners.uv_detected)).tolist():
+        cv2.circle(img, (x, y), radius, _GREEN, thick, cv2.LINE_AA, shift)
     if corners.uv_pnp is not None:
-        for p in to_img(corners.uv_pnp):
-            if inside(p):
-                a = r * 0.45
-                cv2.line(img, fix(p - [a, 0]), fix(p + [a, 0]), _BLUE, thick, cv2.LINE_AA, shift)
-                cv2.line(img, fix(p - [0, a]), fix(p + [0, a]), _BLUE, thick, cv2.LINE_AA, shift)
-    for p in to_img(corners.uv_pred):
-        if inside(p):
-            a = r * 0.8
-            cv2.line(img, fix(p - a), fix(p + a), _RED, thick, cv2.LINE_AA, shift)
-            cv2.line(img, fix(p + [a, -a]), fix(p + [-a, a]), _RED, thick, cv2.LINE_AA, shift)
+        p = to_img(corners.uv_pnp)
+        p = p[inside(p)]
+        a = r * 0.45
+        lines: list[NDArray[np.int32]] = []
+        for d in ([a, 0.0], [0.0, a]):  # per point: its horizontal, then its vertical stroke
+            lines.extend(segments(p - d, p + d))
+        order = np.arange(2 * len(p)).reshape(2, -1).T.ravel()
+        if lines:
+            cv2.polylines(img, [lines[k] for k in order], False, _BLUE, thick, cv2.LINE_AA, shift)
+    p = to_img(corners.uv_pred)
+    p = p[inside(p)]
+    a = r * 0.8
+    lines = segments(p - a, p + a) + segments(p + [a, -a], p + [-a, a])
+    order = np.arange(2 * len(p)).reshape(2, -1).T.ravel()
+    if lines:
+        cv2.polylines(img, [lines[k] for k in order], False, _RED, thick, cv2.LINE_AA, shift)
     det = to_img(corners.uv_detected)
     tips = det + magnification * scale * (corners.uv_pred[corners.point_ids] - corners.uv_detected)
-    for p, q in zip(det, tips, strict=True):
-        if inside(q) and float(np.hypot(*(q - p))) >= 0.5:
-            cv2.arrowedLine(img, fix(p), fix(q), _ARROW, thick, cv2.LINE_AA, shift, tipLength=0.25)
+    keep = inside(tips)
+    with np.errstate(invalid="ignore"):
+        keep &= np.hypot(*(tips - det).T) >= 0.5
+    for (x0, y0), (x1, y1) in zip(fix(det[keep]).tolist(), fix(tips[keep]).tolist(), strict=True):
+        cv2.arrowedLine(img, (x0, y0), (x1, y1), _ARROW, thick, cv2.LINE_AA, shift, tipLength=0.25)
 
 
 def write_thumbnails(
