@@ -21,6 +21,12 @@ cache the first run wrote. It prints for each run:
   every 50 ms with psutil: the memory the run needs at once.
 
 and the goal's ratio: peak tree RSS / 2 GB (goal <= 1).
+
+``--max-folds K`` bounds the time at large N: the leave-one-out validation refits the whole refinement once per
+view (N folds of N views each, so its time grows as N^2), and with it only the first K folds are fitted, the others
+recorded as failed folds (the run's verdict then says so; the memory is the same, as each fold is a refinement of
+the same size, run one after the other and released). Without it every fold is fitted, as ``handeyecal calibrate``
+does.
 """
 
 from __future__ import annotations
@@ -96,13 +102,42 @@ def render(folder: Path, views: int, seed: int) -> dict[str, float] | None:
     return run_measured(cmd)
 
 
+def _child_calibrate(argv: list[str], max_folds: int) -> int:
+    """``handeyecal calibrate ARGV`` with only the first ``max_folds`` leave-one-out folds fitted."""
+    from handeyecal import cli, pipeline
+    from handeyecal.errors import DataError
+
+    inner = pipeline._reprojection_fold_fit
+
+    def capped(*args, **kwargs):
+        fit = inner(*args, **kwargs)
+        calls = [0]
+
+        def fold_fit(keep):
+            calls[0] += 1
+            if calls[0] > max_folds:
+                raise DataError(f"fold not fitted (benchmarks/memory.py --max-folds {max_folds})")
+            return fit(keep)
+
+        fold_fit.__name__ = getattr(fit, "__name__", "fold_fit")
+        return fold_fit
+
+    pipeline._reprojection_fold_fit = capped
+    return cli.main(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--child-calibrate"]:  # one capped run, in the measured child process
+        return _child_calibrate(argv[2:], int(argv[1]))
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--views", type=int, nargs="+", default=[1000], help="view counts (default: %(default)s)")
     p.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "handeyecal-memory",
                    help="folder of the rendered datasets, reused between runs (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None, help="calibrate --workers (default: one per core)")
+    p.add_argument("--max-folds", type=int, default=None, metavar="K",
+                   help="fit only the first K leave-one-out folds (default: all, as handeyecal calibrate)")
     args = p.parse_args(argv)
 
     rows = []
@@ -114,8 +149,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  rendered in {r['wall']:.1f} s wall, {r['cpu']:.1f} s CPU, peak RSS {r['maxrss'] / 2**20:.0f} MB",
                   flush=True)
         out = args.data / f"out_{n}"
-        cmd = [sys.executable, "-m", "handeyecal", "calibrate", str(folder / "config.yaml"), "--out", str(out),
-               "--quiet", "--force"]
+        head = ([sys.executable, "-m", "handeyecal"] if args.max_folds is None
+                else [sys.executable, str(Path(__file__).resolve()), "--child-calibrate", str(args.max_folds)])
+        cmd = [*head, "calibrate", str(folder / "config.yaml"), "--out", str(out), "--quiet", "--force"]
         if args.workers is not None:
             cmd += ["--workers", str(args.workers)]
         fresh = run_measured([*cmd, "--no-cache"])
@@ -125,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((n, fresh, cached))
 
     print()
-    print("handeyecal calibrate on simulated 1280 x 960 chessboard datasets, fresh processes; RSS in MB "
+    folds = "all leave-one-out folds" if args.max_folds is None else f"only {args.max_folds} leave-one-out folds"
+    print(f"handeyecal calibrate on simulated 1280 x 960 chessboard datasets, fresh processes, {folds}; RSS in MB "
           "(main: ru_maxrss; tree: main + detection workers, sampled); goal: tree peak <= 2048 MB.")
     head = f"{'views':>6} | {'run':<9} | {'wall s':>7} {'CPU s':>7} | {'main MB':>8} {'tree MB':>8} {'/ 2 GB':>6}"
     print(head)

@@ -406,20 +406,35 @@ def test_reduced_search_falls_back_to_full_resolution(monkeypatch) -> None:
     det = D._detect_chessboard(img, CHESS, "x")
     assert det.ok and det.detector == "findChessboardCornersSB"
     np.testing.assert_allclose(det.uv, full.uv, atol=1e-9)
-    # 2. the reduced search puts every corner 0.4 spacing off: the refinement moves them back more than
-    # _MAX_REFINE_SHIFT of the spacing, so the full-resolution search decides
-    def off(im, *a, **k):
+    # 2. a start up to 1 px (full resolution) off converges to the same corners: the refinement, not the reduced
+    # search, sets the accuracy
+    rng = np.random.default_rng(3)
+
+    def jittered(im, *a, **k):
         found, c = real(im, *a, **k)
         if im.shape[1] < 640 and found:
-            g = c.reshape(-1, 2)
-            step = np.linalg.norm(g[1] - g[0])
-            c = c + np.float32(0.4 * step)  # along the image diagonal: 0.57 spacing away
+            c = c + rng.uniform(-0.5, 0.5, c.shape).astype(np.float32)  # half-resolution px: up to 1 px full
         return found, c
 
-    monkeypatch.setattr(cv2, "findChessboardCornersSB", off)
+    monkeypatch.setattr(cv2, "findChessboardCornersSB", jittered)
     det = D._detect_chessboard(img, CHESS, "x")
     assert det.ok
+    np.testing.assert_allclose(det.uv, full.uv, atol=0.01)
+    # 2b. a refinement that slid more than _MAX_REFINE_SHIFT of the spacing (to a neighbouring feature) is not
+    # trusted: the full-resolution search decides
+    monkeypatch.setattr(cv2, "findChessboardCornersSB", real)
+    real_subpix, calls = D._subpix, []
+
+    def sliding(gray, uv, spacing):
+        calls.append(len(calls))
+        out = real_subpix(gray, uv, spacing)
+        return out + [0.3 * spacing, 0.0] if len(calls) == 1 else out
+
+    monkeypatch.setattr(D, "_subpix", sliding)
+    det = D._detect_chessboard(img, CHESS, "x")
+    assert det.ok and len(calls) == 2
     np.testing.assert_allclose(det.uv, full.uv, atol=1e-9)
+    monkeypatch.setattr(D, "_subpix", real_subpix)
     # 3. squares too small for the half-resolution search (about 5 px at full resolution): found at full
     monkeypatch.setattr(cv2, "findChessboardCornersSB", real)
     sizes = _sb_image_sizes(monkeypatch)
