@@ -59,3 +59,11 @@ def test_rosbags_is_imported_only_to_read_or_write_a_bag():
     mods = _modules_after("import handeyecal.pipeline, handeyecal.streams, handeyecal.simulate.streams, "
                           "handeyecal.streams.reader, handeyecal.io.config")
     assert not any(m == "rosbags" or m.startswith("rosbags.") for m in mods)
+
+
+def test_the_calibrate_command_line_does_not_import_the_simulator():
+    """``simulate``'s options come from ``handeyecal.simulate.dataset``: only that command imports it to parse."""
+    parse = "from handeyecal import cli\ncli._parser({argv!r}).parse_args({argv!r})"
+    mods = _modules_after(parse.format(argv=["calibrate", "c.yaml", "--out", "o"]))
+    assert "handeyecal.simulate.dataset" not in mods and "numpy" not in mods
+    assert "handeyecal.simulate.dataset" in _modules_after(parse.format(argv=["simulate", "--out", "o"]))
