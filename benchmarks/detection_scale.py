@@ -34,7 +34,10 @@ sys.path.insert(0, str(REPO / "tests"))
 from realdata import DATASETS, DATASETS_DIR  # noqa: E402
 
 
-def _compare(name: str, paths: list[Path], target, truth: list[np.ndarray] | None = None) -> dict:
+def _compare(name: str, paths: list[Path], target, truth: list[np.ndarray] | None = None,
+             spoiled: set[int] = frozenset()) -> dict:
+    """Both detections of every image; ``truth``: the true corners per image (NaN where absent), ``spoiled``: the
+    images the simulator spoiled on purpose (motion blur, ...), left out of the truth statistics."""
     from handeyecal.detect.detectors import _detect_chessboard, to_gray
 
     t = {True: 0.0, False: 0.0}
@@ -45,11 +48,15 @@ def _compare(name: str, paths: list[Path], target, truth: list[np.ndarray] | Non
             t0 = time.process_time()
             dets[reduced].append(_detect_chessboard(gray, target, str(p), reduced=reduced))
             t[reduced] += time.process_time() - t0
-    diffs, err = [], {True: [], False: []}
+    diffs, err, differing = [], {True: [], False: []}, []
     for k, (a, b) in enumerate(zip(dets[True], dets[False], strict=True)):
         if a.ok and b.ok:
             diffs.append(np.linalg.norm(a.uv - b.uv, axis=1))
-        if truth is not None:
+            if diffs[-1].max() > 0.01:
+                how = a.detector if a.detector == b.detector else f"{a.detector} vs {b.detector}"
+                differing.append(f"{Path(paths[k]).name}{' (spoiled)' if k in spoiled else ''}: "
+                                 f"{diffs[-1].max():.3f} px, {how}")
+        if truth is not None and k not in spoiled:
             for reduced, d in ((True, a), (False, b)):
                 if d.ok:
                     err[reduced].append(np.linalg.norm(d.uv - truth[k][d.point_ids], axis=1))
@@ -57,7 +64,7 @@ def _compare(name: str, paths: list[Path], target, truth: list[np.ndarray] | Non
     row = {"name": name, "n": len(paths), "ms_reduced": 1e3 * t[True] / len(paths),
            "ms_full": 1e3 * t[False] / len(paths), "found_reduced": sum(x.ok for x in dets[True]),
            "found_full": sum(x.ok for x in dets[False]), "d_med": float(np.median(d)) if d.size else float("nan"),
-           "d_max": float(np.max(d)) if d.size else float("nan")}
+           "d_max": float(np.max(d)) if d.size else float("nan"), "differing": differing}
     for reduced in (True, False):
         e = np.concatenate(err[reduced]) if err[reduced] else np.zeros(0)
         key = "reduced" if reduced else "full"
@@ -97,12 +104,14 @@ def main(argv: list[str] | None = None) -> int:
             full = np.full((len(gt.target.object_points()), 2), np.nan)
             full[ids] = uv
             truth.append(full)
-        rows.append(_compare(f"simulated ({len(gt.images)} views)", [sim / i for i in gt.images], gt.target, truth))
+        rows.append(_compare(f"simulated ({len(gt.images)} views)", [sim / i for i in gt.images], gt.target, truth,
+                             set(gt.failures)))
 
     print()
     print("Chessboard detection: half-resolution search first (then full) vs. full-resolution search; CPU ms per "
-          "image (decoded); corners both found: |reduced - full| px; rendered: error against the true corners px.")
-    head = (f"{'dataset':<24} | {'ms reduced':>10} {'ms full':>8} {'ratio':>6} | {'found':>9} | {'diff med':>8} "
+          "image (decoded); corners both found: |reduced - full| px; rendered: error against the true corners px "
+          "(views the simulator spoiled on purpose left out).")
+    head = (f"{'dataset':<24} | {'ms reduced':>10} {'ms full':>8} {'ratio':>6} | {'found':>11} | {'diff med':>8} "
             f"{'max':>7} | {'true RMS red/full':>17} {'max red/full':>13}")
     print(head)
     print("-" * len(head))
@@ -111,7 +120,10 @@ def main(argv: list[str] | None = None) -> int:
         truth = (f"{r['rms_reduced']:>8.4f}/{r['rms_full']:<8.4f} {r['max_reduced']:>6.3f}/{r['max_full']:<6.3f}"
                  if np.isfinite(r["rms_full"]) else "")
         print(f"{r['name']:<24} | {r['ms_reduced']:>10.1f} {r['ms_full']:>8.1f} {r['ms_reduced'] / r['ms_full']:>6.2f} "
-              f"| {found:>9} | {r['d_med']:>8.4f} {r['d_max']:>7.4f} | {truth}")
+              f"| {found:>11} | {r['d_med']:>8.4f} {r['d_max']:>7.4f} | {truth}")
+    for r in rows:
+        for line in r["differing"]:
+            print(f"  {r['name']}: corners differ by more than 0.01 px in {line}")
     return 0
 
 
