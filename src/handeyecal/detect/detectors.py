@@ -421,9 +421,14 @@ def _min_spacing_px(uv: Array, cols: int) -> float:
     return float(np.concatenate(d).min()) if d else 10.0
 
 
+def _subpix_half_window(spacing_px: float) -> int:
+    """Half-window of :func:`_subpix`: 40% of the corner spacing, clipped to 2..11 px."""
+    return int(np.clip(round(0.4 * spacing_px), 2, 11))
+
+
 def _subpix(gray: NDArray[np.uint8], uv: Array, spacing_px: float) -> Array:
     """``cv2.cornerSubPix`` with a half-window of 40% of the corner spacing (clipped to 2..11 px)."""
-    half = int(np.clip(round(0.4 * spacing_px), 2, 11))
+    half = _subpix_half_window(spacing_px)
     pts = np.ascontiguousarray(uv.reshape(-1, 1, 2), dtype=np.float32)
     out = cv2.cornerSubPix(gray, pts, (half, half), (-1, -1), _SUBPIX_CRITERIA)
     return out.reshape(-1, 2).astype(np.float64)
@@ -490,6 +495,14 @@ def _detect_chessboard(gray: NDArray[np.uint8], target: TargetSpec, name: str, *
             shift = float(np.max(np.linalg.norm(uv - start, axis=1)))
             if not shift <= _MAX_REFINE_SHIFT * spacing:
                 continue  # the full-resolution searches decide
+            # The window comes from the corner spacing, rounded to whole pixels; cornerSubPix ends at the same
+            # point from either start only with the same window (measured: 1e-4 px), and a window one pixel
+            # wider or narrower moves the corners of a real image by up to 0.13 px. The spacing of the
+            # half-resolution corners is up to 1.5 px off that of the full-resolution search, the refined
+            # corners' spacing 0.1-0.3 px: the window is taken from the refined corners.
+            refined = _min_spacing_px(uv, cols)
+            if _subpix_half_window(refined) != _subpix_half_window(spacing):
+                uv = _subpix(gray, start, refined)
         uv, why = canonical_order(uv, target, gray)
         if why:
             return failed_detection(name, why, size, method)
