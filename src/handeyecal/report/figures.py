@@ -173,12 +173,18 @@ def _view_bars(
     A cut bar gets its value written above the axis. Gids ``<name>-used-<i>``, ``<name>-excluded-<i>``,
     ``clipped-<i>``.
     """
+    # one bar call per colour (a call per bar cost 11 s of the report at 1,000 views); the bars do not overlap, so
+    # the drawing order between groups does not show
+    groups: dict[tuple[str, bool], list[tuple[int, float]]] = {}
     for i, y, u in rows:
         colour = (_ORANGE if i in flagged else _BLUE) if u else _EXCLUDED
-        height = max(min(y, top) - bottom, 0.0)  # from the axis bottom (> 0 on a log axis)
-        bars = ax.bar([i], [height], bottom=bottom, color=colour, width=0.7, zorder=2, hatch=None if u else "///",
-                      edgecolor="white" if u else "#6f6f6f", linewidth=0.5)
-        bars.patches[0].set_gid(f"{name}-{'used' if u else 'excluded'}-{i}")
+        groups.setdefault((colour, u), []).append((i, max(min(y, top) - bottom, 0.0)))  # from the axis bottom
+    for (colour, u), bars_iy in groups.items():
+        bars = ax.bar([i for i, _ in bars_iy], [h for _, h in bars_iy], bottom=bottom, color=colour, width=0.7,
+                      zorder=2, hatch=None if u else "///", edgecolor="white" if u else "#6f6f6f", linewidth=0.5)
+        for (i, _), patch in zip(bars_iy, bars.patches, strict=True):
+            patch.set_gid(f"{name}-{'used' if u else 'excluded'}-{i}")
+    for i, y, _ in rows:
         if y > top:
             t = ax.annotate(f"↑ {y:.3g}", (i, top), xytext=(0, 1), textcoords="offset points", ha="center",
                             va="bottom", fontsize=7, color="#444444", annotation_clip=False)
@@ -671,15 +677,18 @@ def relative_rotations(result: Mapping[str, Any]) -> tuple[Array, Array, list[tu
         frame = str(frames.get("base", "base"))
     else:
         frame = str(frames.get("ee", frames.get("flange", "flange")))
-    R = [np.asarray(v["T_base_ee"], dtype=float)[:3, :3] for v in views]
-    rel, pairs = [], []
-    for a in range(len(views)):
-        for b in range(a + 1, len(views)):
-            rel.append(R[a].T @ R[b] if setup != "eye_to_hand" else R[a] @ R[b].T)
-            pairs.append((int(views[a]["index"]), int(views[b]["index"])))
-    if not rel:
-        return np.zeros((0, 3)), np.zeros(0), pairs, frame
-    rv = Rotation.from_matrix(np.stack(rel)).as_rotvec()
+    if len(views) < 2:
+        return np.zeros((0, 3)), np.zeros(0), [], frame
+    R = np.stack([np.asarray(v["T_base_ee"], dtype=float)[:3, :3] for v in views])
+    # every pair (a, b), a < b, in row order, at once (N(N-1)/2 of them: 499,500 at 1,000 views)
+    ia, ib = np.triu_indices(len(views), k=1)
+    index = np.array([int(v["index"]) for v in views])
+    pairs = list(zip(index[ia].tolist(), index[ib].tolist(), strict=True))
+    if setup != "eye_to_hand":
+        rel = np.matmul(np.swapaxes(R[ia], 1, 2), R[ib])  # R_a^T R_b
+    else:
+        rel = np.matmul(R[ia], np.swapaxes(R[ib], 1, 2))  # R_a R_b^T
+    rv = Rotation.from_matrix(rel).as_rotvec()
     angles = np.linalg.norm(rv, axis=1)
     axes = rv / np.maximum(angles, 1e-300)[:, None]
     axes[angles < 1e-12] = (0.0, 0.0, 1.0)

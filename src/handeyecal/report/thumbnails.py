@@ -395,6 +395,31 @@ def _draw(img: NDArray[np.uint8], corners: ViewCorners | None, scale: float, mag
         cv2.arrowedLine(img, (x0, y0), (x1, y1), _ARROW, thick, cv2.LINE_AA, shift, tipLength=0.25)
 
 
+def _replace_file(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and :func:`os.replace`: readers see the
+    old file or the new one, never a part of it (as :func:`handeyecal.io.atomic.atomic_write_bytes`), but without its
+    two fsyncs per file, which took 0.2 s wall of the 32 thumbnail files of a 16-view run and 14 s at 1,000 views.
+    A thumbnail is redrawn by the next run; ``thumbs/views.json``, which names them, is written with the fsyncs."""
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.chmod(tmp, 0o666 & ~_umask())  # as open() would create it
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)  # os.umask can only be read by setting it; restored at once
+    os.umask(mask)
+    return mask
+
+
+
 def write_thumbnails(
     result: Mapping[str, Any],
     detections: Sequence[Any],
@@ -418,7 +443,8 @@ def write_thumbnails(
     image_paths : sequence of path-like
         One image file per view, in view order (``config.image_paths``).
     out_dir : path-like
-        The output folder; files go to ``out_dir/thumbs/`` (created), each written atomically.
+        The output folder; files go to ``out_dir/thumbs/`` (created), each written atomically (the images
+        without fsync: :func:`_replace_file`).
     width : int
         Thumbnail width in pixels (the height keeps the aspect ratio); images narrower than this are not enlarged.
     quality : int
@@ -445,7 +471,7 @@ def write_thumbnails(
     """
     import cv2
 
-    from ..io.atomic import atomic_write_bytes, atomic_write_text
+    from ..io.atomic import atomic_write_text
 
     views = list(result.get("views", []))
     if camera_from_result(result) is None or target_from_result(result) is None or not views:
@@ -500,7 +526,7 @@ def write_thumbnails(
             ok_enc, buf = cv2.imencode(".jpg", pixels, params)
             if not ok_enc:  # pragma: no cover - OpenCV always encodes an 8-bit BGR image
                 raise RuntimeError(f"view {i}: JPEG encoding failed")
-            atomic_write_bytes(folder / file_name, buf.tobytes())
+            _replace_file(folder / file_name, buf.tobytes())
         entry.update(thumbnail=name, thumbnail_size=[tw, th], image_size=[w, h], overlay=full)
         written[i] = f"{THUMBS_DIR}/{name}"
         entries.append(entry)
