@@ -29,6 +29,13 @@ What is written here by hand, and why (OpenCV does the detection itself):
   ``cv2.cornerSubPix`` afterwards 0.035 px, so every chessboard corner set is refined with it, with a window scaled
   to the corner spacing. ChArUco corners are left as ``CharucoDetector`` refines them (0.032 px; a further
   ``cornerSubPix`` only made them worse, its window reaching into the markers).
+- **Half-resolution chessboard search.** ``findChessboardCornersSB`` runs on the image reduced by 2 first (images
+  of 640 px or more), and ``cornerSubPix`` refines the corners on the full image, with the window taken from the
+  refined corners' spacing: 1.6-3x less detection time on the real chessboard datasets and on rendered 1280 x 960
+  boards, the same views found, corners within 1e-4 px of the full-resolution search where the window is the same
+  (up to 0.13 px where the rounded window differs by one pixel), the same error against the true corners on renders
+  (``benchmarks/detection_scale.py``). The full-resolution searches follow when the reduced one finds nothing or
+  its refinement slides (:func:`_detect_chessboard`).
 """
 
 from __future__ import annotations
