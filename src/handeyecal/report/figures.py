@@ -71,10 +71,6 @@ _RC = {
     "svg.hashsalt": "handeyecal",  # deterministic element ids
     "font.family": "DejaVu Sans",  # bundled with matplotlib: same metrics everywhere
     "font.size": 9,
-    # titles at the axes' top edge plus their pad: matplotlib's automatic placement would measure the axes' tight
-    # box at every draw (ticks and labels, about a third of the SVG writer's time) to lift a title above top-side
-    # tick labels, which no figure here has
-    "axes.titley": 1.0,
     "axes.spines.top": False,
     "axes.spines.right": False,
     "axes.grid": True,
