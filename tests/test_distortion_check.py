@@ -130,3 +130,23 @@ def test_demo_intrinsics_pass_the_distortion_check(tmp_path):
     assert not [f for f in res["checks"]["findings"] if f["code"] == "distortion_mismatch"]
     fig = res["checks"]["figures"]["distortion"]
     assert fig["shift_rms_px"] < 0.1 and fig["p_value"] > 1e-6
+
+
+def test_k1_variance_by_elimination_equals_the_dense_inverse():
+    """The k1 entry of ``(J^T J)^-1`` by eliminating each view's pose block (linear memory) equals the dense
+    inverse's on a random Jacobian of the check's structure (rows of a view touch its 6 columns and k1's)."""
+    from scipy.sparse import csr_matrix
+
+    from handeyecal.diagnose.intrinsics import _k1_variance
+
+    rng = np.random.default_rng(3)
+    n = 7
+    view = np.repeat(np.arange(n), rng.integers(8, 20, size=n))
+    rows = np.repeat(view, 2)
+    J = np.zeros((rows.size, 6 * n + 1))
+    for r, v in enumerate(rows):
+        J[r, 6 * v:6 * v + 6] = rng.normal(size=6)
+    J[:, -1] = rng.normal(size=rows.size)
+    dense = float(np.linalg.inv(J.T @ J)[-1, -1])
+    assert _k1_variance(csr_matrix(J), view, n) == pytest.approx(dense, rel=1e-9)
+    assert _k1_variance(J, view, n) == pytest.approx(dense, rel=1e-9)

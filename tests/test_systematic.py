@@ -173,3 +173,15 @@ def test_the_jackknife_is_judged_against_what_the_model_expects_of_it(mm, deg, s
     assert 0.65 < np.mean(expected) < 1.35, expected
     if raw_below is not None:
         assert np.mean(raw) < raw_below, raw
+
+
+def test_many_views_are_estimated_from_an_even_subset():
+    """Above ``MAX_VIEWS`` views the fit uses that many, evenly spread (its dense 6N x 6N matrices would need
+    gigabytes at 1,000 views), and still finds the shared error of a wrong arm."""
+    from handeyecal.refine.systematic import MAX_VIEWS
+
+    _scene, E, C = _session(1, 0.3, 0.03, n=MAX_VIEWS + 40)
+    r = calibrate_poses(E, C, "eye_in_hand")
+    err = systematic_robot_error("eye_in_hand", r.X, r.Y, E, C)
+    assert err.n_views == MAX_VIEWS
+    assert err.present and np.all(np.isfinite(err.cov))

@@ -81,6 +81,33 @@ def _fit(camera: CameraModel, obj: Array, uv: Array, view: NDArray[np.intp], T0:
     return sol.fun, sol
 
 
+def _k1_variance(jac: Any, view: NDArray[np.intp], n: int) -> float:
+    """``(J^T J)^-1`` at the k1 column (its last), by eliminating each view's 6x6 pose block (Schur complement):
+    memory and time linear in the views. Each residual row (u and v of one point) depends only on its view's six
+    pose parameters and on k1. Written by hand: scipy's sparse solvers would factor the whole (6N + 1) system
+    for one diagonal entry of its inverse; the dense inverse needed 5 GB at 1,000 views."""
+    rows = np.repeat(view, 2)
+    m = rows.size
+    J = jac.tocsr() if hasattr(jac, "tocsr") else None
+    if J is None:
+        Jd = np.asarray(jac)
+        P = Jd[np.arange(m)[:, None], 6 * rows[:, None] + np.arange(6)]
+        jk = Jd[:, -1]
+    else:
+        P = J[np.arange(m)[:, None], 6 * rows[:, None] + np.arange(6)].toarray()
+        jk = J[:, [J.shape[1] - 1]].toarray().ravel()
+    A = np.zeros((n, 6, 6))
+    np.add.at(A, rows, P[:, :, None] * P[:, None, :])
+    b = np.zeros((n, 6))
+    np.add.at(b, rows, P * jk[:, None])
+    try:
+        x = np.linalg.solve(A, b[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        return math.inf
+    schur = float(jk @ jk - np.sum(b * x))
+    return 1.0 / schur if schur > 0 else math.inf
+
+
 def check_distortion(
     camera: CameraModel,
     corners: Sequence[tuple[ArrayLike, ArrayLike]],
@@ -145,11 +172,7 @@ def check_distortion(
     s2 = rss1 / dof
     F = max(rss0 - rss1, 0.0) / max(s2, 1e-300)
     p_value = float(f_sf(F, 1, dof))
-    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-    try:
-        cov_k1 = float(np.linalg.inv(J.T @ J)[-1, -1]) * s2
-    except np.linalg.LinAlgError:
-        cov_k1 = math.inf
+    cov_k1 = _k1_variance(sol.jac, view, n) * s2
     k1_given = float(camera.dist[0]) if np.size(camera.dist) else 0.0
     k1_fit = k1_given + float(sol.x[-1])
     # how far the fitted coefficient moves the detected corners (at the refitted poses)

@@ -69,6 +69,11 @@ __all__ = [
 CORRELATION_LENGTH_M = 1.0
 #: ... and radians of flange rotation.
 CORRELATION_LENGTH_RAD = 2.0
+#: Above this many views the error is estimated from this many, evenly spread over the dataset (the REML's dense
+#: 6N x 6N matrices: 288 MB each at 1,000 views). An error the views share does not average out with more views,
+#: so its effect on X from 100 views stands for that from all (2.6 s of CPU at 100 views, 14 s at 200);
+#: ``n_views`` says how many were used.
+MAX_VIEWS = 100
 #: A correlated scale below this fraction of the white one (in variance) is taken as absent.
 NEGLIGIBLE = 1e-3
 
@@ -343,6 +348,10 @@ def systematic_robot_error(
         raise InvalidInputError(f"systematic robot error: needs at least 4 views (12 parameters absorb 2), got {n}")
     if not (length_m > 0 and length_rad > 0):
         raise InvalidInputError(f"correlation lengths: expected positive, got {length_m} m and {length_rad} rad")
+    if n > MAX_VIEWS:  # the REML is O(N³) in time and O(N²) in memory: fit on evenly spread views
+        keep_views = np.unique(np.linspace(0, n - 1, MAX_VIEWS).round().astype(np.intp))
+        E, C = E[keep_views], C[keep_views]
+        n = E.shape[0]
     c, J = _jacobian(setup, X, Y, C, E)
     P = None if prior_information is None else np.asarray(prior_information, dtype=np.float64)
     K = _kernel(E, length_m, length_rad)
