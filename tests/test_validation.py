@@ -272,3 +272,34 @@ def test_verdict_usable_on_a_noisy_camera():
     d = diagnose(ds.T_base_ee, ds.T_cam_target, "eye_to_hand", fit=linear_fit)
     assert d.checks.findings == ()
     assert d.verdict.level == "usable" and 2.0 < d.loo.summary()["median_center_mm"] < 5.0
+
+
+def test_max_folds_fits_an_evenly_spread_subset_and_the_jackknife_is_scaled_to_all_views():
+    """60 views, pose level: with ``max_folds=20`` only 20 evenly spread folds are fitted (the others NaN, a
+    ``loo_subset`` note), and the jackknife scaled to all 60 views (``n_views``) matches the full jackknife's trace
+    within its sampling (0.6-1.6x: 20 folds, about 6 x 19 degrees of freedom); scaled as if 20 views were all
+    (the plausible bug) it reads about a third."""
+    from handeyecal.refine.uncertainty import jackknife_stability
+
+    d = simulate_poses("eye_in_hand", 60, NoiseModel(robot_rot_deg=0.05, robot_trans_mm=0.3, cam_rot_deg=0.05,
+                                                     cam_trans_mm=0.3), rng=4)
+    E, C = d.T_base_ee, d.T_cam_target
+    full = handeyecal.calibrate_poses(E, C, "eye_in_hand")
+
+    def fold_fit(keep):
+        return handeyecal.calibrate_poses(E[keep], C[keep], "eye_in_hand")
+
+    sub = loo_validation(E, C, "eye_in_hand", fold_fit=fold_fit, max_folds=20)
+    fitted = np.isfinite(sub.X_folds).all(axis=(1, 2))
+    assert fitted.sum() == 20 and fitted[0] and fitted[-1]
+    assert any(f.code == "loo_subset" for f in sub.findings)
+    every = loo_validation(E, C, "eye_in_hand", fold_fit=fold_fit)
+    assert np.isfinite(every.X_folds).all() and not any(f.code == "loo_subset" for f in every.findings)
+    _, s_all = jackknife_stability(full.uncertainty, every.X_folds, every.Y_folds)
+    _, s_sub = jackknife_stability(full.uncertainty, sub.X_folds[fitted], sub.Y_folds[fitted],
+                                   np.flatnonzero(fitted), n_views=60)
+    _, s_bug = jackknife_stability(full.uncertainty, sub.X_folds[fitted], sub.Y_folds[fitted],
+                                   np.flatnonzero(fitted))
+    ratio = np.trace(s_sub.cov_jackknife) / np.trace(s_all.cov_jackknife)
+    assert 0.6 < ratio < 1.6, ratio
+    assert np.trace(s_bug.cov_jackknife) / np.trace(s_all.cov_jackknife) < 0.5

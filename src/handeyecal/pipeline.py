@@ -339,6 +339,8 @@ def run_calibration(
     E_model = None
     if kin is not None and joints is not None:
         E_model = _kinematic_poses(kin, robot.T, joints, config.joints.robot)
+    from .diagnose.validation import LOO_MAX_FOLDS
+
     diagnosis, honest = _diagnose(config, E_used, list(C_used), result, idx, images, camera,
                           [detections[i] for i in idx] if detections else None,
                           None if timestamps is None else (timestamps[0][idx], timestamps[1][idx]),
@@ -346,7 +348,7 @@ def run_calibration(
                           check_distortion=source == "given" and not config.refine.get("intrinsics", False),
                           T_base_ee_model=None if E_model is None else E_model[idx],
                           cov_cam=None if cov_cam is None else cov_cam[idx],
-                          on_fold=stages.counter("leave-one-view-out fold", len(idx)))
+                          on_fold=stages.counter("leave-one-view-out fold", min(len(idx), LOO_MAX_FOLDS)))
     t_end = stages.elapsed()
     stages.line(f"done in {t_end:.1f} s (detection and poses {t_solve:.1f} s, solve {t_check - t_solve:.1f} s, "
                 f"checks and validation {t_end - t_check:.1f} s)")
@@ -803,6 +805,7 @@ def _diagnose(
     The folds refit the result's estimator without each view, on the views the result used: views the refinement
     excluded stay out of every fold (a fold never re-admits what the full fit rejected)."""
     from .diagnose import diagnose
+    from .diagnose.validation import LOO_MAX_FOLDS
 
     target = config.target
     corners = None
@@ -851,6 +854,7 @@ def _diagnose(
         timestamps_camera=None if timestamps is None else timestamps[1],
         check_distortion=check_distortion, T_base_ee_model=T_base_ee_model,
         excluded_views=excluded, view_weights=_student_weights(config, result), priors=config.priors,
+        max_folds=LOO_MAX_FOLDS,
     )
     return _remap_views(d.to_dict(), idx), d.uncertainty
 

@@ -310,6 +310,7 @@ def loo_validation(
     view_names: Sequence[str] | None = None,
     joints: ArrayLike | None = None,
     excluded_views: Sequence[int] = (),
+    max_folds: int | None = None,
 ) -> LooReport:
     """Leave-one-view-out prediction error of a calibration.
 
@@ -353,6 +354,10 @@ def loo_validation(
     excluded_views : sequence of int
         Positions of the views the calibration excluded: their folds are fitted and reported, but the summary and
         the outlier rule (``"loo_outlier"``, :func:`_outlier_views`) are over the used views.
+    max_folds : int, optional
+        With more views than this, only this many folds are fitted, evenly spread over the views (each fold is a
+        whole refit, so N folds cost N times the calibration: hours at 1,000 views); the others stay NaN and the
+        ``"loo_subset"`` note says so. Default: every view.
 
     Returns
     -------
@@ -392,7 +397,10 @@ def loo_validation(
     C_pred_all = np.full((N, 4, 4), np.nan)
     X_all, Y_all = np.full((N, 4, 4), np.nan), np.full((N, 4, 4), np.nan)
     failed: dict[int, str] = {}
-    for k in range(N):
+    folds = np.arange(N)
+    if max_folds is not None and N > max_folds:
+        folds = np.unique(np.linspace(0, N - 1, max(int(max_folds), 3)).round().astype(np.intp))
+    for k in folds:
         keep = np.arange(N) != k
         try:
             res = fold_fit(keep) if fold_fit is not None else fit_fn(E[keep], C[keep], setup)
@@ -438,6 +446,14 @@ def loo_validation(
                 views=tuple(sorted(failed)),
             )
         )
+    if folds.size < N:
+        findings.append(Finding(
+            "loo_subset", "info",
+            f"{N} views: the leave-one-view-out validation refits {folds.size} folds, evenly spread over them (each "
+            f"fold is a whole calibration); its medians and the jackknife are over those",
+            "nothing to do: the evenly spread folds estimate what all of them would show",
+            value=float(folds.size), unit="folds",
+        ))
     return LooReport(trans, cen, rot, px, center, C_pred_all, failed, fit_name, tuple(findings), X_all, Y_all,
                      used_mask)
 
@@ -781,6 +797,8 @@ FINDING_TEXT: dict[str, tuple[str, str]] = {
         "the given intrinsics lack the lens distortion the corners show"),
     "loo_outlier": ("views predicted much worse than the others",
         "these views' robot poses or detections do not agree with the rest"),
+    "loo_subset": ("leave-one-view-out over a subset of the views",
+        "many views: each fold is a whole calibration, so an evenly spread subset of folds is fitted"),
     "loo_fold_failed": ("views that cannot be left out",
         "some views carry the only information about a direction"),
     "solver_disagreement": ("closed-form solvers disagree",
@@ -1144,6 +1162,10 @@ REST_SHARE = 0.5
 #: ... and the spread is this many times the noise model's (variance factor): otherwise one view's large share of a
 #: small spread is harmless.
 REST_FACTOR = 2.0
+#: The pipeline's leave-one-view-out validation fits at most this many folds, evenly spread over the views
+#: (``loo_validation(max_folds=)``): each fold is a whole calibration, several seconds at 1,000 views, so all N
+#: folds would take hours there; 50 folds give the jackknife's factor about 300 degrees of freedom.
+LOO_MAX_FOLDS = 50
 
 
 @dataclass(frozen=True, eq=False)
@@ -1282,6 +1304,7 @@ def diagnose(
     usable_mm: float = USABLE_MM,
     usable_deg: float = USABLE_DEG,
     priors: Sequence[Any] = (),
+    max_folds: int | None = None,
 ) -> Diagnosis:
     """Run the checks (:func:`run_checks`), the validation and the verdict on one data set.
 
@@ -1292,7 +1315,7 @@ def diagnose(
     setup : {"eye_in_hand", "eye_to_hand"}
     X : array_like, shape (4, 4), optional
         The calibration's hand-eye transform, for the consistency figures; default: ``fit`` on all views.
-    fit, fold_fit, camera, corners, target_center_m
+    fit, fold_fit, camera, corners, target_center_m, max_folds
         As for :func:`loo_validation`.
     timestamps_robot, timestamps_camera, view_names, square_m, measured_scale
         As for :func:`run_checks`.
@@ -1355,7 +1378,7 @@ def diagnose(
     try:
         loo = loo_validation(
             E, C, setup, fit=fit, fold_fit=fold_fit, camera=camera, corners=corners, target_center_m=target_center_m,
-            view_names=view_names, joints=joints, excluded_views=excluded_views,
+            view_names=view_names, joints=joints, excluded_views=excluded_views, max_folds=max_folds,
         )
     except DataError:
         loo = None
@@ -1366,7 +1389,9 @@ def diagnose(
     if loo is not None and model_uncertainty is not None and fold_fit is not None:
         ok = used_views & np.isfinite(loo.X_folds).all(axis=(1, 2))
         if ok.sum() >= 3:
-            honest, s = jackknife_stability(model_uncertainty, loo.X_folds[ok], loo.Y_folds[ok], np.flatnonzero(ok))
+            subset = max_folds is not None and len(used_views) > max_folds  # folds over a subset of the views
+            honest, s = jackknife_stability(model_uncertainty, loo.X_folds[ok], loo.Y_folds[ok], np.flatnonzero(ok),
+                                            n_views=int(used_views.sum()) if subset else None)
             stab = stability_report(s, view_names)
             uncertainty = sigmas_X(honest)
     try:

@@ -930,7 +930,7 @@ def _origin_and_rotation(e: Array, X: Array) -> tuple[Array, Array]:
 
 
 def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike,
-                        views: ArrayLike | None = None) -> tuple[Uncertainty, Stability]:
+                        views: ArrayLike | None = None, n_views: int | None = None) -> tuple[Uncertainty, Stability]:
     """The uncertainty with model error included, and the stability figures, from leave-one-view-out refits.
 
     The noise model's covariance assumes that every view's errors are independent and as large as the estimated
@@ -957,6 +957,10 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
         The estimates of the folds (each without one of the result's views), metres; rows with NaN are skipped.
     views : array_like of int, shape (n,), optional
         The view each fold left out (default ``0..n-1``).
+    n_views : int, optional
+        The number of views N the result used, when the folds are an evenly spread subset of them (the validation's
+        ``max_folds``): the jackknife ``(N - 1)/N sum_i`` over all N folds is then estimated from the n as
+        ``(N - 1)/n sum_i`` (each fold's move is about 1/N, the sum over all N is N times their mean). Default n.
 
     Returns
     -------
@@ -981,7 +985,8 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
         raise InvalidInputError(f"jackknife: need at least 3 fitted folds, got {n}")
     e = np.concatenate([tangent_error(Xf, unc.X), tangent_error(Yf, unc.Y)], axis=1)
     d = e - e.mean(axis=0)
-    C_jack = (n - 1) / n * (d.T @ d)
+    N = n if n_views is None else max(int(n_views), n)
+    C_jack = (N - 1) / n * (d.T @ d)
     C = unc.cov_jackknife_expected
     t_model, _ = point_covariance(C[:6, :6], unc.X, np.zeros(3), "b")
     t_rep, _ = point_covariance(unc.cov[:6, :6], unc.X, np.zeros(3), "b")

@@ -623,7 +623,7 @@ _CHECK_CODES = {
                    "weak_axis_spread", "small_rotations"),
     "distortion": ("distortion_mismatch",),
     "time_skew": ("time_skew", "time_offset"),
-    "loo": ("loo_outlier", "loo_fold_failed"),
+    "loo": ("loo_outlier", "loo_fold_failed", "loo_subset"),
     "consistency": (),
     "agreement": ("solver_disagreement",),
     "stability": ("rests_on_one_view", "model_error"),
