@@ -186,9 +186,9 @@ def calibrate_poses(
     plain = method == "auto" and joints is None and cov_cam is None and not priors and PLAIN_SOLVER == "posefast"
     sub = start_subsample(np.shape(T_base_ee)[0]) if plain and np.ndim(T_base_ee) == 3 else None
     try:
-        cf = calibrate_closed_form(*((T_base_ee, T_cam_target) if sub is None else _subsample(T_base_ee, T_cam_target,
-                                                                                            sub)),
-                                   setup, "closed_form" if method == "auto" else method, pairing=pairing, rng=rng)
+        E_cf, C_cf = (T_base_ee, T_cam_target) if sub is None else _subsample(T_base_ee, T_cam_target, sub)
+        cf = calibrate_closed_form(E_cf, C_cf, setup, "closed_form" if method == "auto" else method,
+                                   pairing=pairing, rng=rng)
     except DegenerateDataError as exc:
         if exc.quantity != "axis_spread_deg":
             raise

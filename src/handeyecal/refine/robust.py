@@ -258,6 +258,18 @@ def row_weights(loss: RobustLoss | None, robust_rows: NDArray[np.bool_], r: Arra
     return w
 
 
+def row_rho_and_weights(loss: RobustLoss | None, robust: NDArray[np.intp] | None, r: Array) -> tuple[Array, Array]:
+    """:func:`row_rho` and :func:`row_weights` (each (m,)) from one evaluation of the loss; ``robust`` the
+    positions of the robust rows (None: none)."""
+    z = r * r
+    w = np.ones(r.size)
+    if loss is not None and robust is not None and robust.size:
+        rho, dw = loss.rho(z[robust])[:2]
+        w[robust] = dw
+        z[robust] = rho
+    return z, w
+
+
 def row_rho(loss: RobustLoss | None, robust_rows: NDArray[np.bool_], r: Array) -> Array:
     """Per-row loss ``rho(r^2)`` (m,), which equals ``r^2`` on quadratic rows."""
     z = r * r

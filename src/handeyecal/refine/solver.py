@@ -22,7 +22,7 @@ from scipy import sparse
 from scipy.optimize import least_squares
 
 from ..errors import InvalidInputError
-from .robust import RobustLoss, StudentBlocks, masked_rho, view_indicator
+from .robust import RobustLoss, StudentBlocks, masked_rho, row_rho_and_weights, view_indicator
 from .uncertainty import (
     MarginalCovariance,
     NormalBlocks,
@@ -84,13 +84,7 @@ class _Whitened:
         self.rs = r * inv_s
         Jgs = Jg * inv_s[:, None]
         Jls = Jl * inv_s[:, None] if Jl is not None else None
-        # the robust rows' weights and loss from one evaluation of the loss (row_weights and row_rho each do one)
-        rho = self.rs * self.rs
-        self.w = np.ones(r.size)
-        if eng.robust_idx is not None:
-            out = eng.loss.rho(rho[eng.robust_idx])
-            self.w[eng.robust_idx] = out[1]
-            rho[eng.robust_idx] = out[0]
+        rho, self.w = row_rho_and_weights(eng.loss, eng.robust_idx, self.rs)
         self.view_weight = None
         if eng.t_blocks is not None:
             tb = eng.t_blocks

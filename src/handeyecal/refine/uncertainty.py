@@ -614,15 +614,25 @@ class Uncertainty:
     def cov_jackknife_expected(self) -> Array:
         """(12, 12): the covariance a jackknife over the views is expected to show under this model,
         ``cov + cov_jackknife_excess`` (``cov`` itself where the excess is not known or would not leave it positive
-        definite)."""
-        C = self.cov + self.cov_jackknife_excess
+        definite; :attr:`jackknife_yardstick` says which)."""
+        return self._jackknife_expected()[0]
+
+    @property
+    def jackknife_yardstick(self) -> str:
+        """What :attr:`cov_jackknife_expected` is: ``"expected"`` (``cov + cov_jackknife_excess``),
+        ``"reported"`` (no excess known: the reported covariance) or ``"reported (expected not positive
+        definite)"``."""
+        return self._jackknife_expected()[1]
+
+    def _jackknife_expected(self) -> tuple[Array, str]:
         if not np.any(self.cov_jackknife_excess):
-            return self.cov
+            return self.cov, "reported"
+        C = self.cov + self.cov_jackknife_excess
         try:
             np.linalg.cholesky(C[:6, :6])
         except np.linalg.LinAlgError:
-            return self.cov
-        return C
+            return self.cov, "reported (expected not positive definite)"
+        return C, "expected"
 
     @property
     def _mixed(self) -> bool:
@@ -856,8 +866,8 @@ class Stability:
         Folds that entered (views used by the result whose fold could be fitted).
     cov_jackknife : ndarray, shape (12, 12)
         Jackknife covariance of ``(xi_X, xi_Y)`` (left tangent, rad², rad·m, m²):
-        ``(n - 1) / n sum_k (e_k - e_mean)(e_k - e_mean)^T`` with ``e_k`` the tangent of fold k's estimate
-        relative to the full one.
+        ``(N - 1) / n sum_k (e_k - e_mean)(e_k - e_mean)^T`` over the n folds, ``e_k`` the tangent of fold k's
+        estimate relative to the full one, N the views (``n_views`` of :func:`jackknife_stability`; n by default).
     ratio_translation, ratio_rotation : float
         Jackknife sigma over the sigma the model expects a jackknife to show
         (:attr:`Uncertainty.cov_jackknife_expected`): ``sqrt(tr)`` of the 3x3 covariances of X's origin
@@ -882,6 +892,8 @@ class Stability:
     reported_translation, reported_rotation : float
         Jackknife sigma over the reported (model) sigma of X. Below ``ratio_*`` when the model includes a
         correlated robot error, whose shared part no jackknife over views can see.
+    yardstick : str
+        What ``ratio_*``, ``spread`` and ``factor`` were judged against (:attr:`Uncertainty.jackknife_yardstick`).
     """
 
     n_folds: int
@@ -898,6 +910,7 @@ class Stability:
     share: Array
     reported_translation: float = float("nan")
     reported_rotation: float = float("nan")
+    yardstick: str = "reported"
 
     @property
     def worst(self) -> int:
@@ -912,6 +925,7 @@ class Stability:
             "jackknife_over_model_sigma": {"translation": self.ratio_translation, "rotation": self.ratio_rotation},
             "jackknife_over_reported_sigma": {"translation": self.reported_translation,
                                               "rotation": self.reported_rotation},
+            "yardstick": self.yardstick,
             "spread_over_model": self.spread,
             "variance_factor": self.factor,
             "factor_dof": self.dof,
@@ -987,7 +1001,7 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
     d = e - e.mean(axis=0)
     N = n if n_views is None else max(int(n_views), n)
     C_jack = (N - 1) / n * (d.T @ d)
-    C = unc.cov_jackknife_expected
+    C, yardstick = unc._jackknife_expected()
     t_model, _ = point_covariance(C[:6, :6], unc.X, np.zeros(3), "b")
     t_rep, _ = point_covariance(unc.cov[:6, :6], unc.X, np.zeros(3), "b")
     t_jack, _ = point_covariance(C_jack[:6, :6], unc.X, np.zeros(3), "b")
@@ -1007,5 +1021,5 @@ def jackknife_stability(unc: Uncertainty, X_folds: ArrayLike, Y_folds: ArrayLike
     q = np.einsum("ki,ij,kj->k", d[:, :6], Ci, d[:, :6])
     share = q / q.sum() if q.sum() > 0 else np.full(n, 1.0 / n)
     stab = Stability(n, C_jack, ratio_t, ratio_r, spread, k, dof, mv_t, mv_r, np.maximum(mv_t / s_t, mv_r / s_r),
-                     idx, share, rep_t, rep_r)
+                     idx, share, rep_t, rep_r, yardstick)
     return out, stab

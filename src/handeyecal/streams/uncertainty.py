@@ -52,7 +52,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import DataError
-from ..se3 import se3_log
+from ..refine.uncertainty import tangent_error
 from .interpolate import PoseInterpolator, TimedPoses
 
 Array = NDArray[np.float64]
@@ -64,11 +64,6 @@ STEP_S = 1e-4
 
 _ROT = np.array([0, 1, 2, 6, 7, 8])
 _TRA = np.array([3, 4, 5, 9, 10, 11])
-
-
-def _tangent(T: Array, T0: Array) -> Array:
-    """``xi`` with ``exp(xi) T0 = T``, (6,)."""
-    return se3_log(T @ np.linalg.inv(T0))
 
 
 def offset_uncertainty(result: Any, pairing: Any, robot: TimedPoses | PoseInterpolator, *,
@@ -133,7 +128,7 @@ def offset_uncertainty(result: Any, pairing: Any, robot: TimedPoses | PoseInterp
         except DataError as exc:  # the keyframes' refinement cannot be re-run (too few views left): say so
             return result, {"included": False, "reason": f"the refinement at the offset +- {1e3 * h:g} ms failed: "
                                                           f"{exc}"}
-        theta.append(np.r_[_tangent(ref.X, result.X), _tangent(ref.Y, result.Y)])
+        theta.append(np.r_[tangent_error(ref.X, result.X), tangent_error(ref.Y, result.Y)])
     G = (theta[0] - theta[1]) / (2.0 * h)
     K = fine.dt_regression
     S = np.asarray(unc.cov, dtype=np.float64)
