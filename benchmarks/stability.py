@@ -100,8 +100,8 @@ given, no correlated model), pumpkin 0.97 / 0.83 (0.64 / 0.31), ViSP eye-in-hand
 eye-to-hand 1.27 / 0.95 (1.61 / 1.32), ViSP 2023 0.45 / 0.62 (0.45 / 0.60), leo038 3.67 / 5.59 (1.91 / 3.54, the
 largest one-view move 3.49 sigma: its intrinsics are calibrated from the same images, each fold here calibrates them
 again, and the pipeline held them fixed); with such intrinsics refined with X by default
-(``pipeline.with_intrinsics_default``) leo038 reads 0.47 / 1.01 (0.24 / 0.62), its largest move 0.25 sigma, its
-jackknife 5.6 mm instead of 45.7 mm. Simulated (``--no-real --level both --seeds 10
+(``pipeline.with_intrinsics_default``) leo038 reads 0.46 / 1.03 (0.24 / 0.64), its largest move 0.28 sigma, its
+jackknife 5.5 mm instead of 45.7 mm. Simulated (``--no-real --level both --seeds 10
 --jack-seeds 0``), coverage before -> after: eye-in-hand images 7/10 -> 9/10, corners 7/10 -> 8/10; eye-to-hand
 images 2/10 -> 6/10, corners 2/10 -> 7/10.
 """
